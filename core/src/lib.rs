@@ -1,0 +1,19 @@
+//! snerl-core: the numerical engine of snerl.
+//!
+//! Layers, bottom up:
+//! - [`tensor`]: f32 tensors on a [`device::Device`], with forward ops (no autodiff);
+//! - [`autograd`]: a tape ([`autograd::Graph`]) recording ops on [`autograd::Var`]s, and backward;
+//! - [`nn`]: parameters, layers and initialisers; [`optim`]: optimisers and schedules;
+//! - [`checkpoint`]: named tensors in safetensors files, written atomically;
+//! - [`data`]: the dataset store and ray sampling.
+//!
+//! No process-global mutable state: plugins link their own copy of this crate, so all state
+//! (graphs, parameters, random generators) lives in values.
+
+pub mod data;
+pub mod error;
+
+pub use error::{Error, Result};
+
+/// Version of this crate, reported by plugins and the Python package.
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");

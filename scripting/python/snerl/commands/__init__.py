@@ -1,0 +1,1 @@
+"""Subcommands of the ``snerl`` command line, one module each (see :mod:`snerl.cli`)."""
