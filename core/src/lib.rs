@@ -11,7 +11,12 @@
 //! (graphs, parameters, random generators) lives in values.
 
 pub mod data;
+pub mod device;
 pub mod error;
+pub mod tensor;
+
+pub use device::Device;
+pub use tensor::Tensor;
 
 pub use error::{Error, Result};
 

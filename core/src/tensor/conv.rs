@@ -1,0 +1,193 @@
+//! 2-D convolution (NCHW, PyTorch's layout and semantics) by im2col + GEMM, with its
+//! backward. Images of a batch run in parallel, each with a sequential GEMM.
+
+use faer::Par;
+use rayon::prelude::*;
+
+use super::matmul::{gemm, Transpose};
+use super::Tensor;
+
+/// Stride and zero padding of a convolution (the same along both spatial axes).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dGeometry {
+    pub stride: usize,
+    pub padding: usize,
+}
+
+/// Sizes of one convolution, derived from input and weight shapes.
+#[derive(Clone, Copy, Debug)]
+struct Dims {
+    batch: usize,
+    cin: usize,
+    h: usize,
+    w: usize,
+    cout: usize,
+    kh: usize,
+    kw: usize,
+    ho: usize,
+    wo: usize,
+    g: Conv2dGeometry,
+}
+
+impl Dims {
+    fn new(x: &[usize], weight: &[usize], g: Conv2dGeometry) -> Self {
+        assert!(x.len() == 4 && weight.len() == 4, "conv2d of input {x:?} with weight {weight:?} (need NCHW and [Cout, Cin, kh, kw])");
+        assert_eq!(x[1], weight[1], "conv2d: input has {} channels, weight expects {}", x[1], weight[1]);
+        assert!(g.stride > 0, "conv2d stride must be positive");
+        let (h, w, kh, kw) = (x[2], x[3], weight[2], weight[3]);
+        assert!(h + 2 * g.padding >= kh && w + 2 * g.padding >= kw, "conv2d kernel {kh}x{kw} larger than padded input {h}x{w}");
+        let ho = (h + 2 * g.padding - kh) / g.stride + 1;
+        let wo = (w + 2 * g.padding - kw) / g.stride + 1;
+        Dims { batch: x[0], cin: x[1], h, w, cout: weight[0], kh, kw, ho, wo, g }
+    }
+    fn col_rows(&self) -> usize {
+        self.cin * self.kh * self.kw
+    }
+    fn col_cols(&self) -> usize {
+        self.ho * self.wo
+    }
+    fn image(&self) -> usize {
+        self.cin * self.h * self.w
+    }
+    fn out_image(&self) -> usize {
+        self.cout * self.ho * self.wo
+    }
+    /// Input coordinate read by output position `o` with kernel offset `k`, if inside the image.
+    #[inline(always)]
+    fn source(&self, o: usize, k: usize, size: usize) -> Option<usize> {
+        let p = (o * self.g.stride + k) as isize - self.g.padding as isize;
+        (p >= 0 && (p as usize) < size).then_some(p as usize)
+    }
+}
+
+/// Unfolds one image [cin, h, w] into columns [cin*kh*kw, ho*wo].
+fn im2col(x: &[f32], d: &Dims, col: &mut [f32]) {
+    for c in 0..d.cin {
+        for i in 0..d.kh {
+            for j in 0..d.kw {
+                let row = ((c * d.kh + i) * d.kw + j) * d.col_cols();
+                for oy in 0..d.ho {
+                    let dst = &mut col[row + oy * d.wo..row + (oy + 1) * d.wo];
+                    match d.source(oy, i, d.h) {
+                        None => dst.fill(0.0),
+                        Some(y) => {
+                            let src = &x[(c * d.h + y) * d.w..(c * d.h + y + 1) * d.w];
+                            for (ox, v) in dst.iter_mut().enumerate() {
+                                *v = d.source(ox, j, d.w).map_or(0.0, |xx| src[xx]);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Folds columns back into an image, adding overlapping contributions (adjoint of im2col).
+fn col2im(col: &[f32], d: &Dims, x: &mut [f32]) {
+    x.fill(0.0);
+    for c in 0..d.cin {
+        for i in 0..d.kh {
+            for j in 0..d.kw {
+                let row = ((c * d.kh + i) * d.kw + j) * d.col_cols();
+                for oy in 0..d.ho {
+                    let Some(y) = d.source(oy, i, d.h) else { continue };
+                    for ox in 0..d.wo {
+                        if let Some(xx) = d.source(ox, j, d.w) {
+                            x[(c * d.h + y) * d.w + xx] += col[row + oy * d.wo + ox];
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Tensor {
+    /// Convolution of `self` [N, Cin, H, W] with `weight` [Cout, Cin, kh, kw] and optional
+    /// `bias` [Cout] -> [N, Cout, Ho, Wo], `Ho = (H + 2p - kh) / s + 1`.
+    pub fn conv2d(&self, weight: &Tensor, bias: Option<&Tensor>, g: Conv2dGeometry) -> Tensor {
+        let d = Dims::new(self.shape(), weight.shape(), g);
+        let (x, w) = (self.data(), weight.data());
+        let b = bias.map(|b| {
+            assert_eq!(b.shape(), &[d.cout], "conv2d bias shape");
+            b.data()
+        });
+        let mut out = vec![0.0f32; d.batch * d.out_image()];
+        out.par_chunks_mut(d.out_image()).enumerate().for_each(|(n, y)| {
+            let mut col = vec![0.0f32; d.col_rows() * d.col_cols()];
+            im2col(&x[n * d.image()..(n + 1) * d.image()], &d, &mut col);
+            gemm(y, false, w, (d.cout, d.col_rows()), Transpose::No, &col, (d.col_rows(), d.col_cols()), Transpose::No, Par::Seq);
+            if let Some(b) = b {
+                y.chunks_mut(d.col_cols()).zip(b).for_each(|(row, &bc)| row.iter_mut().for_each(|v| *v += bc));
+            }
+        });
+        Tensor::from_vec(out, &[d.batch, d.cout, d.ho, d.wo])
+    }
+
+    /// Gradients of [`Tensor::conv2d`] given the output gradient `grad` [N, Cout, Ho, Wo]:
+    /// returns (d input, d weight, d bias). `self` is the forward input.
+    pub fn conv2d_backward(&self, weight: &Tensor, grad: &Tensor, g: Conv2dGeometry) -> (Tensor, Tensor, Tensor) {
+        let d = Dims::new(self.shape(), weight.shape(), g);
+        assert_eq!(grad.shape(), &[d.batch, d.cout, d.ho, d.wo], "conv2d_backward gradient shape");
+        let (x, w, gy) = (self.data(), weight.data(), grad.data());
+        let wsize = weight.numel();
+        let mut dx = vec![0.0f32; self.numel()];
+        // Per-image weight gradients, reduced afterwards: no locking in the parallel loop.
+        let (dw, db) = dx
+            .par_chunks_mut(d.image())
+            .enumerate()
+            .map(|(n, dxi)| {
+                let gyi = &gy[n * d.out_image()..(n + 1) * d.out_image()];
+                let mut col = vec![0.0f32; d.col_rows() * d.col_cols()];
+                im2col(&x[n * d.image()..(n + 1) * d.image()], &d, &mut col);
+                let mut dw = vec![0.0f32; wsize];
+                gemm(&mut dw, false, gyi, (d.cout, d.col_cols()), Transpose::No, &col, (d.col_rows(), d.col_cols()), Transpose::Yes, Par::Seq);
+                gemm(&mut col, false, w, (d.cout, d.col_rows()), Transpose::Yes, gyi, (d.cout, d.col_cols()), Transpose::No, Par::Seq);
+                col2im(&col, &d, dxi);
+                let db: Vec<f32> = gyi.chunks(d.col_cols()).map(|r| r.iter().sum()).collect();
+                (dw, db)
+            })
+            .reduce(
+                || (vec![0.0; wsize], vec![0.0; d.cout]),
+                |(mut a, mut b), (c, e)| {
+                    a.iter_mut().zip(c).for_each(|(a, c)| *a += c);
+                    b.iter_mut().zip(e).for_each(|(b, e)| *b += e);
+                    (a, b)
+                },
+            );
+        (
+            Tensor::from_vec(dx, self.shape()),
+            Tensor::from_vec(dw, weight.shape()),
+            Tensor::from_vec(db, &[d.cout]),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn conv2d_matches_direct_sum() {
+        let x = Tensor::from_vec((0..2 * 2 * 5 * 5).map(|i| (i as f32 * 0.3).sin()).collect(), &[2, 2, 5, 5]);
+        let w = Tensor::from_vec((0..3 * 2 * 3 * 3).map(|i| (i as f32 * 0.7).cos()).collect(), &[3, 2, 3, 3]);
+        let g = Conv2dGeometry { stride: 2, padding: 1 };
+        let y = x.conv2d(&w, None, g);
+        assert_eq!(y.shape(), &[2, 3, 3, 3]);
+        let (xd, wd) = (x.data(), w.data());
+        let mut expect = 0.0;
+        // Output [1, 2, 1, 2]: rows 1..4, cols 3..6 of the padded input.
+        for c in 0..2 {
+            for i in 0..3 {
+                for j in 0..3 {
+                    let (yy, xx) = (1 * 2 + i, 2 * 2 + j);
+                    if (1..=5).contains(&yy) && (1..=5).contains(&xx) {
+                        expect += xd[((1 * 2 + c) * 5 + yy - 1) * 5 + xx - 1] * wd[((2 * 2 + c) * 3 + i) * 3 + j];
+                    }
+                }
+            }
+        }
+        assert!((y.data()[((1 * 3 + 2) * 3 + 1) * 3 + 2] - expect).abs() < 1e-5);
+    }
+}

@@ -1,0 +1,287 @@
+//! Elementwise ops: unary maps and broadcasting binary ops.
+
+use rayon::prelude::*;
+
+use super::shape::{broadcast_shape, broadcast_strides, numel};
+use super::{Storage, Tensor, PARALLEL_CHUNK, PARALLEL_THRESHOLD};
+
+/// A unary elementwise function. Named ops (rather than closures) let every backend implement
+/// the same set, and let autodiff know each derivative.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum UnaryOp {
+    Neg,
+    Abs,
+    Relu,
+    Sigmoid,
+    Tanh,
+    /// `log(1 + exp(x))`, computed without overflow.
+    Softplus,
+    Exp,
+    Log,
+    Sqrt,
+    /// `x^p` for a constant exponent `p`.
+    Pow(f32),
+    /// `min(max(x, lo), hi)`.
+    Clamp(f32, f32),
+    /// `x + c`.
+    AddScalar(f32),
+    /// `x * c`.
+    MulScalar(f32),
+}
+
+impl UnaryOp {
+    /// The function at one point.
+    #[inline(always)]
+    pub fn apply(self, x: f32) -> f32 {
+        match self {
+            UnaryOp::Neg => -x,
+            UnaryOp::Abs => x.abs(),
+            UnaryOp::Relu => x.max(0.0),
+            UnaryOp::Sigmoid => sigmoid(x),
+            UnaryOp::Tanh => x.tanh(),
+            UnaryOp::Softplus => softplus(x),
+            UnaryOp::Exp => x.exp(),
+            UnaryOp::Log => x.ln(),
+            UnaryOp::Sqrt => x.sqrt(),
+            UnaryOp::Pow(p) => x.powf(p),
+            UnaryOp::Clamp(lo, hi) => x.max(lo).min(hi),
+            UnaryOp::AddScalar(c) => x + c,
+            UnaryOp::MulScalar(c) => x * c,
+        }
+    }
+
+    /// The derivative at `x`, given the output `y = f(x)` (cheaper for sigmoid, tanh, exp, sqrt).
+    #[inline(always)]
+    pub fn derivative(self, x: f32, y: f32) -> f32 {
+        match self {
+            UnaryOp::Neg => -1.0,
+            UnaryOp::Abs => {
+                if x > 0.0 {
+                    1.0
+                } else if x < 0.0 {
+                    -1.0
+                } else {
+                    0.0
+                }
+            }
+            UnaryOp::Relu => (x > 0.0) as u8 as f32,
+            UnaryOp::Sigmoid => y * (1.0 - y),
+            UnaryOp::Tanh => 1.0 - y * y,
+            UnaryOp::Softplus => sigmoid(x),
+            UnaryOp::Exp => y,
+            UnaryOp::Log => 1.0 / x,
+            UnaryOp::Sqrt => 0.5 / y,
+            UnaryOp::Pow(p) => p * x.powf(p - 1.0),
+            // PyTorch's convention: the gradient passes where lo <= x <= hi.
+            UnaryOp::Clamp(lo, hi) => (x >= lo && x <= hi) as u8 as f32,
+            UnaryOp::AddScalar(_) => 1.0,
+            UnaryOp::MulScalar(c) => c,
+        }
+    }
+}
+
+#[inline(always)]
+pub(crate) fn sigmoid(x: f32) -> f32 {
+    if x >= 0.0 {
+        1.0 / (1.0 + (-x).exp())
+    } else {
+        let e = x.exp();
+        e / (1.0 + e)
+    }
+}
+
+#[inline(always)]
+pub(crate) fn softplus(x: f32) -> f32 {
+    // PyTorch switches to the identity above 20; log1p(exp(-|x|)) + max(x, 0) is exact everywhere.
+    x.max(0.0) + (-x.abs()).exp().ln_1p()
+}
+
+/// A binary elementwise function, broadcast NumPy-style.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum BinaryOp {
+    Add,
+    Sub,
+    Mul,
+    Div,
+}
+
+impl BinaryOp {
+    #[inline(always)]
+    pub fn apply(self, a: f32, b: f32) -> f32 {
+        match self {
+            BinaryOp::Add => a + b,
+            BinaryOp::Sub => a - b,
+            BinaryOp::Mul => a * b,
+            BinaryOp::Div => a / b,
+        }
+    }
+}
+
+/// `out[i] = f(x[i])`, in parallel for large inputs.
+pub(crate) fn map_slice(x: &[f32], f: impl Fn(f32) -> f32 + Sync) -> Vec<f32> {
+    if x.len() >= PARALLEL_THRESHOLD {
+        let mut out = vec![0.0; x.len()];
+        out.par_chunks_mut(PARALLEL_CHUNK).zip(x.par_chunks(PARALLEL_CHUNK)).for_each(|(o, x)| {
+            o.iter_mut().zip(x).for_each(|(o, &x)| *o = f(x));
+        });
+        out
+    } else {
+        x.iter().map(|&x| f(x)).collect()
+    }
+}
+
+/// `out[i] = f(a[i], b[i])` for equal-length slices, in parallel for large inputs.
+pub(crate) fn zip_slices(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32 + Sync) -> Vec<f32> {
+    debug_assert_eq!(a.len(), b.len());
+    if a.len() >= PARALLEL_THRESHOLD {
+        let mut out = vec![0.0; a.len()];
+        out.par_chunks_mut(PARALLEL_CHUNK)
+            .zip(a.par_chunks(PARALLEL_CHUNK).zip(b.par_chunks(PARALLEL_CHUNK)))
+            .for_each(|(o, (a, b))| o.iter_mut().zip(a.iter().zip(b)).for_each(|(o, (&a, &b))| *o = f(a, b)));
+        out
+    } else {
+        a.iter().zip(b).map(|(&a, &b)| f(a, b)).collect()
+    }
+}
+
+/// `f(a, b)` with `a` and `b` broadcast to `out_shape` (strided gather for the general case).
+fn broadcast_zip(a: &Tensor, b: &Tensor, out_shape: &[usize], f: impl Fn(f32, f32) -> f32 + Sync) -> Vec<f32> {
+    let (ad, bd) = (a.data(), b.data());
+    if a.shape() == b.shape() {
+        return zip_slices(ad, bd, f);
+    }
+    if b.numel() == 1 {
+        let s = bd[0];
+        return map_slice(ad, |x| f(x, s));
+    }
+    if a.numel() == 1 {
+        let s = ad[0];
+        return map_slice(bd, |y| f(s, y));
+    }
+    let n = numel(out_shape);
+    let sa = broadcast_strides(a.shape(), out_shape);
+    let sb = broadcast_strides(b.shape(), out_shape);
+    let last = *out_shape.last().unwrap_or(&1);
+    let (la, lb) = (sa.last().copied().unwrap_or(0), sb.last().copied().unwrap_or(0));
+    let mut out = vec![0.0; n];
+    let fill_row = |r: usize, o: &mut [f32]| {
+        // Offsets of this row's first element in a and b.
+        let (mut oa, mut ob, mut rem) = (0, 0, r);
+        for ax in (0..out_shape.len().saturating_sub(1)).rev() {
+            let i = rem % out_shape[ax];
+            rem /= out_shape[ax];
+            oa += i * sa[ax];
+            ob += i * sb[ax];
+        }
+        for (j, o) in o.iter_mut().enumerate() {
+            *o = f(ad[oa + j * la], bd[ob + j * lb]);
+        }
+    };
+    if n >= PARALLEL_THRESHOLD {
+        out.par_chunks_mut(last).enumerate().for_each(|(r, o)| fill_row(r, o));
+    } else {
+        out.chunks_mut(last).enumerate().for_each(|(r, o)| fill_row(r, o));
+    }
+    out
+}
+
+impl Tensor {
+    /// Applies a unary op elementwise.
+    pub fn unary(&self, op: UnaryOp) -> Tensor {
+        match self.storage() {
+            Storage::Cpu(d) => Tensor::from_vec(map_slice(d, |x| op.apply(x)), self.shape()),
+            #[cfg(feature = "wgpu")]
+            Storage::Wgpu(b) => Tensor::from_storage(Storage::Wgpu(b.unary(op)), self.shape()),
+        }
+    }
+
+    /// Applies a binary op with broadcasting.
+    pub fn binary(&self, op: BinaryOp, other: &Tensor) -> Tensor {
+        self.assert_same_device(other, "binary op");
+        let shape = broadcast_shape(self.shape(), other.shape());
+        match (self.storage(), other.storage()) {
+            (Storage::Cpu(_), Storage::Cpu(_)) => {
+                Tensor::from_vec(broadcast_zip(self, other, &shape, |a, b| op.apply(a, b)), &shape)
+            }
+            #[cfg(feature = "wgpu")]
+            (Storage::Wgpu(a), Storage::Wgpu(b)) => {
+                Tensor::from_storage(Storage::Wgpu(a.binary(op, self.shape(), b, other.shape(), &shape)), &shape)
+            }
+            #[cfg(feature = "wgpu")]
+            _ => unreachable!("checked by assert_same_device"),
+        }
+    }
+
+    /// `f(self, other)` elementwise with broadcasting, for CPU kernels of backward rules.
+    pub(crate) fn zip_with(&self, other: &Tensor, f: impl Fn(f32, f32) -> f32 + Sync) -> Tensor {
+        let shape = broadcast_shape(self.shape(), other.shape());
+        Tensor::from_vec(broadcast_zip(self, other, &shape, f), &shape)
+    }
+
+    /// `f(self)` elementwise, for CPU kernels of backward rules.
+    pub(crate) fn map(&self, f: impl Fn(f32) -> f32 + Sync) -> Tensor {
+        Tensor::from_vec(map_slice(self.data(), f), self.shape())
+    }
+
+    pub fn add(&self, other: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Add, other)
+    }
+    pub fn sub(&self, other: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Sub, other)
+    }
+    pub fn mul(&self, other: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Mul, other)
+    }
+    pub fn div(&self, other: &Tensor) -> Tensor {
+        self.binary(BinaryOp::Div, other)
+    }
+    pub fn neg(&self) -> Tensor {
+        self.unary(UnaryOp::Neg)
+    }
+    pub fn relu(&self) -> Tensor {
+        self.unary(UnaryOp::Relu)
+    }
+    pub fn sigmoid(&self) -> Tensor {
+        self.unary(UnaryOp::Sigmoid)
+    }
+    pub fn tanh(&self) -> Tensor {
+        self.unary(UnaryOp::Tanh)
+    }
+    pub fn exp(&self) -> Tensor {
+        self.unary(UnaryOp::Exp)
+    }
+    pub fn log(&self) -> Tensor {
+        self.unary(UnaryOp::Log)
+    }
+    pub fn sqrt(&self) -> Tensor {
+        self.unary(UnaryOp::Sqrt)
+    }
+    pub fn add_scalar(&self, c: f32) -> Tensor {
+        self.unary(UnaryOp::AddScalar(c))
+    }
+    pub fn mul_scalar(&self, c: f32) -> Tensor {
+        self.unary(UnaryOp::MulScalar(c))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn broadcast_add_matches_manual_loop() {
+        let a = Tensor::from_vec((0..6).map(|i| i as f32).collect(), &[2, 1, 3]);
+        let b = Tensor::from_vec(vec![10.0, 20.0], &[2, 1]);
+        let c = a.add(&b);
+        assert_eq!(c.shape(), &[2, 2, 3]);
+        assert_eq!(c.data(), &[10., 11., 12., 20., 21., 22., 13., 14., 15., 23., 24., 25.]);
+    }
+
+    #[test]
+    fn softplus_and_sigmoid_are_stable_at_extremes() {
+        assert!(softplus(-100.0) < 1e-30);
+        assert!((softplus(100.0) - 100.0).abs() < 1e-5);
+        assert!((sigmoid(-100.0)).abs() < 1e-30);
+        assert_eq!(sigmoid(100.0), 1.0);
+    }
+}

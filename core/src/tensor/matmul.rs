@@ -1,0 +1,155 @@
+//! Matrix products on faer's GEMM. Transposed operands are read through strided views, so no
+//! op (forward or backward) copies a matrix to transpose it.
+
+use faer::linalg::matmul::matmul as faer_matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+
+use super::shape::numel;
+use super::{Storage, Tensor};
+
+/// Whether an operand of a product is read as stored or transposed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Transpose {
+    No,
+    Yes,
+}
+
+/// A row-major `rows x cols` view of `data`, transposed when asked.
+fn view(data: &[f32], rows: usize, cols: usize, t: Transpose) -> MatRef<'_, f32> {
+    let m = MatRef::from_row_major_slice(data, rows, cols);
+    match t {
+        Transpose::No => m,
+        Transpose::Yes => m.transpose(),
+    }
+}
+
+/// `dst (m x n) = op(a) op(b)` (or `+=` when `accumulate`), all row-major slices; `a` is stored
+/// as `a_rows x a_cols`, `b` as `b_rows x b_cols`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm(
+    dst: &mut [f32],
+    accumulate: bool,
+    a: &[f32],
+    (a_rows, a_cols): (usize, usize),
+    ta: Transpose,
+    b: &[f32],
+    (b_rows, b_cols): (usize, usize),
+    tb: Transpose,
+    par: Par,
+) {
+    let av = view(a, a_rows, a_cols, ta);
+    let bv = view(b, b_rows, b_cols, tb);
+    assert_eq!(av.ncols(), bv.nrows(), "matmul of {}x{} by {}x{}", av.nrows(), av.ncols(), bv.nrows(), bv.ncols());
+    let (m, n) = (av.nrows(), bv.ncols());
+    let d = MatMut::from_row_major_slice_mut(dst, m, n);
+    let beta = if accumulate { Accum::Add } else { Accum::Replace };
+    faer_matmul(d, beta, av, bv, 1.0f32, par);
+}
+
+/// faer parallelism for a product of `m x k` by `k x n`: threads only when the work pays for them.
+pub(crate) fn par_for(m: usize, k: usize, n: usize) -> Par {
+    if m * k * n >= 1 << 18 {
+        Par::rayon(0)
+    } else {
+        Par::Seq
+    }
+}
+
+impl Tensor {
+    /// Matrix product over the last two axes: `[.., m, k] x [.., k, n] -> [.., m, n]`.
+    /// Leading (batch) axes must be equal, or `other` may be a plain matrix `[k, n]`.
+    pub fn matmul(&self, other: &Tensor) -> Tensor {
+        self.matmul_t(Transpose::No, other, Transpose::No)
+    }
+
+    /// `op(self) op(other)` over the last two axes, where `op` transposes when asked.
+    pub fn matmul_t(&self, ta: Transpose, other: &Tensor, tb: Transpose) -> Tensor {
+        self.assert_same_device(other, "matmul");
+        assert!(self.rank() >= 2 && other.rank() >= 2, "matmul of shapes {:?} and {:?}", self.shape(), other.shape());
+        let (ar, ac) = last_two(self.shape());
+        let (br, bc) = last_two(other.shape());
+        let (m, k) = if ta == Transpose::No { (ar, ac) } else { (ac, ar) };
+        let (k2, n) = if tb == Transpose::No { (br, bc) } else { (bc, br) };
+        assert_eq!(k, k2, "matmul of shapes {:?} and {:?} (transposes {ta:?}, {tb:?})", self.shape(), other.shape());
+        let batch_a = &self.shape()[..self.rank() - 2];
+        let batch_b = &other.shape()[..other.rank() - 2];
+        assert!(
+            batch_b.is_empty() || batch_a == batch_b,
+            "matmul batch axes {batch_a:?} and {batch_b:?} differ"
+        );
+        let batches = numel(batch_a);
+        let mut out_shape = batch_a.to_vec();
+        out_shape.extend([m, n]);
+        match (self.storage(), other.storage()) {
+            (Storage::Cpu(a), Storage::Cpu(b)) => {
+                let mut out = vec![0.0f32; batches * m * n];
+                let b_step = if batch_b.is_empty() { 0 } else { br * bc };
+                for i in 0..batches {
+                    gemm(
+                        &mut out[i * m * n..(i + 1) * m * n],
+                        false,
+                        &a[i * ar * ac..(i + 1) * ar * ac],
+                        (ar, ac),
+                        ta,
+                        &b[i * b_step..i * b_step + br * bc],
+                        (br, bc),
+                        tb,
+                        par_for(m, k, n),
+                    );
+                }
+                Tensor::from_vec(out, &out_shape)
+            }
+            #[cfg(feature = "wgpu")]
+            (Storage::Wgpu(a), Storage::Wgpu(b)) => {
+                let buf = a.matmul(b, batches, (ar, ac), ta, (br, bc), tb, !batch_b.is_empty());
+                Tensor::from_storage(Storage::Wgpu(buf), &out_shape)
+            }
+            #[cfg(feature = "wgpu")]
+            _ => unreachable!("checked by assert_same_device"),
+        }
+    }
+}
+
+fn last_two(shape: &[usize]) -> (usize, usize) {
+    (shape[shape.len() - 2], shape[shape.len() - 1])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
+        let mut c = vec![0.0; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                c[i * n + j] = (0..k).map(|p| a[i * k + p] * b[p * n + j]).sum();
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn matmul_and_transposed_forms_agree_with_naive_product() {
+        let (m, k, n) = (5, 7, 3);
+        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.11).cos()).collect();
+        let expect = naive(&a, &b, m, k, n);
+        let ta = Tensor::from_slice(&a, &[m, k]);
+        let tb = Tensor::from_slice(&b, &[k, n]);
+        let c = ta.matmul(&tb);
+        c.data().iter().zip(&expect).for_each(|(x, y)| assert!((x - y).abs() < 1e-5));
+        let at = ta.transpose(0, 1);
+        let bt = tb.transpose(0, 1);
+        let c2 = at.matmul_t(Transpose::Yes, &bt, Transpose::Yes);
+        assert!(c2.max_abs_diff(&c) < 1e-5);
+    }
+
+    #[test]
+    fn batched_matmul_with_shared_matrix() {
+        let a = Tensor::from_vec((0..12).map(|i| i as f32).collect(), &[2, 2, 3]);
+        let b = Tensor::from_vec(vec![1., 0., 0., 1., 1., 1.], &[3, 2]);
+        let c = a.matmul(&b);
+        assert_eq!(c.shape(), &[2, 2, 2]);
+        assert_eq!(c.data(), &[2., 3., 8., 9., 14., 15., 20., 21.]);
+    }
+}
