@@ -1,2 +1,26 @@
 //! Reading snerl datasets (format v1, see docs/datasets.md): memory-mapped shards,
 //! validation, and the ray sampler used in pretraining.
+//!
+//! - [`Dataset::open`] reads `meta.json` ([`Meta`]), maps every listed shard ([`Shard`]) and
+//!   checks tensor presence, dtypes and shapes; accessors give zero-copy views per scene/view.
+//! - [`Dataset::validate`] checks content (checksums, poses, intrinsics, labels, indices) and
+//!   returns a [`Report`] of every [`Problem`], each naming file, tensor and (scene, view).
+//! - [`rays`]: the camera convention ([`Camera`], [`camera_ray`], [`project`]) and the
+//!   pretraining [`RaySampler`] producing [`RayBatch`]es, seeded through [`RandomSource`].
+//! - [`synth`]: small valid synthetic datasets (tests, examples).
+
+pub mod dataset;
+pub mod meta;
+pub mod rays;
+pub mod shard;
+pub mod synth;
+pub mod validate;
+
+pub use dataset::{Dataset, Mat3, Mat4, Scene, SceneLocation};
+pub use meta::{Cameras, FeaturesMeta, Meta, Pca, ShardEntry, FORMAT, FORMAT_VERSION};
+pub use rays::{
+    camera_ray, crop_window, project, sample_pixels, Camera, RandomSource, Ray, RayBatch, RaySampler, Rays, SamplerConfig,
+    SplitMix64, TargetView,
+};
+pub use shard::{f16_to_f32, f32_to_f16, Dtype, Shard, TensorInfo};
+pub use validate::{Problem, Report};

@@ -1,0 +1,391 @@
+//! [`Dataset`]: `meta.json` plus every listed shard, memory-mapped, with a global scene index.
+
+use std::path::{Path, PathBuf};
+
+use super::meta::Meta;
+use super::rays::{Camera, Ray, Rays};
+use super::shard::{Dtype, Shard};
+use crate::{Error, Result};
+
+/// A 4x4 row-major matrix (`m[row][col]`).
+pub type Mat4 = [[f32; 4]; 4];
+/// A 3x3 row-major matrix (`m[row][col]`).
+pub type Mat3 = [[f32; 3]; 3];
+
+/// A dataset directory in format v1 (docs/datasets.md), opened for reading.
+///
+/// Scenes are numbered globally `0..num_scenes()` in the order of `meta.json`'s `shards`.
+/// [`Dataset::open`] checks the structure (meta fields, tensor presence, dtypes, shapes);
+/// [`Dataset::validate`] checks the content (checksums, poses, intrinsics, labels, indices).
+#[derive(Debug)]
+pub struct Dataset {
+    dir: PathBuf,
+    meta: Meta,
+    shards: Vec<Shard>,
+    /// `starts[i]` = global index of shard i's first scene; `starts[len]` = num_scenes.
+    starts: Vec<usize>,
+}
+
+/// Where a global scene lives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SceneLocation {
+    /// Index into [`Dataset::shards`] (and `meta.shards`).
+    pub shard: usize,
+    /// Scene index within that shard (the leading tensor index).
+    pub local: usize,
+}
+
+impl Dataset {
+    /// Opens `dir`: reads `meta.json`, maps every listed shard and checks that each has the
+    /// tensors of docs/datasets.md with the right dtypes and shapes (`n` from the shard entry;
+    /// `V`, `H`, `W`, `S`, `A` from meta), `semantic` iff `has_semantic`, and `features` iff
+    /// meta `features` is set. Shards not listed in `meta.json` are ignored.
+    pub fn open(dir: impl AsRef<Path>) -> Result<Dataset> {
+        let dir = dir.as_ref().to_path_buf();
+        let meta_path = dir.join("meta.json");
+        if !meta_path.is_file() && dir.is_dir() {
+            return Err(Error::invalid(&meta_path, "meta.json", "missing: not a snerl dataset directory (or its collection never finished a shard)"));
+        }
+        let meta = Meta::read(&meta_path)?;
+        let mut shards = Vec::with_capacity(meta.shards.len());
+        let mut starts = Vec::with_capacity(meta.shards.len() + 1);
+        let mut total = 0usize;
+        for (i, entry) in meta.shards.iter().enumerate() {
+            let path = dir.join(&entry.file);
+            let shard = Shard::open(&path)?;
+            check_structure(&meta, i, &shard)?;
+            starts.push(total);
+            total += entry.scenes;
+            shards.push(shard);
+        }
+        starts.push(total);
+        Ok(Dataset { dir, meta, shards, starts })
+    }
+
+    /// The dataset directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Parsed `meta.json`.
+    pub fn meta(&self) -> &Meta {
+        &self.meta
+    }
+
+    /// The mapped shards, in `meta.json` order.
+    pub fn shards(&self) -> &[Shard] {
+        &self.shards
+    }
+
+    /// Global index of each shard's first scene (`len = shards + 1`, last = `num_scenes`).
+    pub fn shard_starts(&self) -> &[usize] {
+        &self.starts
+    }
+
+    /// Total number of scenes.
+    pub fn num_scenes(&self) -> usize {
+        *self.starts.last().unwrap_or(&0)
+    }
+
+    /// `V`, views per scene.
+    pub fn num_views(&self) -> usize {
+        self.meta.num_views
+    }
+
+    /// `(H, W)`: image rows and columns.
+    pub fn image_size(&self) -> (usize, usize) {
+        (self.meta.image_size[0], self.meta.image_size[1])
+    }
+
+    /// `H`.
+    pub fn height(&self) -> usize {
+        self.meta.image_size[0]
+    }
+
+    /// `W`.
+    pub fn width(&self) -> usize {
+        self.meta.image_size[1]
+    }
+
+    /// Class names (semantic ids index this list).
+    pub fn classes(&self) -> &[String] {
+        &self.meta.classes
+    }
+
+    /// Number of semantic classes.
+    pub fn num_classes(&self) -> usize {
+        self.meta.classes.len()
+    }
+
+    pub fn has_semantic(&self) -> bool {
+        self.meta.has_semantic
+    }
+
+    pub fn has_features(&self) -> bool {
+        self.meta.features.is_some()
+    }
+
+    /// `(Gh, Gw, C)` of the teacher features, if present.
+    pub fn features_shape(&self) -> Option<(usize, usize, usize)> {
+        self.meta.features.as_ref().map(|f| (f.grid[0], f.grid[1], f.dim))
+    }
+
+    pub fn near(&self) -> f32 {
+        self.meta.near
+    }
+
+    pub fn far(&self) -> f32 {
+        self.meta.far
+    }
+
+    /// `S`.
+    pub fn state_dim(&self) -> usize {
+        self.meta.state_dim
+    }
+
+    /// `A`.
+    pub fn action_dim(&self) -> usize {
+        self.meta.action_dim
+    }
+
+    /// Shard and in-shard index of global scene `scene`.
+    pub fn locate(&self, scene: usize) -> Result<SceneLocation> {
+        if scene >= self.num_scenes() {
+            return Err(Error::Unsupported(format!(
+                "scene index {scene} out of range: dataset {} has {} scenes",
+                self.dir.display(),
+                self.num_scenes()
+            )));
+        }
+        // Last shard whose start is <= scene (skips empty shards).
+        let shard = self.starts.partition_point(|&s| s <= scene) - 1;
+        Ok(SceneLocation { shard, local: scene - self.starts[shard] })
+    }
+
+    /// A view of global scene `scene`.
+    pub fn scene(&self, scene: usize) -> Result<Scene<'_>> {
+        let loc = self.locate(scene)?;
+        Ok(Scene { ds: self, index: scene, loc, shard: &self.shards[loc.shard] })
+    }
+
+    /// Scene `scene`, view `view`: RGB `[H, W, 3]` u8, row 0 at the top.
+    pub fn rgb(&self, scene: usize, view: usize) -> Result<&[u8]> {
+        self.scene(scene)?.rgb(view)
+    }
+
+    /// Scene `scene`, view `view`: class ids `[H, W]`, or `None` without semantics.
+    pub fn semantic(&self, scene: usize, view: usize) -> Result<Option<&[u8]>> {
+        self.scene(scene)?.semantic(view)
+    }
+
+    /// Camera-to-world pose `[4, 4]` of a view.
+    pub fn cam_to_world(&self, scene: usize, view: usize) -> Result<Mat4> {
+        self.scene(scene)?.cam_to_world(view)
+    }
+
+    /// Intrinsics `[3, 3]` (pixels) of a view.
+    pub fn intrinsics(&self, scene: usize, view: usize) -> Result<Mat3> {
+        self.scene(scene)?.intrinsics(view)
+    }
+
+    /// Teacher features of a view, `[Gh, Gw, C]` as f16 bits, or `None` when absent.
+    pub fn features(&self, scene: usize, view: usize) -> Result<Option<&[u16]>> {
+        self.scene(scene)?.features(view)
+    }
+
+    /// Pose, intrinsics and image size of a view.
+    pub fn camera(&self, scene: usize, view: usize) -> Result<Camera> {
+        self.scene(scene)?.camera(view)
+    }
+
+    /// The world-space ray through the centre of pixel (column `u`, row `v`) of a view.
+    pub fn ray(&self, scene: usize, view: usize, u: usize, v: usize) -> Result<Ray> {
+        let cam = self.camera(scene, view)?;
+        if u >= cam.width || v >= cam.height {
+            return Err(Error::Unsupported(format!("pixel (u={u}, v={v}) outside a {}x{} (W x H) image", cam.width, cam.height)));
+        }
+        Ok(cam.pixel_ray(u, v))
+    }
+
+    /// All `H * W` rays of a view, row-major (pixel `(u, v)` at index `v * W + u`).
+    pub fn view_rays(&self, scene: usize, view: usize) -> Result<Rays> {
+        Ok(self.camera(scene, view)?.rays())
+    }
+}
+
+/// One scene of a [`Dataset`]; indices `view` are `0..V`.
+#[derive(Debug, Clone, Copy)]
+pub struct Scene<'a> {
+    ds: &'a Dataset,
+    index: usize,
+    loc: SceneLocation,
+    shard: &'a Shard,
+}
+
+impl<'a> Scene<'a> {
+    /// Global scene index.
+    pub fn index(&self) -> usize {
+        self.index
+    }
+
+    pub fn location(&self) -> SceneLocation {
+        self.loc
+    }
+
+    /// The shard holding this scene.
+    pub fn shard(&self) -> &'a Shard {
+        self.shard
+    }
+
+    fn check_view(&self, view: usize) -> Result<()> {
+        if view >= self.ds.meta.num_views {
+            return Err(Error::Unsupported(format!("view index {view} out of range: dataset has {} views", self.ds.meta.num_views)));
+        }
+        Ok(())
+    }
+
+    /// `len` elements of `name` for (scene, view): element block `(local * V + view)`.
+    fn per_view<T>(&self, data: &'a [T], view: usize, len: usize) -> Result<&'a [T]> {
+        self.check_view(view)?;
+        let i = (self.loc.local * self.ds.meta.num_views + view) * len;
+        Ok(&data[i..i + len])
+    }
+
+    fn per_scene<T>(&self, data: &'a [T], len: usize) -> &'a [T] {
+        let i = self.loc.local * len;
+        &data[i..i + len]
+    }
+
+    /// RGB `[H, W, 3]` u8, row 0 at the top.
+    pub fn rgb(&self, view: usize) -> Result<&'a [u8]> {
+        let (h, w) = self.ds.image_size();
+        self.per_view(self.shard.u8("rgb")?, view, h * w * 3)
+    }
+
+    /// Class ids `[H, W]`, `None` without semantics.
+    pub fn semantic(&self, view: usize) -> Result<Option<&'a [u8]>> {
+        if !self.ds.meta.has_semantic {
+            self.check_view(view)?;
+            return Ok(None);
+        }
+        let (h, w) = self.ds.image_size();
+        self.per_view(self.shard.u8("semantic")?, view, h * w).map(Some)
+    }
+
+    /// Camera-to-world `[4, 4]`.
+    pub fn cam_to_world(&self, view: usize) -> Result<Mat4> {
+        let m = self.per_view(self.shard.f32("cam_to_world")?, view, 16)?;
+        Ok(std::array::from_fn(|r| std::array::from_fn(|c| m[r * 4 + c])))
+    }
+
+    /// Intrinsics `[3, 3]`.
+    pub fn intrinsics(&self, view: usize) -> Result<Mat3> {
+        let m = self.per_view(self.shard.f32("intrinsics")?, view, 9)?;
+        Ok(std::array::from_fn(|r| std::array::from_fn(|c| m[r * 3 + c])))
+    }
+
+    /// Teacher features `[Gh, Gw, C]` as f16 bits, `None` when the dataset has none.
+    pub fn features(&self, view: usize) -> Result<Option<&'a [u16]>> {
+        let Some((gh, gw, c)) = self.ds.features_shape() else {
+            self.check_view(view)?;
+            return Ok(None);
+        };
+        self.per_view(self.shard.f16_bits("features")?, view, gh * gw * c).map(Some)
+    }
+
+    /// Teacher features `[Gh, Gw, C]` converted to f32, `None` when absent.
+    pub fn features_f32(&self, view: usize) -> Result<Option<Vec<f32>>> {
+        Ok(self.features(view)?.map(|f| f.iter().map(|&h| super::shard::f16_to_f32(h)).collect()))
+    }
+
+    /// Pose, intrinsics and image size of a view.
+    pub fn camera(&self, view: usize) -> Result<Camera> {
+        let (height, width) = self.ds.image_size();
+        Ok(Camera { cam_to_world: self.cam_to_world(view)?, intrinsics: self.intrinsics(view)?, height, width })
+    }
+
+    /// State vector `[S]`.
+    pub fn state(&self) -> Result<&'a [f32]> {
+        Ok(self.per_scene(self.shard.f32("state")?, self.ds.meta.state_dim))
+    }
+
+    /// Action `[A]` taken after this scene.
+    pub fn action(&self) -> Result<&'a [f32]> {
+        Ok(self.per_scene(self.shard.f32("action")?, self.ds.meta.action_dim))
+    }
+
+    pub fn reward(&self) -> Result<f32> {
+        Ok(self.per_scene(self.shard.f32("reward")?, 1)[0])
+    }
+
+    pub fn success(&self) -> Result<bool> {
+        Ok(self.per_scene(self.shard.u8("success")?, 1)[0] != 0)
+    }
+
+    pub fn episode(&self) -> Result<i32> {
+        Ok(self.per_scene(self.shard.i32("episode")?, 1)[0])
+    }
+
+    pub fn step(&self) -> Result<i32> {
+        Ok(self.per_scene(self.shard.i32("step")?, 1)[0])
+    }
+}
+
+/// The tensors every shard holds: name, dtype and shape (as a function of meta and `n`).
+pub(crate) fn expected_tensors(meta: &Meta, n: usize) -> Vec<(&'static str, Dtype, Vec<usize>, &'static str)> {
+    let v = meta.num_views;
+    let [h, w] = meta.image_size;
+    let mut out = vec![
+        ("rgb", Dtype::U8, vec![n, v, h, w, 3], "[n, V, H, W, 3]"),
+        ("cam_to_world", Dtype::F32, vec![n, v, 4, 4], "[n, V, 4, 4]"),
+        ("intrinsics", Dtype::F32, vec![n, v, 3, 3], "[n, V, 3, 3]"),
+        ("state", Dtype::F32, vec![n, meta.state_dim], "[n, S] (S = state_dim)"),
+        ("action", Dtype::F32, vec![n, meta.action_dim], "[n, A] (A = action_dim)"),
+        ("reward", Dtype::F32, vec![n], "[n]"),
+        ("success", Dtype::U8, vec![n], "[n]"),
+        ("episode", Dtype::I32, vec![n], "[n]"),
+        ("step", Dtype::I32, vec![n], "[n]"),
+    ];
+    if meta.has_semantic {
+        out.insert(1, ("semantic", Dtype::U8, vec![n, v, h, w], "[n, V, H, W]"));
+    }
+    if let Some(f) = &meta.features {
+        out.push(("features", Dtype::F16, vec![n, v, f.grid[0], f.grid[1], f.dim], "[n, V, Gh, Gw, C] (grid, dim from meta features)"));
+    }
+    out
+}
+
+fn check_structure(meta: &Meta, index: usize, shard: &Shard) -> Result<()> {
+    let path = shard.path();
+    let n = meta.shards[index].scenes;
+    for (name, dtype, shape, formula) in expected_tensors(meta, n) {
+        let Some(info) = shard.info(name) else {
+            return Err(Error::invalid(path, name, format!("tensor is missing: expected {dtype:?} {shape:?} {formula}")));
+        };
+        if info.dtype != dtype {
+            return Err(Error::invalid(path, name, format!("expected dtype {dtype:?}, found {:?}", info.dtype)));
+        }
+        if info.shape != shape {
+            return Err(Error::invalid(
+                path,
+                name,
+                format!("expected shape {shape:?} {formula}, n = {n} from meta.json shards[{index}].scenes; found {:?}", info.shape),
+            ));
+        }
+        let align = match dtype {
+            Dtype::F32 | Dtype::I32 => 4,
+            Dtype::F16 => 2,
+            _ => 1,
+        };
+        if info.start % align != 0 {
+            return Err(Error::invalid(path, name, format!("data at byte offset {} is not aligned to {align} bytes", info.start)));
+        }
+    }
+    if !meta.has_semantic && shard.info("semantic").is_some() {
+        return Err(Error::invalid(path, "semantic", "tensor is present but meta.json has_semantic is false"));
+    }
+    if meta.features.is_none() && shard.info("features").is_some() {
+        return Err(Error::invalid(path, "features", "tensor is present but meta.json features is null"));
+    }
+    Ok(())
+}
