@@ -132,28 +132,6 @@ class MultiViewMetaWorld(gym.Env):
         self._renderer.close()
         self._mw.close()
 
-    # -- state snapshots (branching for expert-perturbed collection) -----------------------
-
-    def snapshot(self) -> dict:
-        """Everything needed to return to the current simulator state with :meth:`restore`."""
-        mw = self._mw
-        return {"qpos": mw.data.qpos.copy(), "qvel": mw.data.qvel.copy(),
-                "mocap_pos": mw.data.mocap_pos.copy(), "mocap_quat": mw.data.mocap_quat.copy(),
-                "act": mw.data.act.copy(), "ctrl": mw.data.ctrl.copy(), "time": mw.data.time,
-                "path_length": mw.curr_path_length, "steps": self._steps,
-                "prev_obs": np.copy(mw._prev_obs), "last_obs": np.copy(mw._last_stable_obs)}
-
-    def restore(self, snap: dict):
-        """Return to a :meth:`snapshot`; returns the observation there."""
-        mw, d = self._mw, self._mw.data
-        d.qpos[:], d.qvel[:] = snap["qpos"], snap["qvel"]
-        d.mocap_pos[:], d.mocap_quat[:] = snap["mocap_pos"], snap["mocap_quat"]
-        d.act[:], d.ctrl[:], d.time = snap["act"], snap["ctrl"], snap["time"]
-        mw.curr_path_length, self._steps = snap["path_length"], snap["steps"]
-        mw._prev_obs, mw._last_stable_obs = np.copy(snap["prev_obs"]), np.copy(snap["last_obs"])
-        mujoco.mj_forward(mw.model, d)
-        return self._observe(np.copy(snap["last_obs"]))
-
     # -- properties ------------------------------------------------------------------------
 
     @property
@@ -247,6 +225,7 @@ class MultiViewMetaWorld(gym.Env):
         return self._lut
 
     def _observe(self, state) -> dict:
+        self.last_state = np.asarray(state, dtype=np.float64)  # exact input for expert policies
         rgb, semantic, poses, fovys = self._render_views()
         k = np.stack([intrinsics(f, self.height, self.width) for f in fovys])
         return {"rgb": rgb, "semantic": semantic, "cam_to_world": poses.astype(np.float32),
