@@ -10,11 +10,13 @@
 //! No process-global mutable state: plugins link their own copy of this crate, so all state
 //! (graphs, parameters, random generators) lives in values.
 
+pub mod autograd;
 pub mod data;
 pub mod device;
 pub mod error;
 pub mod tensor;
 
+pub use autograd::{Graph, Param, Var};
 pub use device::Device;
 pub use tensor::Tensor;
 

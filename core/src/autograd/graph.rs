@@ -1,0 +1,279 @@
+//! The tape, variables and the backward pass.
+
+use std::cell::RefCell;
+use std::collections::HashMap;
+use std::rc::Rc;
+
+use super::param::Param;
+use crate::tensor::Tensor;
+
+/// A backward rule: given the gradient of the node's output and which parents need a
+/// gradient, returns one gradient per parent (`None` where not needed).
+pub(crate) type BackwardFn = Box<dyn FnOnce(&Tensor, &[bool]) -> Vec<Option<Tensor>>>;
+
+struct Node {
+    parents: Vec<Option<usize>>,
+    backward: Option<BackwardFn>,
+    param: Option<Param>,
+}
+
+#[derive(Default)]
+struct Tape {
+    nodes: Vec<Node>,
+    consumed: bool,
+}
+
+/// A tape of recorded ops (cheap to clone: clones share the tape).
+#[derive(Clone)]
+pub struct Graph {
+    tape: Rc<RefCell<Tape>>,
+    recording: bool,
+}
+
+impl Default for Graph {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Graph {
+    /// A graph that records ops for backward.
+    pub fn new() -> Self {
+        Graph { tape: Rc::default(), recording: true }
+    }
+
+    /// A graph that records nothing (inference): every variable is a constant.
+    pub fn no_grad() -> Self {
+        Graph { tape: Rc::default(), recording: false }
+    }
+
+    /// Whether ops are recorded.
+    pub fn is_recording(&self) -> bool {
+        self.recording
+    }
+
+    /// Number of recorded nodes.
+    pub fn len(&self) -> usize {
+        self.tape.borrow().nodes.len()
+    }
+
+    /// Whether nothing is recorded.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// A constant: no gradient flows into it.
+    pub fn constant(&self, value: Tensor) -> Var {
+        Var { value, node: None, graph: self.clone() }
+    }
+
+    /// A leaf whose gradient [`Graph::backward`] reports in its [`Gradients`].
+    pub fn input(&self, value: Tensor) -> Var {
+        let node = self.push(Node { parents: vec![], backward: None, param: None });
+        Var { value, node, graph: self.clone() }
+    }
+
+    /// A parameter's current value as a leaf; backward accumulates into the parameter's
+    /// gradient. A frozen parameter enters as a constant.
+    pub fn param(&self, param: &Param) -> Var {
+        let value = param.value();
+        if !param.requires_grad() {
+            return self.constant(value);
+        }
+        let node = self.push(Node { parents: vec![], backward: None, param: Some(param.clone()) });
+        Var { value, node, graph: self.clone() }
+    }
+
+    fn push(&self, node: Node) -> Option<usize> {
+        if !self.recording {
+            return None;
+        }
+        let mut tape = self.tape.borrow_mut();
+        assert!(!tape.consumed, "ops recorded on a graph after its backward pass: use a new Graph per step");
+        tape.nodes.push(node);
+        Some(tape.nodes.len() - 1)
+    }
+
+    /// Records an op's result: `backward` is kept only if some parent is tracked.
+    pub(crate) fn record(
+        &self,
+        value: Tensor,
+        parents: &[&Var],
+        backward: impl FnOnce(&Tensor, &[bool]) -> Vec<Option<Tensor>> + 'static,
+    ) -> Var {
+        for p in parents {
+            assert!(Rc::ptr_eq(&p.graph.tape, &self.tape), "an op mixes variables of different graphs");
+        }
+        let ids: Vec<Option<usize>> = parents.iter().map(|p| p.node).collect();
+        let node = if ids.iter().any(Option::is_some) {
+            self.push(Node { parents: ids, backward: Some(Box::new(backward)), param: None })
+        } else {
+            None
+        };
+        Var { value, node, graph: self.clone() }
+    }
+
+    /// Backpropagates from the scalar `loss`: parameters get their gradients added, and the
+    /// gradients of [`Graph::input`] leaves are returned. A tape supports one backward pass.
+    pub fn backward(&self, loss: &Var) -> Gradients {
+        assert_eq!(loss.value.numel(), 1, "backward from a non-scalar of shape {:?}", loss.value.shape());
+        self.backward_with(loss, loss.value.ones_like())
+    }
+
+    /// Backpropagates from `output` with an explicit output gradient (same shape).
+    pub fn backward_with(&self, output: &Var, grad: Tensor) -> Gradients {
+        assert_eq!(grad.shape(), output.value.shape(), "backward_with gradient shape");
+        let mut result = Gradients::default();
+        let Some(root) = output.node else { return result };
+        let mut tape = self.tape.borrow_mut();
+        assert!(!tape.consumed, "backward called twice on one graph");
+        tape.consumed = true;
+        let mut grads: Vec<Option<Tensor>> = vec![None; root + 1];
+        grads[root] = Some(grad);
+        for id in (0..=root).rev() {
+            let Some(g) = grads[id].take() else { continue };
+            let node = &mut tape.nodes[id];
+            if let Some(param) = &node.param {
+                param.accumulate_grad(&g);
+            }
+            match node.backward.take() {
+                Some(backward) => {
+                    let parents = std::mem::take(&mut node.parents);
+                    let needs: Vec<bool> = parents.iter().map(Option::is_some).collect();
+                    let parent_grads = backward(&g, &needs);
+                    assert_eq!(parent_grads.len(), parents.len(), "backward rule returned the wrong number of gradients");
+                    for (p, pg) in parents.into_iter().zip(parent_grads) {
+                        if let (Some(p), Some(pg)) = (p, pg) {
+                            accumulate(&mut grads[p], pg);
+                        }
+                    }
+                }
+                None if node.param.is_none() => {
+                    result.by_node.insert(id, g);
+                }
+                None => {}
+            }
+        }
+        tape.nodes.clear();
+        result
+    }
+}
+
+fn accumulate(slot: &mut Option<Tensor>, g: Tensor) {
+    *slot = Some(match slot.take() {
+        None => g,
+        Some(prev) => prev.add(&g),
+    });
+}
+
+/// Gradients of the [`Graph::input`] leaves after a backward pass.
+#[derive(Default)]
+pub struct Gradients {
+    by_node: HashMap<usize, Tensor>,
+}
+
+impl Gradients {
+    /// The gradient of `input` (`None` if the loss does not depend on it).
+    pub fn get(&self, input: &Var) -> Option<&Tensor> {
+        input.node.and_then(|n| self.by_node.get(&n))
+    }
+}
+
+/// A tensor on a graph: its value, and its node on the tape if it is tracked.
+#[derive(Clone)]
+pub struct Var {
+    pub(crate) value: Tensor,
+    pub(crate) node: Option<usize>,
+    pub(crate) graph: Graph,
+}
+
+impl Var {
+    /// The value.
+    pub fn value(&self) -> &Tensor {
+        &self.value
+    }
+
+    /// The shape of the value.
+    pub fn shape(&self) -> &[usize] {
+        self.value.shape()
+    }
+
+    /// The graph this variable belongs to.
+    pub fn graph(&self) -> &Graph {
+        &self.graph
+    }
+
+    /// Whether gradients flow through this variable.
+    pub fn is_tracked(&self) -> bool {
+        self.node.is_some()
+    }
+
+    /// The same value as a constant: stop-gradient.
+    pub fn detach(&self) -> Var {
+        self.graph.constant(self.value.clone())
+    }
+
+    /// The value of a one-element variable.
+    pub fn item(&self) -> f32 {
+        self.value.item()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn no_grad_graph_records_nothing() {
+        let g = Graph::no_grad();
+        let p = Param::new("w", Tensor::ones(&[2]));
+        let y = g.param(&p).mul(&g.input(Tensor::full(&[2], 3.0))).sum();
+        assert!(!y.is_tracked());
+        assert!(g.is_empty());
+        assert_eq!(y.item(), 6.0);
+    }
+
+    #[test]
+    fn detach_stops_the_gradient() {
+        let g = Graph::new();
+        let x = g.input(Tensor::full(&[1], 2.0));
+        // y = x * stopgrad(x): dy/dx = stopgrad(x) = 2, not 2x = 4.
+        let y = x.mul(&x.detach()).sum();
+        let grads = g.backward(&y);
+        assert_eq!(grads.get(&x).unwrap().data(), &[2.0]);
+    }
+
+    #[test]
+    fn parameter_gradients_accumulate_over_steps_until_zeroed() {
+        let p = Param::new("w", Tensor::full(&[1], 3.0));
+        for _ in 0..2 {
+            let g = Graph::new();
+            let loss = g.param(&p).pow(2.0).sum();
+            g.backward(&loss);
+        }
+        assert_eq!(p.grad().unwrap().data(), &[12.0]);
+        p.zero_grad();
+        assert!(p.grad().is_none());
+        p.set_requires_grad(false);
+        let g = Graph::new();
+        assert!(!g.param(&p).is_tracked());
+    }
+
+    #[test]
+    fn a_variable_used_twice_gets_both_contributions() {
+        let g = Graph::new();
+        let x = g.input(Tensor::full(&[1], 5.0));
+        let y = x.add(&x).mul(&x).sum(); // 2x^2 -> 4x
+        assert_eq!(g.backward(&y).get(&x).unwrap().data(), &[20.0]);
+    }
+
+    #[test]
+    #[should_panic(expected = "backward called twice")]
+    fn backward_twice_is_refused() {
+        let g = Graph::new();
+        let x = g.input(Tensor::ones(&[1]));
+        let y = x.exp().sum();
+        g.backward(&y);
+        g.backward(&y);
+    }
+}

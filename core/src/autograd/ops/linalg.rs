@@ -1,0 +1,72 @@
+//! Matrix products, the fused linear layer and convolution.
+
+use crate::autograd::Var;
+use crate::tensor::{Activation, Conv2dGeometry, Tensor, Transpose};
+
+impl Var {
+    /// Matrix product over the last two axes (see [`Tensor::matmul`]).
+    pub fn matmul(&self, other: &Var) -> Var {
+        let (a, b) = (self.value.clone(), other.value.clone());
+        let y = a.matmul(&b);
+        self.graph.record(y, &[self, other], move |g, needs| {
+            // dA = G B^T, dB = A^T G (summed over batches when B is shared).
+            let ga = needs[0].then(|| g.matmul_t(Transpose::No, &b, Transpose::Yes));
+            let gb = needs[1].then(|| {
+                if b.rank() == 2 && a.rank() > 2 {
+                    let k = a.dim(-1);
+                    let n = g.dim(-1);
+                    let a2 = a.reshape(&[a.numel() / k, k]);
+                    let g2 = g.reshape(&[g.numel() / n, n]);
+                    a2.matmul_t(Transpose::Yes, &g2, Transpose::No)
+                } else {
+                    a.matmul_t(Transpose::Yes, g, Transpose::No)
+                }
+            });
+            vec![ga, gb]
+        })
+    }
+
+    /// Fused `act(sum_i xs[i] ws[i]^T + b)`: `xs[i]` [N, in_i], `ws[i]` [out, in_i], `b` [out]
+    /// -> [N, out]. Several inputs stand in for their concatenation without copying it.
+    pub fn linear(xs: &[&Var], ws: &[&Var], b: Option<&Var>, act: Activation) -> Var {
+        let xt: Vec<Tensor> = xs.iter().map(|x| x.value.clone()).collect();
+        let wt: Vec<Tensor> = ws.iter().map(|w| w.value.clone()).collect();
+        let y = {
+            let xr: Vec<&Tensor> = xt.iter().collect();
+            let wr: Vec<&Tensor> = wt.iter().collect();
+            Tensor::linear(&xr, &wr, b.map(|b| &b.value), act)
+        };
+        let y_saved = y.clone();
+        let mut parents: Vec<&Var> = xs.iter().chain(ws).copied().collect();
+        parents.extend(b);
+        let n = xs.len();
+        let has_bias = b.is_some();
+        xs[0].graph.record(y, &parents, move |g, needs| {
+            let xr: Vec<&Tensor> = xt.iter().collect();
+            let wr: Vec<&Tensor> = wt.iter().collect();
+            let grads = Tensor::linear_backward(&xr, &wr, &y_saved, g, act, &needs[..n]);
+            let mut out: Vec<Option<Tensor>> = grads.inputs;
+            out.extend(grads.weights.into_iter().zip(&needs[n..2 * n]).map(|(w, &need)| need.then_some(w)));
+            if has_bias {
+                out.push(needs[2 * n].then_some(grads.bias));
+            }
+            out
+        })
+    }
+
+    /// 2-D convolution, NCHW (see [`Tensor::conv2d`]).
+    pub fn conv2d(&self, weight: &Var, bias: Option<&Var>, geometry: Conv2dGeometry) -> Var {
+        let (x, w) = (self.value.clone(), weight.value.clone());
+        let y = x.conv2d(&w, bias.map(|b| &b.value), geometry);
+        let mut parents = vec![self, weight];
+        parents.extend(bias);
+        self.graph.record(y, &parents, move |g, needs| {
+            let (dx, dw, db) = x.conv2d_backward(&w, g, geometry);
+            let mut out = vec![needs[0].then_some(dx), needs[1].then_some(dw)];
+            if needs.len() > 2 {
+                out.push(needs[2].then_some(db));
+            }
+            out
+        })
+    }
+}
