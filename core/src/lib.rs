@@ -11,6 +11,8 @@
 //! (graphs, parameters, random generators) lives in values.
 
 pub mod autograd;
+#[cfg(feature = "wgpu")]
+pub mod backend;
 pub mod data;
 pub mod device;
 pub mod error;
