@@ -235,13 +235,13 @@ class MultiViewMetaWorld(gym.Env):
     def _make_observation_space(self) -> gym.spaces.Dict:
         v, h, w = self.num_views, self.height, self.width
         s = self._mw.observation_space
+        # Meta-World's own bounds do not hold its goal entries (declared [0, 0]): no bounds.
         return gym.spaces.Dict({
             "rgb": gym.spaces.Box(0, 255, (v, h, w, 3), np.uint8),
             "semantic": gym.spaces.Box(0, len(self.classes) - 1, (v, h, w), np.uint8),
             "cam_to_world": gym.spaces.Box(-np.inf, np.inf, (v, 4, 4), np.float32),
             "intrinsics": gym.spaces.Box(0, np.inf, (v, 3, 3), np.float32),
-            "state": gym.spaces.Box(s.low.astype(np.float32), s.high.astype(np.float32),
-                                    s.shape, np.float32),
+            "state": gym.spaces.Box(-np.inf, np.inf, s.shape, np.float32),
         })
 
 
