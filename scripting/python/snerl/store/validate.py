@@ -40,8 +40,8 @@ def validate(root) -> list[Issue]:
     except DatasetError as e:
         return [Issue(META_FILE, "meta.json", str(e))]
     issues = _check_meta(meta)
-    if any(i.field in ("image_size", "num_views", "state_dim", "action_dim", "shards")
-           for i in issues):
+    if any(i.field in ("image_size", "num_views", "state_dim", "action_dim", "shards",
+                       "classes", "has_semantic", "features") for i in issues):
         return issues  # shapes cannot be checked without these
     for k, entry in enumerate(meta["shards"]):
         issues += _check_shard(root, meta, k, entry)
