@@ -12,7 +12,7 @@ use super::dataset::Dataset;
 use super::shard::{f16_is_finite, Shard};
 use crate::{Error, Result};
 
-/// Tolerance on `|R^T R - I|` (max entry) and on `|det R - 1|`.
+/// Tolerance on `|R^T R - I|` (max entry); `det R` must then be positive (+1).
 pub const ROTATION_TOLERANCE: f64 = 1e-4;
 /// Tolerance on the fixed entries of poses (`0 0 0 1`) and intrinsics (`0 0 1`, zero skew).
 pub const FIXED_ENTRY_TOLERANCE: f64 = 1e-6;
@@ -114,15 +114,15 @@ struct Collector<'a> {
     path: &'a Path,
     start: usize,
     out: Vec<Problem>,
-    counts: Vec<(&'static str, usize)>,
+    counts: Vec<(String, usize)>,
 }
 
 impl<'a> Collector<'a> {
-    fn push(&mut self, tensor: &'static str, scene: Option<usize>, view: Option<usize>, message: String) {
-        let count = match self.counts.iter_mut().find(|(t, _)| *t == tensor) {
+    fn push(&mut self, tensor: &str, scene: Option<usize>, view: Option<usize>, message: String) {
+        let count = match self.counts.iter_mut().find(|(t, _)| t == tensor) {
             Some((_, c)) => c,
             None => {
-                self.counts.push((tensor, 0));
+                self.counts.push((tensor.to_owned(), 0));
                 &mut self.counts.last_mut().unwrap().1
             }
         };
@@ -144,7 +144,7 @@ impl<'a> Collector<'a> {
             if count > MAX_PROBLEMS_PER_TENSOR {
                 self.out.push(Problem {
                     path: self.path.to_path_buf(),
-                    tensor: tensor.into(),
+                    tensor,
                     scene: None,
                     global_scene: None,
                     view: None,
@@ -186,8 +186,9 @@ impl Dataset {
     /// - `semantic`: class ids `< classes.len()`;
     /// - `state`, `action`, `reward`, `features` finite; `success` 0 or 1;
     /// - `episode`: one value per shard, equal to the number in the file name
-    ///   (`episode-NNNNN.safetensors`) and distinct across shards; `step`: non-negative and
-    ///   consecutive (`step[i + 1] = step[i] + 1`).
+    ///   (`episode-NNNNN.safetensors`) and distinct across shards; `step[i] = i`;
+    /// - no tensor other than those of docs/datasets.md (as announced by meta);
+    /// - meta: no more shards listed than `episodes`.
     pub fn validate(&self) -> Report {
         let per_shard: Vec<(Vec<Problem>, Option<i32>)> =
             (0..self.shards().len()).into_par_iter().map(|i| self.validate_shard(i)).collect();
@@ -208,6 +209,18 @@ impl Dataset {
                 } else {
                     episodes.push((ep, i));
                 }
+            }
+        }
+        if let Some(episodes) = self.meta().episodes {
+            if self.shards().len() as u64 > episodes {
+                problems.push(Problem {
+                    path: self.dir().join("meta.json"),
+                    tensor: "shards".into(),
+                    scene: None,
+                    global_scene: None,
+                    view: None,
+                    message: format!("{} shards listed, expected at most episodes = {episodes}", self.shards().len()),
+                });
             }
         }
         Report { problems, shards_checked: self.shards().len(), scenes_checked: self.num_scenes(), dir: self.dir().to_path_buf() }
@@ -306,11 +319,18 @@ impl Dataset {
             }
         }
 
-        let episode = self.check_indices(shard, &entry.file, n, &mut c);
+        let expected: Vec<&str> = super::dataset::expected_tensors(self.meta(), n).iter().map(|t| t.0).collect();
+        for name in shard.tensors().keys() {
+            if !expected.contains(&name.as_str()) {
+                c.push(name, None, None, "unexpected tensor (not in format v1, or not announced by meta.json)".into());
+            }
+        }
+
+        let episode = self.check_indices(shard, &entry.file, &mut c);
         (c.finish(), episode)
     }
 
-    fn check_indices(&self, shard: &Shard, file: &str, n: usize, c: &mut Collector<'_>) -> Option<i32> {
+    fn check_indices(&self, shard: &Shard, file: &str, c: &mut Collector<'_>) -> Option<i32> {
         let mut single = None;
         if let Ok(ep) = shard.i32("episode") {
             if let Some(&first) = ep.first() {
@@ -332,14 +352,9 @@ impl Dataset {
             }
         }
         if let Ok(st) = shard.i32("step") {
-            if let Some(&first) = st.first() {
-                if first < 0 {
-                    c.push("step", Some(0), None, format!("expected a non-negative step index, found {first}"));
-                }
-            }
-            for s in 1..n {
-                if st[s] != st[s - 1].wrapping_add(1) {
-                    c.push("step", Some(s), None, format!("expected {} (steps are consecutive within an episode), found {}", st[s - 1].wrapping_add(1), st[s]));
+            for (s, &x) in st.iter().enumerate() {
+                if x as i64 != s as i64 {
+                    c.push("step", Some(s), None, format!("expected {s} (the scene's index within its episode), found {x}"));
                 }
             }
         }
@@ -370,7 +385,8 @@ fn pose_problem(m: &[f32]) -> Option<String> {
     }
     let det = r(0, 0) * (r(1, 1) * r(2, 2) - r(1, 2) * r(2, 1)) - r(0, 1) * (r(1, 0) * r(2, 2) - r(1, 2) * r(2, 0))
         + r(0, 2) * (r(1, 0) * r(2, 1) - r(1, 1) * r(2, 0));
-    if (det - 1.0).abs() > ROTATION_TOLERANCE {
+    // Orthonormal already, so det is +-1 up to the tolerance: only the sign is left to check.
+    if det < 0.0 {
         return Some(format!("rotation determinant is {det:.6}, expected +1 (a reflection, not a rotation)"));
     }
     None
