@@ -10,16 +10,22 @@
 //! No process-global mutable state: plugins link their own copy of this crate, so all state
 //! (graphs, parameters, random generators) lives in values.
 
+pub mod atomic_file;
 pub mod autograd;
 #[cfg(feature = "wgpu")]
 pub mod backend;
+pub mod checkpoint;
 pub mod data;
 pub mod device;
 pub mod error;
+pub mod nn;
+pub mod optim;
+pub mod rng;
 pub mod tensor;
 
 pub use autograd::{Graph, Param, Var};
 pub use device::Device;
+pub use rng::Rng;
 pub use tensor::Tensor;
 
 pub use error::{Error, Result};

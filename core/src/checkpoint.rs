@@ -1,0 +1,164 @@
+//! Checkpoints: named f32 tensors (parameters, optimiser state, anything a run must resume
+//! from) in one safetensors file, written atomically, with string metadata.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use safetensors::tensor::{Dtype, TensorView};
+use safetensors::SafeTensors;
+
+use crate::atomic_file::write_atomic;
+use crate::autograd::Param;
+use crate::error::{Error, Result};
+use crate::tensor::Tensor;
+
+/// Writes `tensors` (unique names) and `metadata` to `path` atomically.
+pub fn save(path: &Path, tensors: &[(String, Tensor)], metadata: &HashMap<String, String>) -> Result<()> {
+    let mut seen = std::collections::HashSet::new();
+    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
+        .iter()
+        .map(|(name, t)| {
+            if !seen.insert(name.as_str()) {
+                return Err(Error::invalid(path, name, "two tensors with this name"));
+            }
+            let data: Vec<u8> = t.to_vec().iter().flat_map(|v| v.to_le_bytes()).collect();
+            Ok((name.clone(), data, t.shape().to_vec()))
+        })
+        .collect::<Result<_>>()?;
+    let views: Vec<(String, TensorView<'_>)> = bytes
+        .iter()
+        .map(|(name, data, shape)| {
+            let view = TensorView::new(Dtype::F32, shape.clone(), data).expect("sizes agree by construction");
+            (name.clone(), view)
+        })
+        .collect();
+    let meta = (!metadata.is_empty()).then(|| metadata.clone());
+    let serialized = safetensors::serialize(views, meta).map_err(|e| Error::invalid(path, "checkpoint", e.to_string()))?;
+    write_atomic(path, &serialized)
+}
+
+/// Writes parameters (by their names) and extra tensors (e.g. optimiser state) to `path`.
+pub fn save_params(path: &Path, params: &[Param], extra: Vec<(String, Tensor)>, metadata: &HashMap<String, String>) -> Result<()> {
+    let mut tensors: Vec<(String, Tensor)> = params.iter().map(|p| (p.name().to_string(), p.value())).collect();
+    tensors.extend(extra);
+    save(path, &tensors, metadata)
+}
+
+/// A loaded checkpoint.
+#[derive(Debug)]
+pub struct Checkpoint {
+    path: PathBuf,
+    tensors: BTreeMap<String, Tensor>,
+    metadata: HashMap<String, String>,
+}
+
+impl Checkpoint {
+    /// Reads a checkpoint; every tensor must be f32.
+    pub fn load(path: &Path) -> Result<Checkpoint> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let st = SafeTensors::deserialize(&bytes)
+            .map_err(|e| Error::invalid(path, "file", format!("not a safetensors file: {e}")))?;
+        let (_, header) = SafeTensors::read_metadata(&bytes)
+            .map_err(|e| Error::invalid(path, "header", e.to_string()))?;
+        let mut tensors = BTreeMap::new();
+        for (name, view) in st.tensors() {
+            if view.dtype() != Dtype::F32 {
+                return Err(Error::invalid(path, &name, format!("dtype {:?}, expected F32", view.dtype())));
+            }
+            let data: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            tensors.insert(name, Tensor::from_vec(data, view.shape()));
+        }
+        let metadata = header.metadata().clone().unwrap_or_default();
+        Ok(Checkpoint { path: path.to_path_buf(), tensors, metadata })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The tensor called `name`.
+    pub fn get(&self, name: &str) -> Option<Tensor> {
+        self.tensors.get(name).cloned()
+    }
+
+    /// Tensor names, sorted.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.tensors.keys().map(String::as_str)
+    }
+
+    pub fn metadata(&self) -> &HashMap<String, String> {
+        &self.metadata
+    }
+
+    /// Sets every parameter from the tensor of its name; a missing name or a wrong shape is an
+    /// error naming the file, the parameter and the expected shape.
+    pub fn load_params(&self, params: &[Param]) -> Result<()> {
+        for p in params {
+            let t = self.tensors.get(p.name()).ok_or_else(|| {
+                Error::invalid(&self.path, p.name(), format!("missing parameter (expected shape {:?})", p.shape()))
+            })?;
+            if t.shape() != p.shape() {
+                return Err(Error::invalid(&self.path, p.name(), format!("shape {:?}, expected {:?}", t.shape(), p.shape())));
+            }
+        }
+        for p in params {
+            p.set_value(self.tensors[p.name()].clone());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::optim::{Adam, AdamConfig};
+
+    fn tmp(name: &str) -> PathBuf {
+        std::env::temp_dir().join(format!("snerl-ckpt-{}-{name}", std::process::id()))
+    }
+
+    #[test]
+    fn params_and_optimiser_state_round_trip() {
+        let p = Param::new("layer.weight", Tensor::from_vec(vec![1.0, 2.0, 3.0], &[3]));
+        p.accumulate_grad(&Tensor::ones(&[3]));
+        let mut opt = Adam::new(vec![p.clone()], AdamConfig::adam(0.1));
+        opt.step();
+        let path = tmp("roundtrip.safetensors");
+        let meta = HashMap::from([("step".to_string(), "1".to_string())]);
+        save_params(&path, &[p.clone()], opt.state_tensors("optim."), &meta).unwrap();
+
+        let q = Param::new("layer.weight", Tensor::zeros(&[3]));
+        let mut opt2 = Adam::new(vec![q.clone()], AdamConfig::adam(0.1));
+        let ck = Checkpoint::load(&path).unwrap();
+        ck.load_params(&[q.clone()]).unwrap();
+        opt2.load_state("optim.", |n| ck.get(n), &path).unwrap();
+        assert_eq!(ck.metadata()["step"], "1");
+        assert_eq!(q.value().data(), p.value().data());
+        // Same state: the next steps agree exactly.
+        for (param, o) in [(&p, &mut opt), (&q, &mut opt2)] {
+            param.zero_grad();
+            param.accumulate_grad(&Tensor::full(&[3], 0.5));
+            o.step();
+        }
+        assert_eq!(q.value().data(), p.value().data());
+        std::fs::remove_file(path).unwrap();
+    }
+
+    #[test]
+    fn wrong_name_shape_or_dtype_is_a_clear_error() {
+        let path = tmp("errors.safetensors");
+        save(&path, &[("a".into(), Tensor::zeros(&[2, 2]))], &HashMap::new()).unwrap();
+        let ck = Checkpoint::load(&path).unwrap();
+        let e = ck.load_params(&[Param::new("b", Tensor::zeros(&[2, 2]))]).unwrap_err().to_string();
+        assert!(e.contains("errors.safetensors") && e.contains("b: missing parameter"), "{e}");
+        let e = ck.load_params(&[Param::new("a", Tensor::zeros(&[4]))]).unwrap_err().to_string();
+        assert!(e.contains("a: shape [2, 2], expected [4]"), "{e}");
+
+        let data = vec![0u8; 8];
+        let view = TensorView::new(Dtype::F64, vec![1], &data).unwrap();
+        std::fs::write(&path, safetensors::serialize(vec![("a", view)], None).unwrap()).unwrap();
+        let e = Checkpoint::load(&path).unwrap_err().to_string();
+        assert!(e.contains("a: dtype F64, expected F32"), "{e}");
+        std::fs::remove_file(path).unwrap();
+    }
+}

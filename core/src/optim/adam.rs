@@ -1,0 +1,258 @@
+//! Adam and AdamW (Kingma & Ba 2015; Loshchilov & Hutter 2019), with per-group settings,
+//! computing exactly PyTorch's update so runs can be compared.
+
+use rayon::prelude::*;
+
+use crate::autograd::Param;
+use crate::error::{Error, Result};
+use crate::tensor::Tensor;
+
+/// Settings of one parameter group.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AdamConfig {
+    /// Learning rate.
+    pub lr: f32,
+    /// Decay of the first-moment estimate (0.9; SAC's temperature uses 0.5).
+    pub beta1: f32,
+    /// Decay of the second-moment estimate.
+    pub beta2: f32,
+    /// Added to the denominator for stability.
+    pub eps: f32,
+    /// Weight decay: L2 added to the gradient (Adam), or decoupled shrinkage (AdamW).
+    pub weight_decay: f32,
+    /// `true` for AdamW's decoupled weight decay.
+    pub decoupled: bool,
+}
+
+impl AdamConfig {
+    /// Adam with PyTorch's defaults and learning rate `lr`.
+    pub fn adam(lr: f32) -> Self {
+        AdamConfig { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0, decoupled: false }
+    }
+
+    /// AdamW with PyTorch's defaults (weight decay 0.01).
+    pub fn adamw(lr: f32) -> Self {
+        AdamConfig { weight_decay: 0.01, decoupled: true, ..Self::adam(lr) }
+    }
+
+    pub fn with_betas(mut self, beta1: f32, beta2: f32) -> Self {
+        (self.beta1, self.beta2) = (beta1, beta2);
+        self
+    }
+
+    pub fn with_weight_decay(mut self, weight_decay: f32) -> Self {
+        self.weight_decay = weight_decay;
+        self
+    }
+}
+
+/// Parameters that share settings.
+#[derive(Clone, Debug)]
+pub struct ParamGroup {
+    pub params: Vec<Param>,
+    pub config: AdamConfig,
+}
+
+/// Per-parameter state: moment estimates and step count (as PyTorch keeps them).
+#[derive(Clone, Debug)]
+struct Moments {
+    exp_avg: Vec<f32>,
+    exp_avg_sq: Vec<f32>,
+    step: u64,
+}
+
+#[derive(Clone, Debug)]
+struct Group {
+    params: Vec<Param>,
+    config: AdamConfig,
+    state: Vec<Moments>,
+}
+
+/// The optimiser.
+#[derive(Clone, Debug)]
+pub struct Adam {
+    groups: Vec<Group>,
+}
+
+impl Adam {
+    /// One group of parameters.
+    pub fn new(params: Vec<Param>, config: AdamConfig) -> Self {
+        Self::with_groups(vec![ParamGroup { params, config }])
+    }
+
+    /// Several groups, each with its own settings.
+    pub fn with_groups(groups: Vec<ParamGroup>) -> Self {
+        let groups = groups
+            .into_iter()
+            .map(|g| {
+                let state = g
+                    .params
+                    .iter()
+                    .map(|p| {
+                        let n = p.value().numel();
+                        Moments { exp_avg: vec![0.0; n], exp_avg_sq: vec![0.0; n], step: 0 }
+                    })
+                    .collect();
+                Group { params: g.params, config: g.config, state }
+            })
+            .collect();
+        Adam { groups }
+    }
+
+    /// The learning rate of group `group`.
+    pub fn lr(&self, group: usize) -> f32 {
+        self.groups[group].config.lr
+    }
+
+    /// Sets the learning rate of group `group` (schedules call this every step).
+    pub fn set_lr(&mut self, group: usize, lr: f32) {
+        self.groups[group].config.lr = lr;
+    }
+
+    /// Number of groups.
+    pub fn num_groups(&self) -> usize {
+        self.groups.len()
+    }
+
+    /// Every parameter, group by group.
+    pub fn params(&self) -> impl Iterator<Item = &Param> {
+        self.groups.iter().flat_map(|g| g.params.iter())
+    }
+
+    /// Updates every parameter that has a gradient (others are skipped, as in PyTorch).
+    pub fn step(&mut self) {
+        for group in &mut self.groups {
+            let c = group.config.clone();
+            for (p, s) in group.params.iter().zip(&mut group.state) {
+                let Some(grad) = p.grad() else { continue };
+                s.step += 1;
+                let mut w = p.value().into_vec();
+                update(&mut w, grad.data(), s, &c);
+                p.set_value(Tensor::from_vec(w, &p.shape()));
+            }
+        }
+    }
+
+    /// Clears every parameter's gradient.
+    pub fn zero_grad(&self) {
+        self.params().for_each(Param::zero_grad);
+    }
+
+    /// The state as named tensors, for checkpoints: `{param}.exp_avg`, `{param}.exp_avg_sq`,
+    /// `{param}.step`, all prefixed by `prefix`.
+    pub fn state_tensors(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let mut out = Vec::new();
+        for g in &self.groups {
+            for (p, s) in g.params.iter().zip(&g.state) {
+                let shape = p.shape();
+                let name = format!("{prefix}{}", p.name());
+                out.push((format!("{name}.exp_avg"), Tensor::from_slice(&s.exp_avg, &shape)));
+                out.push((format!("{name}.exp_avg_sq"), Tensor::from_slice(&s.exp_avg_sq, &shape)));
+                // f32 holds integers exactly up to 2^24 steps; split the count to stay exact beyond.
+                let step = [(s.step >> 24) as f32, (s.step & 0xFF_FFFF) as f32];
+                out.push((format!("{name}.step"), Tensor::from_slice(&step, &[2])));
+            }
+        }
+        out
+    }
+
+    /// Restores the state written by [`Adam::state_tensors`]; `lookup` returns the tensor of
+    /// a name, and a missing or mis-shaped entry is an error naming it.
+    pub fn load_state(&mut self, prefix: &str, lookup: impl Fn(&str) -> Option<Tensor>, source: &std::path::Path) -> Result<()> {
+        for g in &mut self.groups {
+            for (p, s) in g.params.iter().zip(&mut g.state) {
+                let name = format!("{prefix}{}", p.name());
+                let get = |suffix: &str, shape: &[usize]| -> Result<Tensor> {
+                    let key = format!("{name}.{suffix}");
+                    let t = lookup(&key).ok_or_else(|| Error::invalid(source, &key, "missing optimiser state"))?;
+                    if t.shape() != shape {
+                        return Err(Error::invalid(source, &key, format!("shape {:?}, expected {shape:?}", t.shape())));
+                    }
+                    Ok(t)
+                };
+                let shape = p.shape();
+                s.exp_avg = get("exp_avg", &shape)?.to_vec();
+                s.exp_avg_sq = get("exp_avg_sq", &shape)?.to_vec();
+                let step = get("step", &[2])?.to_vec();
+                s.step = ((step[0] as u64) << 24) | step[1] as u64;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One Adam(W) update of `w` in place, PyTorch's arithmetic:
+/// `denom = sqrt(v) / sqrt(1 - b2^t) + eps; w -= lr / (1 - b1^t) * m / denom`.
+fn update(w: &mut [f32], g: &[f32], s: &mut Moments, c: &AdamConfig) {
+    let t = s.step as i32;
+    let bc1 = 1.0 - c.beta1.powi(t);
+    let bc2_sqrt = (1.0 - c.beta2.powi(t)).sqrt();
+    let step_size = c.lr / bc1;
+    let decay = if c.decoupled { 1.0 - c.lr * c.weight_decay } else { 1.0 };
+    let l2 = if c.decoupled { 0.0 } else { c.weight_decay };
+    let kernel = |(w, ((m, v), &g)): (&mut f32, ((&mut f32, &mut f32), &f32))| {
+        *w *= decay;
+        let g = g + l2 * *w;
+        *m = c.beta1 * *m + (1.0 - c.beta1) * g;
+        *v = c.beta2 * *v + (1.0 - c.beta2) * g * g;
+        *w -= step_size * *m / (v.sqrt() / bc2_sqrt + c.eps);
+    };
+    if w.len() >= 1 << 16 {
+        w.par_iter_mut().zip(s.exp_avg.par_iter_mut().zip(s.exp_avg_sq.par_iter_mut()).zip(g.par_iter())).for_each(kernel);
+    } else {
+        w.iter_mut().zip(s.exp_avg.iter_mut().zip(s.exp_avg_sq.iter_mut()).zip(g.iter())).for_each(kernel);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::autograd::Graph;
+
+    #[test]
+    fn adam_minimises_a_quadratic() {
+        let p = Param::new("x", Tensor::from_vec(vec![3.0, -2.0], &[2]));
+        let mut opt = Adam::new(vec![p.clone()], AdamConfig::adam(0.1));
+        for _ in 0..300 {
+            let g = Graph::new();
+            let loss = g.param(&p).pow(2.0).sum();
+            g.backward(&loss);
+            opt.step();
+            opt.zero_grad();
+        }
+        assert!(p.value().data().iter().all(|v| v.abs() < 1e-2), "{:?}", p.value().data());
+    }
+
+    #[test]
+    fn first_step_moves_each_weight_by_lr() {
+        // After one step m/sqrt(v) = sign(g) exactly (bias-corrected), so |dw| = lr.
+        let p = Param::new("x", Tensor::from_vec(vec![1.0, 1.0], &[2]));
+        p.accumulate_grad(&Tensor::from_vec(vec![0.3, -5.0], &[2]));
+        let mut opt = Adam::new(vec![p.clone()], AdamConfig::adam(0.01));
+        opt.step();
+        let w = p.value();
+        assert!((w.data()[0] - 0.99).abs() < 1e-6 && (w.data()[1] - 1.01).abs() < 1e-6);
+    }
+
+    #[test]
+    fn adamw_decays_weights_without_gradient_signal() {
+        let p = Param::new("x", Tensor::from_vec(vec![2.0], &[1]));
+        p.accumulate_grad(&Tensor::zeros(&[1]));
+        let mut opt = Adam::new(vec![p.clone()], AdamConfig::adamw(0.1).with_weight_decay(0.5));
+        opt.step();
+        assert!((p.value().item() - 2.0 * (1.0 - 0.05)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn groups_have_their_own_learning_rates() {
+        let (a, b) = (Param::new("a", Tensor::ones(&[1])), Param::new("b", Tensor::ones(&[1])));
+        a.accumulate_grad(&Tensor::ones(&[1]));
+        b.accumulate_grad(&Tensor::ones(&[1]));
+        let mut opt = Adam::with_groups(vec![
+            ParamGroup { params: vec![a.clone()], config: AdamConfig::adam(0.1) },
+            ParamGroup { params: vec![b.clone()], config: AdamConfig::adam(0.01) },
+        ]);
+        opt.step();
+        assert!((a.value().item() - 0.9).abs() < 1e-6 && (b.value().item() - 0.99).abs() < 1e-6);
+    }
+}
