@@ -118,6 +118,7 @@ mod data {
         // Typed views straight from the shard.
         let shard = &ds.shards()[1];
         assert_eq!(shard.info("rgb").unwrap().shape, vec![3, 3, 8, 10, 3]);
+        assert_eq!(shard.metadata().get("episode").map(String::as_str), Some("1"));
         assert_eq!(shard.i32("episode").unwrap(), &[1, 1, 1]);
         assert!(shard.f32("rgb").unwrap_err().to_string().contains("expected dtype F32, found U8"));
 
@@ -395,6 +396,23 @@ mod data {
         let e = report.clone().into_result().unwrap_err().to_string();
         assert!(e.contains(&format!("dataset: {} problems:", report.problems.len())), "{e}");
         assert!(e.contains("expected last row [0, 0, 0, 1]"), "{e}");
+    }
+
+    #[test]
+    fn header_metadata_and_shard_order() {
+        let mut sd = SynthDataset::new(&spec());
+        sd.shards[1].metadata.as_mut().unwrap().insert("episode".into(), "9".into());
+        let (_d, report) = report_of(&sd, "hdr");
+        let p = single(&report);
+        assert!(p.contains(SHARD1) && p.contains("__metadata__: header metadata episode is \"9\", the episode tensor holds 1"), "{p}");
+
+        // Shards listed out of episode order.
+        let mut sd = SynthDataset::new(&spec());
+        sd.meta["shards"].as_array_mut().unwrap().reverse();
+        let (_d, report) = report_of(&sd, "order");
+        let p = single(&report);
+        assert!(p.contains("episode-00000.safetensors: episode: episode 0 is listed after episode 1"), "{p}");
+        assert_eq!(report.problems[0].path.file_name().unwrap(), "episode-00000.safetensors");
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! One memory-mapped safetensors shard, with typed views into the mapping (no copies).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
@@ -38,6 +38,7 @@ pub struct Shard {
     path: PathBuf,
     map: Mmap,
     tensors: BTreeMap<String, TensorInfo>,
+    metadata: HashMap<String, String>,
 }
 
 impl Shard {
@@ -61,7 +62,13 @@ impl Shard {
             tensors.insert(name.to_owned(), TensorInfo { dtype: view.dtype(), shape: view.shape().to_vec(), start, end });
         }
         drop(st);
-        Ok(Shard { path, map, tensors })
+        // The header's free-form `__metadata__` (already validated above; parsing it again is
+        // cheap: headers are a few KB).
+        let metadata = SafeTensors::read_metadata(&map)
+            .ok()
+            .and_then(|(_, m)| m.metadata().clone())
+            .unwrap_or_default();
+        Ok(Shard { path, map, tensors, metadata })
     }
 
     /// The file's path.
@@ -77,6 +84,12 @@ impl Shard {
     /// Tensors in the file, by name.
     pub fn tensors(&self) -> &BTreeMap<String, TensorInfo> {
         &self.tensors
+    }
+
+    /// The header's `__metadata__` string map (the snerl writer puts `format` and `episode`
+    /// there); empty when absent.
+    pub fn metadata(&self) -> &HashMap<String, String> {
+        &self.metadata
     }
 
     /// A tensor's dtype, shape and offsets, if present.

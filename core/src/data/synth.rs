@@ -6,7 +6,7 @@
 //! shard's sha256 from the bytes it writes.
 
 use std::borrow::Cow;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use safetensors::tensor::View;
@@ -108,6 +108,8 @@ impl View for &RawTensor {
 pub struct SynthShard {
     pub file: String,
     pub tensors: BTreeMap<String, RawTensor>,
+    /// Header `__metadata__` (the snerl writer's `{"format": "snerl-dataset", "episode": "<e>"}`).
+    pub metadata: Option<HashMap<String, String>>,
 }
 
 /// A whole dataset in memory.
@@ -206,7 +208,8 @@ impl SynthDataset {
                 let f: Vec<u16> = (0..n * v * gh * gw * c).map(|i| f32_to_f16(((i % 97) as f32 * 0.1).sin())).collect();
                 t.insert("features".into(), RawTensor::f16(vec![n, v, gh, gw, c], &f));
             }
-            shards.push(SynthShard { file: format!("shards/episode-{ep:05}.safetensors"), tensors: t });
+            let metadata = HashMap::from([("format".to_string(), super::meta::FORMAT.to_string()), ("episode".to_string(), ep.to_string())]);
+            shards.push(SynthShard { file: format!("shards/episode-{ep:05}.safetensors"), tensors: t, metadata: Some(metadata) });
         }
 
         let shard_list: Vec<Value> =
@@ -259,7 +262,7 @@ impl SynthDataset {
             if let Some(parent) = path.parent() {
                 std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
             }
-            let bytes = safetensors::tensor::serialize(shard.tensors.iter().map(|(k, v)| (k.as_str(), v)), None)
+            let bytes = safetensors::tensor::serialize(shard.tensors.iter().map(|(k, v)| (k.as_str(), v)), shard.metadata.clone())
                 .map_err(|e| Error::invalid(&path, "safetensors", format!("cannot serialize: {e}")))?;
             std::fs::write(&path, &bytes).map_err(|e| Error::io(&path, e))?;
             if let Some(list) = meta.get_mut("shards").and_then(Value::as_array_mut) {

@@ -186,7 +186,8 @@ impl Dataset {
     /// - `semantic`: class ids `< classes.len()`;
     /// - `state`, `action`, `reward`, `features` finite; `success` 0 or 1;
     /// - `episode`: one value per shard, equal to the number in the file name
-    ///   (`episode-NNNNN.safetensors`) and distinct across shards; `step[i] = i`;
+    ///   (`episode-NNNNN.safetensors`) and to the header metadata `episode`, distinct across
+    ///   shards and increasing in `meta.json` order; `step[i] = i`;
     /// - no tensor other than those of docs/datasets.md (as announced by meta);
     /// - meta: no more shards listed than `episodes`.
     pub fn validate(&self) -> Report {
@@ -207,6 +208,21 @@ impl Dataset {
                         message: format!("episode {ep} is also the episode of {}", self.meta().shards[first].file),
                     });
                 } else {
+                    if let Some(&(prev, j)) = episodes.last() {
+                        if ep < prev {
+                            problems.push(Problem {
+                                path: self.shards()[i].path().to_path_buf(),
+                                tensor: "episode".into(),
+                                scene: None,
+                                global_scene: None,
+                                view: None,
+                                message: format!(
+                                    "episode {ep} is listed after episode {prev} ({}); meta.json lists shards in episode order",
+                                    self.meta().shards[j].file
+                                ),
+                            });
+                        }
+                    }
                     episodes.push((ep, i));
                 }
             }
@@ -319,6 +335,11 @@ impl Dataset {
             }
         }
 
+        if let Some(f) = shard.metadata().get("format") {
+            if f != super::meta::FORMAT {
+                c.push("__metadata__", None, None, format!("header metadata format is \"{f}\", expected \"{}\"", super::meta::FORMAT));
+            }
+        }
         let expected: Vec<&str> = super::dataset::expected_tensors(self.meta(), n).iter().map(|t| t.0).collect();
         for name in shard.tensors().keys() {
             if !expected.contains(&name.as_str()) {
@@ -348,6 +369,11 @@ impl Dataset {
                 }
                 if first < 0 {
                     c.push("episode", Some(0), None, format!("expected a non-negative episode index, found {first}"));
+                }
+                if let Some(m) = shard.metadata().get("episode") {
+                    if m.parse::<i64>().ok() != Some(first as i64) {
+                        c.push("__metadata__", None, None, format!("header metadata episode is \"{m}\", the episode tensor holds {first}"));
+                    }
                 }
             }
         }
