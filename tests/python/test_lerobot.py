@@ -1,0 +1,237 @@
+"""LeRobot interop (snerl.lerobot_io, snerl export-lerobot / import-lerobot).
+
+Round trip of a tiny collected dataset (exact with PNG images), LeRobot's own loader on the
+export, import of a foreign LeRobot dataset with a calibration file (resizing), the
+calibration errors, and the commands without lerobot installed.
+"""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+from snerl.cli import main  # noqa: E402
+from snerl.store import Dataset, validate  # noqa: E402
+
+HAVE_LEROBOT = importlib.util.find_spec("lerobot") is not None
+needs_lerobot = pytest.mark.skipif(not HAVE_LEROBOT, reason="needs the extra snerl[lerobot]")
+TASK = "window-open"
+
+
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory):
+    from snerl.collect import collect
+
+    out = tmp_path_factory.mktemp("lerobot") / "src"
+    collect(TASK, out, episodes=2, steps=4, image_size=32, policy="mixed", seed=0,
+            progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def exported(collected):
+    out = collected.parent / "exported"
+    assert main(["export-lerobot", str(collected), "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def foreign(tmp_path_factory):
+    """A LeRobot dataset not written by snerl: two cameras of different sizes, no calibration,
+    no reward or success."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path_factory.mktemp("foreign") / "ds"
+    feats = {
+        "observation.images.front": {"dtype": "image", "shape": (24, 32, 3),
+                                     "names": ["height", "width", "channels"]},
+        "observation.images.wrist": {"dtype": "image", "shape": (12, 16, 3),
+                                     "names": ["height", "width", "channels"]},
+        "observation.state": {"dtype": "float32", "shape": (3,), "names": None},
+        "action": {"dtype": "float32", "shape": (2,), "names": None},
+    }
+    lds = LeRobotDataset.create("test/foreign", 10, feats, root=root, use_videos=False)
+    rng = np.random.default_rng(0)
+    for _ in range(2):
+        for _ in range(3):
+            lds.add_frame({"task": "pick the cube",
+                           "observation.images.front": rng.integers(0, 256, (24, 32, 3),
+                                                                    dtype=np.uint8),
+                           "observation.images.wrist": rng.integers(0, 256, (12, 16, 3),
+                                                                    dtype=np.uint8),
+                           "observation.state": rng.standard_normal(3).astype(np.float32),
+                           "action": rng.standard_normal(2).astype(np.float32)})
+        lds.save_episode()
+    lds.finalize()
+    return root
+
+
+def _pose(t):
+    p = np.eye(4)
+    p[:3, 3] = t
+    return p.tolist()
+
+
+def calibration(path, cameras=("front", "wrist")):
+    calib = {"near": 0.05, "far": 2.0, "scene_bounds": [[-1, -1, -1], [1, 1, 1]], "cameras": {}}
+    if "front" in cameras:
+        calib["cameras"]["front"] = {"intrinsics": {"fx": 30.0, "fy": 30.0, "cx": 16.0,
+                                                    "cy": 12.0},
+                                     "cam_to_world": _pose([0, 0, 1])}
+    if "wrist" in cameras:
+        calib["cameras"]["wrist"] = {"intrinsics": [[15.0, 0, 8.0], [0, 15.0, 6.0], [0, 0, 1]],
+                                     "cam_to_world": _pose([0, 1, 1]), "image_size": [12, 16]}
+    path.write_text(json.dumps(calib))
+    return path
+
+
+@needs_lerobot
+def test_round_trip_is_exact(collected, exported, tmp_path):
+    out = tmp_path / "back"
+    assert main(["import-lerobot", "--root", str(exported), "--out", str(out), "--quiet"]) == 0
+    assert validate(out) == []
+    src, back = Dataset(collected), Dataset(out)
+    assert len(back) == len(src) == 2
+    for e in range(2):
+        a, b = src.episode(e), back.episode(e)
+        assert set(a) == set(b)
+        for name in a:  # rgb, semantic, poses, intrinsics, state, action, reward, success...
+            assert a[name].dtype == b[name].dtype, name
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    for key in ("task", "env_id", "image_size", "num_views", "cameras", "has_semantic",
+                "classes", "near", "far", "scene_bounds", "white_background", "policy",
+                "state_dim", "action_dim", "steps_per_episode"):
+        assert back.meta[key] == src.meta[key], key
+
+
+@needs_lerobot
+def test_lerobot_loads_the_export(collected, exported):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    lds = LeRobotDataset(f"snerl/{exported.name}", root=exported, video_backend="pyav")
+    assert lds.num_episodes == 2 and len(lds) == 8 and lds.fps == 80
+    names = Dataset(collected).meta["cameras"]["names"]
+    assert lds.meta.camera_keys == [f"observation.images.{n}" for n in names]
+    ep = Dataset(collected).episode(1)
+    item = lds[4 + 2]  # episode 1, step 2
+    assert item["episode_index"].item() == 1 and item["frame_index"].item() == 2
+    assert item["task"] == TASK
+    for v, n in enumerate(names):
+        img = (item[f"observation.images.{n}"].numpy() * 255).round().astype(np.uint8)
+        np.testing.assert_array_equal(img.transpose(1, 2, 0), ep["rgb"][2, v])
+        np.testing.assert_array_equal(item[f"snerl.semantic.{n}"].numpy(), ep["semantic"][2, v])
+        np.testing.assert_array_equal(item[f"snerl.cam_to_world.{n}"].numpy(),
+                                      ep["cam_to_world"][2, v])
+    np.testing.assert_array_equal(item["observation.state"].numpy(), ep["state"][2])
+    np.testing.assert_array_equal(item["action"].numpy(), ep["action"][2])
+    assert item["next.reward"].item() == pytest.approx(float(ep["reward"][2]), abs=0)
+    assert bool(item["next.success"].item()) == bool(ep["success"][2])
+
+
+@needs_lerobot
+def test_import_with_the_exported_calibration_file(collected, exported, tmp_path):
+    out = tmp_path / "calib"
+    calib = exported / "snerl_calibration.json"
+    assert main(["import-lerobot", "--root", str(exported), "--cameras", "hemi-7-4,hemi-1-1",
+                 "--calibration", str(calib), "--no-semantic", "--out", str(out),
+                 "--quiet"]) == 0
+    assert validate(out) == []
+    back = Dataset(out)
+    assert back.meta["has_semantic"] is False and back.meta["classes"] == ["background"]
+    assert back.meta["cameras"]["names"] == ["hemi-7-4", "hemi-1-1"]
+    src = Dataset(collected).episode(0)
+    b = back.episode(0)
+    assert "semantic" not in b
+    order = [1, 0]  # hemi-7-4 is view 1 of the source
+    np.testing.assert_array_equal(b["rgb"], src["rgb"][:, order])
+    # the file holds the first scene's poses and intrinsics, exactly (float32 -> JSON -> float32)
+    np.testing.assert_array_equal(b["cam_to_world"][0], src["cam_to_world"][0, order])
+    np.testing.assert_array_equal(b["intrinsics"][0], src["intrinsics"][0, order])
+
+
+@needs_lerobot
+def test_foreign_dataset_with_calibration_is_resized(foreign, tmp_path):
+    from snerl.lerobot_io import import_lerobot
+
+    notes = []
+    out = tmp_path / "imported"
+    summary = import_lerobot(foreign, out, cameras="front,wrist",
+                             calibration=calibration(tmp_path / "calib.json"), log=notes.append)
+    assert summary["image_size"] == [24, 32] and summary["has_semantic"] is False
+    assert len(notes) == 1 and "wrist" in notes[0] and "12x16 to 24x32" in notes[0]
+    assert validate(out) == []
+    ds = Dataset(out)
+    m = ds.meta
+    assert m["has_semantic"] is False and m["num_views"] == 2 and m["episodes"] == 2
+    assert m["near"] == 0.05 and m["far"] == 2.0 and m["task"] == "pick the cube"
+    assert (m["state_dim"], m["action_dim"]) == (3, 2)
+    ep = ds.episode(1)
+    assert ep["rgb"].shape == (3, 2, 24, 32, 3) and "semantic" not in ep
+    np.testing.assert_array_equal(ep["episode"], [1, 1, 1])
+    np.testing.assert_array_equal(ep["reward"], np.zeros(3, np.float32))
+    # the wrist camera is upscaled 2x: its intrinsics double
+    np.testing.assert_allclose(ep["intrinsics"][0, 1], [[30, 0, 16], [0, 30, 12], [0, 0, 1]])
+    np.testing.assert_allclose(ep["intrinsics"][0, 0], [[30, 0, 16], [0, 30, 12], [0, 0, 1]])
+    np.testing.assert_array_equal(ep["cam_to_world"][2, 1], np.asarray(_pose([0, 1, 1])))
+    assert main(["dataset", "check", str(out)]) == 0
+
+
+@needs_lerobot
+def test_missing_calibration_is_a_clear_error(foreign, tmp_path, capsys):
+    def run(*extra):
+        out = tmp_path / f"out{len(list(tmp_path.iterdir()))}"
+        rc = main(["import-lerobot", "--root", str(foreign), "--out", str(out), "--quiet",
+                   *extra])
+        return rc, capsys.readouterr().err
+
+    rc, err = run()
+    assert rc == 2 and "no camera calibration" in err and "front, wrist" in err
+    assert "--calibration" in err and "cam_to_world" in err
+
+    missing = tmp_path / "nope.json"
+    rc, err = run("--calibration", str(missing))
+    assert rc == 2 and str(missing) in err and "not found" in err and "intrinsics" in err
+
+    partial = calibration(tmp_path / "front-only.json", cameras=("front",))
+    rc, err = run("--calibration", str(partial))
+    assert rc == 2 and str(partial) in err and "camera 'wrist'" in err and "missing" in err
+    assert "cam_to_world" in err and "has cameras: front" in err
+
+    bad = json.loads(calibration(tmp_path / "bad.json").read_text())
+    bad["cameras"]["wrist"]["cam_to_world"][0][0] = 2.0
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    rc, err = run("--calibration", str(tmp_path / "bad.json"))
+    assert rc == 2 and "camera 'wrist': cam_to_world" in err and "orthonormal" in err
+
+    rc, err = run("--cameras", "front,top", "--calibration", str(partial))
+    assert rc == 2 and "top" in err and "observation.images.{front, wrist}" in err
+
+
+def test_commands_without_lerobot(tmp_path, monkeypatch, capsys):
+    for mod in ("lerobot", "lerobot.datasets", "lerobot.datasets.lerobot_dataset"):
+        monkeypatch.setitem(sys.modules, mod, None)  # import fails as if not installed
+    rc = main(["export-lerobot", str(tmp_path / "src"), "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "pip install 'snerl[lerobot]'" in err
+    rc = main(["import-lerobot", "--root", str(tmp_path), "--out", str(tmp_path / "y")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "pip install 'snerl[lerobot]'" in err
+
+
+def test_snerl_imports_without_lerobot():
+    code = ("import sys; sys.modules['lerobot'] = None\n"
+            "import snerl, snerl.lerobot_io\n"
+            "from snerl.cli import build_parser\n"
+            "help = build_parser().format_help()\n"
+            "assert 'import-lerobot' in help and 'export-lerobot' in help, help\n"
+            "assert sys.modules['lerobot'] is None\n")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2] / "scripting"
+                                           / "python")}
+    subprocess.run([sys.executable, "-c", code], check=True, env=env)
