@@ -219,7 +219,8 @@ mod data {
 
     #[test]
     fn bad_meta_fields_are_named() {
-        let cases: Vec<(&str, Box<dyn Fn(&mut Value)>, &str)> = vec![
+        type Edit = Box<dyn Fn(&mut Value)>;
+        let cases: Vec<(&str, Edit, &str)> = vec![
             ("format", Box::new(|m| m["format"] = json!("nerf")), "format: expected \"snerl-dataset\", found \"nerf\""),
             ("version", Box::new(|m| m["format_version"] = json!(2)), "format_version: expected 1, found 2"),
             ("near", Box::new(|m| m["near"] = json!("0.1")), "near: expected a finite number, found a string"),
@@ -332,7 +333,7 @@ mod data {
     fn bad_intrinsics() {
         let mut sd = SynthDataset::new(&spec());
         sd.tensor_mut(1, "intrinsics").set_f32((2 * 3 + 1) * 9, -5.0); // fx of scene 2, view 1
-        sd.tensor_mut(0, "intrinsics").set_f32((0 * 3 + 0) * 9 + 8, 2.0); // K[2][2] of scene 0 view 0
+        sd.tensor_mut(0, "intrinsics").set_f32(8, 2.0); // K[2][2] of scene 0, view 0
         let (_d, report) = report_of(&sd, "k");
         assert_eq!(report.problems.len(), 2, "{report}");
         let all = report.to_string();
@@ -345,8 +346,8 @@ mod data {
         let mut sd = SynthDataset::new(&spec());
         let t = sd.tensor_mut(1, "semantic");
         // Scene 0, view 2, pixel (u=4, v=6) and one more.
-        t.data[(0 * 3 + 2) * 80 + 6 * 10 + 4] = 4;
-        t.data[(0 * 3 + 2) * 80 + 7 * 10 + 9] = 200;
+        t.data[2 * 80 + 6 * 10 + 4] = 4;
+        t.data[2 * 80 + 7 * 10 + 9] = 200;
         let (_d, report) = report_of(&sd, "class");
         let p = single(&report);
         assert!(p.contains(SHARD1), "{p}");
@@ -520,6 +521,7 @@ mod data {
     }
 
     #[test]
+    #[allow(clippy::needless_range_loop)]
     fn batch_matches_the_dataset() {
         let (_dir, ds) = sampler_dataset("match");
         let s = RaySampler::new(SamplerConfig { rays: 100, ..SamplerConfig::default() });

@@ -148,10 +148,10 @@ impl Meta {
         }
         let near = f.req_f32("near")?;
         let far = f.req_f32("far")?;
-        if !(near >= 0.0) {
+        if near.is_nan() || near < 0.0 {
             return Err(f.err("near", format!("expected a finite number >= 0, found {near}")));
         }
-        if !(far > near) {
+        if far.is_nan() || far <= near {
             return Err(f.err("far", format!("expected a finite number > near ({near}), found {far}")));
         }
         let state_dim = f.req_u64("state_dim")? as usize;

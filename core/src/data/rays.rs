@@ -115,7 +115,7 @@ pub fn project(cam_to_world: &Mat4, k: &Mat3, p: [f32; 3]) -> Option<[f32; 2]> {
     let q = [p[0] as f64 - m[0][3] as f64, p[1] as f64 - m[1][3] as f64, p[2] as f64 - m[2][3] as f64];
     let inv = inverse3(&r)?;
     let c: [f64; 3] = std::array::from_fn(|i| (0..3).map(|j| inv[i][j] * q[j]).sum());
-    if !(c[2] < 0.0) {
+    if c[2].is_nan() || c[2] >= 0.0 {
         return None;
     }
     let (fx, fy, cx, cy) = (k[0][0] as f64, k[1][1] as f64, k[0][2] as f64, k[1][2] as f64);

@@ -148,7 +148,7 @@ impl Shard {
 
     fn cast<T: Pod>(&self, name: &str, b: &[u8]) -> Result<&[T]> {
         let size = std::mem::size_of::<T>();
-        if b.as_ptr() as usize % std::mem::align_of::<T>() != 0 {
+        if (b.as_ptr() as usize) & (std::mem::align_of::<T>() - 1) != 0 {
             let offset = b.as_ptr() as usize - self.map.as_ptr() as usize;
             return Err(Error::invalid(
                 &self.path,
