@@ -1,0 +1,169 @@
+//! Buffers on a wgpu device and the kernels the tensor ops call on them.
+
+use std::fmt;
+use std::sync::Arc;
+
+use super::device::WgpuDevice;
+use super::kernels::Kernel;
+use crate::tensor::shape::{broadcast_strides, numel};
+use crate::tensor::{BinaryOp, Transpose, UnaryOp};
+
+/// An immutable buffer of f32 on a [`WgpuDevice`], row-major. Cheap to clone (shared); the
+/// memory is freed when the last clone is dropped.
+#[derive(Clone)]
+pub struct GpuBuffer {
+    inner: Arc<Inner>,
+}
+
+struct Inner {
+    device: WgpuDevice,
+    buffer: ::wgpu::Buffer,
+    len: usize,
+}
+
+impl fmt::Debug for GpuBuffer {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("GpuBuffer").field("len", &self.inner.len).field("device", &self.inner.device).finish()
+    }
+}
+
+/// `value` as a u32 kernel parameter; panics (naming `what`) beyond u32, which the device's
+/// buffer limits already rule out for element counts.
+fn u32_of(value: usize, what: &str) -> u32 {
+    u32::try_from(value).unwrap_or_else(|_| panic!("wgpu: {what} = {value} exceeds u32"))
+}
+
+/// The kernel code of a unary op and its constants (see `unary.wgsl`).
+fn unary_code(op: UnaryOp) -> (u32, f32, f32) {
+    match op {
+        UnaryOp::Neg => (0, 0.0, 0.0),
+        UnaryOp::Abs => (1, 0.0, 0.0),
+        UnaryOp::Relu => (2, 0.0, 0.0),
+        UnaryOp::Sigmoid => (3, 0.0, 0.0),
+        UnaryOp::Tanh => (4, 0.0, 0.0),
+        UnaryOp::Softplus => (5, 0.0, 0.0),
+        UnaryOp::Exp => (6, 0.0, 0.0),
+        UnaryOp::Log => (7, 0.0, 0.0),
+        UnaryOp::Sqrt => (8, 0.0, 0.0),
+        UnaryOp::Pow(p) => (9, p, 0.0),
+        UnaryOp::Clamp(lo, hi) => (10, lo, hi),
+        UnaryOp::AddScalar(c) => (11, c, 0.0),
+        UnaryOp::MulScalar(c) => (12, c, 0.0),
+    }
+}
+
+/// The kernel code of a binary op (see `binary.wgsl`).
+fn binary_code(op: BinaryOp) -> u32 {
+    match op {
+        BinaryOp::Add => 0,
+        BinaryOp::Sub => 1,
+        BinaryOp::Mul => 2,
+        BinaryOp::Div => 3,
+    }
+}
+
+impl GpuBuffer {
+    pub(crate) fn new(device: WgpuDevice, buffer: ::wgpu::Buffer, len: usize) -> Self {
+        GpuBuffer { inner: Arc::new(Inner { device, buffer, len }) }
+    }
+
+    /// The device holding this buffer.
+    pub fn device(&self) -> &WgpuDevice {
+        &self.inner.device
+    }
+
+    /// Number of f32 elements.
+    pub fn len(&self) -> usize {
+        self.inner.len
+    }
+
+    /// Whether the buffer holds no element.
+    pub fn is_empty(&self) -> bool {
+        self.inner.len == 0
+    }
+
+    /// The underlying wgpu buffer (at least 4 bytes, even when empty).
+    pub fn raw(&self) -> &::wgpu::Buffer {
+        &self.inner.buffer
+    }
+
+    /// Copies the data back to the host (waits for all work submitted so far).
+    pub fn read(&self) -> Vec<f32> {
+        self.inner.device.read(&self.inner.buffer, self.inner.len)
+    }
+
+    /// `op` applied elementwise, as [`UnaryOp::apply`] does on the CPU.
+    pub fn unary(&self, op: UnaryOp) -> GpuBuffer {
+        let dev = self.device();
+        let n = self.len();
+        let out = dev.alloc(n, "unary op");
+        let (code, c0, c1) = unary_code(op);
+        let params = dev.uniform(&[u32_of(n, "elements"), code, c0.to_bits(), c1.to_bits()]);
+        dev.dispatch(Kernel::Unary, &[self.raw(), out.raw(), &params], dev.elementwise_groups(n));
+        out
+    }
+
+    /// `op(self, b)` where `self` has shape `a_shape` and `b` shape `b_shape`, both broadcast
+    /// (NumPy rules) to `out_shape`.
+    pub fn binary(&self, op: BinaryOp, a_shape: &[usize], b: &GpuBuffer, b_shape: &[usize], out_shape: &[usize]) -> GpuBuffer {
+        let dev = self.device();
+        assert!(b.device() == dev, "wgpu binary op: operands on different wgpu devices");
+        assert_eq!(numel(a_shape), self.len(), "wgpu binary op: shape {a_shape:?} for a buffer of {}", self.len());
+        assert_eq!(numel(b_shape), b.len(), "wgpu binary op: shape {b_shape:?} for a buffer of {}", b.len());
+        let n = numel(out_shape);
+        let out = dev.alloc(n, "binary op");
+        let rank = out_shape.len();
+        let mut info = Vec::with_capacity(4 + 3 * rank);
+        info.extend([u32_of(n, "elements"), rank as u32, binary_code(op), 0]);
+        info.extend(out_shape.iter().map(|&d| u32_of(d, "axis size")));
+        info.extend(broadcast_strides(a_shape, out_shape).iter().map(|&s| u32_of(s, "stride")));
+        info.extend(broadcast_strides(b_shape, out_shape).iter().map(|&s| u32_of(s, "stride")));
+        let info = dev.storage_words(&info);
+        dev.dispatch(Kernel::Binary, &[self.raw(), b.raw(), out.raw(), &info], dev.elementwise_groups(n));
+        out
+    }
+
+    /// Batched `op(self) op(b)`: `self` holds `batches` row-major `ar x ac` matrices, `b` one
+    /// (shared, when `!b_batched`) or `batches` `br x bc` matrices; `ta`, `tb` transpose each
+    /// operand. Returns `batches` row-major `m x n` matrices.
+    #[allow(clippy::too_many_arguments)]
+    pub fn matmul(
+        &self,
+        b: &GpuBuffer,
+        batches: usize,
+        (ar, ac): (usize, usize),
+        ta: Transpose,
+        (br, bc): (usize, usize),
+        tb: Transpose,
+        b_batched: bool,
+    ) -> GpuBuffer {
+        let dev = self.device();
+        assert!(b.device() == dev, "wgpu matmul: operands on different wgpu devices");
+        let (m, k) = if ta == Transpose::No { (ar, ac) } else { (ac, ar) };
+        let (k2, n) = if tb == Transpose::No { (br, bc) } else { (bc, br) };
+        assert_eq!(k, k2, "wgpu matmul of {m}x{k} by {k2}x{n}");
+        assert_eq!(self.len(), batches * ar * ac, "wgpu matmul: a holds {} f32, not {batches} x {ar}x{ac}", self.len());
+        let b_count = if b_batched { batches } else { 1 };
+        assert_eq!(b.len(), b_count * br * bc, "wgpu matmul: b holds {} f32, not {b_count} x {br}x{bc}", b.len());
+        // A shared b with an untransposed a is one product of (batches * m) x k by k x n.
+        let (batches, m) = if !b_batched && ta == Transpose::No { (1, batches * m) } else { (batches, m) };
+        let out = dev.alloc(batches * m * n, "matmul");
+        let params = dev.uniform(&[
+            u32_of(m, "rows"),
+            u32_of(n, "columns"),
+            u32_of(k, "inner size"),
+            u32_of(ac, "columns of a"),
+            u32_of(bc, "columns of b"),
+            (ta == Transpose::Yes) as u32,
+            (tb == Transpose::Yes) as u32,
+            u32_of(ar * ac, "matrix size of a"),
+            if b_batched { u32_of(br * bc, "matrix size of b") } else { 0 },
+            0,
+            0,
+            0,
+        ]);
+        let groups = [u32_of(n.div_ceil(64), "column tiles"), u32_of(m.div_ceil(64), "row tiles"), u32_of(batches, "batches")];
+        dev.dispatch(Kernel::Matmul, &[self.raw(), b.raw(), out.raw(), &params], groups);
+        out
+    }
+}

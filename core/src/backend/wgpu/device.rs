@@ -1,0 +1,314 @@
+//! The wgpu device: adapter selection, limits, buffer allocation and kernel dispatch.
+
+use std::collections::HashMap;
+use std::fmt;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use ::wgpu::util::DeviceExt;
+
+use super::buffer::GpuBuffer;
+use super::kernels::Kernel;
+use crate::error::{Error, Result};
+
+/// Source of device ids: devices compare equal only to clones of themselves.
+static NEXT_ID: AtomicU64 = AtomicU64::new(1);
+
+/// Threads per workgroup of the elementwise kernels (must match `@workgroup_size` in their WGSL).
+pub(crate) const ELEMENTWISE_WORKGROUP: u32 = 256;
+
+/// A wgpu adapter with its logical device and queue. Cheap to clone (shared); clones compare
+/// equal, separately created devices do not (their buffers cannot be mixed).
+#[derive(Clone)]
+pub struct WgpuDevice {
+    inner: Arc<Inner>,
+}
+
+struct Inner {
+    id: u64,
+    info: ::wgpu::AdapterInfo,
+    limits: ::wgpu::Limits,
+    device: ::wgpu::Device,
+    queue: ::wgpu::Queue,
+    pipelines: Mutex<HashMap<Kernel, ::wgpu::ComputePipeline>>,
+}
+
+impl fmt::Debug for WgpuDevice {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("WgpuDevice")
+            .field("id", &self.inner.id)
+            .field("adapter", &self.inner.info.name)
+            .field("backend", &self.inner.info.backend)
+            .field("device_type", &self.inner.info.device_type)
+            .finish()
+    }
+}
+
+impl PartialEq for WgpuDevice {
+    fn eq(&self, other: &Self) -> bool {
+        self.inner.id == other.inner.id
+    }
+}
+
+impl Eq for WgpuDevice {}
+
+impl WgpuDevice {
+    /// Opens the default adapter headless (no surface): the one named by `WGPU_ADAPTER_NAME`
+    /// when set, else the high-performance one; `WGPU_BACKEND` restricts the backends tried.
+    /// Fails with [`Error::Unsupported`] when no adapter is found.
+    pub fn new() -> Result<WgpuDevice> {
+        let instance = ::wgpu::Instance::new(::wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapter = pollster::block_on(::wgpu::util::initialize_adapter_from_env_or_default(&instance, None))
+            .map_err(|e| {
+                Error::Unsupported(format!(
+                    "no wgpu adapter found ({e}); snerl's wgpu backend needs a Vulkan driver: on a \
+                     machine without a GPU install Mesa's software driver lavapipe \
+                     (Debian/Ubuntu: `apt-get install mesa-vulkan-drivers`)"
+                ))
+            })?;
+        Self::from_adapter(adapter)
+    }
+
+    /// Opens a logical device on `adapter`, with the adapter's own limits (so buffers may be as
+    /// large as the hardware allows, not just as WebGPU's defaults).
+    pub fn from_adapter(adapter: ::wgpu::Adapter) -> Result<WgpuDevice> {
+        let info = adapter.get_info();
+        let desc = ::wgpu::DeviceDescriptor {
+            label: Some("snerl"),
+            required_limits: adapter.limits(),
+            ..Default::default()
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
+            .map_err(|e| Error::Unsupported(format!("wgpu adapter {}: cannot open a device: {e}", info.name)))?;
+        let limits = device.limits();
+        Ok(WgpuDevice {
+            inner: Arc::new(Inner {
+                id: NEXT_ID.fetch_add(1, Ordering::Relaxed),
+                info,
+                limits,
+                device,
+                queue,
+                pipelines: Mutex::new(HashMap::new()),
+            }),
+        })
+    }
+
+    /// The adapter's name (e.g. `llvmpipe (LLVM 19.1.7, 256 bits)` for lavapipe).
+    pub fn adapter_name(&self) -> String {
+        self.inner.info.name.clone()
+    }
+
+    /// Everything wgpu reports about the adapter (backend, device type, driver).
+    pub fn adapter_info(&self) -> &::wgpu::AdapterInfo {
+        &self.inner.info
+    }
+
+    /// Whether the adapter is a software rasteriser (lavapipe, WARP, SwiftShader): correct, slow.
+    pub fn is_software(&self) -> bool {
+        self.inner.info.device_type == ::wgpu::DeviceType::Cpu
+    }
+
+    /// The device's limits.
+    pub fn limits(&self) -> &::wgpu::Limits {
+        &self.inner.limits
+    }
+
+    /// The most f32 elements one buffer may hold on this device (a kernel binds whole buffers,
+    /// so this is the storage-binding limit, also bounded by the buffer-size limit).
+    pub fn max_buffer_elements(&self) -> usize {
+        let l = &self.inner.limits;
+        (l.max_storage_buffer_binding_size.min(l.max_buffer_size) / 4) as usize
+    }
+
+    /// The underlying wgpu device and queue, for code that adds its own kernels.
+    pub fn raw(&self) -> (&::wgpu::Device, &::wgpu::Queue) {
+        (&self.inner.device, &self.inner.queue)
+    }
+
+    /// Copies `data` to a new buffer on this device. Panics when it exceeds the device's
+    /// largest buffer (see [`WgpuDevice::try_upload`]).
+    pub fn upload(&self, data: &[f32]) -> GpuBuffer {
+        self.try_upload(data).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// Copies `data` to a new buffer on this device, or fails with [`Error::Unsupported`] when
+    /// it exceeds the device's largest buffer.
+    pub fn try_upload(&self, data: &[f32]) -> Result<GpuBuffer> {
+        self.check_len(data.len(), "upload")?;
+        let buffer = if data.is_empty() {
+            self.raw_buffer(1)
+        } else {
+            self.inner.device.create_buffer_init(&::wgpu::util::BufferInitDescriptor {
+                label: Some("snerl tensor"),
+                contents: bytemuck::cast_slice(data),
+                usage: Self::STORAGE_USAGE,
+            })
+        };
+        Ok(GpuBuffer::new(self.clone(), buffer, data.len()))
+    }
+
+    const STORAGE_USAGE: ::wgpu::BufferUsages = ::wgpu::BufferUsages::STORAGE
+        .union(::wgpu::BufferUsages::COPY_SRC)
+        .union(::wgpu::BufferUsages::COPY_DST);
+
+    /// Fails with a message naming the limit when `len` f32 do not fit one buffer.
+    pub(crate) fn check_len(&self, len: usize, what: &str) -> Result<()> {
+        let max = self.max_buffer_elements();
+        if len > max {
+            return Err(Error::Unsupported(format!(
+                "wgpu {what}: {len} f32 ({} bytes) exceed the largest buffer of adapter {} \
+                 ({} bytes = {max} f32); split the tensor or use the cpu device",
+                len as u64 * 4,
+                self.inner.info.name,
+                max as u64 * 4,
+            )));
+        }
+        Ok(())
+    }
+
+    /// An uninitialised storage buffer of `len` f32 (at least one element: wgpu bindings cannot
+    /// be empty). The caller has checked `len`.
+    fn raw_buffer(&self, len: usize) -> ::wgpu::Buffer {
+        self.inner.device.create_buffer(&::wgpu::BufferDescriptor {
+            label: Some("snerl tensor"),
+            size: (len.max(1) * 4) as u64,
+            usage: Self::STORAGE_USAGE,
+            mapped_at_creation: false,
+        })
+    }
+
+    /// A new output buffer of `len` f32; panics with the limit when it does not fit.
+    pub(crate) fn alloc(&self, len: usize, what: &str) -> GpuBuffer {
+        self.check_len(len, what).unwrap_or_else(|e| panic!("{e}"));
+        GpuBuffer::new(self.clone(), self.raw_buffer(len), len)
+    }
+
+    /// A small uniform buffer holding `params` (a kernel's sizes and constants).
+    pub(crate) fn uniform(&self, params: &[u32]) -> ::wgpu::Buffer {
+        self.inner.device.create_buffer_init(&::wgpu::util::BufferInitDescriptor {
+            label: Some("snerl params"),
+            contents: bytemuck::cast_slice(params),
+            usage: ::wgpu::BufferUsages::UNIFORM,
+        })
+    }
+
+    /// A read-only storage buffer holding `words` (variable-length kernel metadata).
+    pub(crate) fn storage_words(&self, words: &[u32]) -> ::wgpu::Buffer {
+        let words: Vec<u32> = if words.is_empty() { vec![0] } else { words.to_vec() };
+        self.inner.device.create_buffer_init(&::wgpu::util::BufferInitDescriptor {
+            label: Some("snerl metadata"),
+            contents: bytemuck::cast_slice(&words),
+            usage: ::wgpu::BufferUsages::STORAGE,
+        })
+    }
+
+    /// The compiled pipeline of `kernel`, compiled on first use.
+    fn pipeline(&self, kernel: Kernel) -> ::wgpu::ComputePipeline {
+        let mut cache = self.inner.pipelines.lock().unwrap_or_else(|e| e.into_inner());
+        cache
+            .entry(kernel)
+            .or_insert_with(|| {
+                let module = self.inner.device.create_shader_module(::wgpu::ShaderModuleDescriptor {
+                    label: Some(kernel.name()),
+                    source: ::wgpu::ShaderSource::Wgsl(kernel.source().into()),
+                });
+                self.inner.device.create_compute_pipeline(&::wgpu::ComputePipelineDescriptor {
+                    label: Some(kernel.name()),
+                    layout: None,
+                    module: &module,
+                    entry_point: Some("main"),
+                    compilation_options: Default::default(),
+                    cache: None,
+                })
+            })
+            .clone()
+    }
+
+    /// Records and submits one dispatch of `kernel` over `workgroups`, binding `buffers` to
+    /// `@group(0) @binding(0..)` in order. Does not wait: the queue orders later work after it.
+    pub(crate) fn dispatch(&self, kernel: Kernel, buffers: &[&::wgpu::Buffer], workgroups: [u32; 3]) {
+        let max = self.inner.limits.max_compute_workgroups_per_dimension;
+        assert!(
+            workgroups.iter().all(|&g| g <= max),
+            "wgpu {}: {workgroups:?} workgroups exceed the adapter's limit of {max} per dimension",
+            kernel.name()
+        );
+        if workgroups.contains(&0) {
+            return;
+        }
+        let pipeline = self.pipeline(kernel);
+        let entries: Vec<::wgpu::BindGroupEntry<'_>> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| ::wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+            .collect();
+        let bind_group = self.inner.device.create_bind_group(&::wgpu::BindGroupDescriptor {
+            label: Some(kernel.name()),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        });
+        let mut encoder = self
+            .inner
+            .device
+            .create_command_encoder(&::wgpu::CommandEncoderDescriptor { label: Some(kernel.name()) });
+        {
+            let mut pass = encoder
+                .begin_compute_pass(&::wgpu::ComputePassDescriptor { label: Some(kernel.name()), timestamp_writes: None });
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &bind_group, &[]);
+            pass.dispatch_workgroups(workgroups[0], workgroups[1], workgroups[2]);
+        }
+        self.inner.queue.submit([encoder.finish()]);
+    }
+
+    /// Workgroup counts covering `n` elements with one thread each, folded into two dimensions
+    /// when one would exceed the per-dimension limit. Kernels recover the element index as
+    /// `(wg.y * num_workgroups.x + wg.x) * 256 + local_index`.
+    pub(crate) fn elementwise_groups(&self, n: usize) -> [u32; 3] {
+        let groups = n.div_ceil(ELEMENTWISE_WORKGROUP as usize);
+        let max = self.inner.limits.max_compute_workgroups_per_dimension as usize;
+        if groups <= max {
+            [groups as u32, 1, 1]
+        } else {
+            let y = groups.div_ceil(max);
+            [groups.div_ceil(y) as u32, y as u32, 1]
+        }
+    }
+
+    /// Copies `len` f32 of `buffer` back to the host, waiting for all submitted work.
+    pub(crate) fn read(&self, buffer: &::wgpu::Buffer, len: usize) -> Vec<f32> {
+        if len == 0 {
+            return Vec::new();
+        }
+        let bytes = (len * 4) as u64;
+        let staging = self.inner.device.create_buffer(&::wgpu::BufferDescriptor {
+            label: Some("snerl readback"),
+            size: bytes,
+            usage: ::wgpu::BufferUsages::MAP_READ | ::wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self
+            .inner
+            .device
+            .create_command_encoder(&::wgpu::CommandEncoderDescriptor { label: Some("snerl readback") });
+        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes);
+        self.inner.queue.submit([encoder.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.slice(..).map_async(::wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.inner
+            .device
+            .poll(::wgpu::PollType::wait_indefinitely())
+            .unwrap_or_else(|e| panic!("wgpu readback on {}: {e}", self.inner.info.name));
+        rx.recv()
+            .expect("wgpu readback: map callback dropped")
+            .unwrap_or_else(|e| panic!("wgpu readback on {}: {e}", self.inner.info.name));
+        let view = staging.get_mapped_range(..).unwrap_or_else(|e| panic!("wgpu readback: {e}"));
+        // The mapping need not be 4-byte aligned for bytemuck's cast: copy element-wise.
+        let out = bytemuck::pod_collect_to_vec::<u8, f32>(&view);
+        drop(view);
+        staging.unmap();
+        out
+    }
+}

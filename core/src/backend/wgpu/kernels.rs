@@ -1,0 +1,32 @@
+//! The WGSL kernels of the wgpu backend, embedded at compile time. Each has one entry point
+//! `main` whose bindings are `@group(0) @binding(0..)` in the order [`super::WgpuDevice`]'s
+//! dispatch receives them.
+
+/// A compute kernel: a key in a device's pipeline cache.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub(crate) enum Kernel {
+    /// `out[i] = f(x[i])`; bindings: x, out, params (uniform).
+    Unary,
+    /// `out[i] = f(a[ia], b[ib])` with broadcast strides; bindings: a, b, out, info (storage).
+    Binary,
+    /// Tiled batched `op(a) op(b)`; bindings: a, b, out, params (uniform).
+    Matmul,
+}
+
+impl Kernel {
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            Kernel::Unary => "snerl unary",
+            Kernel::Binary => "snerl binary",
+            Kernel::Matmul => "snerl matmul",
+        }
+    }
+
+    pub(crate) fn source(self) -> &'static str {
+        match self {
+            Kernel::Unary => include_str!("unary.wgsl"),
+            Kernel::Binary => include_str!("binary.wgsl"),
+            Kernel::Matmul => include_str!("matmul.wgsl"),
+        }
+    }
+}

@@ -1,0 +1,14 @@
+//! A minimal wgpu backend (Vulkan; Mesa's lavapipe on machines without a GPU).
+//!
+//! - [`WgpuDevice`]: an adapter, its logical device and queue, and a cache of compiled kernels;
+//! - [`GpuBuffer`]: an immutable f32 buffer on a device, with the kernels the tensor ops call
+//!   (elementwise unary, broadcasting binary, batched matmul with optional transposes).
+//!
+//! Kernels are WGSL files next to this module, compiled once per device on first use.
+
+mod buffer;
+mod device;
+mod kernels;
+
+pub use buffer::GpuBuffer;
+pub use device::WgpuDevice;

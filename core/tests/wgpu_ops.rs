@@ -1,0 +1,214 @@
+//! The wgpu backend against the CPU path: every op the backend implements, on odd sizes and
+//! broadcasting shapes. Runs on any Vulkan adapter; on CPU-only machines on Mesa's lavapipe
+//! (`mesa-vulkan-drivers`): no test is skipped when there is no adapter, they fail.
+#![cfg(feature = "wgpu")]
+
+use std::sync::OnceLock;
+
+use snerl_core::backend::wgpu::WgpuDevice;
+use snerl_core::tensor::{BinaryOp, Transpose, UnaryOp};
+use snerl_core::{Device, Tensor};
+
+/// One device for the whole test binary (opening one costs ~100 ms on lavapipe).
+fn dev() -> &'static WgpuDevice {
+    static DEV: OnceLock<WgpuDevice> = OnceLock::new();
+    DEV.get_or_init(|| WgpuDevice::new().unwrap_or_else(|e| panic!("{e}")))
+}
+
+fn gpu() -> Device {
+    Device::Wgpu(dev().clone())
+}
+
+/// Deterministic values in about [-2, 2].
+fn values(n: usize, seed: f32) -> Vec<f32> {
+    (0..n).map(|i| 2.0 * ((i as f32 + 1.0) * 0.7548 + seed).sin()).collect()
+}
+
+fn tensor(shape: &[usize], seed: f32) -> Tensor {
+    Tensor::from_vec(values(shape.iter().product(), seed), shape)
+}
+
+/// `got` (any device) equals `want` (cpu) in shape and, elementwise, within `rel` relative
+/// error (absolute `rel` near 0); NaNs must match.
+#[track_caller]
+fn assert_close(got: &Tensor, want: &Tensor, rel: f32) {
+    assert_eq!(got.shape(), want.shape());
+    let got = got.to_vec();
+    for (i, (g, w)) in got.iter().zip(want.data()).enumerate() {
+        if w.is_nan() {
+            assert!(g.is_nan(), "element {i}: got {g}, want NaN");
+            continue;
+        }
+        if w.is_infinite() {
+            assert_eq!(g, w, "element {i}");
+            continue;
+        }
+        assert!((g - w).abs() <= rel * w.abs().max(1.0), "element {i}: got {g}, want {w}");
+    }
+}
+
+/// `a op(ta) x b op(tb)` on the GPU equals the CPU product.
+#[track_caller]
+fn check_matmul(a_shape: &[usize], ta: Transpose, b_shape: &[usize], tb: Transpose) {
+    let a = tensor(a_shape, 0.3);
+    let b = tensor(b_shape, 1.1);
+    let want = a.matmul_t(ta, &b, tb);
+    let got = a.to_device(&gpu()).matmul_t(ta, &b.to_device(&gpu()), tb);
+    assert_eq!(got.device(), gpu());
+    assert_close(&got, &want, 1e-5);
+}
+
+#[test]
+fn device_reports_an_adapter_and_compares_by_identity() {
+    let d = dev();
+    assert!(!d.adapter_name().is_empty());
+    assert_eq!(d, &d.clone());
+    assert!(gpu().to_string().starts_with("wgpu:"));
+    assert!(d.max_buffer_elements() >= 1 << 20);
+}
+
+#[test]
+fn upload_and_read_round_trip() {
+    for n in [0, 1, 3, 257, 10_000] {
+        let data = values(n, 0.5);
+        let buf = dev().upload(&data);
+        assert_eq!(buf.len(), n);
+        assert_eq!(buf.read(), data);
+    }
+    let t = tensor(&[2, 3, 4], 0.1);
+    let back = t.to_device(&gpu()).to_device(&Device::Cpu);
+    assert_eq!(back.shape(), t.shape());
+    assert_eq!(back.data(), t.data());
+    assert_eq!(Tensor::scalar(4.5).to_device(&gpu()).item(), 4.5);
+}
+
+#[test]
+fn uploads_beyond_the_device_limit_fail_with_a_clear_error() {
+    let too_many = dev().max_buffer_elements() + 1;
+    // An output of `too_many` elements from a broadcast: sizes are checked before allocating.
+    let msg = std::panic::catch_unwind(|| {
+        let x = dev().upload(&[1.0]);
+        x.binary(BinaryOp::Add, &[1], &x, &[1], &[too_many]);
+    })
+    .expect_err("an output beyond the device limit must panic");
+    let msg = msg.downcast_ref::<String>().cloned().unwrap_or_default();
+    assert!(msg.contains("exceed the largest buffer"), "{msg}");
+}
+
+#[test]
+fn matmul_plain_odd_sizes() {
+    check_matmul(&[5, 7], Transpose::No, &[7, 3], Transpose::No);
+    check_matmul(&[1, 1], Transpose::No, &[1, 1], Transpose::No);
+    // Not multiples of the 64 x 64 x 16 tile, spanning several tiles in each dimension.
+    check_matmul(&[67, 33], Transpose::No, &[33, 130], Transpose::No);
+    check_matmul(&[3, 0], Transpose::No, &[0, 2], Transpose::No);
+}
+
+#[test]
+fn matmul_transposes() {
+    check_matmul(&[33, 67], Transpose::Yes, &[33, 70], Transpose::No);
+    check_matmul(&[67, 33], Transpose::No, &[70, 33], Transpose::Yes);
+    check_matmul(&[33, 67], Transpose::Yes, &[70, 33], Transpose::Yes);
+}
+
+#[test]
+fn matmul_batched_and_shared() {
+    // Both operands batched.
+    check_matmul(&[3, 17, 9], Transpose::No, &[3, 9, 20], Transpose::No);
+    check_matmul(&[2, 2, 9, 17], Transpose::Yes, &[2, 2, 20, 9], Transpose::Yes);
+    // A matrix shared across batches (folded into one product), and with a transposed a.
+    check_matmul(&[4, 19, 9], Transpose::No, &[9, 70], Transpose::No);
+    check_matmul(&[4, 9, 19], Transpose::Yes, &[70, 9], Transpose::Yes);
+    check_matmul(&[2, 3, 5, 7], Transpose::No, &[7, 3], Transpose::No);
+}
+
+#[test]
+fn every_unary_op_matches_the_cpu() {
+    let x = Tensor::from_vec(
+        [values(300, 0.2), vec![0.0, -0.0, 1e-4, -1e-4, 1e-8, 15.0, -15.0, 30.0, -30.0, 90.0, -90.0]].concat(),
+        &[311],
+    );
+    let positive = x.unary(UnaryOp::Abs).add_scalar(1e-3);
+    let ops = [
+        UnaryOp::Neg,
+        UnaryOp::Abs,
+        UnaryOp::Relu,
+        UnaryOp::Sigmoid,
+        UnaryOp::Tanh,
+        UnaryOp::Softplus,
+        UnaryOp::Exp,
+        UnaryOp::Log,
+        UnaryOp::Sqrt,
+        UnaryOp::Pow(2.0),
+        UnaryOp::Pow(3.0),
+        UnaryOp::Pow(0.5),
+        UnaryOp::Pow(-1.5),
+        UnaryOp::Pow(0.0),
+        UnaryOp::Clamp(-0.5, 1.25),
+        UnaryOp::AddScalar(0.75),
+        UnaryOp::MulScalar(-3.5),
+    ];
+    for op in ops {
+        // Log, Sqrt and fractional powers on positive inputs; Exp below overflow.
+        let input = match op {
+            UnaryOp::Log | UnaryOp::Sqrt | UnaryOp::Pow(_) => positive.clone(),
+            UnaryOp::Exp => x.unary(UnaryOp::Clamp(-80.0, 80.0)),
+            _ => x.clone(),
+        };
+        let want = input.unary(op);
+        let got = input.to_device(&gpu()).unary(op);
+        assert_eq!(got.device(), gpu());
+        // Exp amplifies the input's rounding; pow goes through exp2(p log2 x).
+        let rel = if matches!(op, UnaryOp::Exp | UnaryOp::Pow(_)) { 1e-5 * 4.0 } else { 1e-5 };
+        assert_close(&got, &want, rel);
+    }
+    // Integral powers of negative numbers, as powf gives them.
+    let neg = Tensor::from_slice(&[-2.0, -0.5, -3.0], &[3]);
+    for p in [2.0, 3.0, -1.0] {
+        assert_close(&neg.to_device(&gpu()).unary(UnaryOp::Pow(p)), &neg.unary(UnaryOp::Pow(p)), 1e-5);
+    }
+}
+
+#[test]
+fn every_binary_op_broadcasts_like_the_cpu() {
+    let shapes: [(&[usize], &[usize]); 7] = [
+        (&[2, 3], &[2, 3]),
+        (&[2, 3], &[3]),
+        (&[3], &[2, 3]),
+        (&[4, 1, 3], &[2, 1]),
+        (&[2, 1], &[4, 1, 3]),
+        (&[5, 4], &[]),
+        (&[], &[5, 4]),
+    ];
+    for op in [BinaryOp::Add, BinaryOp::Sub, BinaryOp::Mul, BinaryOp::Div] {
+        for (sa, sb) in shapes {
+            let a = tensor(sa, 0.4);
+            let b = tensor(sb, 2.3).unary(UnaryOp::Abs).add_scalar(0.5); // no division by ~0
+            let want = a.binary(op, &b);
+            let got = a.to_device(&gpu()).binary(op, &b.to_device(&gpu()));
+            assert_close(&got, &want, 1e-6);
+        }
+    }
+    let s = Tensor::scalar(3.0);
+    assert_eq!(s.to_device(&gpu()).mul(&Tensor::scalar(-2.0).to_device(&gpu())).item(), -6.0);
+}
+
+#[test]
+fn tensor_api_on_the_gpu_matches_the_cpu() {
+    // A two-layer MLP forward with the ordinary Tensor API, then moved back.
+    let x = tensor(&[37, 12], 0.0);
+    let w1 = tensor(&[12, 29], 1.0).mul_scalar(0.3);
+    let b1 = tensor(&[29], 2.0);
+    let w2 = tensor(&[29, 5], 3.0).mul_scalar(0.2);
+    let forward = |x: &Tensor, w1: &Tensor, b1: &Tensor, w2: &Tensor| {
+        let h = x.matmul(w1).add(b1).relu();
+        let y = h.matmul(w2).sigmoid();
+        y.sub(&y.mul(&y)).add_scalar(1.0).sqrt().div(&h.matmul(w2).exp().add_scalar(1.0)).tanh()
+    };
+    let want = forward(&x, &w1, &b1, &w2);
+    let g = gpu();
+    let got = forward(&x.to_device(&g), &w1.to_device(&g), &b1.to_device(&g), &w2.to_device(&g));
+    assert_eq!(got.device(), g);
+    assert_close(&got.to_device(&Device::Cpu), &want, 1e-5);
+    assert!(got.max_abs_diff(&want) < 1e-5);
+}
