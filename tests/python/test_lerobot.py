@@ -136,6 +136,21 @@ def test_lerobot_loads_the_export(collected, exported):
 
 
 @needs_lerobot
+def test_video_export_is_close(collected, tmp_path):
+    from snerl.lerobot_io import import_lerobot
+
+    out = tmp_path / "videos"
+    assert main(["export-lerobot", str(collected), "--out", str(out), "--videos",
+                 "--quiet"]) == 0
+    assert not (out / "images").exists()
+    back = import_lerobot(out, tmp_path / "back", log=lambda msg: None)
+    src, b = Dataset(collected).episode(1), Dataset(back["out"]).episode(1)
+    assert np.abs(src["rgb"].astype(int) - b["rgb"]).mean() < 8  # lossy, but the same pictures
+    for name in ("semantic", "cam_to_world", "state", "action", "reward", "success"):
+        np.testing.assert_array_equal(src[name], b[name], err_msg=name)
+
+
+@needs_lerobot
 def test_import_with_the_exported_calibration_file(collected, exported, tmp_path):
     out = tmp_path / "calib"
     calib = exported / "snerl_calibration.json"

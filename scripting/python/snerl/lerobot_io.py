@@ -311,6 +311,7 @@ def export_lerobot(src, out, repo_id: str | None = None, fps: int | None = None,
     finally:
         bar.close()
         lds.finalize()
+    _remove_empty_dirs(out / "images")  # LeRobot's temporary PNG folders, emptied after encoding
     snerl_meta = {k: v for k, v in meta.items() if k != "shards"}
     atomic_write_json(out / SNERL_META_FILE, {
         "snerl_meta": snerl_meta, "cameras": names, "source": str(Path(src).resolve()),
@@ -321,6 +322,13 @@ def export_lerobot(src, out, repo_id: str | None = None, fps: int | None = None,
     atomic_write_json(out / CALIBRATION_FILE, calibration_dict(meta, names, *first))
     return {"out": str(out), "repo_id": repo_id, "episodes": len(ds), "frames": frames,
             "fps": fps, "videos": use_videos, "cameras": names}
+
+
+def _remove_empty_dirs(path: Path) -> None:
+    if path.is_dir() and not any(p.is_file() for p in path.rglob("*")):
+        for d in sorted(path.rglob("*"), key=lambda p: len(p.parts), reverse=True):
+            d.rmdir()
+        path.rmdir()
 
 
 def _frame(meta, names, ep, i, feats) -> dict:
