@@ -62,6 +62,15 @@ mod data {
         std::fs::write(&p, serde_json::to_string(&v).unwrap()).unwrap();
     }
 
+    /// The reader can be shared across threads (data loaders, Python bindings).
+    #[test]
+    fn dataset_is_send_and_sync() {
+        fn check<T: Send + Sync>() {}
+        check::<Dataset>();
+        check::<RaySampler>();
+        check::<RayBatch>();
+    }
+
     const SHARD1: &str = "shards/episode-00001.safetensors";
 
     // ---------------------------------------------------------------- open and accessors
@@ -110,6 +119,11 @@ mod data {
                 assert_eq!(sc.features_f32(v).unwrap().unwrap().len(), 24);
             }
         }
+        let imgs = ds.images_f32(4, &[2, 0]).unwrap();
+        assert_eq!(imgs.len(), 2 * 80 * 3);
+        assert_eq!(imgs[0], ds.rgb(4, 2).unwrap()[0] as f32 / 255.0);
+        assert_eq!(imgs[240 + 5], ds.rgb(4, 0).unwrap()[5] as f32 / 255.0);
+
         // Out-of-range indices are errors, not panics.
         assert!(ds.scene(6).unwrap_err().to_string().contains("scene index 6 out of range"));
         assert!(ds.rgb(0, 3).unwrap_err().to_string().contains("view index 3 out of range"));

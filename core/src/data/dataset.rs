@@ -198,6 +198,18 @@ impl Dataset {
         self.scene(scene)?.camera(view)
     }
 
+    /// Images of `views` of a scene as f32 in `[0, 1]`, `[K, H, W, 3]` (K = `views.len()`),
+    /// e.g. the encoder's input views of a [`super::RayBatch`].
+    pub fn images_f32(&self, scene: usize, views: &[usize]) -> Result<Vec<f32>> {
+        let sc = self.scene(scene)?;
+        let (h, w) = self.image_size();
+        let mut out = Vec::with_capacity(views.len() * h * w * 3);
+        for &v in views {
+            out.extend(sc.rgb(v)?.iter().map(|&c| c as f32 / 255.0));
+        }
+        Ok(out)
+    }
+
     /// The world-space ray through the centre of pixel (column `u`, row `v`) of a view.
     pub fn ray(&self, scene: usize, view: usize, u: usize, v: usize) -> Result<Ray> {
         let cam = self.camera(scene, view)?;
