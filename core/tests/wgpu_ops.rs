@@ -212,3 +212,25 @@ fn tensor_api_on_the_gpu_matches_the_cpu() {
     assert_close(&got.to_device(&Device::Cpu), &want, 1e-5);
     assert!(got.max_abs_diff(&want) < 1e-5);
 }
+
+/// Throughput of the tiled matmul (not a correctness check; run with
+/// `cargo test -p snerl-core --features wgpu --test wgpu_ops -- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn matmul_throughput() {
+    let g = gpu();
+    for n in [256usize, 512, 1024] {
+        let a = tensor(&[n, n], 0.1).to_device(&g);
+        let b = tensor(&[n, n], 0.2).to_device(&g);
+        a.matmul(&b).to_vec(); // compile and warm up
+        let reps = 3;
+        let t = std::time::Instant::now();
+        let mut c = a.clone();
+        for _ in 0..reps {
+            c = a.matmul(&b);
+        }
+        c.to_vec();
+        let s = t.elapsed().as_secs_f64() / reps as f64;
+        println!("{}: {n}x{n}x{n} matmul {:.1} ms, {:.2} GFLOP/s", dev().adapter_name(), s * 1e3, 2.0 * (n as f64).powi(3) / s / 1e9);
+    }
+}

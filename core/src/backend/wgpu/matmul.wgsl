@@ -32,8 +32,9 @@ const BK: u32 = 16u;
 @group(0) @binding(3) var<uniform> p: Params;
 
 // k-major tiles: as_t[q * BM + r] = op(a)[row0 + r, k0 + q], bs_t[q * BN + j] = op(b)[k0 + q, col0 + j].
-var<workgroup> as_t: array<f32, 1024>;
-var<workgroup> bs_t: array<f32, 1024>;
+// Stored as vec4 so the inner loop reads a thread's 4 rows (columns) in one load.
+var<workgroup> as_t: array<vec4<f32>, 256>;
+var<workgroup> bs_t: array<vec4<f32>, 256>;
 
 fn load_a(base: u32, i: u32, q: u32) -> f32 {
     if i >= p.m || q >= p.k {
@@ -69,12 +70,12 @@ fn main(
     let tr = lid.y * 4u;
     let tc = lid.x * 4u;
 
-    var acc: array<f32, 16>;
-    for (var i = 0u; i < 16u; i++) {
-        acc[i] = 0.0;
-    }
-    var av: array<f32, 4>;
-    var bv: array<f32, 4>;
+    // Row i of the thread's 4 x 4 block in c_i (vectors, not an indexed array: drivers keep
+    // them in registers).
+    var c0 = vec4<f32>(0.0);
+    var c1 = vec4<f32>(0.0);
+    var c2 = vec4<f32>(0.0);
+    var c3 = vec4<f32>(0.0);
 
     for (var k0 = 0u; k0 < p.k; k0 += BK) {
         for (var t = 0u; t < 4u; t++) {
@@ -90,7 +91,7 @@ fn main(
                 q = e / BM;
                 r = e % BM;
             }
-            as_t[q * BM + r] = load_a(a_base, row0 + r, k0 + q);
+            as_t[(q * BM + r) / 4u][r % 4u] = load_a(a_base, row0 + r, k0 + q);
             var qb: u32;
             var j: u32;
             if p.tb == 0u {
@@ -100,33 +101,42 @@ fn main(
                 j = e / BK;
                 qb = e % BK;
             }
-            bs_t[qb * BN + j] = load_b(b_base, k0 + qb, col0 + j);
+            bs_t[(qb * BN + j) / 4u][j % 4u] = load_b(b_base, k0 + qb, col0 + j);
         }
         workgroupBarrier();
         for (var q = 0u; q < BK; q++) {
-            for (var i = 0u; i < 4u; i++) {
-                av[i] = as_t[q * BM + tr + i];
-                bv[i] = bs_t[q * BN + tc + i];
-            }
-            for (var i = 0u; i < 4u; i++) {
-                for (var j = 0u; j < 4u; j++) {
-                    acc[i * 4u + j] += av[i] * bv[j];
-                }
-            }
+            let av = as_t[(q * BM + tr) / 4u];
+            let bv = bs_t[(q * BN + tc) / 4u];
+            c0 += av.x * bv;
+            c1 += av.y * bv;
+            c2 += av.z * bv;
+            c3 += av.w * bv;
         }
         workgroupBarrier();
     }
 
     let c_base = z * p.m * p.n;
-    for (var i = 0u; i < 4u; i++) {
-        let row = row0 + tr + i;
-        if row < p.m {
-            for (var j = 0u; j < 4u; j++) {
-                let col = col0 + tc + j;
-                if col < p.n {
-                    c[c_base + row * p.n + col] = acc[i * 4u + j];
-                }
-            }
-        }
+    store_row(c_base, row0 + tr, col0 + tc, c0);
+    store_row(c_base, row0 + tr + 1u, col0 + tc, c1);
+    store_row(c_base, row0 + tr + 2u, col0 + tc, c2);
+    store_row(c_base, row0 + tr + 3u, col0 + tc, c3);
+}
+
+fn store_row(base: u32, row: u32, col: u32, v: vec4<f32>) {
+    if row >= p.m {
+        return;
+    }
+    let o = base + row * p.n + col;
+    if col < p.n {
+        c[o] = v.x;
+    }
+    if col + 1u < p.n {
+        c[o + 1u] = v.y;
+    }
+    if col + 2u < p.n {
+        c[o + 2u] = v.z;
+    }
+    if col + 3u < p.n {
+        c[o + 3u] = v.w;
     }
 }
