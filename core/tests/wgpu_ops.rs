@@ -83,19 +83,6 @@ fn upload_and_read_round_trip() {
 }
 
 #[test]
-fn uploads_beyond_the_device_limit_fail_with_a_clear_error() {
-    let too_many = dev().max_buffer_elements() + 1;
-    // An output of `too_many` elements from a broadcast: sizes are checked before allocating.
-    let msg = std::panic::catch_unwind(|| {
-        let x = dev().upload(&[1.0]);
-        x.binary(BinaryOp::Add, &[1], &x, &[1], &[too_many]);
-    })
-    .expect_err("an output beyond the device limit must panic");
-    let msg = msg.downcast_ref::<String>().cloned().unwrap_or_default();
-    assert!(msg.contains("exceed the largest buffer"), "{msg}");
-}
-
-#[test]
 fn matmul_plain_odd_sizes() {
     check_matmul(&[5, 7], Transpose::No, &[7, 3], Transpose::No);
     check_matmul(&[1, 1], Transpose::No, &[1, 1], Transpose::No);
@@ -120,6 +107,59 @@ fn matmul_batched_and_shared() {
     check_matmul(&[4, 19, 9], Transpose::No, &[9, 70], Transpose::No);
     check_matmul(&[4, 9, 19], Transpose::Yes, &[70, 9], Transpose::Yes);
     check_matmul(&[2, 3, 5, 7], Transpose::No, &[7, 3], Transpose::No);
+}
+
+/// A device with a tiny workgroup grid and binding size, to reach the paths for large work.
+fn small_dev() -> &'static WgpuDevice {
+    static DEV: OnceLock<WgpuDevice> = OnceLock::new();
+    DEV.get_or_init(|| {
+        WgpuDevice::new_with_limits(|l| {
+            l.max_compute_workgroups_per_dimension = 4;
+            l.max_storage_buffer_binding_size = 1 << 16;
+        })
+        .unwrap_or_else(|e| panic!("{e}"))
+    })
+}
+
+#[test]
+fn grids_beyond_the_workgroup_limit_are_split() {
+    let d = small_dev();
+    assert_eq!(d.limits().max_compute_workgroups_per_dimension, 4);
+    let g = Device::Wgpu(d.clone());
+    let on = |shape: &[usize], seed| tensor(shape, seed);
+    let check = |a: Tensor, ta, b: Tensor, tb| {
+        let want = a.matmul_t(ta, &b, tb);
+        assert_close(&a.to_device(&g).matmul_t(ta, &b.to_device(&g), tb), &want, 1e-5);
+    };
+    // 9 batches (3 dispatches of at most 4) of 5 row tiles (2 dispatches), within the
+    // 16384-element binding limit.
+    check(on(&[9, 300, 3], 0.1), Transpose::No, on(&[9, 3, 6], 0.2), Transpose::No);
+    check(on(&[9, 3, 300], 0.1), Transpose::Yes, on(&[3, 6], 0.2), Transpose::No);
+    // A shared b folds 9 x 40 rows into 360: 6 row tiles.
+    check(on(&[9, 40, 3], 0.1), Transpose::No, on(&[3, 5], 0.2), Transpose::No);
+    // Elementwise over more than 4 workgroups of 256: folded into a second dimension.
+    let n = 7 * 450; // 13 workgroups
+    let x = tensor(&[n], 0.3);
+    assert_close(&x.to_device(&g).exp(), &x.exp(), 1e-5);
+    let y = tensor(&[n / 7, 7], 0.5);
+    assert_close(&y.to_device(&g).mul(&x.to_device(&g).reshape(&[n / 7, 7])), &y.mul(&x.reshape(&[n / 7, 7])), 1e-6);
+}
+
+#[test]
+fn buffers_beyond_the_binding_limit_fail_with_a_clear_error() {
+    let d = small_dev();
+    assert_eq!(d.max_buffer_elements(), 1 << 14);
+    assert!(d.try_upload(&vec![1.0; 1 << 14]).is_ok());
+    let err = d.try_upload(&vec![1.0; (1 << 14) + 1]).unwrap_err().to_string();
+    assert!(err.contains("exceed the largest buffer") && err.contains("65536 bytes"), "{err}");
+    // Outputs are checked before allocating: a broadcast to too many elements panics clearly.
+    let msg = std::panic::catch_unwind(|| {
+        let x = small_dev().upload(&[1.0]);
+        x.binary(BinaryOp::Add, &[1], &x, &[1], &[1 << 15]);
+    })
+    .expect_err("an output beyond the device limit must panic");
+    let msg = msg.downcast_ref::<String>().cloned().unwrap_or_default();
+    assert!(msg.contains("exceed the largest buffer"), "{msg}");
 }
 
 #[test]

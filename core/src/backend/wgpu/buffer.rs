@@ -148,22 +148,31 @@ impl GpuBuffer {
         // A shared b with an untransposed a is one product of (batches * m) x k by k x n.
         let (batches, m) = if !b_batched && ta == Transpose::No { (1, batches * m) } else { (batches, m) };
         let out = dev.alloc(batches * m * n, "matmul");
-        let params = dev.uniform(&[
-            u32_of(m, "rows"),
-            u32_of(n, "columns"),
-            u32_of(k, "inner size"),
-            u32_of(ac, "columns of a"),
-            u32_of(bc, "columns of b"),
-            (ta == Transpose::Yes) as u32,
-            (tb == Transpose::Yes) as u32,
-            u32_of(ar * ac, "matrix size of a"),
-            if b_batched { u32_of(br * bc, "matrix size of b") } else { 0 },
-            0,
-            0,
-            0,
-        ]);
-        let groups = [u32_of(n.div_ceil(64), "column tiles"), u32_of(m.div_ceil(64), "row tiles"), u32_of(batches, "batches")];
-        dev.dispatch(Kernel::Matmul, &[self.raw(), b.raw(), out.raw(), &params], groups);
+        let (col_tiles, row_tiles) = (u32_of(n.div_ceil(64), "column tiles"), u32_of(m.div_ceil(64), "row tiles"));
+        let batches = u32_of(batches, "batches");
+        let max = dev.limits().max_compute_workgroups_per_dimension;
+        assert!(col_tiles <= max, "wgpu matmul: {n} columns exceed the adapter's grid ({max} tiles of 64)");
+        // Grids taller or deeper than the workgroup limit run as several dispatches.
+        for z0 in (0..batches).step_by(max as usize) {
+            for tile0 in (0..row_tiles).step_by(max as usize) {
+                let params = dev.uniform(&[
+                    u32_of(m, "rows"),
+                    u32_of(n, "columns"),
+                    u32_of(k, "inner size"),
+                    u32_of(ac, "columns of a"),
+                    u32_of(bc, "columns of b"),
+                    (ta == Transpose::Yes) as u32,
+                    (tb == Transpose::Yes) as u32,
+                    u32_of(ar * ac, "matrix size of a"),
+                    if b_batched { u32_of(br * bc, "matrix size of b") } else { 0 },
+                    tile0,
+                    z0,
+                    0,
+                ]);
+                let groups = [col_tiles, (row_tiles - tile0).min(max), (batches - z0).min(max)];
+                dev.dispatch(Kernel::Matmul, &[self.raw(), b.raw(), out.raw(), &params], groups);
+            }
+        }
         out
     }
 }

@@ -57,6 +57,13 @@ impl WgpuDevice {
     /// when set, else the high-performance one; `WGPU_BACKEND` restricts the backends tried.
     /// Fails with [`Error::Unsupported`] when no adapter is found.
     pub fn new() -> Result<WgpuDevice> {
+        Self::new_with_limits(|_| {})
+    }
+
+    /// [`WgpuDevice::new`] with the adapter's limits changed by `edit` first; lowering them
+    /// (e.g. the workgroup grid or the binding size) lets tests reach the paths for large
+    /// work on small inputs.
+    pub fn new_with_limits(edit: impl FnOnce(&mut ::wgpu::Limits)) -> Result<WgpuDevice> {
         let instance = ::wgpu::Instance::new(::wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let adapter = pollster::block_on(::wgpu::util::initialize_adapter_from_env_or_default(&instance, None))
             .map_err(|e| {
@@ -66,16 +73,19 @@ impl WgpuDevice {
                      (Debian/Ubuntu: `apt-get install mesa-vulkan-drivers`)"
                 ))
             })?;
-        Self::from_adapter(adapter)
+        let mut limits = adapter.limits();
+        edit(&mut limits);
+        Self::from_adapter(adapter, limits)
     }
 
-    /// Opens a logical device on `adapter`, with the adapter's own limits (so buffers may be as
-    /// large as the hardware allows, not just as WebGPU's defaults).
-    pub fn from_adapter(adapter: ::wgpu::Adapter) -> Result<WgpuDevice> {
+    /// Opens a logical device on `adapter` with `limits` (at most the adapter's own,
+    /// `adapter.limits()`; [`WgpuDevice::new`] asks for all of them, so buffers may be as large
+    /// as the hardware allows, not just as WebGPU's defaults).
+    pub fn from_adapter(adapter: ::wgpu::Adapter, limits: ::wgpu::Limits) -> Result<WgpuDevice> {
         let info = adapter.get_info();
         let desc = ::wgpu::DeviceDescriptor {
             label: Some("snerl"),
-            required_limits: adapter.limits(),
+            required_limits: limits,
             ..Default::default()
         };
         let (device, queue) = pollster::block_on(adapter.request_device(&desc))

@@ -17,9 +17,11 @@ struct Params {
     tb: u32,
     a_batch: u32,
     b_batch: u32,
-    pad0: u32,
-    pad1: u32,
-    pad2: u32,
+    // Offsets of this dispatch's first row tile and batch (a large product takes several
+    // dispatches when its grid exceeds the per-dimension workgroup limit).
+    tile0: u32,
+    z0: u32,
+    pad: u32,
 }
 
 const BM: u32 = 64u;
@@ -62,10 +64,10 @@ fn main(
     @builtin(local_invocation_id) lid: vec3<u32>,
     @builtin(local_invocation_index) li: u32,
 ) {
-    let z = wg.z;
+    let z = wg.z + p.z0;
     let a_base = z * p.a_batch;
     let b_base = z * p.b_batch;
-    let row0 = wg.y * BM;
+    let row0 = (wg.y + p.tile0) * BM;
     let col0 = wg.x * BN;
     let tr = lid.y * 4u;
     let tc = lid.x * 4u;
