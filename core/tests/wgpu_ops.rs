@@ -259,6 +259,14 @@ fn tensor_api_on_the_gpu_matches_the_cpu() {
 #[ignore]
 fn matmul_throughput() {
     let g = gpu();
+    let l = dev().limits();
+    println!(
+        "{:?}; max storage binding {} B, max buffer {} B, {} workgroups per dimension",
+        dev().adapter_info().device_type,
+        l.max_storage_buffer_binding_size,
+        l.max_buffer_size,
+        l.max_compute_workgroups_per_dimension
+    );
     for n in [256usize, 512, 1024] {
         let a = tensor(&[n, n], 0.1).to_device(&g);
         let b = tensor(&[n, n], 0.2).to_device(&g);
@@ -271,6 +279,20 @@ fn matmul_throughput() {
         }
         c.to_vec();
         let s = t.elapsed().as_secs_f64() / reps as f64;
-        println!("{}: {n}x{n}x{n} matmul {:.1} ms, {:.2} GFLOP/s", dev().adapter_name(), s * 1e3, 2.0 * (n as f64).powi(3) / s / 1e9);
+        let (ca, cb) = (a.to_device(&Device::Cpu), b.to_device(&Device::Cpu));
+        let t = std::time::Instant::now();
+        for _ in 0..reps {
+            c = ca.matmul(&cb);
+        }
+        let cpu = t.elapsed().as_secs_f64() / reps as f64;
+        let gflops = |s: f64| 2.0 * (n as f64).powi(3) / s / 1e9;
+        println!(
+            "{n}x{n}x{n} matmul: {}: {:.1} ms, {:.2} GFLOP/s; cpu (faer): {:.1} ms, {:.1} GFLOP/s",
+            dev().adapter_name(),
+            s * 1e3,
+            gflops(s),
+            cpu * 1e3,
+            gflops(cpu)
+        );
     }
 }
