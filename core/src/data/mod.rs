@@ -6,7 +6,8 @@
 //! - [`Dataset::validate`] checks content (checksums, poses, intrinsics, labels, indices) and
 //!   returns a [`Report`] of every [`Problem`], each naming file, tensor and (scene, view).
 //! - [`rays`]: the camera convention ([`Camera`], [`camera_ray`], [`project`]) and the
-//!   pretraining [`RaySampler`] producing [`RayBatch`]es, seeded through [`RandomSource`].
+//!   pretraining [`RaySampler`] producing [`RayBatch`]es, drawing from the engine's
+//!   [`crate::Rng`] (through the [`RandomSource`] trait).
 //! - [`synth`]: small valid synthetic datasets (tests, examples).
 
 pub mod dataset;

@@ -13,7 +13,7 @@
 //! Arithmetic is done in f64 and stored as f32.
 
 use super::dataset::{Dataset, Mat3, Mat4};
-use crate::{Error, Result};
+use crate::{Error, Result, Rng};
 
 /// A ray in world space; `direction` has unit length.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -140,8 +140,8 @@ fn inverse3(a: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
 // ---------------------------------------------------------------------------------------------
 // Random numbers
 
-/// The random source the sampler draws from. Anything yielding uniform `u64`s will do (the
-/// engine's generator will implement this); [`SplitMix64`] is a small local one.
+/// The random source the sampler draws from. Callers pass the engine's generator,
+/// [`crate::Rng`] (one seed fixes a run); anything yielding uniform `u64`s will do.
 pub trait RandomSource {
     /// A uniformly distributed `u64`.
     fn next_u64(&mut self) -> u64;
@@ -164,7 +164,25 @@ pub trait RandomSource {
     }
 }
 
-/// SplitMix64 (Steele, Lea, Flood 2014): a tiny, fast, seedable generator.
+/// The engine's generator: `below` and `next_f32` are [`Rng::below`] and [`Rng::uniform`], so
+/// a sampler draw consumes the same stream as any other consumer of the run's `Rng`.
+impl RandomSource for Rng {
+    fn next_u64(&mut self) -> u64 {
+        Rng::next_u64(self)
+    }
+
+    fn below(&mut self, n: u64) -> u64 {
+        assert!(n > 0, "below(0)");
+        Rng::below(self, usize::try_from(n).expect("below: n fits in usize")) as u64
+    }
+
+    fn next_f32(&mut self) -> f32 {
+        self.uniform(0.0, 1.0)
+    }
+}
+
+/// SplitMix64 (Steele, Lea, Flood 2014): a tiny seedable generator with a fixed, documented
+/// stream. Kept for tests that pin exact draws (core/tests/data_store.rs); code uses [`Rng`].
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SplitMix64 {
     state: u64,
@@ -518,5 +536,42 @@ mod tests {
             let f = a.next_f32();
             assert!((0.0..1.0).contains(&f));
         }
+    }
+    #[test]
+    fn engine_rng_is_a_random_source() {
+        // The trait methods are the engine's own draws, stream for stream.
+        let (mut a, mut b) = (Rng::new(5), Rng::new(5));
+        for n in [1u64, 2, 3, 7, 1000] {
+            assert_eq!(RandomSource::below(&mut a, n), b.below(n as usize) as u64);
+        }
+        assert_eq!(RandomSource::next_u64(&mut a), b.next_u64());
+        assert_eq!(a.next_f32(), b.uniform(0.0, 1.0));
+        let mut counts = [0usize; 3];
+        for _ in 0..3000 {
+            counts[RandomSource::below(&mut a, 3) as usize] += 1;
+        }
+        assert!(counts.iter().all(|&c| c > 900), "{counts:?}");
+        assert!((0..1000).all(|_| (0.0..1.0).contains(&a.next_f32())));
+    }
+
+    #[test]
+    fn sampler_with_engine_rng_is_deterministic_per_seed() {
+        use super::super::synth::{SynthDataset, SynthSpec};
+        let dir = std::env::temp_dir().join(format!("snerl-rays-rng-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let spec = SynthSpec { height: 8, width: 6, views: 3, ..SynthSpec::default() };
+        SynthDataset::new(&spec).write(&dir).unwrap();
+        let ds = Dataset::open(&dir).unwrap();
+        let s = RaySampler::new(SamplerConfig { rays: 20, input_views: Some(2), target: TargetView::HeldOut, ..SamplerConfig::default() });
+        let run = |seed| {
+            let mut rng = Rng::new(seed);
+            (0..4).map(|_| s.sample(&ds, &mut rng).unwrap()).collect::<Vec<_>>()
+        };
+        let a = run(11);
+        assert_eq!(a, run(11));
+        assert_ne!(a, run(12));
+        assert!(a.iter().all(|b| b.len() == 20 && !b.input_views.contains(&b.target_view)));
+        drop(ds);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
