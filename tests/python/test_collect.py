@@ -2,12 +2,16 @@
 
 from pathlib import Path
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
 from snerl.cli import main
-from snerl.collect import collect
-from snerl.store import Dataset, shard_name, validate
+from snerl.collect import POLICIES, _Plan, collect, dataset_meta, expert_policy, run_episode
+from snerl.envs import make_env
+from snerl.store import Dataset, DatasetWriter, shard_name, validate
 
 SMALL = dict(episodes=3, steps=4, image_size=32, progress=False)
 
@@ -40,6 +44,64 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path):
     assert (cut / shard_name(0)).read_bytes() == first, "an existing shard was rewritten"
     assert files(cut) == files(full)
     assert validate(cut) == []
+
+
+def test_shard_bytes_are_a_function_of_its_tensors(tmp_path):
+    """Writing the same episode again gives the same bytes (the resume test's premise).
+
+    safetensors' own writer emits the ``__metadata__`` keys in a random (Rust HashMap) order,
+    so two writes of one episode differed in ~half the cases; 24 writes make that certain.
+    """
+    collect("window-open", tmp_path / "a", policy="random", seed=0, episodes=1, steps=2,
+            image_size=16, progress=False)
+    ds = Dataset(tmp_path / "a")
+    arrays, first = ds.episode(0), (tmp_path / "a" / shard_name(0)).read_bytes()
+    meta = {k: v for k, v in ds.meta.items() if k not in ("format", "format_version", "shards")}
+    for i in range(24):
+        DatasetWriter(tmp_path / f"w{i}", meta).write_episode(0, arrays)
+        assert (tmp_path / f"w{i}" / shard_name(0)).read_bytes() == first, f"write {i}"
+
+
+def _collect_alone(out, task, policy, seed, episodes, steps, episode, image_size=16):
+    """Collect only ``episode`` of a dataset, in a fresh environment."""
+    env = make_env(task, image_size=image_size, seed=seed)
+    try:
+        expert = expert_policy(env.env_id) if policy != "random" else None
+        arrays = run_episode(env, _Plan(policy, seed, episode, steps, expert), episode, steps)
+        writer = DatasetWriter(out, dataset_meta(env, policy, seed, episodes, steps))
+        writer.write_episode(episode, arrays)
+    finally:
+        env.close()
+    return arrays
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+def test_episode_alone_equals_episode_of_a_full_run(tmp_path, policy):
+    """Episode k > 1 collected alone, in a fresh env, is episode k of an uninterrupted run."""
+    seed, episodes, steps = 4, 3, 3
+    full = tmp_path / "full"
+    collect("soccer", full, policy=policy, seed=seed, episodes=episodes, steps=steps,
+            image_size=16, progress=False)
+    want = Dataset(full).episode(2)
+    alone = _collect_alone(tmp_path / "alone", "soccer", policy, seed, episodes, steps, 2)
+    for name, arr in want.items():
+        np.testing.assert_array_equal(alone[name], arr, err_msg=f"{policy}: {name}")
+    shard = shard_name(2)
+    assert (tmp_path / "alone" / shard).read_bytes() == (full / shard).read_bytes()
+
+
+def test_episode_alone_in_a_fresh_process_equals_full_run(tmp_path):
+    """Nothing process-wide (global RNGs, caches) leaks into an episode either."""
+    full, alone = tmp_path / "full", tmp_path / "alone"
+    collect("soccer", full, policy="mixed", seed=5, episodes=3, steps=3, image_size=16,
+            progress=False)
+    here = Path(__file__).resolve().parent
+    code = ("import numpy, sys; numpy.random.seed(123); sys.path[:0] = sys.argv[1:3]; "
+            "from test_collect import _collect_alone; "
+            "_collect_alone(sys.argv[3], 'soccer', 'mixed', 5, 3, 3, 2)")
+    subprocess.run([sys.executable, "-c", code, str(here), str(here.parents[1] / "scripting"
+                    / "python"), str(alone)], check=True)
+    assert (alone / shard_name(2)).read_bytes() == (full / shard_name(2)).read_bytes()
 
 
 def test_seed_fixes_the_dataset(tmp_path):

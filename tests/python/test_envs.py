@@ -135,3 +135,27 @@ def test_camera_errors_name_the_choices():
         parse_cameras([(20, 0)], set())
     with pytest.raises(ValueError, match="unknown Meta-World task"):
         make_env("not-a-task")
+
+
+def test_reset_does_not_depend_on_the_previous_episode():
+    """reset(seed=s) after another, played episode equals reset(seed=s) of a fresh env."""
+    def first_frames(env, seed):
+        obs, _ = env.reset(seed=seed)
+        centre = env.centre
+        step = env.step(np.full(4, 0.5, np.float32))[0]
+        return obs, step, centre
+
+    fresh = make_env("soccer", image_size=16, seed=0)
+    want = first_frames(fresh, 21)
+    fresh.close()
+    used = make_env("soccer", image_size=16, seed=0)
+    used.reset(seed=20)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        used.step(rng.uniform(-1, 1, 4).astype(np.float32))
+    got = first_frames(used, 21)
+    used.close()
+    for frame_want, frame_got in zip(want[:2], got[:2]):
+        for key in frame_want:
+            np.testing.assert_array_equal(frame_got[key], frame_want[key], err_msg=key)
+    np.testing.assert_array_equal(got[2], want[2], err_msg="hemisphere centre")
