@@ -3,6 +3,8 @@
 
 use pyo3::prelude::*;
 
+mod data;
+
 /// Version of the Rust core linked into this extension.
 #[pyfunction]
 fn core_version() -> &'static str {
@@ -12,5 +14,6 @@ fn core_version() -> &'static str {
 #[pymodule]
 fn _snerl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(core_version, m)?)?;
+    data::register(m)?;
     Ok(())
 }
