@@ -14,6 +14,26 @@ from snerl.store.format import (DTYPES, FORMAT, FORMAT_VERSION, META_FILE, SHARD
 from snerl.store.io import atomic_write_bytes, atomic_write_json, sha256_bytes, sha256_file
 
 
+def canonical_safetensors(data: bytes) -> bytes:
+    """``data`` (a safetensors file) with its header's ``__metadata__`` keys sorted.
+
+    safetensors' ``save`` serialises the metadata from a Rust ``HashMap``, whose iteration order
+    is random per map: the same tensors and metadata would give different bytes from one call
+    to the next. Sorting makes a shard's bytes a function of its content alone.
+    """
+    n = int.from_bytes(data[:8], "little")
+    header = json.loads(data[8:8 + n])
+    out = {}
+    if "__metadata__" in header:
+        out["__metadata__"] = dict(sorted(header.pop("__metadata__").items()))
+    out.update(header)
+    text = json.dumps(out, separators=(",", ":"), ensure_ascii=False).encode()
+    text += b" " * (-len(text) % 8)
+    if len(text) != n:
+        raise AssertionError("canonical safetensors header changed length")
+    return n.to_bytes(8, "little") + text + data[8 + n:]
+
+
 class DatasetError(ValueError):
     """A dataset does not follow the format; the message names file, field and expectation."""
 
@@ -65,7 +85,8 @@ class DatasetWriter:
                                "already written; existing shards are never rewritten")
         scenes = int(arrays["rgb"].shape[0])
         tensors = self._checked(arrays, scenes, shard_name(episode))
-        data = st_save(tensors, metadata={"format": FORMAT, "episode": str(episode)})
+        data = canonical_safetensors(
+            st_save(tensors, metadata={"format": FORMAT, "episode": str(episode)}))
         atomic_write_bytes(self.root / shard_name(episode), data)
         entry = {"file": shard_name(episode), "scenes": scenes, "sha256": sha256_bytes(data)}
         self.shards[episode] = entry
