@@ -285,3 +285,22 @@ def test_sampler_options_and_errors(ds):
         _snerl.RaySampler(8, target="held-out").check(ds)
     with pytest.raises(ValueError, match="scene 99"):
         _snerl.RaySampler(8, scenes=[99]).check(ds)
+
+
+# ------------------------------------------------------------------------------ CLI
+
+def test_cli_check_reports_both_validators(collected, tmp_path, capsys):
+    from snerl.cli import main
+
+    assert main(["dataset", "check", str(collected)]) == 0
+    out = capsys.readouterr().out
+    assert f"{collected}: ok (2 shards, 6 scenes" in out
+    assert f"{collected}: rust reader: ok (2 shards, 6 scenes, checksums match)" in out
+    root = _copy(collected, tmp_path / "ds")
+    meta = json.loads((root / "meta.json").read_text())
+    meta["shards"][0]["sha256"] = "0" * 64
+    (root / "meta.json").write_text(json.dumps(meta))
+    assert main(["dataset", "check", str(root)]) == 1
+    err = capsys.readouterr().err
+    assert f"rust reader: {root / meta['shards'][0]['file']}: file: sha256 is" in err
+    assert f"{root}: rust reader: 1 problem(s)" in err
