@@ -10,14 +10,17 @@
 //! No process-global mutable state: plugins link their own copy of this crate, so all state
 //! (graphs, parameters, random generators) lives in values.
 
+pub mod alloc;
 pub mod atomic_file;
 pub mod autograd;
+pub mod bench;
 #[cfg(feature = "wgpu")]
 pub mod backend;
 pub mod checkpoint;
 pub mod data;
 pub mod device;
 pub mod error;
+pub mod field;
 pub mod nn;
 pub mod optim;
 pub mod rng;
@@ -29,6 +32,11 @@ pub use rng::Rng;
 pub use tensor::Tensor;
 
 pub use error::{Error, Result};
+
+/// Threads the engine's parallel kernels use (rayon's global pool: set `RAYON_NUM_THREADS`).
+pub fn num_threads() -> usize {
+    rayon::current_num_threads()
+}
 
 /// Version of this crate, reported by plugins and the Python package.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -133,8 +133,9 @@ impl Tensor {
         let (x, w, gy) = (self.data(), weight.data(), grad.data());
         let wsize = weight.numel();
         let mut dx = vec![0.0f32; self.numel()];
-        // Per-image weight gradients, reduced afterwards: no locking in the parallel loop.
-        let (dw, db) = dx
+        // Per-image weight gradients, summed afterwards in image order: no locking in the
+        // parallel loop, and the same result whatever the thread scheduling.
+        let partials: Vec<(Vec<f32>, Vec<f32>)> = dx
             .par_chunks_mut(d.image())
             .enumerate()
             .map(|(n, dxi)| {
@@ -148,14 +149,12 @@ impl Tensor {
                 let db: Vec<f32> = gyi.chunks(d.col_cols()).map(|r| r.iter().sum()).collect();
                 (dw, db)
             })
-            .reduce(
-                || (vec![0.0; wsize], vec![0.0; d.cout]),
-                |(mut a, mut b), (c, e)| {
-                    a.iter_mut().zip(c).for_each(|(a, c)| *a += c);
-                    b.iter_mut().zip(e).for_each(|(b, e)| *b += e);
-                    (a, b)
-                },
-            );
+            .collect();
+        let (mut dw, mut db) = (vec![0.0f32; wsize], vec![0.0f32; d.cout]);
+        for (pw, pb) in &partials {
+            dw.iter_mut().zip(pw).for_each(|(a, c)| *a += c);
+            db.iter_mut().zip(pb).for_each(|(a, c)| *a += c);
+        }
         (
             Tensor::from_vec(dx, self.shape()),
             Tensor::from_vec(dw, weight.shape()),

@@ -212,14 +212,14 @@ impl Tensor {
         }
     }
 
-    /// `f(self, other)` elementwise with broadcasting, for CPU kernels of backward rules.
-    pub(crate) fn zip_with(&self, other: &Tensor, f: impl Fn(f32, f32) -> f32 + Sync) -> Tensor {
+    /// `f(self, other)` elementwise with broadcasting (CPU tensors; used by backward rules).
+    pub fn zip_with(&self, other: &Tensor, f: impl Fn(f32, f32) -> f32 + Sync) -> Tensor {
         let shape = broadcast_shape(self.shape(), other.shape());
         Tensor::from_vec(broadcast_zip(self, other, &shape, f), &shape)
     }
 
-    /// `f(self)` elementwise, for CPU kernels of backward rules.
-    pub(crate) fn map(&self, f: impl Fn(f32) -> f32 + Sync) -> Tensor {
+    /// `f(self)` elementwise (CPU tensors).
+    pub fn map(&self, f: impl Fn(f32) -> f32 + Sync) -> Tensor {
         Tensor::from_vec(map_slice(self.data(), f), self.shape())
     }
 

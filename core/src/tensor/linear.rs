@@ -20,8 +20,14 @@ pub enum Activation {
     Relu,
 }
 
-/// Rows per parallel block: a block's activations (256 wide) stay in L2.
-const BLOCK_ROWS: usize = 256;
+/// Rows per block of the forward pass (measured best for 256-wide layers on AVX-512).
+const FORWARD_BLOCK_ROWS: usize = 512;
+/// Rows per block of the backward pass: the block's masked gradient stays in L2 for both
+/// of its GEMMs.
+const BACKWARD_BLOCK_ROWS: usize = 256;
+/// Rows per backward chunk: a chunk's weight gradient is accumulated in its own buffer and
+/// the buffers are summed in chunk order, so results do not depend on thread scheduling.
+const BACKWARD_CHUNK_ROWS: usize = 4096;
 
 /// Shapes of one fused linear call.
 struct LinearDims {
@@ -47,6 +53,18 @@ fn dims(xs: &[&Tensor], ws: &[&Tensor], b: Option<&Tensor>) -> LinearDims {
     LinearDims { rows, out, ins }
 }
 
+/// `w` [out, in] transposed into a contiguous [in, out]: faer's kernels run markedly faster
+/// on a row-major right-hand side, and the copy is tiny next to the product.
+fn transposed(w: &[f32], out: usize, k: usize) -> Vec<f32> {
+    let mut t = vec![0.0; w.len()];
+    for o in 0..out {
+        for i in 0..k {
+            t[i * out + o] = w[o * k + i];
+        }
+    }
+    t
+}
+
 /// Applies bias and activation to a block of output rows in place.
 fn epilogue(y: &mut [f32], out: usize, b: Option<&[f32]>, act: Activation) {
     for row in y.chunks_mut(out) {
@@ -59,13 +77,13 @@ fn epilogue(y: &mut [f32], out: usize, b: Option<&[f32]>, act: Activation) {
     }
 }
 
-/// Forward of one block of `r` rows starting at `row0`, into `y` (r x out).
-fn forward_block(y: &mut [f32], row0: usize, xs: &[&[f32]], ws: &[&[f32]], d: &LinearDims, par: Par) {
+/// Forward of the block of rows starting at `row0` into `y` (r x out); `wts[i]` is [in_i, out].
+fn forward_block(y: &mut [f32], row0: usize, xs: &[&[f32]], wts: &[Vec<f32>], d: &LinearDims, par: Par) {
     let r = y.len() / d.out;
-    for (i, (x, w)) in xs.iter().zip(ws).enumerate() {
+    for (i, (x, wt)) in xs.iter().zip(wts).enumerate() {
         let k = d.ins[i];
         let xb = &x[row0 * k..(row0 + r) * k];
-        gemm(y, i > 0, xb, (r, k), Transpose::No, w, (d.out, k), Transpose::Yes, par);
+        gemm(y, i > 0, xb, (r, k), Transpose::No, wt, (k, d.out), Transpose::No, par);
     }
 }
 
@@ -76,23 +94,99 @@ pub struct LinearGrads {
     pub bias: Tensor,
 }
 
+/// Weight and bias gradients accumulated over some rows.
+struct Partial {
+    weights: Vec<Vec<f32>>,
+    bias: Vec<f32>,
+}
+
+impl Partial {
+    fn zeros(d: &LinearDims) -> Self {
+        Partial { weights: d.ins.iter().map(|k| vec![0.0; k * d.out]).collect(), bias: vec![0.0; d.out] }
+    }
+
+    fn add(&mut self, other: &Partial) {
+        for (a, b) in self.weights.iter_mut().zip(&other.weights) {
+            a.iter_mut().zip(b).for_each(|(a, b)| *a += b);
+        }
+        self.bias.iter_mut().zip(&other.bias).for_each(|(a, b)| *a += b);
+    }
+}
+
+/// Inputs of one backward call, shared by its blocks.
+struct Backward<'a> {
+    d: LinearDims,
+    xs: Vec<&'a [f32]>,
+    ws: Vec<&'a [f32]>,
+    y: &'a [f32],
+    dy: &'a [f32],
+    act: Activation,
+    need_input: &'a [bool],
+}
+
+impl Backward<'_> {
+    /// Backward of rows `row0..row0 + r`: accumulates into `acc`, writes the block's rows of
+    /// each needed input gradient into `dxs[i]` (which holds exactly those rows).
+    fn block(&self, row0: usize, r: usize, acc: &mut Partial, dxs: &mut [&mut [f32]], par: Par) {
+        let d = &self.d;
+        let rows = row0 * d.out..(row0 + r) * d.out;
+        let (dy, y) = (&self.dy[rows.clone()], &self.y[rows]);
+        // One pass: mask the gradient by the ReLU and add it into the bias gradient
+        // (branch-free, so it vectorises).
+        let mut dz = vec![0.0f32; dy.len()];
+        let relu = self.act == Activation::Relu;
+        for ((dz_row, dy_row), y_row) in dz.chunks_mut(d.out).zip(dy.chunks(d.out)).zip(y.chunks(d.out)) {
+            for (((z, &g), &y), b) in dz_row.iter_mut().zip(dy_row).zip(y_row).zip(acc.bias.iter_mut()) {
+                let g = if relu && y <= 0.0 { 0.0 } else { g };
+                *z = g;
+                *b += g;
+            }
+        }
+        for i in 0..self.xs.len() {
+            let k = d.ins[i];
+            let xb = &self.xs[i][row0 * k..(row0 + r) * k];
+            gemm(&mut acc.weights[i], true, &dz, (r, d.out), Transpose::Yes, xb, (r, k), Transpose::No, par);
+            if self.need_input[i] {
+                gemm(dxs[i], false, &dz, (r, d.out), Transpose::No, self.ws[i], (d.out, k), Transpose::No, par);
+            }
+        }
+    }
+
+    /// Backward of a chunk of rows, block by block, into a fresh partial.
+    fn chunk(&self, row0: usize, rows: usize, dxs: &mut [&mut [f32]], par: Par) -> Partial {
+        let mut acc = Partial::zeros(&self.d);
+        let mut start = 0;
+        while start < rows {
+            let r = BACKWARD_BLOCK_ROWS.min(rows - start);
+            let mut block_dxs: Vec<&mut [f32]> = dxs
+                .iter_mut()
+                .zip(&self.d.ins)
+                .map(|(dx, &k)| if dx.is_empty() { &mut [][..] } else { &mut dx[start * k..(start + r) * k] })
+                .collect();
+            self.block(row0 + start, r, &mut acc, &mut block_dxs, par);
+            start += r;
+        }
+        acc
+    }
+}
+
 impl Tensor {
     /// `act(sum_i xs[i] ws[i]^T + b)` with `xs[i]` [N, in_i], `ws[i]` [out, in_i] (PyTorch's
     /// layout), `b` [out] -> [N, out].
     pub fn linear(xs: &[&Tensor], ws: &[&Tensor], b: Option<&Tensor>, act: Activation) -> Tensor {
         let d = dims(xs, ws, b);
         let xd: Vec<&[f32]> = xs.iter().map(|x| x.data()).collect();
-        let wd: Vec<&[f32]> = ws.iter().map(|w| w.data()).collect();
+        let wts: Vec<Vec<f32>> = ws.iter().zip(&d.ins).map(|(w, &k)| transposed(w.data(), d.out, k)).collect();
         let bd = b.map(|b| b.data());
         let mut y = vec![0.0f32; d.rows * d.out];
-        if d.rows >= 2 * BLOCK_ROWS {
-            y.par_chunks_mut(BLOCK_ROWS * d.out).enumerate().for_each(|(blk, yb)| {
-                forward_block(yb, blk * BLOCK_ROWS, &xd, &wd, &d, Par::Seq);
+        if d.rows >= 2 * FORWARD_BLOCK_ROWS {
+            y.par_chunks_mut(FORWARD_BLOCK_ROWS * d.out).enumerate().for_each(|(blk, yb)| {
+                forward_block(yb, blk * FORWARD_BLOCK_ROWS, &xd, &wts, &d, Par::Seq);
                 epilogue(yb, d.out, bd, act);
             });
         } else if d.rows > 0 {
             let par = par_for(d.rows, d.ins.iter().sum(), d.out);
-            forward_block(&mut y, 0, &xd, &wd, &d, par);
+            forward_block(&mut y, 0, &xd, &wts, &d, par);
             epilogue(&mut y, d.out, bd, act);
         }
         Tensor::from_vec(y, &[d.rows, d.out])
@@ -100,6 +194,7 @@ impl Tensor {
 
     /// Backward of [`Tensor::linear`]: `y` is its output (the ReLU mask is read from it), `dy`
     /// the output gradient; input gradients are computed only where `need_input[i]`.
+    /// Deterministic: the same inputs give bitwise the same gradients whatever the threads.
     pub fn linear_backward(
         xs: &[&Tensor],
         ws: &[&Tensor],
@@ -110,73 +205,58 @@ impl Tensor {
     ) -> LinearGrads {
         let d = dims(xs, ws, None);
         assert_eq!(dy.shape(), &[d.rows, d.out], "linear backward gradient shape");
-        let xd: Vec<&[f32]> = xs.iter().map(|x| x.data()).collect();
-        let wd: Vec<&[f32]> = ws.iter().map(|w| w.data()).collect();
-        let (yd, gd) = (y.data(), dy.data());
+        let (rows, ins) = (d.rows, d.ins.clone());
         let mut dxs: Vec<Vec<f32>> =
-            d.ins.iter().zip(need_input).map(|(&k, &need)| if need { vec![0.0; d.rows * k] } else { Vec::new() }).collect();
-        let wsizes: Vec<usize> = d.ins.iter().map(|k| k * d.out).collect();
-        let zero_acc = || (wsizes.iter().map(|&s| vec![0.0f32; s]).collect::<Vec<_>>(), vec![0.0f32; d.out]);
-        let blocks = d.rows.div_ceil(BLOCK_ROWS).max(1);
-        let block_rows = if d.rows >= 2 * BLOCK_ROWS { BLOCK_ROWS } else { d.rows.max(1) };
-        let par = if blocks > 1 { Par::Seq } else { par_for(d.rows, d.out, d.ins.iter().sum()) };
-        // Each block writes only its own rows of each dx: hand out disjoint row ranges.
-        let dx_ptrs: Vec<SendPtr> = dxs.iter_mut().map(|v| SendPtr(v.as_mut_ptr())).collect();
-        let nblocks = d.rows.div_ceil(block_rows);
-        let (dws, db) = (0..nblocks)
-            .into_par_iter()
-            .fold(zero_acc, |(mut dw, mut db), blk| {
-                let row0 = blk * block_rows;
-                let r = block_rows.min(d.rows - row0);
-                let mut dz = gd[row0 * d.out..(row0 + r) * d.out].to_vec();
-                if act == Activation::Relu {
-                    dz.iter_mut().zip(&yd[row0 * d.out..(row0 + r) * d.out]).for_each(|(g, &y)| {
-                        if y <= 0.0 {
-                            *g = 0.0
-                        }
-                    });
-                }
-                for row in dz.chunks(d.out) {
-                    db.iter_mut().zip(row).for_each(|(b, g)| *b += g);
-                }
-                for i in 0..xs.len() {
-                    let k = d.ins[i];
-                    let xb = &xd[i][row0 * k..(row0 + r) * k];
-                    gemm(&mut dw[i], true, &dz, (r, d.out), Transpose::Yes, xb, (r, k), Transpose::No, par);
-                    if need_input[i] {
-                        // SAFETY: block `blk` owns rows row0..row0+r of dx[i]; blocks are disjoint.
-                        let dxb = unsafe { std::slice::from_raw_parts_mut(dx_ptrs[i].get().add(row0 * k), r * k) };
-                        gemm(dxb, false, &dz, (r, d.out), Transpose::No, wd[i], (d.out, k), Transpose::No, par);
+            ins.iter().zip(need_input).map(|(&k, &need)| if need { vec![0.0; rows * k] } else { Vec::new() }).collect();
+        let bw = Backward {
+            d,
+            xs: xs.iter().map(|x| x.data()).collect(),
+            ws: ws.iter().map(|w| w.data()).collect(),
+            y: y.data(),
+            dy: dy.data(),
+            act,
+            need_input,
+        };
+        let total = if rows < 2 * BACKWARD_CHUNK_ROWS {
+            let par = par_for(rows, bw.d.out, ins.iter().sum());
+            let mut all: Vec<&mut [f32]> = dxs.iter_mut().map(|v| v.as_mut_slice()).collect();
+            bw.chunk(0, rows, &mut all, if rows > BACKWARD_BLOCK_ROWS { Par::Seq } else { par })
+        } else {
+            // Split every input gradient into the chunks' row ranges, then run chunks in parallel.
+            let nchunks = rows.div_ceil(BACKWARD_CHUNK_ROWS);
+            let mut per_chunk: Vec<Vec<&mut [f32]>> = (0..nchunks).map(|_| Vec::new()).collect();
+            for (dx, &k) in dxs.iter_mut().zip(&ins) {
+                if dx.is_empty() {
+                    per_chunk.iter_mut().for_each(|c| c.push(&mut [][..]));
+                } else {
+                    for (c, part) in per_chunk.iter_mut().zip(dx.chunks_mut(BACKWARD_CHUNK_ROWS * k)) {
+                        c.push(part);
                     }
                 }
-                (dw, db)
-            })
-            .reduce(zero_acc, |(mut a, mut b), (c, e)| {
-                a.iter_mut().zip(c).for_each(|(a, c)| a.iter_mut().zip(c).for_each(|(a, c)| *a += c));
-                b.iter_mut().zip(e).for_each(|(b, e)| *b += e);
-                (a, b)
-            });
+            }
+            let partials: Vec<Partial> = per_chunk
+                .into_par_iter()
+                .enumerate()
+                .map(|(c, mut parts)| {
+                    let row0 = c * BACKWARD_CHUNK_ROWS;
+                    bw.chunk(row0, BACKWARD_CHUNK_ROWS.min(rows - row0), &mut parts, Par::Seq)
+                })
+                .collect();
+            let mut total = Partial::zeros(&bw.d);
+            partials.iter().for_each(|p| total.add(p));
+            total
+        };
+        let out = bw.d.out;
         LinearGrads {
             inputs: dxs
                 .into_iter()
-                .zip(&d.ins)
+                .zip(&ins)
                 .zip(need_input)
-                .map(|((v, &k), &need)| need.then(|| Tensor::from_vec(v, &[d.rows, k])))
+                .map(|((v, &k), &need)| need.then(|| Tensor::from_vec(v, &[rows, k])))
                 .collect(),
-            weights: dws.into_iter().zip(&d.ins).map(|(v, &k)| Tensor::from_vec(v, &[d.out, k])).collect(),
-            bias: Tensor::from_vec(db, &[d.out]),
+            weights: total.weights.into_iter().zip(&ins).map(|(v, &k)| Tensor::from_vec(v, &[out, k])).collect(),
+            bias: Tensor::from_vec(total.bias, &[out]),
         }
-    }
-}
-
-/// A raw pointer that may cross rayon tasks; used only for provably disjoint writes.
-#[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
-unsafe impl Send for SendPtr {}
-unsafe impl Sync for SendPtr {}
-impl SendPtr {
-    fn get(self) -> *mut f32 {
-        self.0
     }
 }
 
@@ -191,7 +271,7 @@ mod tests {
 
     #[test]
     fn fused_linear_equals_matmul_bias_relu_for_small_and_blocked_sizes() {
-        for rows in [3, 2 * BLOCK_ROWS + 17] {
+        for rows in [3, 2 * FORWARD_BLOCK_ROWS + 17] {
             let x1 = rand(&[rows, 5], 1);
             let x2 = rand(&[rows, 3], 2);
             let w1 = rand(&[4, 5], 3);
@@ -203,5 +283,26 @@ mod tests {
             let expect = x.matmul_t(Transpose::No, &w, Transpose::Yes).add(&b).relu();
             assert!(y.max_abs_diff(&expect) < 1e-5, "rows {rows}");
         }
+    }
+
+    #[test]
+    fn chunked_backward_equals_plain_products_and_is_deterministic() {
+        let rows = 2 * BACKWARD_CHUNK_ROWS + 77;
+        let (x1, x2) = (rand(&[rows, 6], 6), rand(&[rows, 3], 7));
+        let (w1, w2, b) = (rand(&[5, 6], 8), rand(&[5, 3], 9), rand(&[5], 10));
+        let y = Tensor::linear(&[&x1, &x2], &[&w1, &w2], Some(&b), Activation::Relu);
+        let dy = rand(&[rows, 5], 11);
+        let g = Tensor::linear_backward(&[&x1, &x2], &[&w1, &w2], &y, &dy, Activation::Relu, &[true, false]);
+        let dz = dy.zip_with(&y, |g, y| if y > 0.0 { g } else { 0.0 });
+        let dw1 = dz.matmul_t(Transpose::Yes, &x1, Transpose::No);
+        let dw2 = dz.matmul_t(Transpose::Yes, &x2, Transpose::No);
+        let dx1 = dz.matmul(&w1);
+        let rel = |a: &Tensor, b: &Tensor| a.max_abs_diff(b) / b.data().iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        assert!(rel(&g.weights[0], &dw1) < 1e-5 && rel(&g.weights[1], &dw2) < 1e-5);
+        assert!(rel(g.inputs[0].as_ref().unwrap(), &dx1) < 1e-5);
+        assert!(g.inputs[1].is_none());
+        assert!(rel(&g.bias, &dz.sum_axis(0, false)) < 1e-5);
+        let again = Tensor::linear_backward(&[&x1, &x2], &[&w1, &w2], &y, &dy, Activation::Relu, &[true, false]);
+        assert_eq!(again.weights[0].data(), g.weights[0].data(), "bitwise reproducible");
     }
 }

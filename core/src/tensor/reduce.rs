@@ -59,7 +59,9 @@ impl Tensor {
     pub fn sum_all(&self) -> Tensor {
         let x = self.data();
         let s: f64 = if x.len() >= PARALLEL_THRESHOLD {
-            x.par_chunks(1 << 14).map(|c| c.iter().map(|&v| v as f64).sum::<f64>()).sum()
+            // Partial sums in chunk order: the same result whatever the thread scheduling.
+            let partials: Vec<f64> = x.par_chunks(1 << 14).map(|c| c.iter().map(|&v| v as f64).sum::<f64>()).collect();
+            partials.iter().sum()
         } else {
             x.iter().map(|&v| v as f64).sum()
         };

@@ -12,7 +12,8 @@ impl Var {
 
     /// Mean squared error `mean((self - target)^2)` (a scalar).
     pub fn mse(&self, target: &Var) -> Var {
-        self.sub(target).pow(2.0).mean()
+        let d = self.sub(target);
+        d.mul(&d).mean()
     }
 
     /// Mean absolute error `mean(|self - target|)` (a scalar).

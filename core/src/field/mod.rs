@@ -1,0 +1,5 @@
+//! NeRF fields. [`trunk`] is the latent-conditioned MLP that every field head reads from.
+
+pub mod trunk;
+
+pub use trunk::{Trunk, TrunkConfig};
