@@ -24,7 +24,7 @@ pub trait Module {
 }
 
 /// Joins a module prefix and a parameter name (`"" + "weight"` is `"weight"`).
-pub(crate) fn join(prefix: &str, name: &str) -> String {
+pub fn join(prefix: &str, name: &str) -> String {
     if prefix.is_empty() {
         name.to_string()
     } else {

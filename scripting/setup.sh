@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# Sets up everything snerl needs on a fresh Debian machine, idempotently:
+#   system packages (headless OpenGL for MuJoCo, Mesa's Vulkan driver for the wgpu backend),
+#   the virtual environment .venv with the Python dependencies (extras: SNERL_EXTRAS),
+#   and the Rust extension built into it by maturin (release).
+# Usage: bash scripting/setup.sh        (from anywhere; paths are relative to the repository)
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+extras="${SNERL_EXTRAS:-torch,lerobot,test}"
+
+step() { printf '\n== %s\n' "$*"; }
+
+need_apt=()
+for pkg in libegl1 libgl1 libgles2 libvulkan1 mesa-vulkan-drivers; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || need_apt+=("$pkg")
+done
+if ((${#need_apt[@]})); then
+  step "system packages: ${need_apt[*]}"
+  if [ "$(id -u)" = 0 ]; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_apt[@]}" >/dev/null
+  else
+    echo "missing system packages ${need_apt[*]}: run as root or 'sudo apt-get install ${need_apt[*]}'" >&2
+    exit 1
+  fi
+fi
+
+if [ ! -x .venv/bin/python ]; then
+  step "virtual environment .venv"
+  python3 -m venv .venv
+fi
+py=.venv/bin/python
+stamp=.venv/.snerl-deps
+want="$(sha256sum scripting/pyproject.toml | cut -d' ' -f1) $extras"
+if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+  step "Python dependencies (extras: $extras)"
+  "$py" -m pip install -q --upgrade pip
+  # Install the declared dependencies (not the package itself: maturin builds it below).
+  "$py" - "$extras" <<'PY' > .venv/requirements.txt
+import sys, tomllib
+project = tomllib.load(open("scripting/pyproject.toml", "rb"))["project"]
+deps = list(project["dependencies"])
+for extra in filter(None, sys.argv[1].split(",")):
+    deps += project["optional-dependencies"][extra]
+deps.append("maturin>=1.7,<2")
+print("\n".join(deps))
+PY
+  "$py" -m pip install -q -r .venv/requirements.txt
+  echo "$want" > "$stamp"
+fi
+
+step "Rust extension (maturin develop --release)"
+(cd scripting && VIRTUAL_ENV="$root/.venv" PATH="$root/.venv/bin:$PATH" maturin develop --release -q 2>&1 | grep -v '^📦\|^🔗\|^🐍\|^⚠️' || true)
+"$py" -c "import snerl._snerl as m; print('snerl extension', m.core_version(), 'ok')"

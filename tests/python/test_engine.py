@@ -1,0 +1,25 @@
+"""The Rust engine as seen from Python: the extension imports and trains."""
+
+from snerl import _snerl
+
+
+def test_extension_reports_its_version_and_threads():
+    assert _snerl.core_version() == "0.1.0"
+    assert _snerl.num_threads() >= 1
+
+
+def test_trunk_step_reduces_its_loss():
+    # A small trunk fitting a fixed random target: Adam steps must lower the MSE.
+    bench = _snerl.TrunkStep(512, pe_dim=9, latent_dim=4, width=32, depth=4, skips=[2], output_dim=4, seed=3)
+    losses = [bench.step() for _ in range(40)]
+    assert losses[-1] < 0.8 * losses[0], losses
+    assert bench.dense_flops > 0
+
+
+def test_trunk_step_is_reproducible_for_a_seed():
+    def run(seed):
+        b = _snerl.TrunkStep(256, pe_dim=9, latent_dim=4, width=16, depth=3, skips=[1], output_dim=2, seed=seed)
+        return [b.step() for _ in range(3)]
+
+    assert run(1) == run(1)
+    assert run(1) != run(2)
