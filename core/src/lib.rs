@@ -17,6 +17,7 @@ pub mod bench;
 #[cfg(feature = "wgpu")]
 pub mod backend;
 pub mod checkpoint;
+pub mod components;
 pub mod data;
 pub mod device;
 pub mod error;

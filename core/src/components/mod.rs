@@ -1,0 +1,119 @@
+//! The extension points of snerl: every model part is one of these traits, found by name in
+//! a [`crate::registry`] (built-in or from a dynamic plugin). Shapes are given per method;
+//! `B` is a batch of scenes, `V` views, `N` points (samples) of one scene, `R` rays.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use crate::autograd::{Graph, Param, Var};
+use crate::error::Result;
+use crate::tensor::Tensor;
+
+/// Settings of a component, as given in a recipe (JSON object).
+pub type ComponentConfig = serde_json::Value;
+
+/// Multi-view images and camera matrices -> one latent per scene.
+pub trait Encoder {
+    /// Width `D` of the latent.
+    fn latent_dim(&self) -> usize;
+    /// Per-view encodings before they are pooled across views: images [B, V, 3, H, W] in
+    /// [0, 1] and `cam_to_world` [B, V, 4, 4] -> [B, V, M]. The self-predictive loss reads these.
+    fn encode_views(&self, g: &Graph, images: &Var, cam_to_world: &Var) -> Var;
+    /// Pools per-view encodings [B, V, M] into latents [B, D].
+    fn pool(&self, g: &Graph, per_view: &Var) -> Var;
+    /// images [B, V, 3, H, W], `cam_to_world` [B, V, 4, 4] -> z [B, D].
+    fn encode(&self, g: &Graph, images: &Var, cam_to_world: &Var) -> Var {
+        self.pool(g, &self.encode_views(g, images, cam_to_world))
+    }
+    /// Parameters, with their full names.
+    fn params(&self) -> Vec<Param>;
+}
+
+/// What a [`Field`] computes at the samples of one scene.
+pub struct FieldOutput {
+    /// Raw (pre-activation) density, [N].
+    pub density: Var,
+    /// The trunk feature every head reads, [N, W].
+    pub feature: Var,
+}
+
+/// The NeRF trunk: (z, positions) -> density and a feature shared by all heads.
+pub trait Field {
+    /// Width `W` of the feature.
+    fn feature_dim(&self) -> usize;
+    /// positions [N, 3] (world space) of one scene and its latent z [D].
+    fn forward(&self, g: &Graph, positions: &Tensor, z: &Var) -> FieldOutput;
+    fn params(&self) -> Vec<Param>;
+}
+
+/// Targets of a ray batch that heads compute their losses against, by key
+/// (`"rgb"` [R, 3], `"semantic"` [R] class ids as f32, `"features"` [R, C], ...).
+pub type RayTargets = BTreeMap<String, Tensor>;
+
+/// Maps the trunk feature to a per-sample output that is composited along rays with the
+/// shared weights, and owns its loss.
+pub trait FieldHead {
+    /// Registry name (`"rgb"`, `"semantic"`, `"feature"`, ...).
+    fn name(&self) -> &str;
+    /// Width of the per-sample (and composited) output.
+    fn output_dim(&self) -> usize;
+    /// Whether the head reads view directions (RGB does; semantic and feature heads do not).
+    fn view_dependent(&self) -> bool;
+    /// Whether compositing weights are detached for this head (the reference detaches them for
+    /// the semantic and feature heads, so those losses do not shape the density).
+    fn detach_weights(&self) -> bool;
+    /// Key of this head's target in [`RayTargets`].
+    fn target_key(&self) -> &str;
+    /// Weight of this head's loss in the total.
+    fn weight(&self) -> f32;
+    /// feature [N, W] and, for view-dependent heads, directions [N, 3] -> output [N, out].
+    fn forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var;
+    /// Unweighted loss of the composited output [R, out] against `target`.
+    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Var;
+    fn params(&self) -> Vec<Param>;
+}
+
+/// What an [`AuxLoss`] sees of a training step.
+pub struct AuxInputs<'a> {
+    /// Per-view encodings [B, V, M] (before pooling).
+    pub per_view: &'a Var,
+    /// Latents [B, D].
+    pub z: &'a Var,
+}
+
+/// A loss on encoder outputs (the self-predictive loss is one).
+pub trait AuxLoss {
+    fn name(&self) -> &str;
+    /// Weight of this loss in the total.
+    fn weight(&self) -> f32;
+    /// The unweighted loss (a scalar).
+    fn loss(&self, g: &Graph, inputs: &AuxInputs<'_>) -> Var;
+    fn params(&self) -> Vec<Param>;
+}
+
+/// Produces feature targets for images (a frozen network, e.g. DINO).
+pub trait Teacher {
+    fn name(&self) -> &str;
+    /// Channels `C` of the features.
+    fn feature_dim(&self) -> usize;
+    /// Feature grid (h, w) for an image of `height` x `width`.
+    fn grid(&self, height: usize, width: usize) -> (usize, usize);
+    /// images [B, 3, H, W] in [0, 1] -> features [B, h, w, C].
+    fn features(&self, images: &Tensor) -> Result<Tensor>;
+}
+
+/// A downstream agent.
+pub trait Agent {
+    fn name(&self) -> &str;
+    /// observation [B, obs_dim] -> action [B, action_dim] in [-1, 1].
+    fn act(&mut self, observation: &Tensor, deterministic: bool) -> Tensor;
+    /// Stores one transition: observation [obs_dim], action [action_dim], reward,
+    /// next observation, and whether the episode ended in a terminal state.
+    fn observe(&mut self, observation: &Tensor, action: &Tensor, reward: f32, next_observation: &Tensor, terminal: bool);
+    /// One update step; returns named metrics (losses, temperature, ...).
+    fn update(&mut self) -> BTreeMap<String, f32>;
+    /// Writes everything needed to resume exactly.
+    fn save(&self, path: &Path) -> Result<()>;
+    /// Restores what [`Agent::save`] wrote.
+    fn load(&mut self, path: &Path) -> Result<()>;
+}
