@@ -1,4 +1,5 @@
-//! Probe: where a NeRF-trunk training step spends its time (development aid).
+//! Where a NeRF-trunk training step spends its time (forward, backward, Adam), at the
+//! paper's size: `cargo run --release -p snerl-core --example trunk_step`.
 use snerl_core::field::TrunkConfig;
 use snerl_core::nn::Module;
 use snerl_core::optim::{Adam, AdamConfig};
