@@ -3,3 +3,6 @@
 pub mod trunk;
 
 pub use trunk::{Trunk, TrunkConfig};
+pub mod nerf;
+
+pub use nerf::{FieldConfig, NerfField};

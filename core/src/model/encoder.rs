@@ -1,0 +1,128 @@
+//! The SNeRL multi-view encoder (paper appendix B.1, the reference's `PixelEncoder`):
+//! per view, 4 convolutions of 32 filters 3x3 (the first with stride 2, no padding), ReLU;
+//! flatten; a linear layer to `feature_dim`; concatenate the flattened 4x4 camera matrix; a
+//! linear layer to the mid-level encoding (`mid_dim`); mean over views; a linear layer to `z`;
+//! LayerNorm; tanh. Views share every weight.
+
+use serde::{Deserialize, Serialize};
+
+use crate::autograd::{Graph, Param, Var};
+use crate::components::Encoder;
+use crate::nn::{join, Conv2d, Conv2dConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig, Module};
+use crate::rng::Rng;
+use crate::tensor::Activation;
+
+/// Sizes of a [`ConvEncoder`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EncoderConfig {
+    /// Input image height and width.
+    pub image_size: [usize; 2],
+    /// Convolution layers (4).
+    pub conv_layers: usize,
+    /// Filters per convolution (32).
+    pub filters: usize,
+    /// Width after the flattened convolution features (63 in the reference).
+    pub feature_dim: usize,
+    /// Width of the per-view (mid-level) encoding, before pooling (63).
+    pub mid_dim: usize,
+    /// Width of `z` (63).
+    pub latent_dim: usize,
+    /// Apply tanh after the LayerNorm.
+    pub tanh: bool,
+}
+
+impl Default for EncoderConfig {
+    fn default() -> Self {
+        EncoderConfig { image_size: [128, 128], conv_layers: 4, filters: 32, feature_dim: 63, mid_dim: 63, latent_dim: 63, tanh: true }
+    }
+}
+
+impl EncoderConfig {
+    /// Spatial size after the convolutions.
+    pub fn conv_output_size(&self) -> (usize, usize) {
+        let [mut h, mut w] = self.image_size;
+        for i in 0..self.conv_layers {
+            let s = if i == 0 { 2 } else { 1 };
+            h = (h - 3) / s + 1;
+            w = (w - 3) / s + 1;
+        }
+        (h, w)
+    }
+
+    pub fn init(&self, name: &str, rng: &mut Rng) -> ConvEncoder {
+        let convs = (0..self.conv_layers)
+            .map(|i| {
+                let c_in = if i == 0 { 3 } else { self.filters };
+                Conv2dConfig::new(c_in, self.filters, 3).with_stride(if i == 0 { 2 } else { 1 }).init(&join(name, &format!("convs.{i}")), rng)
+            })
+            .collect();
+        let (h, w) = self.conv_output_size();
+        ConvEncoder {
+            config: self.clone(),
+            convs,
+            fc: LinearConfig::new(self.filters * h * w, self.feature_dim).init(&join(name, "fc"), rng),
+            mlp1: LinearConfig::new(self.feature_dim + 16, self.mid_dim).init(&join(name, "mlp1"), rng),
+            mlp2: LinearConfig::new(self.mid_dim, self.latent_dim).init(&join(name, "mlp2"), rng),
+            ln: LayerNormConfig::new(self.latent_dim).init(&join(name, "ln")),
+        }
+    }
+}
+
+/// The encoder; parameter names follow the reference (`convs.{i}`, `fc`, `mlp1`, `mlp2`, `ln`).
+#[derive(Clone, Debug)]
+pub struct ConvEncoder {
+    pub config: EncoderConfig,
+    pub convs: Vec<Conv2d>,
+    pub fc: Linear,
+    pub mlp1: Linear,
+    pub mlp2: Linear,
+    pub ln: LayerNorm,
+}
+
+impl Encoder for ConvEncoder {
+    fn latent_dim(&self) -> usize {
+        self.config.latent_dim
+    }
+
+    fn encode_views(&self, g: &Graph, images: &Var, cam_to_world: &Var) -> Var {
+        let sh = images.shape().to_vec();
+        assert!(sh.len() == 5 && sh[2] == 3, "encoder: images of shape {sh:?}, expected [B, V, 3, H, W]");
+        assert_eq!([sh[3], sh[4]], self.config.image_size, "encoder: images {}x{}, configured for {:?}", sh[3], sh[4], self.config.image_size);
+        assert_eq!(cam_to_world.shape(), &[sh[0], sh[1], 4, 4], "encoder: cam_to_world shape");
+        let (b, v) = (sh[0], sh[1]);
+        let mut h = images.reshape(&[b * v, 3, sh[3], sh[4]]);
+        for conv in &self.convs {
+            h = conv.forward(g, &h).relu();
+        }
+        let flat = h.reshape(&[b * v, h.value().numel() / (b * v)]);
+        let f = self.fc.forward(g, &flat);
+        let pose = cam_to_world.reshape(&[b * v, 16]);
+        // mlp1 over [f, pose] through split weight blocks (no concatenation).
+        let w = g.param(&self.mlp1.weight);
+        let bias = self.mlp1.bias.as_ref().map(|p| g.param(p));
+        let fd = self.config.feature_dim;
+        let (w_f, w_p) = (w.slice(1, 0, fd), w.slice(1, fd, fd + 16));
+        let mid = Var::linear(&[&f, &pose], &[&w_f, &w_p], bias.as_ref(), Activation::Identity);
+        mid.reshape(&[b, v, self.config.mid_dim])
+    }
+
+    fn pool(&self, g: &Graph, per_view: &Var) -> Var {
+        let pooled = per_view.mean_axis(1, false);
+        let z = self.ln.forward(g, &self.mlp2.forward(g, &pooled));
+        if self.config.tanh {
+            z.tanh()
+        } else {
+            z
+        }
+    }
+
+    fn params(&self) -> Vec<Param> {
+        let mut p: Vec<Param> = self.convs.iter().flat_map(Module::params).collect();
+        p.extend(self.fc.params());
+        p.extend(self.mlp1.params());
+        p.extend(self.mlp2.params());
+        p.extend(self.ln.params());
+        p
+    }
+}

@@ -1,0 +1,304 @@
+//! The SNeRL model: the multi-view [`encoder`] (views + poses -> z), the latent-conditioned
+//! field ([`crate::field::NerfField`]), a set of field heads composited with shared weights,
+//! an optional fine network (hierarchical sampling), auxiliary losses, and the loss of one
+//! pretraining step:
+//!
+//! `L = sum_heads weight_h L_h (coarse, and fine when present) + sum_aux weight_a L_a`
+//!
+//! with the paper's weights from the heads: RGB 1, semantic 0.004, feature 0.04. With the RGB
+//! head alone this is NeRF-RL (the RGB-only baseline): the same pipeline minus the plugins.
+
+pub mod encoder;
+pub mod heads;
+#[cfg(test)]
+mod tests;
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+pub use encoder::{ConvEncoder, EncoderConfig};
+pub use heads::{build_head, HeadLoss, LinearHead, RgbHead};
+
+use crate::autograd::{Graph, Param, Var};
+use crate::components::{AuxInputs, AuxLoss, ComponentConfig, Encoder, Field, FieldHead, RayTargets};
+use crate::error::Result;
+use crate::field::{FieldConfig, NerfField};
+use crate::render::{self, CompositeInput};
+use crate::rng::Rng;
+use crate::tensor::Tensor;
+
+/// Everything that defines a model (saved in checkpoints as JSON).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ModelConfig {
+    pub encoder: EncoderConfig,
+    pub field: FieldConfig,
+    /// Head configs (`{"name": "rgb"}`, `{"name": "semantic", "classes": 5}`,
+    /// `{"name": "feature", "dim": 384}`), in compositing order.
+    pub heads: Vec<ComponentConfig>,
+    /// Auxiliary loss configs (built by the registry; e.g. `{"name": "self-predictive"}`).
+    pub aux: Vec<ComponentConfig>,
+    /// Stratified samples per ray (64).
+    pub samples: usize,
+    /// Extra samples per ray from hierarchical sampling with a fine network (reference: 128;
+    /// 0: coarse only).
+    pub fine_samples: usize,
+    /// Stratified jitter of the coarse samples during training.
+    pub perturb: bool,
+    /// Composite RGB over a white background.
+    pub white_background: bool,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig {
+            encoder: EncoderConfig::default(),
+            field: FieldConfig::default(),
+            heads: vec![heads::rgb_config()],
+            aux: vec![],
+            samples: 64,
+            fine_samples: 0,
+            perturb: true,
+            white_background: true,
+        }
+    }
+}
+
+impl ModelConfig {
+    /// The config without plugin components: RGB head only, no auxiliary loss (NeRF-RL).
+    pub fn without_plugins(&self) -> ModelConfig {
+        ModelConfig {
+            heads: self.heads.iter().filter(|h| h.get("name").and_then(|n| n.as_str()) == Some("rgb")).cloned().collect(),
+            aux: vec![],
+            ..self.clone()
+        }
+    }
+
+    /// Names of the heads.
+    pub fn head_names(&self) -> Vec<String> {
+        self.heads.iter().map(|h| h.get("name").and_then(|n| n.as_str()).unwrap_or("").to_string()).collect()
+    }
+}
+
+/// Creates heads and auxiliary losses by config. The default uses the built-in heads; the
+/// component registry (plugins) plugs in here.
+pub trait ComponentFactory {
+    /// A head reading a trunk feature of width `width`; parameters named under `prefix`.
+    fn head(&self, config: &ComponentConfig, prefix: &str, width: usize, rng: &mut Rng) -> Result<Box<dyn FieldHead>>;
+    /// An auxiliary loss on encodings (`mid_dim` per view, `latent_dim` for z).
+    fn aux(&self, config: &ComponentConfig, prefix: &str, mid_dim: usize, latent_dim: usize, rng: &mut Rng) -> Result<Box<dyn AuxLoss>>;
+}
+
+/// The built-in components: [`build_head`]; no auxiliary loss is built in.
+pub struct BuiltinComponents;
+
+impl ComponentFactory for BuiltinComponents {
+    fn head(&self, config: &ComponentConfig, prefix: &str, width: usize, rng: &mut Rng) -> Result<Box<dyn FieldHead>> {
+        build_head(config, prefix, width, rng)
+    }
+    fn aux(&self, config: &ComponentConfig, _prefix: &str, _mid: usize, _latent: usize, _rng: &mut Rng) -> Result<Box<dyn AuxLoss>> {
+        Err(crate::Error::Unsupported(format!("auxiliary loss {config}: no built-in; it comes from the component registry (plugins)")))
+    }
+}
+
+/// A field with its heads (the coarse or the fine network).
+pub struct Branch {
+    pub field: NerfField,
+    pub heads: Vec<Box<dyn FieldHead>>,
+}
+
+impl Branch {
+    pub fn params(&self) -> Vec<Param> {
+        let mut p = self.field.params();
+        self.heads.iter().for_each(|h| p.extend(h.params()));
+        p
+    }
+}
+
+/// Composited outputs of one branch along a set of rays.
+pub struct BranchOutput {
+    /// `[R, C]` per head name.
+    pub maps: BTreeMap<String, Var>,
+    /// Compositing weights `[R, S]` and the depths `[R, S]` they belong to.
+    pub weights: Tensor,
+    pub depths: Tensor,
+    /// Accumulated opacity `[R]`.
+    pub acc: Tensor,
+}
+
+/// Rays to render: origins and directions `[R, 3]` (row-major), bounds.
+pub struct RaySet<'a> {
+    pub origins: &'a [f32],
+    pub directions: &'a [f32],
+    pub near: f32,
+    pub far: f32,
+}
+
+impl RaySet<'_> {
+    pub fn len(&self) -> usize {
+        self.origins.len() / 3
+    }
+    pub fn is_empty(&self) -> bool {
+        self.origins.is_empty()
+    }
+}
+
+/// Losses of one step: the total and each weighted part by name.
+pub struct StepLoss {
+    pub total: Var,
+    /// Unweighted parts (`rgb`, `semantic`, `feature`, `rgb_coarse`, ..., aux names).
+    pub parts: BTreeMap<String, f32>,
+}
+
+/// The model.
+pub struct SnerlModel {
+    pub config: ModelConfig,
+    pub encoder: ConvEncoder,
+    pub coarse: Branch,
+    pub fine: Option<Branch>,
+    pub aux: Vec<Box<dyn AuxLoss>>,
+}
+
+impl SnerlModel {
+    /// Builds the model with the built-in components.
+    pub fn new(config: &ModelConfig, rng: &mut Rng) -> Result<Self> {
+        Self::with_factory(config, &BuiltinComponents, rng)
+    }
+
+    /// Builds the model, heads and auxiliary losses from `factory`. Parameter creation order
+    /// (hence values for a seed) is: encoder, coarse field, coarse heads, fine field, fine heads, aux.
+    pub fn with_factory(config: &ModelConfig, factory: &dyn ComponentFactory, rng: &mut Rng) -> Result<Self> {
+        assert_eq!(config.field.latent_dim, config.encoder.latent_dim, "field latent width must equal the encoder's");
+        let encoder = config.encoder.init("encoder", rng);
+        let branch = |name: &str, rng: &mut Rng| -> Result<Branch> {
+            let field = config.field.init(name, rng);
+            let heads = config
+                .heads
+                .iter()
+                .map(|h| {
+                    let hn = h.get("name").and_then(|n| n.as_str()).unwrap_or("head");
+                    factory.head(h, &format!("{name}.heads.{hn}"), config.field.width, rng)
+                })
+                .collect::<Result<_>>()?;
+            Ok(Branch { field, heads })
+        };
+        let coarse = branch("coarse", rng)?;
+        let fine = if config.fine_samples > 0 { Some(branch("fine", rng)?) } else { None };
+        let aux = config
+            .aux
+            .iter()
+            .map(|a| {
+                let an = a.get("name").and_then(|n| n.as_str()).unwrap_or("aux");
+                factory.aux(a, &format!("aux.{an}"), config.encoder.mid_dim, config.encoder.latent_dim, rng)
+            })
+            .collect::<Result<_>>()?;
+        Ok(SnerlModel { config: config.clone(), encoder, coarse, fine, aux })
+    }
+
+    /// Every trainable parameter, in a fixed order.
+    pub fn params(&self) -> Vec<Param> {
+        let mut p = self.encoder.params();
+        p.extend(self.coarse.params());
+        if let Some(f) = &self.fine {
+            p.extend(f.params());
+        }
+        self.aux.iter().for_each(|a| p.extend(a.params()));
+        p
+    }
+
+    /// Renders `rays` with one branch at the given sample depths `[R, S]`.
+    pub fn render_branch(&self, g: &Graph, branch: &Branch, z: &Var, rays: &RaySet<'_>, depths: &Tensor) -> BranchOutput {
+        let (r, s) = (depths.shape()[0], depths.shape()[1]);
+        let (points, dirs) = render::sample_points(rays.origins, rays.directions, depths);
+        let out = branch.field.forward(g, &points, z);
+        let density = out.density.reshape(&[r, s]);
+        let values: Vec<Var> = branch
+            .heads
+            .iter()
+            .map(|h| {
+                let v = h.forward(g, &out.feature, h.view_dependent().then_some(&dirs));
+                v.reshape(&[r, s, h.output_dim()])
+            })
+            .collect();
+        let inputs: Vec<CompositeInput<'_>> = branch
+            .heads
+            .iter()
+            .zip(&values)
+            .map(|(h, v)| CompositeInput {
+                values: v,
+                detach_weights: h.detach_weights(),
+                background: (self.config.white_background && h.target_key() == "rgb").then_some(1.0),
+            })
+            .collect();
+        let dists = render::intervals(depths, rays.directions);
+        let c = render::composite(&density, &dists, &inputs);
+        let maps = branch.heads.iter().zip(c.maps).map(|(h, m)| (h.name().to_string(), m)).collect();
+        BranchOutput { maps, weights: c.weights, depths: depths.clone(), acc: c.acc }
+    }
+
+    /// Renders rays: the coarse branch at stratified depths (jittered from `rng` when given and
+    /// `perturb` is on) and, with a fine network, the fine branch at the coarse depths merged
+    /// with `fine_samples` drawn from the coarse weights. Returns (coarse, fine).
+    pub fn render(&self, g: &Graph, z: &Var, rays: &RaySet<'_>, mut rng: Option<&mut Rng>) -> (BranchOutput, Option<BranchOutput>) {
+        let jitter = if self.config.perturb { rng.as_deref_mut() } else { None };
+        let depths = render::stratified_depths(rays.len(), self.config.samples, rays.near, rays.far, jitter);
+        let coarse = self.render_branch(g, &self.coarse, z, rays, &depths);
+        let fine = self.fine.as_ref().map(|fine| {
+            let s = depths.shape()[1];
+            let bins = render::midpoints(&depths);
+            let w = coarse.weights.slice(1, 1, s - 1);
+            let jitter = if self.config.perturb { rng.as_deref_mut() } else { None };
+            let extra = render::sample_pdf(&bins, &w, self.config.fine_samples, jitter);
+            let all = render::merge_sorted(&depths, &extra);
+            self.render_branch(g, fine, z, rays, &all)
+        });
+        (coarse, fine)
+    }
+
+    /// z `[D]` of one scene from its views: images `[1, V, 3, H, W]`, poses `[1, V, 4, 4]`;
+    /// also returns the per-view encodings `[1, V, M]`.
+    pub fn encode(&self, g: &Graph, images: &Var, poses: &Var) -> (Var, Var) {
+        let per_view = self.encoder.encode_views(g, images, poses);
+        let z = self.encoder.pool(g, &per_view);
+        (z, per_view)
+    }
+
+    /// The loss of one step on one scene: its input views -> z, the rays, every head's loss
+    /// (coarse and fine) against `targets`, and the auxiliary losses.
+    pub fn loss(&self, g: &Graph, images: &Tensor, poses: &Tensor, rays: &RaySet<'_>, targets: &RayTargets, rng: Option<&mut Rng>) -> Result<StepLoss> {
+        let (zb, per_view) = self.encode(g, &g.constant(images.clone()), &g.constant(poses.clone()));
+        let z = zb.reshape(&[self.config.encoder.latent_dim]);
+        let (coarse, fine) = self.render(g, &z, rays, rng);
+        let mut parts = BTreeMap::new();
+        let mut total: Option<Var> = None;
+        let mut add = |name: String, l: Var, weight: f32, total: &mut Option<Var>| {
+            parts.insert(name, l.item());
+            let wl = l.mul_scalar(weight);
+            *total = Some(match total.take() {
+                None => wl,
+                Some(t) => t.add(&wl),
+            });
+        };
+        let branches: Vec<(&Branch, &BranchOutput, &str)> = match &fine {
+            Some(f) => vec![(self.fine.as_ref().unwrap(), f, ""), (&self.coarse, &coarse, "_coarse")],
+            None => vec![(&self.coarse, &coarse, "")],
+        };
+        for (branch, out, suffix) in branches {
+            for h in &branch.heads {
+                let target = targets.get(h.target_key()).ok_or_else(|| {
+                    crate::Error::Unsupported(format!("head {}: no target {:?} in the batch (does the dataset have it?)", h.name(), h.target_key()))
+                })?;
+                let l = h.loss(g, &out.maps[h.name()], target);
+                add(format!("{}{suffix}", h.name()), l, h.weight(), &mut total);
+            }
+        }
+        for a in &self.aux {
+            let l = a.loss(g, &AuxInputs { per_view: &per_view, z: &zb });
+            add(a.name().to_string(), l, a.weight(), &mut total);
+        }
+        let total = total.expect("a model has at least one head");
+        parts.insert("total".into(), total.item());
+        Ok(StepLoss { total, parts })
+    }
+}

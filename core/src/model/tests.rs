@@ -1,0 +1,130 @@
+use super::*;
+use crate::autograd::gradcheck::check_gradients;
+use serde_json::json;
+
+fn small_encoder() -> EncoderConfig {
+    EncoderConfig { image_size: [16, 16], conv_layers: 4, filters: 4, feature_dim: 6, mid_dim: 5, latent_dim: 7, tanh: true }
+}
+
+#[test]
+fn encoder_shapes_and_shared_views() {
+    let cfg = EncoderConfig { image_size: [32, 32], ..EncoderConfig::default() };
+    assert_eq!(cfg.conv_output_size(), (9, 9));
+    assert_eq!(EncoderConfig::default().conv_output_size(), (57, 57)); // the reference's OUT_DIM_128[4]
+    let enc = cfg.init("encoder", &mut Rng::new(0));
+    let names: Vec<String> = enc.params().iter().map(|p| p.name().to_string()).collect();
+    assert_eq!(names[0], "encoder.convs.0.weight");
+    assert!(names.contains(&"encoder.ln.weight".to_string()));
+    let g = Graph::no_grad();
+    let mut rng = Rng::new(1);
+    let img = rng.uniform_tensor(&[2, 3, 3, 32, 32], 0.0, 1.0);
+    let pose = rng.normal_tensor(&[2, 3, 4, 4], 0.0, 1.0);
+    let per_view = enc.encode_views(&g, &g.constant(img.clone()), &g.constant(pose.clone()));
+    assert_eq!(per_view.shape(), &[2, 3, 63]);
+    let z = enc.pool(&g, &per_view);
+    assert_eq!(z.shape(), &[2, 63]);
+    assert!(z.value().data().iter().all(|v| v.abs() < 1.0));
+    // Views share weights and the pool is a mean: permuting views leaves z unchanged.
+    let perm = |t: &Tensor| Tensor::concat(&[&t.slice(1, 2, 3), &t.slice(1, 0, 2)], 1);
+    let z2 = enc.encode(&g, &g.constant(perm(&img)), &g.constant(perm(&pose)));
+    assert!(z.value().max_abs_diff(z2.value()) < 1e-5);
+}
+
+#[test]
+fn encoder_gradients_match_finite_differences() {
+    let enc = small_encoder().init("e", &mut Rng::new(2));
+    let mut rng = Rng::new(3);
+    let img = rng.uniform_tensor(&[1, 2, 3, 16, 16], 0.0, 1.0);
+    let pose = rng.normal_tensor(&[1, 2, 4, 4], 0.0, 1.0);
+    let check = check_gradients(|g, v| enc.encode(g, &v[0], &v[1]), &[img, pose], 1e-2, 2e-3, 2e-2);
+    assert!(check.worst_ratio <= 1.0, "{check:?}");
+    // And every parameter receives a gradient.
+    let g = Graph::new();
+    let z = enc.encode(&g, &g.constant(rng.uniform_tensor(&[1, 2, 3, 16, 16], 0.0, 1.0)), &g.constant(rng.normal_tensor(&[1, 2, 4, 4], 0.0, 1.0)));
+    g.backward(&z.pow(2.0).sum());
+    for p in enc.params() {
+        assert!(p.grad().is_some(), "{} got no gradient", p.name());
+    }
+}
+
+pub(crate) fn tiny_config(heads: Vec<ComponentConfig>) -> ModelConfig {
+    ModelConfig {
+        encoder: EncoderConfig { image_size: [16, 16], filters: 4, feature_dim: 8, mid_dim: 8, latent_dim: 8, ..EncoderConfig::default() },
+        field: FieldConfig { latent_dim: 8, width: 16, depth: 4, skips: vec![2], ..FieldConfig::default() },
+        heads,
+        samples: 8,
+        ..ModelConfig::default()
+    }
+}
+
+fn snerl_heads() -> Vec<ComponentConfig> {
+    vec![json!({"name": "rgb"}), json!({"name": "semantic", "classes": 3}), json!({"name": "feature", "dim": 5})]
+}
+
+fn rays(r: usize, rng: &mut Rng) -> (Vec<f32>, Vec<f32>) {
+    let o: Vec<f32> = (0..r).flat_map(|_| [0.0, 0.0, 3.0]).collect();
+    let d: Vec<f32> = (0..r)
+        .flat_map(|_| {
+            let v = [rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), -1.0f32];
+            let n = (v[0] * v[0] + v[1] * v[1] + 1.0).sqrt();
+            [v[0] / n, v[1] / n, v[2] / n]
+        })
+        .collect();
+    (o, d)
+}
+
+#[test]
+fn nerf_rl_is_snerl_minus_plugins() {
+    let snerl_cfg = tiny_config(snerl_heads());
+    let nerf_cfg = snerl_cfg.without_plugins();
+    assert_eq!(nerf_cfg.head_names(), ["rgb"]);
+    assert_eq!(nerf_cfg, tiny_config(vec![json!({"name": "rgb"})]));
+    let snerl = SnerlModel::new(&snerl_cfg, &mut Rng::new(5)).unwrap();
+    let nerf = SnerlModel::new(&nerf_cfg, &mut Rng::new(5)).unwrap();
+    // Same seed: every NeRF-RL parameter is the SNeRL parameter of the same name.
+    let by_name: BTreeMap<String, Param> = snerl.params().into_iter().map(|p| (p.name().to_string(), p)).collect();
+    for p in nerf.params() {
+        assert_eq!(by_name[p.name()].value().data(), p.value().data(), "{}", p.name());
+    }
+    assert!(snerl.params().len() > nerf.params().len());
+    // The RGB loss is the same computation in both.
+    let mut rng = Rng::new(6);
+    let (o, d) = rays(12, &mut rng);
+    let images = rng.uniform_tensor(&[1, 2, 3, 16, 16], 0.0, 1.0);
+    let poses = rng.normal_tensor(&[1, 2, 4, 4], 0.0, 1.0);
+    let mut targets = RayTargets::new();
+    targets.insert("rgb".into(), rng.uniform_tensor(&[12, 3], 0.0, 1.0));
+    targets.insert("semantic".into(), Tensor::from_vec((0..12).map(|i| (i % 3) as f32).collect(), &[12]));
+    targets.insert("features".into(), rng.normal_tensor(&[12, 5], 0.0, 1.0));
+    let rs = RaySet { origins: &o, directions: &d, near: 2.0, far: 4.0 };
+    let g = Graph::no_grad();
+    let a = snerl.loss(&g, &images, &poses, &rs, &targets, None).unwrap();
+    let b = nerf.loss(&g, &images, &poses, &rs, &targets, None).unwrap();
+    assert_eq!(a.parts["rgb"], b.parts["rgb"]);
+    assert_eq!(b.parts.keys().collect::<Vec<_>>(), ["rgb", "total"]);
+    let expect = a.parts["rgb"] + 0.004 * a.parts["semantic"] + 0.04 * a.parts["feature"];
+    assert!((a.parts["total"] - expect).abs() < 1e-5);
+}
+
+#[test]
+fn semantic_and_feature_losses_do_not_shape_the_density_and_fine_network_renders() {
+    let mut cfg = tiny_config(snerl_heads());
+    cfg.fine_samples = 8;
+    let model = SnerlModel::new(&cfg, &mut Rng::new(7)).unwrap();
+    let mut rng = Rng::new(8);
+    let (o, d) = rays(6, &mut rng);
+    let images = rng.uniform_tensor(&[1, 2, 3, 16, 16], 0.0, 1.0);
+    let poses = rng.normal_tensor(&[1, 2, 4, 4], 0.0, 1.0);
+    let rs = RaySet { origins: &o, directions: &d, near: 2.0, far: 4.0 };
+    let g = Graph::new();
+    let (zb, _) = model.encode(&g, &g.constant(images), &g.constant(poses));
+    let z = zb.reshape(&[8]);
+    let (coarse, fine) = model.render(&g, &z, &rs, Some(&mut rng));
+    let fine = fine.unwrap();
+    assert_eq!(fine.depths.shape(), &[6, 16]);
+    assert_eq!(coarse.maps["semantic"].shape(), &[6, 3]);
+    // Only the semantic loss: no gradient reaches the density layer.
+    g.backward(&coarse.maps["semantic"].sum().add(&fine.maps["feature"].sum()));
+    assert!(model.coarse.field.density.weight.grad().map_or(true, |t| t.data().iter().all(|&v| v == 0.0)));
+    assert!(model.coarse.heads[1].params()[0].grad().is_some());
+}
