@@ -34,7 +34,33 @@ pub fn save(path: &Path, tensors: &[(String, Tensor)], metadata: &HashMap<String
         .collect();
     let meta = (!metadata.is_empty()).then(|| metadata.clone());
     let serialized = safetensors::serialize(views, meta).map_err(|e| Error::invalid(path, "checkpoint", e.to_string()))?;
-    write_atomic(path, &serialized)
+    write_atomic(path, &canonical_header(serialized))
+}
+
+/// `bytes` (a safetensors file) with its JSON header's keys sorted: safetensors serialises
+/// metadata from a hash map in random order, so equal content would give different files.
+/// Re-serialising the same JSON with sorted keys keeps its length, hence every offset.
+fn canonical_header(mut bytes: Vec<u8>) -> Vec<u8> {
+    let n = u64::from_le_bytes(bytes[..8].try_into().expect("8-byte length prefix")) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).expect("safetensors wrote valid JSON");
+    let mut text = serde_json::to_vec(&sorted_keys(header.clone())).expect("JSON re-serialises");
+    text.resize(n, b' ');
+    debug_assert_eq!(serde_json::from_slice::<serde_json::Value>(&text).ok(), Some(header));
+    bytes[8..8 + n].copy_from_slice(&text);
+    bytes
+}
+
+/// `v` with every object's keys in sorted order (explicitly, so it holds even if a
+/// dependency turns on serde_json's insertion-order maps).
+fn sorted_keys(v: serde_json::Value) -> serde_json::Value {
+    match v {
+        serde_json::Value::Object(map) => {
+            let mut entries: Vec<(String, serde_json::Value)> = map.into_iter().collect();
+            entries.sort_by(|a, b| a.0.cmp(&b.0));
+            serde_json::Value::Object(entries.into_iter().map(|(k, v)| (k, sorted_keys(v))).collect())
+        }
+        other => other,
+    }
 }
 
 /// Writes parameters (by their names) and extra tensors (e.g. optimiser state) to `path`.
@@ -141,6 +167,21 @@ mod tests {
             o.step();
         }
         assert_eq!(q.value().data(), p.value().data());
+        std::fs::remove_file(path).unwrap();
+    }
+
+    #[test]
+    fn equal_content_gives_identical_files() {
+        let path = tmp("canonical.safetensors");
+        let tensors = [("b".to_string(), Tensor::ones(&[2])), ("a".to_string(), Tensor::zeros(&[3]))];
+        let meta: HashMap<String, String> = (0..8).map(|i| (format!("key{i}"), format!("value{i}"))).collect();
+        save(&path, &tensors, &meta).unwrap();
+        let first = std::fs::read(&path).unwrap();
+        for _ in 0..8 {
+            save(&path, &tensors, &meta).unwrap();
+            assert_eq!(std::fs::read(&path).unwrap(), first);
+        }
+        assert_eq!(Checkpoint::load(&path).unwrap().metadata()["key3"], "value3");
         std::fs::remove_file(path).unwrap();
     }
 
