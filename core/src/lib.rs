@@ -25,6 +25,7 @@ pub mod field;
 pub mod nn;
 pub mod optim;
 pub mod rng;
+pub mod teacher;
 pub mod tensor;
 
 pub use autograd::{Graph, Param, Var};
