@@ -9,10 +9,12 @@
 //! gradients into the parameter, so gradients accumulate over steps until
 //! [`Param::zero_grad`].
 
+mod custom;
 pub mod gradcheck;
 mod graph;
 mod ops;
 mod param;
 
+pub use custom::CustomBackward;
 pub use graph::{Gradients, Graph, Var};
 pub use param::Param;
