@@ -1,0 +1,451 @@
+//! The host side of the plugin boundary: loads libraries, checks their ABI, and wraps their
+//! components as [`FieldHead`] / [`AuxLoss`] whose ops are nodes of the host's graph.
+
+use std::cell::{Cell, RefCell};
+use std::collections::HashMap;
+use std::ffi::c_void;
+use std::mem::ManuallyDrop;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+
+use serde::Deserialize;
+
+use super::abi::*;
+use crate::autograd::{Graph, Param, Var};
+use crate::components::{AuxInputs, AuxLoss, ComponentConfig, FieldHead};
+use crate::error::{Error, Result};
+use crate::registry::{AuxLossFactory, Entry, FieldHeadFactory, Kind, Origin};
+use crate::rng::Rng;
+use crate::tensor::Tensor;
+
+/// Environment variable listing plugin directories (or library files), `:`-separated.
+pub const PLUGIN_PATH_ENV: &str = "SNERL_PLUGIN_PATH";
+
+/// The plugin search path: the entries of `SNERL_PLUGIN_PATH`, then `extra` (the Python
+/// package passes its `snerl/plugins/` directory).
+pub fn plugin_path(extra: &[PathBuf]) -> Vec<PathBuf> {
+    let mut dirs: Vec<PathBuf> = std::env::var_os(PLUGIN_PATH_ENV).map(|v| std::env::split_paths(&v).collect()).unwrap_or_default();
+    dirs.extend(extra.iter().cloned());
+    dirs.retain(|d| !d.as_os_str().is_empty());
+    dirs
+}
+
+/// Whether `path` names a shared library of this platform.
+fn is_library(path: &Path) -> bool {
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    matches!(ext, "so" | "dylib" | "dll")
+}
+
+/// The shared libraries in `dirs` (a file entry is taken as it is), sorted per directory;
+/// missing directories are skipped.
+pub fn find_libraries(dirs: &[PathBuf]) -> Vec<PathBuf> {
+    let mut libs = Vec::new();
+    for d in dirs {
+        if d.is_file() {
+            libs.push(d.clone());
+            continue;
+        }
+        let Ok(read) = std::fs::read_dir(d) else { continue };
+        let mut found: Vec<PathBuf> = read.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_file() && is_library(p)).collect();
+        found.sort();
+        libs.extend(found);
+    }
+    libs
+}
+
+/// What [`crate::registry::Registry::load_plugins`] did.
+#[derive(Debug, Default)]
+pub struct PluginLoadReport {
+    /// Libraries loaded, with what they registered.
+    pub loaded: Vec<(PathBuf, Vec<Entry>)>,
+    /// Libraries refused, with why.
+    pub failed: Vec<(PathBuf, Error)>,
+}
+
+#[derive(Deserialize)]
+struct ComponentDesc {
+    kind: String,
+    name: String,
+    #[serde(default)]
+    description: String,
+}
+
+#[derive(Deserialize)]
+struct PluginDesc {
+    plugin: String,
+    version: String,
+    components: Vec<ComponentDesc>,
+}
+
+/// A loaded plugin library. The library is never unloaded: plugin code may still run after
+/// its last object is gone (its copy of the engine's thread pool), and unloading under live
+/// objects crashes.
+pub struct LoadedPlugin {
+    path: PathBuf,
+    desc: PluginDesc,
+    vtable: *const PluginVTable,
+    _library: ManuallyDrop<libloading::Library>,
+}
+
+/// Loads `path`, checks its ABI version (first) and table, and reads its description.
+pub fn load(path: &Path) -> Result<Rc<LoadedPlugin>> {
+    let who = path.display().to_string();
+    let perr = |message: String| Error::Plugin { plugin: who.clone(), message };
+    // SAFETY: loading runs the library's initialisers; plugins are trusted code by design.
+    let library = unsafe { libloading::Library::new(path) }.map_err(|e| perr(format!("cannot load the library: {e}")))?;
+    let version = unsafe { library.get::<AbiVersionFn>(VERSION_SYMBOL) }
+        .map_err(|_| perr("not a snerl plugin: it exports no `snerl_plugin_abi_version` (build it with snerl_core::export_plugin!)".into()))?;
+    let v = unsafe { version() };
+    if v != ABI_VERSION {
+        // Nothing of this library ran but its version function: unloading it is safe.
+        return Err(perr(format!(
+            "plugin ABI version {v}, but this snerl (core {}) speaks plugin ABI version {ABI_VERSION}: rebuild the plugin against this snerl-core",
+            crate::VERSION
+        )));
+    }
+    let table_fn = unsafe { library.get::<VTableFn>(VTABLE_SYMBOL) }.map_err(|_| perr("exports no `snerl_plugin_vtable`".into()))?;
+    let vtable = unsafe { table_fn() };
+    if vtable.is_null() {
+        return Err(perr("snerl_plugin_vtable returned null".into()));
+    }
+    let (tv, size) = unsafe { ((*vtable).abi_version, (*vtable).struct_size) };
+    if tv != ABI_VERSION || size != std::mem::size_of::<PluginVTable>() {
+        return Err(perr(format!("function table of ABI version {tv} and size {size}; expected version {ABI_VERSION} and size {}", std::mem::size_of::<PluginVTable>())));
+    }
+    let library = ManuallyDrop::new(library);
+    let mut sink = Collector::default();
+    let status = unsafe { ((*vtable).describe)(&sink.abi()) };
+    sink.check(status, "describe").map_err(perr)?;
+    let text = sink.texts.pop().ok_or_else(|| perr("describe sent no description".into()))?;
+    let desc: PluginDesc = serde_json::from_str(&text).map_err(|e| perr(format!("description is not valid JSON ({e}): {text}")))?;
+    Ok(Rc::new(LoadedPlugin { path: path.to_path_buf(), desc, vtable, _library: library }))
+}
+
+impl LoadedPlugin {
+    /// The plugin's name.
+    pub fn name(&self) -> &str {
+        &self.desc.plugin
+    }
+
+    fn table(&self) -> &PluginVTable {
+        // SAFETY: checked non-null at load; the library (and its static table) is never unloaded.
+        unsafe { &*self.vtable }
+    }
+
+    fn error(&self, message: String) -> Error {
+        Error::Plugin { plugin: format!("{} ({})", self.desc.plugin, self.path.display()), message }
+    }
+
+    /// Registry entries of its components (unknown kinds are skipped).
+    pub fn entries(&self) -> Vec<Entry> {
+        let origin = Origin::Plugin { path: self.path.clone(), plugin: self.desc.plugin.clone() };
+        let kind = |k: &str| match k {
+            "field_head" => Some(Kind::FieldHead),
+            "aux_loss" => Some(Kind::AuxLoss),
+            _ => None,
+        };
+        self.desc
+            .components
+            .iter()
+            .filter_map(|c| {
+                Some(Entry { name: c.name.clone(), kind: kind(&c.kind)?, version: self.desc.version.clone(), origin: origin.clone(), description: c.description.clone() })
+            })
+            .collect()
+    }
+
+    /// Creates component `name`: the instance, its JSON info and its parameters (owned by
+    /// the host from now on).
+    fn create(self: &Rc<Self>, kind: u32, name: &str, config: &ComponentConfig, rng: &mut Rng) -> Result<(Rc<Instance>, serde_json::Value, Vec<Param>)> {
+        let config_json = config.to_string();
+        let mut sink = Collector::default();
+        let mut handle: *mut c_void = std::ptr::null_mut();
+        let status = unsafe { (self.table().create)(kind, AbiStr::from_str(name), AbiStr::from_str(&config_json), rng.next_u64(), &mut handle, &sink.abi()) };
+        sink.check(status, &format!("creating {name}")).map_err(|m| self.error(m))?;
+        let instance = Rc::new(Instance { plugin: self.clone(), handle, name: name.to_string() });
+        let info_text = sink.texts.pop().unwrap_or_default();
+        let info = serde_json::from_str(&info_text).map_err(|e| self.error(format!("{name}: info is not valid JSON ({e}): {info_text}")))?;
+        let params = instance.params()?;
+        Ok((instance, info, params))
+    }
+
+    /// A registry factory for field head `name`.
+    pub fn field_head_factory(self: &Rc<Self>, name: &str) -> FieldHeadFactory {
+        let (plugin, name) = (self.clone(), name.to_string());
+        Rc::new(move |config, rng| Ok(Box::new(PluginHead::create(&plugin, &name, config, rng)?) as Box<dyn FieldHead>))
+    }
+
+    /// A registry factory for aux loss `name`.
+    pub fn aux_loss_factory(self: &Rc<Self>, name: &str) -> AuxLossFactory {
+        let (plugin, name) = (self.clone(), name.to_string());
+        Rc::new(move |config, rng| Ok(Box::new(PluginAuxLoss::create(&plugin, &name, config, rng)?) as Box<dyn AuxLoss>))
+    }
+}
+
+/// Receives a call's outputs through [`AbiSink`] callbacks.
+#[derive(Default)]
+struct Collector {
+    texts: Vec<String>,
+    tensors: HashMap<usize, Tensor>,
+    error: Option<String>,
+}
+
+unsafe extern "C" fn sink_text(ctx: *mut c_void, text: AbiStr) {
+    // A panic must not unwind into the plugin: catch it (only allocation can fail here).
+    let _ = catch_unwind(AssertUnwindSafe(|| (*(ctx as *mut Collector)).texts.push(text.to_string_lossy())));
+}
+
+unsafe extern "C" fn sink_tensor(ctx: *mut c_void, index: usize, tensor: AbiTensor) {
+    let _ = catch_unwind(AssertUnwindSafe(|| {
+        if let Some(t) = tensor.to_tensor() {
+            (*(ctx as *mut Collector)).tensors.insert(index, t);
+        }
+    }));
+}
+
+unsafe extern "C" fn sink_error(ctx: *mut c_void, message: AbiStr) {
+    let _ = catch_unwind(AssertUnwindSafe(|| (*(ctx as *mut Collector)).error = Some(message.to_string_lossy())));
+}
+
+impl Collector {
+    /// The sink handed to one call; `self` must outlive the call.
+    fn abi(&mut self) -> AbiSink {
+        AbiSink { ctx: self as *mut Collector as *mut c_void, text: sink_text, tensor: sink_tensor, error: sink_error }
+    }
+
+    /// `Err(message)` unless `status` is OK.
+    fn check(&mut self, status: i32, what: &str) -> std::result::Result<(), String> {
+        let message = self.error.take().unwrap_or_else(|| "no message".into());
+        match status {
+            STATUS_OK => Ok(()),
+            STATUS_PANIC => Err(format!("{what}: the plugin panicked: {message}")),
+            s => Err(format!("{what} failed (status {s}): {message}")),
+        }
+    }
+}
+
+/// One plugin object; destroyed in the plugin when the last wrapper or record lets go.
+struct Instance {
+    plugin: Rc<LoadedPlugin>,
+    handle: *mut c_void,
+    name: String,
+}
+
+impl Drop for Instance {
+    fn drop(&mut self) {
+        unsafe { (self.plugin.table().destroy)(self.handle) };
+    }
+}
+
+/// A recorded call awaiting backward; released in the plugin if backward never comes.
+struct Record {
+    instance: Rc<Instance>,
+    id: u64,
+    consumed: Cell<bool>,
+}
+
+impl Drop for Record {
+    fn drop(&mut self) {
+        if !self.consumed.get() {
+            unsafe { (self.instance.plugin.table().release)(self.instance.handle, self.id) };
+        }
+    }
+}
+
+impl Instance {
+    fn params(&self) -> Result<Vec<Param>> {
+        let mut sink = Collector::default();
+        let status = unsafe { (self.plugin.table().params)(self.handle, &sink.abi()) };
+        sink.check(status, &format!("{}: params", self.name)).map_err(|m| self.plugin.error(m))?;
+        let names = std::mem::take(&mut sink.texts);
+        names
+            .into_iter()
+            .enumerate()
+            .map(|(j, name)| {
+                let value = sink.tensors.remove(&j).ok_or_else(|| self.plugin.error(format!("{}: parameter {name} has no value", self.name)))?;
+                Ok(Param::new(name, value))
+            })
+            .collect()
+    }
+
+    /// Runs `op`; returns the output and, when `record`, the record for backward.
+    fn call(self: &Rc<Self>, op: u32, inputs: &[Option<Tensor>], params: &[Tensor], record: bool) -> Result<(Tensor, Option<Record>)> {
+        let in_vecs: Vec<Option<Vec<f32>>> = inputs.iter().map(|t| t.as_ref().map(Tensor::to_vec)).collect();
+        let p_vecs: Vec<Vec<f32>> = params.iter().map(Tensor::to_vec).collect();
+        let abi_in: Vec<AbiTensor> = inputs.iter().zip(&in_vecs).map(|(t, v)| match (t, v) {
+            (Some(t), Some(v)) => AbiTensor::borrow(v, t.shape()),
+            _ => AbiTensor::absent(),
+        }).collect();
+        let abi_p: Vec<AbiTensor> = params.iter().zip(&p_vecs).map(|(t, v)| AbiTensor::borrow(v, t.shape())).collect();
+        let mut sink = Collector::default();
+        let mut id = 0u64;
+        let status = unsafe {
+            (self.plugin.table().call)(self.handle, op, abi_in.as_ptr(), abi_in.len(), abi_p.as_ptr(), abi_p.len(), record as u8, &mut id, &sink.abi())
+        };
+        sink.check(status, &format!("{} {}", self.name, op_name(op))).map_err(|m| self.plugin.error(m))?;
+        let out = sink.tensors.remove(&0).ok_or_else(|| self.plugin.error(format!("{} {}: no output", self.name, op_name(op))))?;
+        let rec = record.then(|| Record { instance: self.clone(), id, consumed: Cell::new(false) });
+        Ok((out, rec))
+    }
+}
+
+impl Record {
+    /// The plugin's gradients by index (inputs first, then parameters).
+    fn backward(&self, grad: &Tensor) -> Result<HashMap<usize, Tensor>> {
+        self.consumed.set(true);
+        let data = grad.to_vec();
+        let mut sink = Collector::default();
+        let inst = &self.instance;
+        let status = unsafe { (inst.plugin.table().backward)(inst.handle, self.id, AbiTensor::borrow(&data, grad.shape()), &sink.abi()) };
+        sink.check(status, &format!("{} backward", inst.name)).map_err(|m| inst.plugin.error(m))?;
+        Ok(sink.tensors)
+    }
+}
+
+fn op_name(op: u32) -> &'static str {
+    match op {
+        OP_HEAD_FORWARD => "forward",
+        OP_HEAD_LOSS => "loss",
+        OP_AUX_LOSS => "aux loss",
+        _ => "op",
+    }
+}
+
+/// Records a plugin op in the host graph. `diff` are the differentiable inputs (plugin input
+/// indices `0..diff.len()`), `n_inputs` the op's input count; parameter j's gradient is the
+/// plugin's tensor `n_inputs + j`.
+fn run_op(instance: &Rc<Instance>, g: &Graph, op: u32, diff: &[&Var], extra: Vec<Option<Tensor>>, params: &[Param]) -> Result<Var> {
+    let pvars: Vec<Var> = params.iter().map(|p| g.param(p)).collect();
+    let mut parents: Vec<&Var> = diff.to_vec();
+    parents.extend(pvars.iter());
+    let record = g.is_recording() && parents.iter().any(|p| p.is_tracked());
+    let mut inputs: Vec<Option<Tensor>> = diff.iter().map(|v| Some(v.value().clone())).collect();
+    inputs.extend(extra);
+    let n_inputs = inputs.len();
+    let n_diff = diff.len();
+    let values: Vec<Tensor> = pvars.iter().map(|v| v.value().clone()).collect();
+    let (out, rec) = instance.call(op, &inputs, &values, record)?;
+    let Some(rec) = rec else { return Ok(g.constant(out)) };
+    let rec = RefCell::new(Some(rec));
+    Ok(g.custom(&parents, out, move |grad, needs| {
+        let rec = rec.borrow_mut().take().expect("plugin op backward runs once");
+        let mut grads = rec.backward(grad).unwrap_or_else(|e| panic!("{e}"));
+        (0..needs.len())
+            .map(|k| {
+                let index = if k < n_diff { k } else { n_inputs + (k - n_diff) };
+                if needs[k] { grads.remove(&index) } else { None }
+            })
+            .collect()
+    }))
+}
+
+#[derive(Deserialize)]
+struct HeadInfo {
+    name: String,
+    output_dim: usize,
+    view_dependent: bool,
+    detach_weights: bool,
+    target_key: String,
+    weight: f32,
+}
+
+/// A field head living in a plugin. Its parameters are host [`Param`]s (the optimiser and
+/// checkpoints see them); each forward/loss is one node of the host graph.
+pub struct PluginHead {
+    instance: Rc<Instance>,
+    info: HeadInfo,
+    params: Vec<Param>,
+}
+
+impl PluginHead {
+    /// Creates field head `name` of `plugin`.
+    pub fn create(plugin: &Rc<LoadedPlugin>, name: &str, config: &ComponentConfig, rng: &mut Rng) -> Result<Self> {
+        let (instance, info, params) = plugin.create(KIND_FIELD_HEAD, name, config, rng)?;
+        let info = serde_json::from_value(info).map_err(|e| plugin.error(format!("{name}: head info: {e}")))?;
+        Ok(PluginHead { instance, info, params })
+    }
+
+    /// [`FieldHead::forward`] that reports plugin failures as errors.
+    pub fn try_forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Result<Var> {
+        run_op(&self.instance, g, OP_HEAD_FORWARD, &[feature], vec![directions.cloned()], &self.params)
+    }
+
+    /// [`FieldHead::loss`] that reports plugin failures as errors.
+    pub fn try_loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Result<Var> {
+        run_op(&self.instance, g, OP_HEAD_LOSS, &[rendered], vec![Some(target.clone())], &self.params)
+    }
+}
+
+impl FieldHead for PluginHead {
+    fn name(&self) -> &str {
+        &self.info.name
+    }
+    fn output_dim(&self) -> usize {
+        self.info.output_dim
+    }
+    fn view_dependent(&self) -> bool {
+        self.info.view_dependent
+    }
+    fn detach_weights(&self) -> bool {
+        self.info.detach_weights
+    }
+    fn target_key(&self) -> &str {
+        &self.info.target_key
+    }
+    fn weight(&self) -> f32 {
+        self.info.weight
+    }
+    /// Panics (in the host, with the plugin's message) if the plugin fails; use
+    /// [`PluginHead::try_forward`] to get an error instead.
+    fn forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
+        self.try_forward(g, feature, directions).unwrap_or_else(|e| panic!("{e}"))
+    }
+    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Var {
+        self.try_loss(g, rendered, target).unwrap_or_else(|e| panic!("{e}"))
+    }
+    fn params(&self) -> Vec<Param> {
+        self.params.clone()
+    }
+}
+
+#[derive(Deserialize)]
+struct AuxInfo {
+    name: String,
+    weight: f32,
+}
+
+/// An aux loss living in a plugin (see [`PluginHead`]).
+pub struct PluginAuxLoss {
+    instance: Rc<Instance>,
+    info: AuxInfo,
+    params: Vec<Param>,
+}
+
+impl PluginAuxLoss {
+    /// Creates aux loss `name` of `plugin`.
+    pub fn create(plugin: &Rc<LoadedPlugin>, name: &str, config: &ComponentConfig, rng: &mut Rng) -> Result<Self> {
+        let (instance, info, params) = plugin.create(KIND_AUX_LOSS, name, config, rng)?;
+        let info = serde_json::from_value(info).map_err(|e| plugin.error(format!("{name}: aux loss info: {e}")))?;
+        Ok(PluginAuxLoss { instance, info, params })
+    }
+
+    /// [`AuxLoss::loss`] that reports plugin failures as errors.
+    pub fn try_loss(&self, g: &Graph, inputs: &AuxInputs<'_>) -> Result<Var> {
+        run_op(&self.instance, g, OP_AUX_LOSS, &[inputs.per_view, inputs.z], vec![], &self.params)
+    }
+}
+
+impl AuxLoss for PluginAuxLoss {
+    fn name(&self) -> &str {
+        &self.info.name
+    }
+    fn weight(&self) -> f32 {
+        self.info.weight
+    }
+    fn loss(&self, g: &Graph, inputs: &AuxInputs<'_>) -> Var {
+        self.try_loss(g, inputs).unwrap_or_else(|e| panic!("{e}"))
+    }
+    fn params(&self) -> Vec<Param> {
+        self.params.clone()
+    }
+}

@@ -1,0 +1,268 @@
+//! Components by name: a [`Registry`] maps names to factories of field heads and aux losses,
+//! built in, declared (a [`DeclarativeHeadSpec`]) or loaded from dynamic plugins.
+//!
+//! The registry is a value (no global): the trainer builds one, registers what it needs and
+//! creates components from recipe configs.
+//!
+//! ```ignore
+//! let mut reg = Registry::with_builtins();
+//! reg.load_plugins(&plugin_path(&[]));          // SNERL_PLUGIN_PATH + given directories
+//! let head = reg.field_head("semantic", &serde_json::json!({"classes": 5}), &mut rng)?;
+//! ```
+//!
+//! Names are unique across origins: registering a name twice is an error.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+
+use crate::components::{AuxLoss, ComponentConfig, FieldHead};
+use crate::error::{Error, Result};
+pub use crate::heads::declarative::{DeclarativeHeadSpec, HeadActivation, HeadLossKind};
+pub use crate::plugin::host::{plugin_path, PluginLoadReport};
+use crate::rng::Rng;
+
+/// What a registry entry makes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Kind {
+    FieldHead,
+    AuxLoss,
+}
+
+impl Kind {
+    /// `"field_head"` / `"aux_loss"` (as in `snerl plugins` and the plugin ABI's JSON).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Kind::FieldHead => "field_head",
+            Kind::AuxLoss => "aux_loss",
+        }
+    }
+}
+
+/// Where a component comes from.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Origin {
+    /// Compiled into this binary.
+    BuiltIn,
+    /// A [`DeclarativeHeadSpec`] registered at run time (e.g. from Python).
+    Declarative,
+    /// A dynamic plugin: the shared library's path and the plugin's name.
+    Plugin { path: PathBuf, plugin: String },
+}
+
+impl fmt::Display for Origin {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Origin::BuiltIn => write!(f, "built-in"),
+            Origin::Declarative => write!(f, "declarative"),
+            Origin::Plugin { path, plugin } => write!(f, "plugin {plugin} ({})", path.display()),
+        }
+    }
+}
+
+/// One registered component, as `snerl plugins` lists it.
+#[derive(Clone, Debug)]
+pub struct Entry {
+    pub name: String,
+    pub kind: Kind,
+    /// The component's version (a plugin's version for its components).
+    pub version: String,
+    pub origin: Origin,
+    pub description: String,
+}
+
+/// Makes a field head from its config; `rng` seeds its initialisation.
+pub type FieldHeadFactory = Rc<dyn Fn(&ComponentConfig, &mut Rng) -> Result<Box<dyn FieldHead>>>;
+/// Makes an aux loss from its config; `rng` seeds its initialisation.
+pub type AuxLossFactory = Rc<dyn Fn(&ComponentConfig, &mut Rng) -> Result<Box<dyn AuxLoss>>>;
+
+/// Name -> factory, per kind. Cheap to clone (factories are shared).
+#[derive(Clone, Default)]
+pub struct Registry {
+    field_heads: BTreeMap<String, (Entry, FieldHeadFactory)>,
+    aux_losses: BTreeMap<String, (Entry, AuxLossFactory)>,
+}
+
+impl Registry {
+    /// An empty registry.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// A registry with the built-in components: the `declarative` field head (its config
+    /// is a whole [`DeclarativeHeadSpec`]). Model parts registered by the trainer (e.g. the
+    /// RGB head) are added by their owners with [`Registry::register_field_head`].
+    pub fn with_builtins() -> Self {
+        let mut reg = Self::new();
+        let factory: FieldHeadFactory = Rc::new(|config, rng| {
+            let spec = DeclarativeHeadSpec::from_config(config, "declarative")?;
+            Ok(Box::new(spec.build(rng)?) as Box<dyn FieldHead>)
+        });
+        reg.register_field_head(Entry::built_in("declarative", Kind::FieldHead, "a field head described by its config (DeclarativeHeadSpec)"), factory)
+            .expect("empty registry");
+        reg
+    }
+
+    /// Registers a field head factory under `entry.name` (`entry.kind` must be `FieldHead`).
+    pub fn register_field_head(&mut self, entry: Entry, factory: FieldHeadFactory) -> Result<()> {
+        self.check_new(&entry, Kind::FieldHead)?;
+        self.field_heads.insert(entry.name.clone(), (entry, factory));
+        Ok(())
+    }
+
+    /// Registers an aux loss factory under `entry.name` (`entry.kind` must be `AuxLoss`).
+    pub fn register_aux_loss(&mut self, entry: Entry, factory: AuxLossFactory) -> Result<()> {
+        self.check_new(&entry, Kind::AuxLoss)?;
+        self.aux_losses.insert(entry.name.clone(), (entry, factory));
+        Ok(())
+    }
+
+    /// Registers a declarative head under `spec.name`; a create-time config may override
+    /// any field of the spec (e.g. `input_dim` from the trunk's width).
+    pub fn register_declarative_head(&mut self, spec: DeclarativeHeadSpec) -> Result<()> {
+        spec.validate()?;
+        let entry = Entry {
+            name: spec.name.clone(),
+            kind: Kind::FieldHead,
+            version: crate::VERSION.to_string(),
+            origin: Origin::Declarative,
+            description: spec.describe(),
+        };
+        let base = spec.to_config();
+        let factory: FieldHeadFactory = Rc::new(move |config, rng| {
+            let merged = merge_configs(&base, config);
+            let spec = DeclarativeHeadSpec::from_config(&merged, "declarative head")?;
+            Ok(Box::new(spec.build(rng)?) as Box<dyn FieldHead>)
+        });
+        self.register_field_head(entry, factory)
+    }
+
+    /// Loads one plugin library and registers its components. The library stays loaded for
+    /// the life of the process (see [`crate::plugin`]).
+    pub fn load_plugin(&mut self, path: &Path) -> Result<Vec<Entry>> {
+        let plugin = crate::plugin::host::load(path)?;
+        let entries = plugin.entries();
+        // Check every name first so that a clash registers nothing of this plugin.
+        for e in &entries {
+            self.check_new(e, e.kind)?;
+        }
+        for e in &entries {
+            match e.kind {
+                Kind::FieldHead => self.register_field_head(e.clone(), plugin.field_head_factory(&e.name))?,
+                Kind::AuxLoss => self.register_aux_loss(e.clone(), plugin.aux_loss_factory(&e.name))?,
+            }
+        }
+        Ok(entries)
+    }
+
+    /// Loads every plugin library found in `dirs` (see [`plugin_path`]); a library that
+    /// fails is reported, not fatal.
+    pub fn load_plugins(&mut self, dirs: &[PathBuf]) -> PluginLoadReport {
+        let mut report = PluginLoadReport::default();
+        for lib in crate::plugin::host::find_libraries(dirs) {
+            match self.load_plugin(&lib) {
+                Ok(entries) => report.loaded.push((lib, entries)),
+                Err(e) => report.failed.push((lib, e)),
+            }
+        }
+        report
+    }
+
+    /// Creates field head `name` from `config`.
+    pub fn field_head(&self, name: &str, config: &ComponentConfig, rng: &mut Rng) -> Result<Box<dyn FieldHead>> {
+        let (_, factory) = self.field_heads.get(name).ok_or_else(|| self.unknown(name, Kind::FieldHead))?;
+        factory(config, rng)
+    }
+
+    /// Creates aux loss `name` from `config`.
+    pub fn aux_loss(&self, name: &str, config: &ComponentConfig, rng: &mut Rng) -> Result<Box<dyn AuxLoss>> {
+        let (_, factory) = self.aux_losses.get(name).ok_or_else(|| self.unknown(name, Kind::AuxLoss))?;
+        factory(config, rng)
+    }
+
+    /// The entry registered under `name` for `kind`.
+    pub fn entry(&self, name: &str, kind: Kind) -> Option<&Entry> {
+        match kind {
+            Kind::FieldHead => self.field_heads.get(name).map(|(e, _)| e),
+            Kind::AuxLoss => self.aux_losses.get(name).map(|(e, _)| e),
+        }
+    }
+
+    /// Every entry, field heads first, each kind sorted by name.
+    pub fn list(&self) -> Vec<Entry> {
+        let heads = self.field_heads.values().map(|(e, _)| e.clone());
+        heads.chain(self.aux_losses.values().map(|(e, _)| e.clone())).collect()
+    }
+
+    /// The names registered for `kind`, sorted.
+    pub fn names(&self, kind: Kind) -> Vec<String> {
+        match kind {
+            Kind::FieldHead => self.field_heads.keys().cloned().collect(),
+            Kind::AuxLoss => self.aux_losses.keys().cloned().collect(),
+        }
+    }
+
+    fn check_new(&self, entry: &Entry, kind: Kind) -> Result<()> {
+        if entry.kind != kind {
+            return Err(Error::Unsupported(format!("registry entry {} has kind {} but was registered as {}", entry.name, entry.kind.as_str(), kind.as_str())));
+        }
+        if let Some(prev) = self.entry(&entry.name, kind) {
+            return Err(Error::Unsupported(format!(
+                "{} {:?} from {} is already registered (from {}): names must be unique",
+                kind.as_str(), entry.name, entry.origin, prev.origin
+            )));
+        }
+        Ok(())
+    }
+
+    fn unknown(&self, name: &str, kind: Kind) -> Error {
+        let known = self.names(kind);
+        Error::Unsupported(format!(
+            "unknown {} {name:?}; registered: [{}] (plugins load from SNERL_PLUGIN_PATH and snerl/plugins/; `snerl plugins` lists them)",
+            kind.as_str(),
+            known.join(", ")
+        ))
+    }
+}
+
+impl Entry {
+    /// An entry for a component compiled into snerl-core (version = the core's).
+    pub fn built_in(name: &str, kind: Kind, description: &str) -> Self {
+        Entry { name: name.into(), kind, version: crate::VERSION.into(), origin: Origin::BuiltIn, description: description.into() }
+    }
+}
+
+/// `base` with the keys of `overrides` replacing its own (both JSON objects; a non-object
+/// or null `overrides` leaves `base` as it is).
+fn merge_configs(base: &ComponentConfig, overrides: &ComponentConfig) -> ComponentConfig {
+    let mut merged = base.clone();
+    if let (Some(m), Some(o)) = (merged.as_object_mut(), overrides.as_object()) {
+        for (k, v) in o {
+            m.insert(k.clone(), v.clone());
+        }
+    }
+    merged
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn unknown_names_list_what_is_registered() {
+        let reg = Registry::with_builtins();
+        let err = reg.field_head("nope", &json!({}), &mut Rng::new(0)).err().unwrap().to_string();
+        assert!(err.contains("unknown field_head \"nope\"") && err.contains("declarative"), "{err}");
+    }
+
+    #[test]
+    fn duplicate_names_are_refused() {
+        let mut reg = Registry::with_builtins();
+        let spec = DeclarativeHeadSpec::new("depth", 1);
+        reg.register_declarative_head(spec.clone()).unwrap();
+        let err = reg.register_declarative_head(spec).unwrap_err().to_string();
+        assert!(err.contains("already registered"), "{err}");
+    }
+}
