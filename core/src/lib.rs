@@ -22,11 +22,17 @@ pub mod data;
 pub mod device;
 pub mod error;
 pub mod field;
+pub mod heads;
+pub mod model;
 pub mod nn;
 pub mod optim;
+pub mod plugin;
+pub mod registry;
+pub mod render;
 pub mod rng;
 pub mod teacher;
 pub mod tensor;
+pub mod train;
 
 pub use autograd::{Graph, Param, Var};
 pub use device::Device;

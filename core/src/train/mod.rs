@@ -1,0 +1,323 @@
+//! Pretraining: one scene per step (its input views -> z), `rays` rays of a target view, every
+//! enabled loss; Adam with exponential learning-rate decay (5e-4, x0.1 over 500k steps).
+//!
+//! A seed fixes the run: parameters come from `Rng::new(seed)`, and step `t` draws its batch
+//! and jitter from `Rng::new(seed).fork(STEP_STREAM + t)`, so the random state at any step is
+//! a function of (seed, step) and a resumed run reproduces the uninterrupted one bit for bit.
+//! Checkpoints (safetensors, atomic) hold parameters, Adam's state, the step and the configs.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::autograd::Graph;
+use crate::checkpoint::{self, Checkpoint};
+use crate::components::{Encoder, RayTargets};
+use crate::data::{Dataset, RayBatch, RaySampler, SamplerConfig, TargetView};
+use crate::error::{Error, Result};
+use crate::model::{BuiltinComponents, ComponentFactory, ModelConfig, RaySet, SnerlModel};
+use crate::optim::{Adam, AdamConfig, ExponentialDecay};
+use crate::rng::Rng;
+use crate::tensor::Tensor;
+
+/// Fork stream of step `t`'s generator is `STEP_STREAM + t`.
+pub const STEP_STREAM: u64 = 1 << 32;
+/// Checkpoint format tag (metadata `format`).
+pub const CHECKPOINT_FORMAT: &str = "snerl-pretrain-1";
+
+/// Settings of a pretraining run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainConfig {
+    pub seed: u64,
+    /// Rays per step (1024).
+    pub rays: usize,
+    /// Input views per scene (`None`: all).
+    pub input_views: Option<usize>,
+    /// Target view: "any", "input" or "held-out".
+    pub target: String,
+    pub lr: f32,
+    pub lr_decay_rate: f32,
+    pub lr_decay_steps: u64,
+    /// Scenes to train on (`None`: all).
+    pub scenes: Option<Vec<usize>>,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig { seed: 0, rays: 1024, input_views: None, target: "any".into(), lr: 5e-4, lr_decay_rate: 0.1, lr_decay_steps: 500_000, scenes: None }
+    }
+}
+
+impl TrainConfig {
+    pub fn schedule(&self) -> ExponentialDecay {
+        ExponentialDecay { initial: self.lr, rate: self.lr_decay_rate, steps: self.lr_decay_steps }
+    }
+
+    fn target_view(&self) -> Result<TargetView> {
+        Ok(match self.target.as_str() {
+            "any" => TargetView::Any,
+            "input" => TargetView::Input,
+            "held-out" | "held_out" => TargetView::HeldOut,
+            t => return Err(Error::Unsupported(format!("target view {t:?}: expected any, input or held-out"))),
+        })
+    }
+}
+
+/// Figures of one step.
+#[derive(Clone, Debug)]
+pub struct StepStats {
+    /// The step just completed (1-based count of steps done).
+    pub step: u64,
+    pub lr: f32,
+    /// Unweighted losses by name, and `total`.
+    pub losses: BTreeMap<String, f32>,
+    pub seconds: f64,
+}
+
+/// One pretraining run over a dataset.
+pub struct Trainer {
+    pub model: SnerlModel,
+    pub config: TrainConfig,
+    pub dataset: Dataset,
+    optimizer: Adam,
+    sampler: RaySampler,
+    step: u64,
+}
+
+/// Encoder input of a scene: images `[1, V, 3, H, W]` and poses `[1, V, 4, 4]`.
+pub fn encoder_inputs(ds: &Dataset, scene: usize, views: &[usize]) -> Result<(Tensor, Tensor)> {
+    let (h, w) = ds.image_size();
+    let k = views.len();
+    let hwc = Tensor::from_vec(ds.images_f32(scene, views)?, &[k, h, w, 3]);
+    let images = hwc.permute(&[0, 3, 1, 2]).reshape(&[1, k, 3, h, w]);
+    let mut poses = Vec::with_capacity(k * 16);
+    for &v in views {
+        let m = ds.cam_to_world(scene, v)?;
+        m.iter().for_each(|row| poses.extend_from_slice(row));
+    }
+    Ok((images, Tensor::from_vec(poses, &[1, k, 4, 4])))
+}
+
+/// Targets of a batch: `rgb` always, `semantic` and `features` (teacher grid, nearest cell)
+/// when the dataset has them.
+pub fn batch_targets(ds: &Dataset, batch: &RayBatch) -> Result<RayTargets> {
+    let n = batch.len();
+    let mut t = RayTargets::new();
+    t.insert("rgb".into(), Tensor::from_vec(batch.rgb.clone(), &[n, 3]));
+    if let Some(sem) = &batch.semantic {
+        t.insert("semantic".into(), Tensor::from_vec(sem.iter().map(|&c| c as f32).collect(), &[n]));
+    }
+    if let Some((gh, gw, c)) = ds.features_shape() {
+        let feats = ds.scene(batch.scene)?.features_f32(batch.target_view)?.expect("features_shape implies features");
+        let (h, w) = ds.image_size();
+        let mut out = Vec::with_capacity(n * c);
+        for &p in &batch.pixel_index {
+            let (v, u) = (p as usize / w, p as usize % w);
+            let (gy, gx) = ((v * gh / h).min(gh - 1), (u * gw / w).min(gw - 1));
+            out.extend_from_slice(&feats[(gy * gw + gx) * c..(gy * gw + gx + 1) * c]);
+        }
+        t.insert("features".into(), Tensor::from_vec(out, &[n, c]));
+    }
+    Ok(t)
+}
+
+impl Trainer {
+    /// A fresh run with the built-in components. The encoder's image size is set from the dataset.
+    pub fn new(model: ModelConfig, config: TrainConfig, dataset: Dataset) -> Result<Self> {
+        Self::with_factory(model, config, dataset, &BuiltinComponents)
+    }
+
+    /// A fresh run whose heads and auxiliary losses come from `factory` (e.g. the registry).
+    pub fn with_factory(mut model: ModelConfig, config: TrainConfig, dataset: Dataset, factory: &dyn ComponentFactory) -> Result<Self> {
+        let (h, w) = dataset.image_size();
+        model.encoder.image_size = [h, w];
+        let mut rng = Rng::new(config.seed);
+        let model = SnerlModel::with_factory(&model, factory, &mut rng)?;
+        let optimizer = Adam::new(model.params(), AdamConfig::adam(config.lr));
+        let mut sampler = RaySampler::new(SamplerConfig {
+            rays: config.rays,
+            input_views: config.input_views,
+            target: config.target_view()?,
+            centre_crop: None,
+            with_replacement: config.rays > h * w,
+        });
+        if let Some(s) = &config.scenes {
+            sampler = sampler.with_scenes(s.clone());
+        }
+        sampler.check(&dataset)?;
+        Ok(Trainer { model, config, dataset, optimizer, sampler, step: 0 })
+    }
+
+    /// Steps done so far.
+    pub fn step_count(&self) -> u64 {
+        self.step
+    }
+
+    /// The learning rate of the next step.
+    pub fn lr(&self) -> f32 {
+        self.config.schedule().lr(self.step)
+    }
+
+    /// One training step.
+    pub fn step(&mut self) -> Result<StepStats> {
+        let t0 = Instant::now();
+        let mut rng = Rng::new(self.config.seed).fork(STEP_STREAM + self.step);
+        let batch = self.sampler.sample(&self.dataset, &mut rng)?;
+        let (images, poses) = encoder_inputs(&self.dataset, batch.scene, &batch.input_views)?;
+        let targets = batch_targets(&self.dataset, &batch)?;
+        let rays = RaySet { origins: &batch.origins, directions: &batch.directions, near: batch.near, far: batch.far };
+        let lr = self.lr();
+        self.optimizer.set_lr(0, lr);
+        let g = Graph::new();
+        let loss = self.model.loss(&g, &images, &poses, &rays, &targets, Some(&mut rng))?;
+        if !loss.parts["total"].is_finite() {
+            return Err(Error::Unsupported(format!("step {}: loss is {} ({:?})", self.step, loss.parts["total"], loss.parts)));
+        }
+        self.optimizer.zero_grad();
+        g.backward(&loss.total);
+        self.optimizer.step();
+        self.step += 1;
+        Ok(StepStats { step: self.step, lr, losses: loss.parts, seconds: t0.elapsed().as_secs_f64() })
+    }
+
+    /// Runs `steps` steps, appending one JSON line per step to `log` (when given) and printing
+    /// progress (loss, rays/s, ETA) to stderr every `progress_every` steps (0: never).
+    pub fn train(&mut self, steps: u64, log: Option<&Path>, progress_every: u64) -> Result<Vec<StepStats>> {
+        let mut file = match log {
+            Some(p) => {
+                if let Some(dir) = p.parent() {
+                    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+                }
+                Some(std::fs::OpenOptions::new().create(true).append(true).open(p).map_err(|e| Error::io(p, e))?)
+            }
+            None => None,
+        };
+        let start = Instant::now();
+        let mut out = Vec::with_capacity(steps as usize);
+        for i in 0..steps {
+            let s = self.step()?;
+            let elapsed = start.elapsed().as_secs_f64();
+            let rays_per_s = (i + 1) as f64 * self.config.rays as f64 / elapsed.max(1e-9);
+            if let (Some(f), Some(p)) = (file.as_mut(), log) {
+                let mut line = serde_json::Map::new();
+                line.insert("step".into(), s.step.into());
+                line.insert("lr".into(), serde_json::json!(s.lr));
+                for (k, v) in &s.losses {
+                    line.insert(format!("loss/{k}"), serde_json::json!(v));
+                }
+                if let Some(&mse) = s.losses.get("rgb") {
+                    line.insert("psnr".into(), serde_json::json!(-10.0 * (mse.max(1e-10) as f64).log10()));
+                }
+                line.insert("step_s".into(), serde_json::json!(s.seconds));
+                line.insert("rays_per_s".into(), serde_json::json!(rays_per_s));
+                writeln!(f, "{}", serde_json::Value::Object(line)).map_err(|e| Error::io(p, e))?;
+            }
+            if progress_every > 0 && ((i + 1) % progress_every == 0 || i + 1 == steps) {
+                let eta = elapsed / (i + 1) as f64 * (steps - i - 1) as f64;
+                eprintln!(
+                    "step {:>7} | loss {:.5} | rgb {:.5} | lr {:.2e} | {:.0} rays/s | ETA {:.0}s",
+                    s.step,
+                    s.losses["total"],
+                    s.losses.get("rgb").copied().unwrap_or(f32::NAN),
+                    s.lr,
+                    rays_per_s,
+                    eta
+                );
+            }
+            out.push(s);
+        }
+        Ok(out)
+    }
+
+    /// Writes a checkpoint (atomically): parameters, optimiser state, step, seed and configs.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let meta = HashMap::from([
+            ("format".to_string(), CHECKPOINT_FORMAT.to_string()),
+            ("step".to_string(), self.step.to_string()),
+            ("model_config".to_string(), serde_json::to_string(&self.model.config).expect("config serialises")),
+            ("train_config".to_string(), serde_json::to_string(&self.config).expect("config serialises")),
+            ("dataset".to_string(), self.dataset.dir().display().to_string()),
+        ]);
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        }
+        checkpoint::save_params(path, &self.model.params(), self.optimizer.state_tensors("optim."), &meta)
+    }
+
+    /// Resumes the run saved at `path` on `dataset` (its configs come from the checkpoint).
+    pub fn resume(path: &Path, dataset: Dataset) -> Result<Self> {
+        Self::resume_with_factory(path, dataset, &BuiltinComponents)
+    }
+
+    pub fn resume_with_factory(path: &Path, dataset: Dataset, factory: &dyn ComponentFactory) -> Result<Self> {
+        let ck = Checkpoint::load(path)?;
+        let (model, config) = checkpoint_configs(&ck)?;
+        let mut t = Self::with_factory(model, config, dataset, factory)?;
+        ck.load_params(&t.model.params())?;
+        t.optimizer.load_state("optim.", |n| ck.get(n), path)?;
+        t.step = ck.metadata()["step"].parse().map_err(|_| Error::invalid(path, "step", "not an integer"))?;
+        Ok(t)
+    }
+
+    /// Renders a whole view of a scene (no gradient), `chunk` rays at a time, z from the
+    /// scene's input views (all views unless the run uses fewer: the first `input_views`).
+    /// Returns each head's `[H * W, C]` map (fine network when present) and `depth` `[H * W]`.
+    pub fn render_view(&self, scene: usize, view: usize, chunk: usize) -> Result<BTreeMap<String, Tensor>> {
+        render_view(&self.model, &self.dataset, scene, view, self.config.input_views, chunk)
+    }
+}
+
+/// The configs stored in a pretraining checkpoint.
+pub fn checkpoint_configs(ck: &Checkpoint) -> Result<(ModelConfig, TrainConfig)> {
+    let meta = ck.metadata();
+    let get = |k: &str| meta.get(k).ok_or_else(|| Error::invalid(ck.path(), k, "missing from the checkpoint's metadata (not a pretraining checkpoint?)"));
+    let model: ModelConfig = serde_json::from_str(get("model_config")?).map_err(|e| Error::invalid(ck.path(), "model_config", e.to_string()))?;
+    let config: TrainConfig = serde_json::from_str(get("train_config")?).map_err(|e| Error::invalid(ck.path(), "train_config", e.to_string()))?;
+    Ok((model, config))
+}
+
+/// Loads a model (weights only) from a pretraining checkpoint.
+pub fn load_model(path: &Path, factory: &dyn ComponentFactory) -> Result<SnerlModel> {
+    let ck = Checkpoint::load(path)?;
+    let (config, train) = checkpoint_configs(&ck)?;
+    let model = SnerlModel::with_factory(&config, factory, &mut Rng::new(train.seed))?;
+    ck.load_params(&model.params())?;
+    Ok(model)
+}
+
+/// See [`Trainer::render_view`].
+pub fn render_view(model: &SnerlModel, ds: &Dataset, scene: usize, view: usize, input_views: Option<usize>, chunk: usize) -> Result<BTreeMap<String, Tensor>> {
+    let views: Vec<usize> = (0..input_views.unwrap_or(ds.num_views()).min(ds.num_views())).collect();
+    let (images, poses) = encoder_inputs(ds, scene, &views)?;
+    let g = Graph::no_grad();
+    let z = model.encoder.encode(&g, &g.constant(images), &g.constant(poses)).reshape(&[model.config.encoder.latent_dim]);
+    let rays = ds.view_rays(scene, view)?;
+    let n = rays.len();
+    let mut parts: BTreeMap<String, Vec<Tensor>> = BTreeMap::new();
+    for start in (0..n).step_by(chunk.max(1)) {
+        let end = (start + chunk.max(1)).min(n);
+        let rs = RaySet { origins: &rays.origins[start * 3..end * 3], directions: &rays.directions[start * 3..end * 3], near: ds.near(), far: ds.far() };
+        let g = Graph::no_grad();
+        let (coarse, fine) = model.render(&g, &g.constant(z.value().clone()), &rs, None);
+        let out = fine.unwrap_or(coarse);
+        for (k, v) in &out.maps {
+            parts.entry(k.clone()).or_default().push(v.value().clone());
+        }
+        let depth = out.weights.mul(&out.depths).sum_axis(1, false);
+        parts.entry("depth".into()).or_default().push(depth);
+        parts.entry("acc".into()).or_default().push(out.acc.clone());
+    }
+    Ok(parts.into_iter().map(|(k, v)| (k, Tensor::concat(&v.iter().collect::<Vec<_>>(), 0))).collect())
+}
+
+/// Where a run keeps things: `{dir}/checkpoint.safetensors`, `{dir}/log.jsonl`.
+pub fn run_paths(dir: &Path) -> (PathBuf, PathBuf) {
+    (dir.join("checkpoint.safetensors"), dir.join("log.jsonl"))
+}
+
+#[cfg(test)]
+mod tests;
