@@ -5,6 +5,7 @@ use pyo3::prelude::*;
 
 mod bench;
 mod data;
+mod sac;
 
 /// Version of the Rust core linked into this extension.
 #[pyfunction]
@@ -29,5 +30,6 @@ fn _snerl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(num_threads, m)?)?;
     bench::register(m)?;
     data::register(m)?;
+    sac::register(m)?;
     Ok(())
 }

@@ -173,6 +173,11 @@ impl SacConfig {
         Ok(())
     }
 
+    /// The configuration as a JSON object (every field, defaults filled in).
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("a SacConfig serialises")
+    }
+
     /// Width of the agent's (stacked) observation.
     pub fn obs_dim(&self) -> usize {
         self.frame_stack * self.frame_dim
