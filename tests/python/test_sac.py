@@ -1,0 +1,104 @@
+"""SAC from Python: the binding (config errors, frame stack, act/observe/update), and the
+training loop on window-open with the state encoder: log, curve, checkpoints, and a resumed
+run that is bitwise the uninterrupted one."""
+
+import json
+
+import numpy as np
+import pytest
+
+_snerl = pytest.importorskip("snerl._snerl")
+if not hasattr(_snerl, "Sac"):
+    pytest.skip("extension built without SAC: run bash scripting/setup.sh", allow_module_level=True)
+
+from snerl import rl  # noqa: E402
+
+SMALL = {"hidden": [32, 32], "initial_random_steps": 50, "batch_size": 32, "replay_capacity": 150}
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ValueError, match="frame_dim: expected >= 1"):
+        _snerl.Sac(json.dumps({"action_dim": 4}))
+    with pytest.raises(ValueError, match="unknown field `hiden`"):
+        _snerl.Sac(json.dumps({"frame_dim": 3, "action_dim": 2, "hiden": [8]}))
+    cfg = json.loads(_snerl.Sac(json.dumps({"frame_dim": 3, "action_dim": 2})).config_json)
+    # The paper's settings are the defaults.
+    assert cfg["hidden"] == [1024, 1024] and cfg["frame_stack"] == 2 and cfg["batch_size"] == 128
+    assert (cfg["actor_lr"], cfg["alpha_lr"], cfg["alpha_beta1"], cfg["tau"]) == (1e-3, 1e-4, 0.5, 0.01)
+    assert (cfg["init_temperature"], cfg["log_std_min"], cfg["log_std_max"]) == (0.1, -10.0, 2.0)
+
+
+def test_frame_stack_and_agent_round_trip(tmp_path):
+    fs = _snerl.FrameStack(2, 3)
+    np.testing.assert_array_equal(fs.reset(np.array([1, 2, 3], np.float32)), [1, 2, 3, 1, 2, 3])
+    np.testing.assert_array_equal(fs.push(np.array([4, 5, 6], np.float32)), [1, 2, 3, 4, 5, 6])
+    with pytest.raises(ValueError, match="frame of width 2, expected 3"):
+        fs.push(np.zeros(2, np.float32))
+
+    agent = _snerl.Sac(json.dumps({"frame_dim": 3, "action_dim": 2, **SMALL, "initial_random_steps": 4}))
+    rng = np.random.default_rng(0)
+    obs = fs.reset(rng.standard_normal(3).astype(np.float32))
+    assert agent.updates_due() == 0
+    for _ in range(6):
+        a = agent.act(obs[None])[0]
+        assert a.shape == (2,) and np.all(np.abs(a) <= 1)
+        nxt = fs.push(rng.standard_normal(3).astype(np.float32))
+        agent.observe(obs, a, 1.0, nxt, False)
+        obs = nxt
+    with pytest.raises(ValueError, match="not observation shifted by one frame"):
+        agent.observe(obs, a, 1.0, np.zeros(6, np.float32), False)
+    assert agent.updates_due() == 1
+    metrics = agent.update()
+    assert {"critic_loss", "actor_loss", "alpha_loss", "alpha"} <= set(metrics)
+    assert "actor_loss" not in agent.update()  # the actor trains every 2nd update
+    agent.save(str(tmp_path / "a.safetensors"))
+    other = _snerl.Sac(agent.config_json)
+    other.load(str(tmp_path / "a.safetensors"))
+    (ta, ma), (tb, mb) = agent.state(), other.state()
+    assert ma == mb and ta.keys() == tb.keys()
+    assert all(np.array_equal(ta[k], tb[k]) for k in ta)
+    np.testing.assert_array_equal(agent.act(obs[None], deterministic=True), other.act(obs[None], deterministic=True))
+
+
+def _cfg(steps):
+    return rl.RunConfig(task="window-open", encoder="state", steps=steps, seed=3, eval_every=100,
+                        eval_episodes=1, log_every=50, checkpoint_every=100, sac=SMALL)
+
+
+def test_training_run_resumes_bitwise(tmp_path):
+    # 300 env steps = 3 window-open episodes (100 steps of 5 physics steps each).
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    rl.train(_cfg(300), straight, quiet=True)
+    rl.train(_cfg(200), split, quiet=True)
+    run = json.loads((split / "run.json").read_text())
+    assert run["step"] == 200 and (split / run["checkpoint"]).exists()
+    rl.train(_cfg(300), split, resume=True, quiet=True)
+
+    a = _snerl.Sac(json.dumps({"frame_dim": 39, "action_dim": 4, "seed": 3, **SMALL}))
+    b = _snerl.Sac(a.config_json)
+    a.load(str(straight / "checkpoint-300.safetensors"))
+    b.load(str(split / "checkpoint-300.safetensors"))
+    (ta, ma), (tb, mb) = a.state(), b.state()
+    assert ma == mb
+    for k in ta:
+        assert ta[k].tobytes() == tb[k].tobytes(), k
+    assert a.observed == 300 and a.updates == 250 and a.replay_len == 150
+
+    def evals(path):
+        return [(e["step"], e["success_rate"], e["mean_return"]) for e in map(json.loads, open(path / "log.jsonl"))
+                if e["type"] == "eval"]
+
+    assert evals(straight) == evals(split) and [s for s, _, _ in evals(straight)] == [0, 100, 200, 300]
+    train_lines = [json.loads(l) for l in open(straight / "log.jsonl") if '"train"' in l]
+    assert [t["step"] for t in train_lines] == [50, 100, 150, 200, 250, 300]
+    assert all(t["env_steps_per_s"] > 0 for t in train_lines) and "critic_loss" in train_lines[-1]
+    assert (straight / "curve.png").stat().st_size > 0
+    assert sorted(p.name for p in straight.glob("checkpoint-*")) == ["checkpoint-300.safetensors"]
+
+    with pytest.raises(ValueError, match="other settings"):
+        rl.train(rl.RunConfig(**{**_cfg(300).__dict__, "seed": 4}), split, resume=True, quiet=True)
+
+
+def test_encoders_needing_the_pretrained_encoder_say_so(tmp_path):
+    with pytest.raises(NotImplementedError, match="pretrained SNeRL encoder"):
+        rl.train(rl.RunConfig(encoder="frozen", steps=10), tmp_path, quiet=True)
