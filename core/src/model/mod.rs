@@ -302,3 +302,33 @@ impl SnerlModel {
         Ok(StepLoss { total, parts })
     }
 }
+
+/// Components from a [`crate::registry::Registry`] (built-ins, declared heads, plugins): the
+/// `rgb` head is the model's own; other names go to the registry, with the trunk width (heads)
+/// or the per-view encoding width (aux losses) given as `input_dim` unless the config sets it.
+/// A head name the registry does not know falls back to [`build_head`] (built-in `semantic`
+/// and `feature`).
+pub struct RegistryComponents<'a>(pub &'a crate::registry::Registry);
+
+fn with_input_dim(config: &ComponentConfig, dim: usize) -> ComponentConfig {
+    let mut c = config.clone();
+    if let Some(obj) = c.as_object_mut() {
+        obj.entry("input_dim").or_insert(dim.into());
+        obj.remove("name");
+    }
+    c
+}
+
+impl ComponentFactory for RegistryComponents<'_> {
+    fn head(&self, config: &ComponentConfig, prefix: &str, width: usize, rng: &mut Rng) -> Result<Box<dyn FieldHead>> {
+        let name = config.get("name").and_then(|n| n.as_str()).unwrap_or("");
+        if name == "rgb" || self.0.entry(name, crate::registry::Kind::FieldHead).is_none() {
+            return build_head(config, prefix, width, rng);
+        }
+        self.0.field_head(name, &with_input_dim(config, width), rng)
+    }
+    fn aux(&self, config: &ComponentConfig, _prefix: &str, mid_dim: usize, _latent: usize, rng: &mut Rng) -> Result<Box<dyn AuxLoss>> {
+        let name = config.get("name").and_then(|n| n.as_str()).unwrap_or("");
+        self.0.aux_loss(name, &with_input_dim(config, mid_dim), rng)
+    }
+}
