@@ -8,6 +8,9 @@ cd "$root"
 
 bash scripting/setup.sh
 
+printf '\n== plugin libraries\n'
+bash scripting/build_plugins.sh
+
 printf '\n== Rust tests\n'
 # --release shares compiled dependencies with the extension's release build.
 cargo test --release --workspace --features snerl-core/wgpu

@@ -5,6 +5,7 @@ use pyo3::prelude::*;
 
 mod bench;
 mod data;
+mod plugins;
 mod sac;
 
 /// Version of the Rust core linked into this extension.
@@ -30,6 +31,7 @@ fn _snerl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(num_threads, m)?)?;
     bench::register(m)?;
     data::register(m)?;
+    plugins::register(m)?;
     sac::register(m)?;
     Ok(())
 }

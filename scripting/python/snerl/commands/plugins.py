@@ -1,0 +1,35 @@
+"""``snerl plugins``: lists the registered components with versions and origins."""
+
+from __future__ import annotations
+
+import json
+
+NAME = "plugins"
+HELP = "list field heads and aux losses: built-in, declarative and from plugin libraries"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--path", action="append", default=[], metavar="DIR",
+                        help="also load plugins from DIR (after SNERL_PLUGIN_PATH); repeatable")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+
+def run(args) -> int:
+    from snerl import _snerl, plugins
+
+    reg, failures = plugins.registry(extra_dirs=args.path)
+    entries = reg.list()
+    if args.json:
+        print(json.dumps({"abi_version": _snerl.plugin_abi_version(), "components": entries,
+                          "failed": [{"path": p, "error": e} for p, e in failures]}, indent=2))
+        return 1 if failures else 0
+    rows = [(e["kind"], e["name"], e["version"], e["origin"]) for e in entries]
+    header = ("KIND", "NAME", "VERSION", "ORIGIN")
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(3)]
+    for r in [header, *rows]:
+        print("  ".join(c.ljust(w) for c, w in zip(r, widths)) + "  " + r[3])
+    print(f"\nplugin ABI version {_snerl.plugin_abi_version()}; plugin directories: "
+          f"$SNERL_PLUGIN_PATH, {', '.join(str(d) for d in plugins.plugin_dirs())}")
+    for path, error in failures:
+        print(f"failed to load {path}: {error}")
+    return 1 if failures else 0
