@@ -138,6 +138,8 @@ impl SacConfig {
     }
 
     /// Checks every field that has a constraint; the error names the field and what it needs.
+    // Negated comparisons on purpose: NaN fails them.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn validate(&self, source: &str) -> Result<()> {
         let bad = |field: &str, msg: String| Err(Error::invalid(source, field, msg));
         let positive = [
@@ -155,7 +157,7 @@ impl SacConfig {
                 return bad(field, "expected >= 1, got 0".into());
             }
         }
-        if self.hidden.iter().any(|&h| h == 0) {
+        if self.hidden.contains(&0) {
             return bad("hidden", format!("expected widths >= 1, got {:?}", self.hidden));
         }
         if !(self.log_std_min < self.log_std_max) {
@@ -396,6 +398,8 @@ impl SacAgent {
     }
 
     /// One update on a given batch and noise (the deterministic core of [`SacAgent::update`]).
+    // `%` rather than `is_multiple_of`: the workspace's MSRV (1.85) predates it.
+    #[allow(clippy::manual_is_multiple_of)]
     pub fn update_with(&mut self, batch: &Batch, noise_next: &Tensor, noise: &Tensor) -> BTreeMap<String, f32> {
         let mut m = BTreeMap::new();
         let target_q = self.critic_target_values(batch, noise_next);
