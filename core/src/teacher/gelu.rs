@@ -48,13 +48,20 @@ fn erf_reference(z: f64) -> f64 {
     }
 }
 
-/// The erf table (values at `k / PER_UNIT`), computed on first use. It is a constant of the
-/// mathematics, not state: every copy of the crate computes the same numbers.
-fn table() -> &'static [f64] {
-    static TABLE: OnceLock<Vec<f64>> = OnceLock::new();
+/// The erf table: values at `k / PER_UNIT` and their derivatives times the node spacing,
+/// computed on first use. It is a constant of the mathematics, not state: every copy of the
+/// crate computes the same numbers. (The derivatives are tabulated because `exp` costs more
+/// than the whole interpolation.)
+fn table() -> &'static [(f64, f64)] {
+    static TABLE: OnceLock<Vec<(f64, f64)>> = OnceLock::new();
     TABLE.get_or_init(|| {
         let n = (Z_MAX * PER_UNIT) as usize + 2;
-        (0..n).map(|k| erf_reference(k as f64 / PER_UNIT)).collect()
+        (0..n)
+            .map(|k| {
+                let z = k as f64 / PER_UNIT;
+                (erf_reference(z), TWO_OVER_SQRT_PI * (-z * z).exp() / PER_UNIT)
+            })
+            .collect()
     })
 }
 
@@ -64,20 +71,14 @@ pub fn erf(z: f64) -> f64 {
     if a >= Z_MAX {
         return z.signum();
     }
-    let t = table();
     let s = a * PER_UNIT;
     let k = s as usize;
     let u = s - k as f64;
-    let h = 1.0 / PER_UNIT;
-    let (z0, z1) = (k as f64 * h, (k + 1) as f64 * h);
-    let d0 = TWO_OVER_SQRT_PI * (-z0 * z0).exp() * h;
-    let d1 = TWO_OVER_SQRT_PI * (-z1 * z1).exp() * h;
+    let t = table();
+    let ((v0, d0), (v1, d1)) = (t[k], t[k + 1]);
     // Cubic Hermite basis on [0, 1].
     let (u2, u3) = (u * u, u * u * u);
-    let v = (2.0 * u3 - 3.0 * u2 + 1.0) * t[k]
-        + (u3 - 2.0 * u2 + u) * d0
-        + (-2.0 * u3 + 3.0 * u2) * t[k + 1]
-        + (u3 - u2) * d1;
+    let v = (2.0 * u3 - 3.0 * u2 + 1.0) * v0 + (u3 - 2.0 * u2 + u) * d0 + (-2.0 * u3 + 3.0 * u2) * v1 + (u3 - u2) * d1;
     v.copysign(z)
 }
 

@@ -6,6 +6,7 @@
 //!
 //! Weights come from a local safetensors file in timm's layout ([`weights::resolve`]).
 
+pub mod fastexp;
 pub mod gelu;
 pub mod interp;
 pub mod vit;

@@ -379,15 +379,18 @@ fn attention(qkv: &[f32], b: usize, t: usize, heads: usize, hd: usize) -> Vec<f3
     out
 }
 
-/// Stable softmax of each row (length `len`) in place.
+/// Stable softmax of each row (length `len`) in place. The exponentials and the sum are
+/// separate loops, and the sum keeps 16 partial sums, so both vectorise.
 fn softmax_rows(x: &mut [f32], len: usize) {
     for row in x.chunks_exact_mut(len) {
         let m = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        let mut sum = 0.0f32;
-        row.iter_mut().for_each(|v| {
-            *v = (*v - m).exp();
-            sum += *v;
-        });
+        row.iter_mut().for_each(|v| *v = super::fastexp::exp(*v - m));
+        let mut lanes = [0.0f32; 16];
+        let mut chunks = row.chunks_exact(16);
+        for c in &mut chunks {
+            lanes.iter_mut().zip(c).for_each(|(l, v)| *l += v);
+        }
+        let sum = lanes.iter().sum::<f32>() + chunks.remainder().iter().sum::<f32>();
         let inv = 1.0 / sum;
         row.iter_mut().for_each(|v| *v *= inv);
     }
