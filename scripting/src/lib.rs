@@ -6,6 +6,7 @@ use pyo3::prelude::*;
 mod bench;
 mod data;
 mod plugins;
+mod pretrain;
 mod sac;
 
 /// Version of the Rust core linked into this extension.
@@ -32,6 +33,7 @@ fn _snerl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     bench::register(m)?;
     data::register(m)?;
     plugins::register(m)?;
+    pretrain::register(m)?;
     sac::register(m)?;
     Ok(())
 }

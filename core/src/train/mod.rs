@@ -321,3 +321,15 @@ pub fn run_paths(dir: &Path) -> (PathBuf, PathBuf) {
 
 #[cfg(test)]
 mod tests;
+
+/// Parses model and training configs from JSON text (missing keys take their defaults).
+pub fn parse_configs(model_json: &str, train_json: &str) -> Result<(ModelConfig, TrainConfig)> {
+    let model = serde_json::from_str(model_json).map_err(|e| Error::Unsupported(format!("model config: {e}")))?;
+    let train = serde_json::from_str(train_json).map_err(|e| Error::Unsupported(format!("train config: {e}")))?;
+    Ok((model, train))
+}
+
+/// The configs as JSON text: (model, train).
+pub fn configs_json(model: &ModelConfig, train: &TrainConfig) -> (String, String) {
+    (serde_json::to_string(model).expect("serialises"), serde_json::to_string(train).expect("serialises"))
+}

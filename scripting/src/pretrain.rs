@@ -1,0 +1,155 @@
+//! SNeRL / NeRF-RL pretraining from Python: `Trainer` (fresh or resumed runs, steps with a
+//! JSON-lines log, checkpoints, whole-view renders) and `render_checkpoint`.
+//!
+//! Heads and auxiliary losses come from a registry with the plugins found on
+//! `SNERL_PLUGIN_PATH` (plus `plugin_dirs`); `rgb` is built in, and `semantic` / `feature`
+//! fall back to built-in versions when no plugin provides them.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use numpy::{IntoPyArray, PyArray1, PyArrayMethods};
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use snerl_core::data::Dataset;
+use snerl_core::model::RegistryComponents;
+use snerl_core::registry::{plugin_path, Registry};
+use snerl_core::tensor::Tensor;
+use snerl_core::train::{self, Trainer};
+use snerl_core::Error;
+
+fn to_py(e: Error) -> PyErr {
+    match e {
+        Error::Invalid { .. } | Error::Io { .. } => PyValueError::new_err(e.to_string()),
+        _ => PyRuntimeError::new_err(e.to_string()),
+    }
+}
+
+fn registry(plugin_dirs: Vec<PathBuf>) -> Registry {
+    let mut reg = Registry::with_builtins();
+    let _ = reg.load_plugins(&plugin_path(&plugin_dirs));
+    reg
+}
+
+fn maps_to_dict<'py>(py: Python<'py>, maps: BTreeMap<String, Tensor>) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    for (k, v) in maps {
+        let shape = v.shape().to_vec();
+        let arr: Bound<'py, PyArray1<f32>> = v.into_vec().into_pyarray(py);
+        d.set_item(k, arr.reshape(shape)?)?;
+    }
+    Ok(d)
+}
+
+/// A pretraining run.
+#[pyclass(name = "Trainer", unsendable)]
+pub struct PyTrainer {
+    trainer: Trainer,
+    _registry: Registry,
+}
+
+#[pymethods]
+impl PyTrainer {
+    /// A fresh run on the dataset at `dataset` with the model and training configs as JSON
+    /// strings (missing keys take their defaults).
+    #[new]
+    #[pyo3(signature = (dataset, model_config="{}", train_config="{}", plugin_dirs=vec![]))]
+    fn new(dataset: PathBuf, model_config: &str, train_config: &str, plugin_dirs: Vec<PathBuf>) -> PyResult<Self> {
+        let (model, config) = train::parse_configs(model_config, train_config).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let ds = Dataset::open(&dataset).map_err(to_py)?;
+        let reg = registry(plugin_dirs);
+        let trainer = Trainer::with_factory(model, config, ds, &RegistryComponents(&reg)).map_err(to_py)?;
+        Ok(PyTrainer { trainer, _registry: reg })
+    }
+
+    /// Resumes the run saved in `checkpoint` on `dataset`.
+    #[staticmethod]
+    #[pyo3(signature = (checkpoint, dataset, plugin_dirs=vec![]))]
+    fn resume(checkpoint: PathBuf, dataset: PathBuf, plugin_dirs: Vec<PathBuf>) -> PyResult<Self> {
+        let ds = Dataset::open(&dataset).map_err(to_py)?;
+        let reg = registry(plugin_dirs);
+        let trainer = Trainer::resume_with_factory(&checkpoint, ds, &RegistryComponents(&reg)).map_err(to_py)?;
+        Ok(PyTrainer { trainer, _registry: reg })
+    }
+
+    /// Runs `steps` steps; appends a JSON line per step to `log`; progress on stderr every
+    /// `progress_every` steps. Returns the last step's losses.
+    #[pyo3(signature = (steps, log=None, progress_every=10))]
+    fn train(&mut self, steps: u64, log: Option<PathBuf>, progress_every: u64) -> PyResult<BTreeMap<String, f32>> {
+        let stats = self.trainer.train(steps, log.as_deref(), progress_every).map_err(to_py)?;
+        Ok(stats.last().map(|s| s.losses.clone()).unwrap_or_default())
+    }
+
+    /// Writes a checkpoint (atomic safetensors).
+    fn save(&self, path: PathBuf) -> PyResult<()> {
+        self.trainer.save(&path).map_err(to_py)
+    }
+
+    /// Steps done.
+    #[getter]
+    fn step(&self) -> u64 {
+        self.trainer.step_count()
+    }
+
+    /// Learning rate of the next step.
+    #[getter]
+    fn lr(&self) -> f32 {
+        self.trainer.lr()
+    }
+
+    /// The model config as JSON (after the image size is set from the dataset).
+    #[getter]
+    fn model_config(&self) -> String {
+        train::configs_json(&self.trainer.model.config, &self.trainer.config).0
+    }
+
+    /// The training config as JSON.
+    #[getter]
+    fn train_config(&self) -> String {
+        train::configs_json(&self.trainer.model.config, &self.trainer.config).1
+    }
+
+    /// Number of trainable scalars.
+    #[getter]
+    fn num_parameters(&self) -> usize {
+        self.trainer.model.params().iter().map(|p| p.value().numel()).sum()
+    }
+
+    /// Parameter names in order.
+    fn parameter_names(&self) -> Vec<String> {
+        self.trainer.model.params().iter().map(|p| p.name().to_string()).collect()
+    }
+
+    /// Renders view `view` of scene `scene`: `{head: [H*W, C], "depth": [H*W], "acc": [H*W]}`.
+    #[pyo3(signature = (scene, view, chunk=4096))]
+    fn render_view<'py>(&self, py: Python<'py>, scene: usize, view: usize, chunk: usize) -> PyResult<Bound<'py, PyDict>> {
+        maps_to_dict(py, self.trainer.render_view(scene, view, chunk).map_err(to_py)?)
+    }
+}
+
+/// Renders a view from a checkpoint's weights: `{head: [H*W, C], "depth", "acc"}`.
+#[pyfunction]
+#[pyo3(signature = (checkpoint, dataset, scene, view, chunk=4096, plugin_dirs=vec![]))]
+fn render_checkpoint<'py>(py: Python<'py>, checkpoint: PathBuf, dataset: PathBuf, scene: usize, view: usize, chunk: usize, plugin_dirs: Vec<PathBuf>) -> PyResult<Bound<'py, PyDict>> {
+    let ds = Dataset::open(&dataset).map_err(to_py)?;
+    let reg = registry(plugin_dirs);
+    let ck = snerl_core::checkpoint::Checkpoint::load(&checkpoint).map_err(to_py)?;
+    let (_, tc) = train::checkpoint_configs(&ck).map_err(to_py)?;
+    let model = train::load_model(&checkpoint, &RegistryComponents(&reg)).map_err(to_py)?;
+    maps_to_dict(py, train::render_view(&model, &ds, scene, view, tc.input_views, chunk).map_err(to_py)?)
+}
+
+/// The metadata of a pretraining checkpoint (`step`, `model_config`, `train_config`, ...).
+#[pyfunction]
+fn checkpoint_metadata(checkpoint: PathBuf) -> PyResult<BTreeMap<String, String>> {
+    let ck = snerl_core::checkpoint::Checkpoint::load(&checkpoint).map_err(to_py)?;
+    Ok(ck.metadata().clone().into_iter().collect())
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyTrainer>()?;
+    m.add_function(wrap_pyfunction!(render_checkpoint, m)?)?;
+    m.add_function(wrap_pyfunction!(checkpoint_metadata, m)?)?;
+    Ok(())
+}
