@@ -233,6 +233,12 @@ impl Entry {
     }
 }
 
+/// Parses a component config from JSON text (for bindings that do not link serde_json);
+/// `what` names the text in the error.
+pub fn parse_config_text(text: &str, what: &str) -> Result<ComponentConfig> {
+    serde_json::from_str(text).map_err(|e| Error::Unsupported(format!("{what} is not valid JSON: {e}")))
+}
+
 /// `base` with the keys of `overrides` replacing its own (both JSON objects; a non-object
 /// or null `overrides` leaves `base` as it is).
 fn merge_configs(base: &ComponentConfig, overrides: &ComponentConfig) -> ComponentConfig {

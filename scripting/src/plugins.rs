@@ -19,7 +19,7 @@ fn to_py(e: Error) -> PyErr {
 }
 
 fn parse_json(text: &str, what: &str) -> PyResult<ComponentConfig> {
-    serde_json::from_str(text).map_err(|e| PyValueError::new_err(format!("{what} is not valid JSON: {e}")))
+    snerl_core::registry::parse_config_text(text, what).map_err(|e| PyValueError::new_err(e.to_string()))
 }
 
 fn entry_dict<'py>(py: Python<'py>, e: &Entry) -> PyResult<Bound<'py, PyDict>> {
