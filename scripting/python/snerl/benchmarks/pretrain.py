@@ -1,0 +1,183 @@
+"""``snerl bench pretrain``: one full SNeRL pretraining step at the paper's size.
+
+One scene: 3 views 128x128 -> encoder -> z (63); 1024 rays x 64 samples through the trunk
+(8x256, skip) with density, RGB and semantic heads, compositing, RGB MSE + 0.004 semantic
+cross-entropy, backward, Adam. Ours (``snerl._snerl.Trainer`` on a small collected dataset)
+and the same step written in PyTorch from the paper (eager) each run in a fresh subprocess
+with the same thread count; prints ms/step, rays/s and ``speedup vs torch: X.XX``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+NAME = "pretrain"
+HELP = "time one full SNeRL pretraining step (ours vs PyTorch eager)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--rays", type=int, default=1024)
+    parser.add_argument("--samples", type=int, default=64)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--dataset", help="dataset to use (default: collect 1 episode of window-open)")
+    parser.add_argument("--no-torch", action="store_true")
+    parser.add_argument("--json", metavar="PATH")
+
+
+def _time(step, repeats):
+    step()
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        step()
+        out.append((time.perf_counter() - t0) * 1e3)
+    return out
+
+
+def _ours(dataset, rays, samples, repeats):
+    from snerl import _snerl, pretrain
+
+    model = pretrain.model_config(dataset, features=False, aux=False)
+    model["samples"] = samples
+    t = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps({"rays": rays}))
+    return _time(lambda: t.train(1, None, 0), repeats)
+
+
+def _torch(rays, samples, repeats, threads, classes=5, size=128, views=3):
+    import torch
+    import torch.nn as nn
+    import torch.nn.functional as F
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+
+    def pe(x, n):
+        out = [x]
+        for k in range(n):
+            out += [torch.sin(x * 2.0 ** k), torch.cos(x * 2.0 ** k)]
+        return torch.cat(out, -1)
+
+    class Enc(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.convs = nn.ModuleList([nn.Conv2d(3, 32, 3, 2)] + [nn.Conv2d(32, 32, 3) for _ in range(3)])
+            self.fc = nn.Linear(32 * 57 * 57, 63)
+            self.mlp1, self.mlp2, self.ln = nn.Linear(79, 63), nn.Linear(63, 63), nn.LayerNorm(63)
+
+        def forward(self, x, pose):
+            for c in self.convs:
+                x = torch.relu(c(x))
+            h = self.mlp1(torch.cat([self.fc(x.flatten(1)), pose.flatten(1)], 1)).mean(0, keepdim=True)
+            return torch.tanh(self.ln(self.mlp2(h)))
+
+    class Nerf(nn.Module):
+        def __init__(self, W=256):
+            super().__init__()
+            d = 126
+            self.pts = nn.ModuleList([nn.Linear(d, W)] + [nn.Linear(W + d if i == 4 else W, W) for i in range(7)])
+            self.alpha, self.feat, self.views, self.rgb = nn.Linear(W, 1), nn.Linear(W, W), nn.Linear(W + 27, W // 2), nn.Linear(W // 2, 3)
+            self.sem = nn.Sequential(nn.Linear(W, W), nn.Linear(W, classes))
+
+        def forward(self, x, d, z):
+            inp = torch.cat([pe(x, 10), z.expand(len(x), 63)], -1)
+            h = inp
+            for i, l in enumerate(self.pts):
+                h = torch.relu(l(h))
+                if i == 4:
+                    h = torch.cat([inp, h], -1)
+            rgb = torch.sigmoid(self.rgb(torch.relu(self.views(torch.cat([self.feat(h), pe(d, 4)], -1)))))
+            return rgb, self.alpha(h)[..., 0], self.sem(h)
+
+    enc, nerf = Enc(), Nerf()
+    opt = torch.optim.Adam(list(enc.parameters()) + list(nerf.parameters()), lr=5e-4)
+    imgs, poses = torch.rand(views, 3, size, size), torch.randn(views, 4, 4)
+    o = torch.zeros(rays, 3)
+    dirs = F.normalize(torch.randn(rays, 3), dim=-1)
+    target, sem_t = torch.rand(rays, 3), torch.randint(0, classes, (rays,))
+
+    def step():
+        z = enc(imgs, poses)
+        t = torch.linspace(0.5, 3.0, samples).expand(rays, samples)
+        mids = 0.5 * (t[:, 1:] + t[:, :-1])
+        lo, hi = torch.cat([t[:, :1], mids], -1), torch.cat([mids, t[:, -1:]], -1)
+        t = lo + (hi - lo) * torch.rand(rays, samples)
+        pts = (o[:, None] + dirs[:, None] * t[..., None]).reshape(-1, 3)
+        rgb, sigma, sem = nerf(pts, dirs[:, None].expand(rays, samples, 3).reshape(-1, 3), z)
+        rgb, sigma, sem = rgb.view(rays, samples, 3), sigma.view(rays, samples), sem.view(rays, samples, classes)
+        dist = torch.cat([t[:, 1:] - t[:, :-1], torch.full((rays, 1), 1e10)], -1)
+        alpha = 1 - torch.exp(-F.relu(sigma) * dist)
+        w = alpha * torch.cumprod(torch.cat([torch.ones(rays, 1), 1 - alpha + 1e-10], -1), -1)[:, :-1]
+        rgb_map = (w[..., None] * rgb).sum(1) + (1 - w.sum(1, keepdim=True))
+        sem_map = (w[..., None].detach() * sem).sum(1)
+        loss = F.mse_loss(rgb_map, target) + 0.004 * F.cross_entropy(sem_map, sem_t)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    return _time(step, repeats)
+
+
+def _worker(args):
+    times = _ours(args.dataset, args.rays, args.samples, args.repeats) if args.worker == "ours" else \
+        _torch(args.rays, args.samples, args.repeats, args.threads)
+    print(json.dumps({"times_ms": times}))
+
+
+def _spawn(which, args, dataset):
+    env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads), OMP_NUM_THREADS=str(args.threads),
+               MALLOC_MMAP_THRESHOLD_=str(1 << 30), MALLOC_TRIM_THRESHOLD_=str(1 << 30))
+    cmd = [sys.executable, "-m", "snerl.benchmarks.pretrain", "--worker", which, "--rays", str(args.rays),
+           "--samples", str(args.samples), "--repeats", str(args.repeats), "--threads", str(args.threads),
+           "--dataset", str(dataset)]
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if p.returncode != 0:
+        print(f"{which}: worker failed:\n{p.stderr.strip()}", file=sys.stderr)
+        return None
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def run(args) -> int:
+    dataset = args.dataset
+    tmp = None
+    if dataset is None:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        from snerl.collect import collect
+
+        tmp = tempfile.TemporaryDirectory()
+        dataset = os.path.join(tmp.name, "ds")
+        collect("window-open", dataset, episodes=1, steps=2, policy="random", seed=0, progress=False)
+    print(f"SNeRL pretraining step: 3 views 128x128 -> z 63, {args.rays} rays x {args.samples} samples, "
+          f"trunk 8x256, RGB + semantic heads; {args.threads} threads, median of {args.repeats}")
+    figures = {"rays": args.rays, "samples": args.samples, "threads": args.threads}
+    for which in ("ours", "torch"):
+        if which == "torch" and args.no_torch:
+            continue
+        r = _spawn(which, args, dataset)
+        if r is None:
+            return 1 if which == "ours" else 0
+        med = statistics.median(r["times_ms"])
+        figures[f"{which}_ms"] = med
+        print(f"{which:>6}: {med:8.1f} ms/step (min {min(r['times_ms']):.1f}), {args.rays / med * 1e3:8.0f} rays/s")
+    if "torch_ms" in figures:
+        figures["speedup_vs_torch"] = figures["torch_ms"] / figures["ours_ms"]
+        print(f"speedup vs torch: {figures['speedup_vs_torch']:.2f}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(figures, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    p.add_argument("--worker", choices=["ours", "torch"])
+    a = p.parse_args()
+    _worker(a)

@@ -1,0 +1,70 @@
+"""``snerl pretrain``: SNeRL (or NeRF-RL with ``--nerf-rl``) pretraining on a dataset."""
+
+from __future__ import annotations
+
+import json
+
+NAME = "pretrain"
+HELP = "pretrain the SNeRL encoder and field on a dataset (resumable; --nerf-rl: RGB only)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("dataset", help="dataset directory (snerl collect)")
+    parser.add_argument("--out", required=True, help="run directory (checkpoint, log, renders, plots)")
+    parser.add_argument("--steps", type=int, default=100_000, help="total steps (a resumed run continues to this)")
+    parser.add_argument("--nerf-rl", action="store_true", help="RGB head only (the NeRF-RL baseline)")
+    parser.add_argument("--no-semantic", action="store_true")
+    parser.add_argument("--no-features", action="store_true")
+    parser.add_argument("--no-aux", action="store_true", help="no self-predictive loss")
+    parser.add_argument("--size", choices=["paper", "small", "tiny"], default="paper", help="model size")
+    parser.add_argument("--model-config", help="JSON file or string overriding the model config")
+    parser.add_argument("--rays", type=int, default=1024)
+    parser.add_argument("--samples", type=int, help="samples per ray (default: the size's)")
+    parser.add_argument("--fine-samples", type=int, default=0, help="hierarchical samples with a fine network (reference: 128)")
+    parser.add_argument("--lr", type=float, default=5e-4)
+    parser.add_argument("--input-views", type=int, default=None)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--render-every", type=int, default=1000)
+    parser.add_argument("--checkpoint-every", type=int, default=1000)
+    parser.add_argument("--render-scene", type=int, default=0)
+    parser.add_argument("--render-view", type=int, default=0)
+    parser.add_argument("--progress-every", type=int, default=10)
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.safetensors")
+
+
+def _load_json(text: str) -> dict:
+    from pathlib import Path
+
+    p = Path(text)
+    return json.loads(p.read_text() if p.exists() else text)
+
+
+def build_configs(args) -> tuple[dict, dict]:
+    from snerl import pretrain
+
+    if args.nerf_rl:
+        model = pretrain.nerf_rl_config(args.dataset, size=args.size)
+    else:
+        model = pretrain.model_config(args.dataset, semantic=not args.no_semantic, features=not args.no_features,
+                                      aux=not args.no_aux, size=args.size)
+    if args.samples:
+        model["samples"] = args.samples
+    if args.fine_samples:
+        model["fine_samples"] = args.fine_samples
+    if args.model_config:
+        model.update(_load_json(args.model_config))
+    train = {"seed": args.seed, "rays": args.rays, "lr": args.lr, "input_views": args.input_views}
+    return model, train
+
+
+def run(args) -> int:
+    from snerl import pretrain
+
+    model, train = build_configs(args)
+    summary = pretrain.run(args.dataset, args.out, model=model, train=train, steps=args.steps,
+                           render_every=args.render_every, checkpoint_every=args.checkpoint_every,
+                           scene=args.render_scene, view=args.render_view, resume=args.resume,
+                           progress_every=args.progress_every)
+    print(f"done: {summary['steps']} steps, {summary['rays_per_s']:.0f} rays/s; "
+          f"checkpoint {summary['checkpoint']}, plot {summary['loss_plot']}")
+    return 0

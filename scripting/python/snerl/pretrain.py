@@ -1,0 +1,211 @@
+"""SNeRL / NeRF-RL pretraining driven from Python: configs, the run loop (Rust steps, JSON-lines
+log, checkpoints, resume), renders of views next to ground truth as PNGs, loss plots.
+
+The engine does the work (``snerl._snerl.Trainer``); this module decides when to render,
+save and plot. A run directory holds ``checkpoint.safetensors``, ``log.jsonl``,
+``renders/step_XXXXXX.png``, ``losses.png`` and ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+# Semantic palette (class id -> RGB): background white, then distinct colours.
+PALETTE = np.array([
+    [255, 255, 255], [230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48], [145, 30, 180],
+    [70, 240, 240], [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [170, 110, 40],
+], dtype=np.uint8)
+
+
+def dataset_meta(dataset) -> dict:
+    return json.loads((Path(dataset) / "meta.json").read_text())
+
+
+def model_config(dataset, *, semantic: bool = True, features: bool = True, aux: bool = True,
+                 size: str = "paper") -> dict:
+    """The SNeRL model config for a dataset (NeRF-RL: ``semantic=features=aux=False``).
+
+    ``size="paper"``: the reference (trunk 8x256, z 63, 64 samples); ``"small"``: a CPU-sized
+    model for the quick start and tests (trunk 6x64, 32 samples)."""
+    meta = dataset_meta(dataset)
+    heads = [{"name": "rgb"}]
+    if semantic and meta.get("has_semantic"):
+        heads.append({"name": "semantic", "classes": len(meta["classes"])})
+    if features and meta.get("features"):
+        heads.append({"name": "feature", "dim": meta["features"]["dim"]})
+    cfg = {"heads": heads, "aux": [{"name": "self-predictive"}] if aux else [],
+           "white_background": bool(meta.get("white_background", True))}
+    if size == "small":
+        cfg.update(field={"width": 64, "depth": 6, "skips": [3], "latent_dim": 32},
+                   encoder={"latent_dim": 32, "mid_dim": 32, "feature_dim": 32}, samples=32)
+    elif size == "tiny":
+        cfg.update(field={"width": 32, "depth": 4, "skips": [2], "latent_dim": 16},
+                   encoder={"latent_dim": 16, "mid_dim": 16, "feature_dim": 16, "filters": 8}, samples=16)
+    elif size != "paper":
+        raise ValueError(f"size {size!r}: expected paper, small or tiny")
+    return cfg
+
+
+def nerf_rl_config(dataset, size: str = "paper") -> dict:
+    """NeRF-RL: the same pipeline with the RGB head only."""
+    return model_config(dataset, semantic=False, features=False, aux=False, size=size)
+
+
+def make_trainer(dataset, model: dict, train: dict):
+    """A fresh trainer; when the auxiliary loss is not available (no plugin), warns and drops it."""
+    from snerl import _snerl
+
+    try:
+        return _snerl.Trainer(str(dataset), json.dumps(model), json.dumps(train)), model
+    except (RuntimeError, ValueError) as e:
+        if model.get("aux"):
+            print(f"note: {e}; continuing without the auxiliary loss")
+            model = dict(model, aux=[])
+            return _snerl.Trainer(str(dataset), json.dumps(model), json.dumps(train)), model
+        raise
+
+
+def _pca_rgb(x: np.ndarray) -> np.ndarray:
+    x = x - x.mean(0, keepdims=True)
+    _, _, vt = np.linalg.svd(x, full_matrices=False)
+    y = x @ vt[:3].T
+    lo, hi = np.percentile(y, 1, axis=0), np.percentile(y, 99, axis=0)
+    return (np.clip((y - lo) / np.maximum(hi - lo, 1e-8), 0, 1) * 255).astype(np.uint8)
+
+
+def render_panel(maps: dict, dataset, scene: int, view: int) -> np.ndarray:
+    """One image: ground-truth RGB | rendered RGB | (GT semantic | rendered semantic) |
+    (rendered features, PCA) | depth."""
+    from snerl import _snerl
+
+    ds = _snerl.Dataset(str(dataset))
+    gt = np.asarray(ds.rgb(scene, view))
+    h, w, _ = gt.shape
+    tiles = [gt, (np.clip(maps["rgb"], 0, 1).reshape(h, w, 3) * 255).astype(np.uint8)]
+    if "semantic" in maps:
+        sem = ds.semantic(scene, view)
+        if sem is not None:
+            tiles.append(PALETTE[np.asarray(sem) % len(PALETTE)])
+        tiles.append(PALETTE[maps["semantic"].argmax(-1).reshape(h, w) % len(PALETTE)])
+    if "feature" in maps:
+        tiles.append(_pca_rgb(maps["feature"]).reshape(h, w, 3))
+    depth = maps["depth"].reshape(h, w)
+    d = (depth - depth.min()) / max(float(depth.max() - depth.min()), 1e-8)
+    tiles.append((np.stack([d] * 3, -1) * 255).astype(np.uint8))
+    sep = np.full((h, 2, 3), 128, np.uint8)
+    row = []
+    for t in tiles:
+        row += [t, sep]
+    return np.concatenate(row[:-1], axis=1)
+
+
+def save_png(array: np.ndarray, path) -> Path:
+    from PIL import Image
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(array).save(path)
+    return path
+
+
+def read_log(path) -> list[dict]:
+    p = Path(path)
+    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()] if p.exists() else []
+
+
+def plot_losses(log_path, png_path) -> Path | None:
+    """Every ``loss/*`` column of the JSON-lines log against the step (log scale)."""
+    rows = read_log(log_path)
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = sorted({k for r in rows for k in r if k.startswith("loss/")})
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 2.8), squeeze=False)
+    steps = np.array([r["step"] for r in rows])
+    for ax, k in zip(axes[0], keys):
+        v = np.array([r.get(k, np.nan) for r in rows], dtype=float)
+        ax.plot(steps, v, lw=0.6, alpha=0.4)
+        n = max(1, len(v) // 20)
+        if len(v) >= n:
+            smooth = np.convolve(v, np.ones(n) / n, mode="valid")
+            ax.plot(steps[n - 1:], smooth, lw=1.5)
+        ax.set_yscale("log")
+        ax.set_title(k[5:])
+        ax.set_xlabel("step")
+    fig.tight_layout()
+    Path(png_path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png_path, dpi=100)
+    plt.close(fig)
+    return Path(png_path)
+
+
+def run(dataset, out, *, model: dict | None = None, train: dict | None = None, steps: int = 1000,
+        render_every: int = 200, checkpoint_every: int = 500, scene: int = 0, view: int = 0,
+        resume: bool = False, progress_every: int = 10, chunk: int = 4096) -> dict:
+    """Pretrains for ``steps`` steps in total (resuming from ``out/checkpoint.safetensors`` when
+    ``resume`` and it exists), rendering (scene, view) at step 0 and every ``render_every``
+    steps, checkpointing every ``checkpoint_every`` and at the end. Returns a summary."""
+    from snerl import _snerl
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt, log = out / "checkpoint.safetensors", out / "log.jsonl"
+    if resume and ckpt.exists():
+        trainer = _snerl.Trainer.resume(str(ckpt), str(dataset))
+        model = json.loads(trainer.model_config)
+        print(f"resumed {ckpt} at step {trainer.step}")
+    else:
+        if log.exists():
+            log.unlink()
+        trainer, model = make_trainer(dataset, model or model_config(dataset), train or {})
+    renders = []
+
+    def render():
+        maps = trainer.render_view(scene, view, chunk)
+        path = save_png(render_panel(maps, dataset, scene, view), out / "renders" / f"step_{trainer.step:06d}.png")
+        gt = np.asarray(_snerl.Dataset(str(dataset)).rgb(scene, view)).astype(np.float32) / 255.0
+        mse = float(np.mean((np.clip(maps["rgb"], 0, 1).reshape(gt.shape) - gt) ** 2))
+        renders.append({"step": trainer.step, "path": str(path), "view_mse": mse, "view_psnr": -10 * np.log10(max(mse, 1e-10))})
+        print(f"render: {path} (view PSNR {renders[-1]['view_psnr']:.2f} dB)")
+
+    t0 = time.perf_counter()
+    start_step = trainer.step
+    if trainer.step == 0 or not (out / "renders").exists():
+        render()
+    while trainer.step < steps:
+        nxt = min(steps, (trainer.step // render_every + 1) * render_every if render_every else steps)
+        if checkpoint_every:
+            nxt = min(nxt, (trainer.step // checkpoint_every + 1) * checkpoint_every)
+        trainer.train(nxt - trainer.step, str(log), progress_every)
+        if checkpoint_every and trainer.step % checkpoint_every == 0:
+            trainer.save(str(ckpt))
+        if render_every and trainer.step % render_every == 0:
+            render()
+    seconds = time.perf_counter() - t0
+    trainer.save(str(ckpt))
+    if not renders or renders[-1]["step"] != trainer.step:
+        render()
+    plot = plot_losses(log, out / "losses.png")
+    rows = read_log(log)
+    tail = rows[-max(1, len(rows) // 10):] if rows else []
+    summary = {
+        "dataset": str(dataset), "steps": trainer.step, "steps_this_run": trainer.step - start_step,
+        "seconds": round(seconds, 1), "parameters": trainer.num_parameters,
+        "rays_per_step": json.loads(trainer.train_config)["rays"],
+        "rays_per_s": round((trainer.step - start_step) * json.loads(trainer.train_config)["rays"] / max(seconds, 1e-9), 1),
+        "heads": [h["name"] for h in model["heads"]], "aux": [a["name"] for a in model.get("aux", [])],
+        "first_losses": {k: v for k, v in rows[0].items() if k.startswith("loss/")} if rows else {},
+        "final_losses_mean_last_10pct": {k: float(np.mean([r[k] for r in tail if k in r])) for k in (tail[0] if tail else {}) if k.startswith("loss/")},
+        "renders": renders, "checkpoint": str(ckpt), "log": str(log), "loss_plot": str(plot) if plot else None,
+        "model_config": json.loads(trainer.model_config), "train_config": json.loads(trainer.train_config),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary

@@ -1,0 +1,90 @@
+"""SNeRL / NeRF-RL pretraining from Python: the run loop, resume, renders, plots, commands."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("snerl._snerl")
+
+from snerl import _snerl, pretrain  # noqa: E402
+from snerl.collect import collect  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("pretrain") / "ds"
+    collect("window-open", root, episodes=1, steps=3, policy="random", seed=1, image_size=32, progress=False)
+    return root
+
+
+def _model(dataset, **kw):
+    return pretrain.model_config(dataset, size="tiny", aux=False, **kw)
+
+
+def test_configs_nerf_rl_is_snerl_minus_plugins(dataset):
+    snerl = pretrain.model_config(dataset, size="tiny")
+    nerf = pretrain.nerf_rl_config(dataset, size="tiny")
+    assert [h["name"] for h in snerl["heads"]][:2] == ["rgb", "semantic"]
+    assert nerf == dict(snerl, heads=[{"name": "rgb"}], aux=[])
+
+
+def test_run_renders_improve_logs_and_plots(dataset, tmp_path):
+    out = tmp_path / "run"
+    s = pretrain.run(dataset, out, model=_model(dataset), train={"rays": 128, "lr": 2e-3, "seed": 0},
+                     steps=40, render_every=20, checkpoint_every=20, progress_every=0, chunk=512)
+    assert s["steps"] == 40 and s["heads"] == ["rgb", "semantic"]
+    rows = pretrain.read_log(out / "log.jsonl")
+    assert [r["step"] for r in rows] == list(range(1, 41))
+    assert {"loss/rgb", "loss/semantic", "loss/total", "rays_per_s", "psnr", "lr"} <= set(rows[0])
+    assert np.mean([r["loss/rgb"] for r in rows[-10:]]) < np.mean([r["loss/rgb"] for r in rows[:5]])
+    assert [r["step"] for r in s["renders"]] == [0, 20, 40]
+    assert s["renders"][-1]["view_mse"] < s["renders"][0]["view_mse"]
+    from PIL import Image
+
+    img = np.asarray(Image.open(s["renders"][-1]["path"]))
+    assert img.shape[0] == 32 and img.shape[1] > 4 * 32  # GT | RGB | GT sem | sem | depth
+    assert Path(s["loss_plot"]).exists()
+    assert (out / "checkpoint.safetensors").exists()
+
+
+def test_resume_reproduces_an_uninterrupted_run(dataset, tmp_path):
+    model, train = _model(dataset), {"rays": 64, "seed": 5}
+    a = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps(train))
+    a.train(4, None, 0)
+    b = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps(train))
+    b.train(2, None, 0)
+    ck = tmp_path / "ck.safetensors"
+    b.save(str(ck))
+    del b
+    c = _snerl.Trainer.resume(str(ck), str(dataset))
+    assert c.step == 2 and json.loads(c.model_config)["heads"] == json.loads(a.model_config)["heads"]
+    c.train(2, None, 0)
+    ck_a, ck_c = tmp_path / "a.safetensors", tmp_path / "c.safetensors"
+    a.save(str(ck_a))
+    c.save(str(ck_c))
+    from safetensors.numpy import load_file
+
+    ta, tc = load_file(str(ck_a)), load_file(str(ck_c))
+    assert ta.keys() == tc.keys()
+    for k in ta:
+        assert np.array_equal(ta[k].view(np.uint32), tc[k].view(np.uint32)), k
+
+
+def test_cli_pretrain_resume_and_render(dataset, tmp_path):
+    out = tmp_path / "cli"
+    base = [sys.executable, "-m", "snerl.cli", "pretrain", str(dataset), "--out", str(out), "--size", "tiny",
+            "--nerf-rl", "--rays", "64", "--render-every", "5", "--checkpoint-every", "5", "--progress-every", "5"]
+    subprocess.run(base + ["--steps", "5"], check=True, capture_output=True, text=True)
+    r = subprocess.run(base + ["--steps", "10", "--resume"], check=True, capture_output=True, text=True)
+    assert "resumed" in r.stdout and "rays/s" in r.stderr and "ETA" in r.stderr
+    assert len(pretrain.read_log(out / "log.jsonl")) == 10
+    r = subprocess.run([sys.executable, "-m", "snerl.cli", "render", str(out / "checkpoint.safetensors"),
+                        "--scene", "1", "--view", "2"], check=True, capture_output=True, text=True)
+    png = out / "render_s1_v2_step10.png"
+    assert png.exists(), r.stdout
