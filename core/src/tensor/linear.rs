@@ -53,8 +53,7 @@ fn dims(xs: &[&Tensor], ws: &[&Tensor], b: Option<&Tensor>) -> LinearDims {
     LinearDims { rows, out, ins }
 }
 
-/// `w` [out, in] transposed into a contiguous [in, out]: faer's kernels run markedly faster
-/// on a row-major right-hand side, and the copy is tiny next to the product.
+/// `w` [out, in] transposed into a contiguous [in, out].
 fn transposed(w: &[f32], out: usize, k: usize) -> Vec<f32> {
     let mut t = vec![0.0; w.len()];
     for o in 0..out {
@@ -77,13 +76,42 @@ fn epilogue(y: &mut [f32], out: usize, b: Option<&[f32]>, act: Activation) {
     }
 }
 
-/// Forward of the block of rows starting at `row0` into `y` (r x out); `wts[i]` is [in_i, out].
-fn forward_block(y: &mut [f32], row0: usize, xs: &[&[f32]], wts: &[Vec<f32>], d: &LinearDims, par: Par) {
+/// The weights as the forward GEMMs read them.
+enum ForwardWeights<'a> {
+    /// Each `w` [out, in] copied to a contiguous [in, out]: faer's kernels run markedly faster
+    /// on a row-major right-hand side, and for many rows the copy is tiny next to the product.
+    Transposed(Vec<Vec<f32>>),
+    /// The stored [out, in] read through a transposed view (few rows: the copy would dominate).
+    AsStored(Vec<&'a [f32]>),
+}
+
+/// Rows from which copying the weights transposed pays for itself.
+const TRANSPOSE_MIN_ROWS: usize = 1024;
+
+impl<'a> ForwardWeights<'a> {
+    fn new(ws: &[&'a Tensor], d: &LinearDims) -> Self {
+        if d.rows >= TRANSPOSE_MIN_ROWS {
+            ForwardWeights::Transposed(ws.iter().zip(&d.ins).map(|(w, &k)| transposed(w.data(), d.out, k)).collect())
+        } else {
+            ForwardWeights::AsStored(ws.iter().map(|w| w.data()).collect())
+        }
+    }
+
+    /// `y (r x out) (+)= x (r x k) W_i^T`.
+    fn multiply(&self, i: usize, y: &mut [f32], accumulate: bool, x: &[f32], (r, k, out): (usize, usize, usize), par: Par) {
+        match self {
+            ForwardWeights::Transposed(wts) => gemm(y, accumulate, x, (r, k), Transpose::No, &wts[i], (k, out), Transpose::No, par),
+            ForwardWeights::AsStored(ws) => gemm(y, accumulate, x, (r, k), Transpose::No, ws[i], (out, k), Transpose::Yes, par),
+        }
+    }
+}
+
+/// Forward of the block of rows starting at `row0` into `y` (r x out).
+fn forward_block(y: &mut [f32], row0: usize, xs: &[&[f32]], weights: &ForwardWeights<'_>, d: &LinearDims, par: Par) {
     let r = y.len() / d.out;
-    for (i, (x, wt)) in xs.iter().zip(wts).enumerate() {
+    for (i, x) in xs.iter().enumerate() {
         let k = d.ins[i];
-        let xb = &x[row0 * k..(row0 + r) * k];
-        gemm(y, i > 0, xb, (r, k), Transpose::No, wt, (k, d.out), Transpose::No, par);
+        weights.multiply(i, y, i > 0, &x[row0 * k..(row0 + r) * k], (r, k, d.out), par);
     }
 }
 
@@ -176,17 +204,17 @@ impl Tensor {
     pub fn linear(xs: &[&Tensor], ws: &[&Tensor], b: Option<&Tensor>, act: Activation) -> Tensor {
         let d = dims(xs, ws, b);
         let xd: Vec<&[f32]> = xs.iter().map(|x| x.data()).collect();
-        let wts: Vec<Vec<f32>> = ws.iter().zip(&d.ins).map(|(w, &k)| transposed(w.data(), d.out, k)).collect();
+        let weights = ForwardWeights::new(ws, &d);
         let bd = b.map(|b| b.data());
         let mut y = vec![0.0f32; d.rows * d.out];
         if d.rows >= 2 * FORWARD_BLOCK_ROWS {
             y.par_chunks_mut(FORWARD_BLOCK_ROWS * d.out).enumerate().for_each(|(blk, yb)| {
-                forward_block(yb, blk * FORWARD_BLOCK_ROWS, &xd, &wts, &d, Par::Seq);
+                forward_block(yb, blk * FORWARD_BLOCK_ROWS, &xd, &weights, &d, Par::Seq);
                 epilogue(yb, d.out, bd, act);
             });
         } else if d.rows > 0 {
             let par = par_for(d.rows, d.ins.iter().sum(), d.out);
-            forward_block(&mut y, 0, &xd, &wts, &d, par);
+            forward_block(&mut y, 0, &xd, &weights, &d, par);
             epilogue(&mut y, d.out, bd, act);
         }
         Tensor::from_vec(y, &[d.rows, d.out])
