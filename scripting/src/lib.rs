@@ -5,6 +5,7 @@ use pyo3::prelude::*;
 
 mod bench;
 mod data;
+mod teacher;
 mod plugins;
 mod pretrain;
 mod sac;
@@ -32,6 +33,7 @@ fn _snerl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(num_threads, m)?)?;
     bench::register(m)?;
     data::register(m)?;
+    teacher::register(m)?;
     plugins::register(m)?;
     pretrain::register(m)?;
     sac::register(m)?;
