@@ -16,5 +16,5 @@ printf '\n== Rust tests\n'
 cargo test --release --workspace --features snerl-core/wgpu
 
 printf '\n== Python tests\n'
-export MUJOCO_GL=egl HF_HUB_OFFLINE=1
+export MUJOCO_GL=egl HF_HUB_OFFLINE=1 SNERL_FAIL_ON_SKIP=1
 .venv/bin/python -m pytest -q tests/python
