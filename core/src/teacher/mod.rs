@@ -12,7 +12,7 @@ pub mod interp;
 pub mod vit;
 pub mod weights;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use crate::components::{ComponentConfig, Teacher};
 use crate::error::{Error, Result};
@@ -165,11 +165,6 @@ impl Teacher for DinoTeacher {
         let c = &self.config;
         self.vit.features(&x, c.stride, c.facet, c.layer(), c.pos_interp)
     }
-}
-
-/// Whether `path` looks like a weights file path (used by front ends for messages).
-pub fn describe_weights(path: Option<&Path>) -> String {
-    path.map_or_else(|| format!("${} or the Hugging Face cache", weights::WEIGHTS_ENV), |p| p.display().to_string())
 }
 
 #[cfg(test)]
