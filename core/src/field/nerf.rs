@@ -27,11 +27,16 @@ pub struct FieldConfig {
     /// Layers whose input is `[PE(x), z, h]`. The reference (NeRF's `skips=[4]`) concatenates
     /// after the fifth layer, so the sixth layer (index 5) reads it.
     pub skips: Vec<usize>,
+    /// Initial bias of the density layer. PyTorch's default (uniform, ~0) can leave
+    /// `relu(density)` at zero over a whole small scene, where no gradient flows (a dead
+    /// start); a positive bias starts with some opacity everywhere. 0 reproduces the reference init
+    /// except for this bias' random draw.
+    pub density_bias: f32,
 }
 
 impl Default for FieldConfig {
     fn default() -> Self {
-        FieldConfig { pos_frequencies: 10, latent_dim: 63, width: 256, depth: 8, skips: vec![5] }
+        FieldConfig { pos_frequencies: 10, latent_dim: 63, width: 256, depth: 8, skips: vec![5], density_bias: 0.5 }
     }
 }
 
@@ -51,6 +56,9 @@ impl FieldConfig {
         }
         .init(&join(name, "trunk"), rng);
         let density = LinearConfig::new(self.width, 1).init(&join(name, "density"), rng);
+        if self.density_bias != 0.0 {
+            density.bias.as_ref().expect("density has a bias").set_value(Tensor::full(&[1], self.density_bias));
+        }
         NerfField { config: self.clone(), trunk, density }
     }
 }
