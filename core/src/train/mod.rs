@@ -102,8 +102,8 @@ pub fn encoder_inputs(ds: &Dataset, scene: usize, views: &[usize]) -> Result<(Te
     Ok((images, Tensor::from_vec(poses, &[1, k, 4, 4])))
 }
 
-/// Targets of a batch: `rgb` always, `semantic` and `features` (teacher grid, nearest cell)
-/// when the dataset has them.
+/// Targets of a batch: `rgb` always, `semantic` and `features` (teacher grid, bilinear at the
+/// ray's pixel) when the dataset has them.
 pub fn batch_targets(ds: &Dataset, batch: &RayBatch) -> Result<RayTargets> {
     let n = batch.len();
     let mut t = RayTargets::new();
@@ -117,12 +117,33 @@ pub fn batch_targets(ds: &Dataset, batch: &RayBatch) -> Result<RayTargets> {
         let mut out = Vec::with_capacity(n * c);
         for &p in &batch.pixel_index {
             let (v, u) = (p as usize / w, p as usize % w);
-            let (gy, gx) = ((v * gh / h).min(gh - 1), (u * gw / w).min(gw - 1));
-            out.extend_from_slice(&feats[(gy * gw + gx) * c..(gy * gw + gx + 1) * c]);
+            bilinear_feature(&feats, (gh, gw, c), (h, w), (u, v), &mut out);
         }
         t.insert("features".into(), Tensor::from_vec(out, &[n, c]));
     }
     Ok(t)
+}
+
+/// Appends the teacher feature of pixel `(u, v)` of an `h x w` image, read bilinearly from the
+/// `[gh, gw, c]` grid `feats` as the reference does (the grid resized to the image size,
+/// `F.interpolate(mode="bilinear", align_corners=False)`): grid coordinate
+/// `gx = (u + 0.5) * gw / w - 0.5` clamped to `[0, gw - 1]`, the same for `gy`.
+pub fn bilinear_feature(feats: &[f32], (gh, gw, c): (usize, usize, usize), (h, w): (usize, usize), (u, v): (usize, usize), out: &mut Vec<f32>) {
+    let coord = |p: usize, g: usize, n: usize| -> (usize, usize, f32) {
+        let x = ((p as f64 + 0.5) * g as f64 / n as f64 - 0.5).clamp(0.0, (g - 1) as f64);
+        let i0 = (x.floor() as usize).min(g - 1);
+        let i1 = (i0 + 1).min(g - 1);
+        (i0, i1, (x - i0 as f64) as f32)
+    };
+    let (x0, x1, fx) = coord(u, gw, w);
+    let (y0, y1, fy) = coord(v, gh, h);
+    let at = |y: usize, x: usize| &feats[(y * gw + x) * c..(y * gw + x + 1) * c];
+    let (a, b, cc, d) = (at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1));
+    for k in 0..c {
+        let top = a[k] * (1.0 - fx) + b[k] * fx;
+        let bot = cc[k] * (1.0 - fx) + d[k] * fx;
+        out.push(top * (1.0 - fy) + bot * fy);
+    }
 }
 
 impl Trainer {

@@ -90,3 +90,55 @@ fn same_seed_same_run_and_missing_targets_are_clear_errors() {
     assert!(e.contains("feature") && e.contains("features"), "{e}");
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn teacher_features_are_read_bilinearly_at_the_pixel() {
+    // 2 x 3 grid, 2 channels: channel 0 = 10 * gy + gx, channel 1 = -gx.
+    let (gh, gw, c) = (2usize, 3usize, 2usize);
+    let mut grid = Vec::new();
+    for gy in 0..gh {
+        for gx in 0..gw {
+            grid.extend_from_slice(&[10.0 * gy as f32 + gx as f32, -(gx as f32)]);
+        }
+    }
+    // Image 4 x 6 (scale 2): gx = (u + 0.5) / 2 - 0.5, gy = (v + 0.5) / 2 - 0.5, clamped.
+    let at = |u: usize, v: usize| {
+        let mut out = Vec::new();
+        bilinear_feature(&grid, (gh, gw, c), (4, 6), (u, v), &mut out);
+        out
+    };
+    assert_eq!(at(0, 0), vec![0.0, 0.0]); // clamped corner
+    assert_eq!(at(1, 0), vec![0.25, -0.25]); // gx 0.25, gy clamped 0
+    assert_eq!(at(2, 1), vec![0.75 + 2.5, -0.75]); // gx 0.75, gy 0.25
+    assert_eq!(at(5, 3), vec![12.0, -2.0]); // clamped far corner
+    assert_eq!(at(3, 2), vec![1.25 + 7.5, -1.25]); // gx 1.25, gy 0.75
+    // Same grid as the image size: the cells themselves.
+    let mut out = Vec::new();
+    bilinear_feature(&grid, (gh, gw, c), (2, 3), (2, 1), &mut out);
+    assert_eq!(out, vec![12.0, -2.0]);
+}
+
+#[test]
+fn batch_targets_interpolate_the_datasets_feature_grid() {
+    let (dir, ds) = dataset("bilinear", true); // 16 x 16 image, 4 x 4 x 5 grid
+    let mut rng = Rng::new(1);
+    let sampler = RaySampler::new(SamplerConfig { rays: 32, input_views: None, target: TargetView::Any, centre_crop: None, with_replacement: false });
+    sampler.check(&ds).unwrap();
+    let batch = sampler.sample(&ds, &mut rng).unwrap();
+    let t = batch_targets(&ds, &batch).unwrap();
+    let feats = ds.scene(batch.scene).unwrap().features_f32(batch.target_view).unwrap().unwrap();
+    let got = t["features"].data();
+    for (i, &p) in batch.pixel_index.iter().enumerate() {
+        let (v, u) = (p as usize / 16, p as usize % 16);
+        let (gx, gy) = (((u as f32 + 0.5) / 4.0 - 0.5).clamp(0.0, 3.0), ((v as f32 + 0.5) / 4.0 - 0.5).clamp(0.0, 3.0));
+        let (x0, y0) = (gx.floor() as usize, gy.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(3), (y0 + 1).min(3));
+        let (fx, fy) = (gx - x0 as f32, gy - y0 as f32);
+        for k in 0..5 {
+            let f = |y: usize, x: usize| feats[(y * 4 + x) * 5 + k];
+            let want = (f(y0, x0) * (1.0 - fx) + f(y0, x1) * fx) * (1.0 - fy) + (f(y1, x0) * (1.0 - fx) + f(y1, x1) * fx) * fy;
+            assert!((got[i * 5 + k] - want).abs() < 1e-5, "pixel ({u}, {v}) channel {k}: {} vs {want}", got[i * 5 + k]);
+        }
+    }
+    std::fs::remove_dir_all(dir).unwrap();
+}
