@@ -50,6 +50,13 @@ PY
   echo "$want" > "$stamp"
 fi
 
+step "SNeRL's plugins (semantic field, feature field, self-predictive) into snerl/plugin_libs/"
+cargo build --release -q -p snerl-semantic-field -p snerl-feature-field -p snerl-self-predictive
+mkdir -p scripting/python/snerl/plugin_libs
+for lib in snerl_semantic_field snerl_feature_field snerl_self_predictive; do
+  cp -f "target/release/lib$lib.so" scripting/python/snerl/plugin_libs/
+done
+
 step "Rust extension (maturin develop --release)"
 (cd scripting && VIRTUAL_ENV="$root/.venv" PATH="$root/.venv/bin:$PATH" maturin develop --release -q 2>&1 | grep -v '^📦\|^🔗\|^🐍\|^⚠️' || true)
 "$py" -c "import snerl._snerl as m; print('snerl extension', m.core_version(), 'ok')"

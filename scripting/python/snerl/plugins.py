@@ -22,7 +22,7 @@ _declared: dict[str, dict] = {}
 
 def plugin_dirs() -> list[Path]:
     """Plugin directories beside the package (after ``SNERL_PLUGIN_PATH``, which the
-    registry reads itself): ``snerl/plugin_libs/``, where scripting/build_plugins.sh installs
+    registry reads itself): ``snerl/plugin_libs/``, where scripting/setup.sh installs
     SNeRL's plugins."""
     return [Path(__file__).resolve().parent / "plugin_libs"]
 
