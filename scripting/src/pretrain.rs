@@ -63,6 +63,39 @@ impl PyTrainer {
         Ok(PyTrainer { trainer, _registry: reg })
     }
 
+    /// Where the model's components come from: one dict per head and auxiliary loss of the
+    /// model config, `{name, kind, origin, path}` (`origin` "built-in", "built-in fallback"
+    /// (a head no registry entry provides, built by the engine), "declarative" or "plugin";
+    /// `path` the plugin library, else None).
+    #[getter]
+    fn components(&self) -> Vec<BTreeMap<String, Option<String>>> {
+        use snerl_core::registry::{Kind, Origin};
+        let cfg = &self.trainer.model.config;
+        let named = |c: &snerl_core::components::ComponentConfig| c.get("name").and_then(|n| n.as_str()).unwrap_or("").to_string();
+        let mut out = Vec::new();
+        for (kind, configs) in [(Kind::FieldHead, &cfg.heads), (Kind::AuxLoss, &cfg.aux)] {
+            for c in configs {
+                let name = named(c);
+                let (origin, path) = match self._registry.entry(&name, kind) {
+                    _ if kind == Kind::FieldHead && name == "rgb" => ("built-in".to_string(), None),
+                    None => ("built-in fallback".to_string(), None),
+                    Some(e) => match &e.origin {
+                        Origin::BuiltIn => ("built-in".to_string(), None),
+                        Origin::Declarative => ("declarative".to_string(), None),
+                        Origin::Plugin { path, .. } => ("plugin".to_string(), Some(path.display().to_string())),
+                    },
+                };
+                out.push(BTreeMap::from([
+                    ("name".to_string(), Some(name)),
+                    ("kind".to_string(), Some(kind.as_str().to_string())),
+                    ("origin".to_string(), Some(origin)),
+                    ("path".to_string(), path),
+                ]));
+            }
+        }
+        out
+    }
+
     /// Resumes the run saved in `checkpoint` on `dataset`.
     #[staticmethod]
     #[pyo3(signature = (checkpoint, dataset, plugin_dirs=vec![]))]

@@ -88,3 +88,97 @@ def test_cli_pretrain_resume_and_render(dataset, tmp_path):
                         "--scene", "1", "--view", "2"], check=True, capture_output=True, text=True)
     png = out / "render_s1_v2_step10.png"
     assert png.exists(), r.stdout
+
+
+def test_feature_head_off_says_why(dataset, capsys):
+    cfg = pretrain.model_config(dataset, size="tiny")
+    assert "feature" not in [h["name"] for h in cfg["heads"]]
+    out = capsys.readouterr().out
+    assert "feature head off" in out and str(dataset) in out and f"snerl teacher run {dataset}" in out
+    pretrain.model_config(dataset, size="tiny", features=False)
+    pretrain.nerf_rl_config(dataset, size="tiny")
+    assert "feature head off" not in capsys.readouterr().out
+
+
+FIXTURES = Path(__file__).resolve().parents[2] / "core" / "tests" / "fixtures"
+
+
+@pytest.fixture(scope="module")
+def featured(dataset, tmp_path_factory) -> Path:
+    if not hasattr(_snerl, "DinoTeacher"):
+        pytest.skip("snerl._snerl has no DinoTeacher: rebuild with bash scripting/setup.sh")
+    import shutil
+
+    from snerl.teacher import make_teacher
+    from snerl.teacher import run as teacher_run
+
+    root = tmp_path_factory.mktemp("featured") / "ds"
+    shutil.copytree(dataset, root)
+    teacher_run(root, make_teacher("tiny", FIXTURES / "tiny_vit.safetensors", stride=4), progress=False)
+    return root
+
+
+def test_feature_head_trains_against_teacher_features(featured, tmp_path, capsys):
+    from safetensors.numpy import load_file
+
+    cfg = pretrain.model_config(featured, size="tiny", aux=False)
+    assert "feature head off" not in capsys.readouterr().out
+    dim = pretrain.dataset_meta(featured)["features"]["dim"]
+    assert {"name": "feature", "dim": dim} in cfg["heads"]
+    t = _snerl.Trainer(str(featured), json.dumps(cfg), json.dumps({"rays": 128, "lr": 5e-3, "seed": 0}))
+    before, after = tmp_path / "before.safetensors", tmp_path / "after.safetensors"
+    t.save(str(before))
+    log = tmp_path / "log.jsonl"
+    t.train(20, str(log), 0)
+    t.save(str(after))
+    rows = pretrain.read_log(log)
+    feat = [r["loss/feature"] for r in rows]
+    assert all(np.isfinite(feat)) and feat[0] > 0
+    assert np.mean(feat[-5:]) < np.mean(feat[:3]), feat
+    a, b = load_file(str(before)), load_file(str(after))
+    keys = [k for k in a if "feature" in k and not k.startswith("optim.")]
+    assert keys, sorted(a)
+    assert any(not np.array_equal(a[k], b[k]) for k in keys)
+
+
+PLUGIN_LIBS = Path(pretrain.__file__).resolve().parent / "plugin_libs"
+
+
+def test_trainer_from_python_uses_the_installed_plugins(dataset, tmp_path, monkeypatch):
+    monkeypatch.delenv("SNERL_PLUGIN_PATH", raising=False)
+    if not (PLUGIN_LIBS / "libsnerl_self_predictive.so").exists():
+        pytest.skip("SNeRL's plugins not installed: bash scripting/setup.sh")
+    cfg = pretrain.model_config(dataset, size="tiny", features=False)
+    assert cfg["aux"] == [{"name": "self-predictive"}]
+    t, model = pretrain.make_trainer(dataset, cfg, {"rays": 64, "seed": 0})
+    assert model["aux"] == cfg["aux"]
+    origins = {c["name"]: c for c in t.components}
+    assert origins["rgb"]["origin"] == "built-in"
+    for name, lib in [("semantic", "libsnerl_semantic_field.so"), ("self-predictive", "libsnerl_self_predictive.so")]:
+        assert origins[name]["origin"] == "plugin", origins[name]
+        assert Path(origins[name]["path"]).resolve() == (PLUGIN_LIBS / lib).resolve(), origins[name]
+    log = tmp_path / "log.jsonl"
+    t.train(3, str(log), 0)
+    rows = pretrain.read_log(log)
+    assert len(rows) == 3
+    assert all(np.isfinite(r["loss/self-predictive"]) for r in rows), rows[0]
+    assert all(np.isfinite(r["loss/semantic"]) for r in rows)
+
+
+def test_missing_plugin_component_is_a_clear_error_unless_fallback_allowed(dataset, monkeypatch, capsys):
+    monkeypatch.delenv("SNERL_PLUGIN_PATH", raising=False)
+    cfg = dict(pretrain.model_config(dataset, size="tiny", features=False), aux=[{"name": "no-such-aux"}])
+    with pytest.raises(RuntimeError) as e:
+        pretrain.make_trainer(dataset, cfg, {"rays": 64})
+    msg = str(e.value)
+    assert "aux_loss 'no-such-aux'" in msg and str(PLUGIN_LIBS) in msg and "allow_fallback" in msg
+    t, model = pretrain.make_trainer(dataset, dict(cfg, allow_fallback=True), {"rays": 64})
+    assert model["aux"] == [] and "allow_fallback" not in model
+    assert "no-such-aux" in capsys.readouterr().out
+    # With no plugins at all, the semantic head is looked for too.
+    monkeypatch.setattr("snerl.plugins.plugin_dirs", lambda: [])
+    with pytest.raises(RuntimeError, match="field_head 'semantic'"):
+        pretrain.make_trainer(dataset, pretrain.model_config(dataset, size="tiny", aux=False, features=False), {"rays": 64})
+    t, _ = pretrain.make_trainer(dataset, pretrain.model_config(dataset, size="tiny", aux=False, features=False),
+                                 {"rays": 64}, allow_fallback=True)
+    assert {c["name"]: c["origin"] for c in t.components}["semantic"] == "built-in fallback"

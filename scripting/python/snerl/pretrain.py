@@ -37,6 +37,8 @@ def model_config(dataset, *, semantic: bool = True, features: bool = True, aux: 
         heads.append({"name": "semantic", "classes": len(meta["classes"])})
     if features and meta.get("features"):
         heads.append({"name": "feature", "dim": meta["features"]["dim"]})
+    elif features:
+        print(feature_head_off_note(dataset))
     cfg = {"heads": heads, "aux": [{"name": "self-predictive"}] if aux else [],
            "white_background": bool(meta.get("white_background", True))}
     if size == "small":
@@ -50,23 +52,73 @@ def model_config(dataset, *, semantic: bool = True, features: bool = True, aux: 
     return cfg
 
 
+def feature_head_off_note(dataset) -> str:
+    """Why SNeRL's feature head is left out for ``dataset`` (no teacher features stored)."""
+    return (f"note: feature head off: dataset {dataset} has no teacher features; "
+            f"run `snerl teacher run {dataset}` first to distil DINO features into the feature head")
+
+
 def nerf_rl_config(dataset, size: str = "paper") -> dict:
     """NeRF-RL: the same pipeline with the RGB head only."""
     return model_config(dataset, semantic=False, features=False, aux=False, size=size)
 
 
-def make_trainer(dataset, model: dict, train: dict):
-    """A fresh trainer; when the auxiliary loss is not available (no plugin), warns and drops it."""
+def plugin_search_dirs() -> list[str]:
+    """Where the trainer looks for plugin libraries: ``SNERL_PLUGIN_PATH``, then
+    :func:`snerl.plugins.plugin_dirs` (``snerl/plugin_libs/``, filled by scripting/setup.sh)."""
+    import os
+
+    from snerl import plugins
+
+    env = [d for d in os.environ.get("SNERL_PLUGIN_PATH", "").split(os.pathsep) if d]
+    return env + [str(d) for d in plugins.plugin_dirs()]
+
+
+def missing_components(model: dict) -> tuple[list[str], list[tuple[str, str]]]:
+    """The model's plugin components (heads other than ``rgb``, every auxiliary loss) that no
+    plugin library (nor declared head) provides, as ``"kind name"``; and the libraries that
+    failed to load, ``[(path, message)]``."""
+    from snerl import plugins
+
+    reg, failures = plugins.registry()
+    have = {(e["kind"], e["name"]) for e in reg.list()}
+    wanted = [("field_head", h["name"]) for h in model.get("heads", []) if h["name"] != "rgb"]
+    wanted += [("aux_loss", a["name"]) for a in model.get("aux", [])]
+    return [f"{k} {n!r}" for k, n in wanted if (k, n) not in have], failures
+
+
+def make_trainer(dataset, model: dict, train: dict, *, allow_fallback: bool | None = None):
+    """A fresh trainer whose heads and auxiliary losses come from the installed plugins
+    (:func:`plugin_search_dirs`). Returns ``(trainer, model)``.
+
+    A requested component no plugin provides is an error naming it and where it was looked
+    for, unless fallback is allowed (``allow_fallback=True`` or the model config's
+    ``"allow_fallback": true``): then heads use the engine's built-in versions and missing
+    auxiliary losses are dropped, with a printed note. ``trainer.components`` says where each
+    component came from."""
     from snerl import _snerl
 
-    try:
-        return _snerl.Trainer(str(dataset), json.dumps(model), json.dumps(train)), model
-    except (RuntimeError, ValueError) as e:
-        if model.get("aux"):
-            print(f"note: {e}; continuing without the auxiliary loss")
-            model = dict(model, aux=[])
-            return _snerl.Trainer(str(dataset), json.dumps(model), json.dumps(train)), model
-        raise
+    model = dict(model)
+    allow = bool(model.pop("allow_fallback", False)) if allow_fallback is None else bool(allow_fallback)
+    model.pop("allow_fallback", None)
+    missing, failures = missing_components(model)
+    if missing:
+        where = plugin_search_dirs()
+        msg = (f"{', '.join(missing)} not provided by any plugin: looked for plugin libraries in "
+               f"{where} (SNERL_PLUGIN_PATH, then snerl/plugin_libs/; install SNeRL's plugins with "
+               f"`bash scripting/setup.sh`)")
+        if failures:
+            msg += "; libraries that failed to load: " + "; ".join(f"{p}: {m}" for p, m in failures)
+        if not allow:
+            raise RuntimeError(msg + ". Pass allow_fallback=True (or \"allow_fallback\": true in the model "
+                               "config) to use built-in heads and drop missing auxiliary losses.")
+        print(f"note: {msg}; allow_fallback: built-in heads, missing auxiliary losses dropped")
+        gone = {m.split(" ", 1)[1].strip("'") for m in missing if m.startswith("aux_loss ")}
+        model["aux"] = [a for a in model.get("aux", []) if a["name"] not in gone]
+    from snerl import plugins
+
+    trainer = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps(train), [str(d) for d in plugins.plugin_dirs()])
+    return trainer, model
 
 
 def _pca_rgb(x: np.ndarray) -> np.ndarray:
@@ -149,7 +201,8 @@ def plot_losses(log_path, png_path) -> Path | None:
 
 def run(dataset, out, *, model: dict | None = None, train: dict | None = None, steps: int = 1000,
         render_every: int = 200, checkpoint_every: int = 500, scene: int = 0, view: int = 0,
-        resume: bool = False, progress_every: int = 10, chunk: int = 4096) -> dict:
+        resume: bool = False, progress_every: int = 10, chunk: int = 4096,
+        allow_fallback: bool | None = None) -> dict:
     """Pretrains for ``steps`` steps in total (resuming from ``out/checkpoint.safetensors`` when
     ``resume`` and it exists), rendering (scene, view) at step 0 and every ``render_every``
     steps, checkpointing every ``checkpoint_every`` and at the end. Returns a summary."""
@@ -159,13 +212,15 @@ def run(dataset, out, *, model: dict | None = None, train: dict | None = None, s
     out.mkdir(parents=True, exist_ok=True)
     ckpt, log = out / "checkpoint.safetensors", out / "log.jsonl"
     if resume and ckpt.exists():
-        trainer = _snerl.Trainer.resume(str(ckpt), str(dataset))
+        from snerl import plugins
+
+        trainer = _snerl.Trainer.resume(str(ckpt), str(dataset), [str(d) for d in plugins.plugin_dirs()])
         model = json.loads(trainer.model_config)
         print(f"resumed {ckpt} at step {trainer.step}")
     else:
         if log.exists():
             log.unlink()
-        trainer, model = make_trainer(dataset, model or model_config(dataset), train or {})
+        trainer, model = make_trainer(dataset, model or model_config(dataset), train or {}, allow_fallback=allow_fallback)
     renders = []
 
     def render():
