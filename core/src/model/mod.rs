@@ -106,13 +106,56 @@ impl ComponentFactory for BuiltinComponents {
 pub struct Branch {
     pub field: NerfField,
     pub heads: Vec<Box<dyn FieldHead>>,
+    /// `(exposed, inner)`: head parameters whose own names lack the branch prefix (registry
+    /// heads name theirs `heads.{name}...` whatever the branch), shown as `{branch}.{name}`
+    /// when the model has a fine network so coarse and fine do not clash. The exposed
+    /// parameter is the one optimised and saved; [`Branch::sync_values`] copies its value
+    /// into the head's own before a forward pass, [`Branch::sync_grads`] moves the gradient back.
+    pub aliases: Vec<(Param, Param)>,
 }
 
 impl Branch {
+    /// A branch, aliasing head parameters outside `prefix.` to `prefix.{name}` when `alias`.
+    pub fn new(field: NerfField, heads: Vec<Box<dyn FieldHead>>, prefix: &str, alias: bool) -> Self {
+        let mut aliases = Vec::new();
+        if alias {
+            for h in &heads {
+                for q in h.params() {
+                    if !q.name().starts_with(&format!("{prefix}.")) {
+                        let exposed = Param::new(format!("{prefix}.{}", q.name()), q.value());
+                        aliases.push((exposed, q));
+                    }
+                }
+            }
+        }
+        Branch { field, heads, aliases }
+    }
+
     pub fn params(&self) -> Vec<Param> {
         let mut p = self.field.params();
-        self.heads.iter().for_each(|h| p.extend(h.params()));
+        for h in &self.heads {
+            for q in h.params() {
+                p.push(self.aliases.iter().find(|(_, inner)| inner.name() == q.name()).map_or(q, |(e, _)| e.clone()));
+            }
+        }
         p
+    }
+
+    /// Copies each exposed parameter's value into the head's own (before a forward pass).
+    pub fn sync_values(&self) {
+        for (e, inner) in &self.aliases {
+            inner.set_value(e.value());
+        }
+    }
+
+    /// Moves the heads' own gradients onto the exposed parameters (after backward).
+    pub fn sync_grads(&self) {
+        for (e, inner) in &self.aliases {
+            if let Some(g) = inner.grad() {
+                e.accumulate_grad(&g);
+            }
+            inner.zero_grad();
+        }
     }
 }
 
@@ -181,7 +224,7 @@ impl SnerlModel {
                     factory.head(h, &format!("{name}.heads.{hn}"), config.field.width, rng)
                 })
                 .collect::<Result<_>>()?;
-            Ok(Branch { field, heads })
+            Ok(Branch::new(field, heads, name, config.fine_samples > 0))
         };
         let coarse = branch("coarse", rng)?;
         let fine = if config.fine_samples > 0 { Some(branch("fine", rng)?) } else { None };
@@ -194,6 +237,15 @@ impl SnerlModel {
             })
             .collect::<Result<_>>()?;
         Ok(SnerlModel { config: config.clone(), encoder, coarse, fine, aux })
+    }
+
+    /// After a backward pass: moves aliased head parameters' gradients onto the exposed
+    /// parameters (see [`Branch::aliases`]); a no-op without aliases.
+    pub fn sync_grads(&self) {
+        self.coarse.sync_grads();
+        if let Some(f) = &self.fine {
+            f.sync_grads();
+        }
     }
 
     /// Every trainable parameter, in a fixed order.
@@ -209,6 +261,7 @@ impl SnerlModel {
 
     /// Renders `rays` with one branch at the given sample depths `[R, S]`.
     pub fn render_branch(&self, g: &Graph, branch: &Branch, z: &Var, rays: &RaySet<'_>, depths: &Tensor) -> BranchOutput {
+        branch.sync_values();
         let (r, s) = (depths.shape()[0], depths.shape()[1]);
         let (points, dirs) = render::sample_points(rays.origins, rays.directions, depths);
         let out = branch.field.forward(g, &points, z);

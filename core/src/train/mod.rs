@@ -200,6 +200,7 @@ impl Trainer {
         }
         self.optimizer.zero_grad();
         g.backward(&loss.total);
+        self.model.sync_grads();
         self.optimizer.step();
         self.step += 1;
         Ok(StepStats { step: self.step, lr, losses: loss.parts, seconds: t0.elapsed().as_secs_f64() })

@@ -142,3 +142,41 @@ fn batch_targets_interpolate_the_datasets_feature_grid() {
     }
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn a_fine_network_with_registry_heads_prefixes_their_parameters_and_trains_them() {
+    use crate::model::RegistryComponents;
+    use crate::registry::{DeclarativeHeadSpec, Registry};
+    let (dir, _) = dataset("fine-plugins", false);
+    let mut reg = Registry::with_builtins();
+    let spec = json!({"name": "sem2", "input_dim": 32, "hidden": [8], "output_dim": 3, "loss": "cross-entropy", "target_key": "semantic"});
+    reg.register_declarative_head(DeclarativeHeadSpec::from_config(&spec, "test").unwrap()).unwrap();
+    let mut cfg = model(vec![json!({"name": "rgb"}), json!({"name": "sem2"})]);
+    cfg.fine_samples = 4;
+    let mut t = Trainer::with_factory(cfg.clone(), train_cfg(), Dataset::open(&dir).unwrap(), &RegistryComponents(&reg)).unwrap();
+    let names: Vec<String> = t.model.params().iter().map(|p| p.name().to_string()).collect();
+    let unique: std::collections::BTreeSet<&String> = names.iter().collect();
+    assert_eq!(unique.len(), names.len(), "{names:?}");
+    assert!(names.contains(&"coarse.heads.sem2.layers.0.weight".to_string()) && names.contains(&"fine.heads.sem2.layers.0.weight".to_string()), "{names:?}");
+    let before: Vec<Tensor> = t.model.params().iter().map(|p| p.value()).collect();
+    let stats = t.train(2, None, 0).unwrap();
+    assert!(stats[1].losses["sem2"].is_finite() && stats[1].losses["sem2_coarse"].is_finite());
+    for (p, b) in t.model.params().iter().zip(&before) {
+        if p.name().contains("sem2") {
+            assert_ne!(p.value().data(), b.data(), "{} did not train", p.name());
+        }
+    }
+    // Saved under the prefixed names, and a resumed run loads them back.
+    let ck = dir.join("ck.safetensors");
+    t.save(&ck).unwrap();
+    let r = Trainer::resume_with_factory(&ck, Dataset::open(&dir).unwrap(), &RegistryComponents(&reg)).unwrap();
+    for (p, q) in t.model.params().iter().zip(r.model.params()) {
+        assert_eq!(p.name(), q.name());
+        assert_eq!(p.value().data(), q.value().data(), "{}", p.name());
+    }
+    // Without a fine network the names stay as the head gives them.
+    cfg.fine_samples = 0;
+    let t0 = Trainer::with_factory(cfg, train_cfg(), Dataset::open(&dir).unwrap(), &RegistryComponents(&reg)).unwrap();
+    assert!(t0.model.params().iter().any(|p| p.name() == "heads.sem2.layers.0.weight"));
+    std::fs::remove_dir_all(dir).unwrap();
+}
