@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from snerl.store.io import atomic_write_bytes
+
 ENCODERS = ("state", "frozen", "reference", "finetune")
 NEEDS_PRETRAINED = ("frozen", "reference", "finetune")
 
@@ -51,15 +53,6 @@ class RunConfig:
     image_size: int = 128
     cameras: str | None = None
     sac: dict = field(default_factory=dict)
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 class StateEnv:
@@ -194,7 +187,7 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
         # Lines past the checkpoint are produced again by the resumed run.
         if log_path.exists():
             kept = [l for l in open(log_path) if json.loads(l)["step"] <= state["step"]]
-            _write_atomic(log_path, "".join(kept))
+            atomic_write_bytes(log_path, "".join(kept).encode())
     elif log_path.exists():
         log_path.unlink()
 
@@ -206,11 +199,11 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
         name = f"checkpoint-{state['step']}.safetensors"
         agent.save(str(out / name))
         previous, state["checkpoint"], state["last_checkpoint"] = state["checkpoint"], name, state["step"]
-        _write_atomic(run_path, json.dumps(state, indent=1))
+        atomic_write_bytes(run_path, json.dumps(state, indent=1).encode())
         if previous and previous != name:
             (out / previous).unlink(missing_ok=True)
 
-    step, last = state["step"], None
+    step = state["step"]
     window = {"t": time.perf_counter(), "steps": 0, "updates": 0, "metrics": {}}
     summary = {}
     while True:

@@ -13,9 +13,8 @@ import json
 import os
 import resource
 import statistics
-import subprocess
-import sys
-import time
+
+from snerl.benchmarks._peer import run_worker, time_steps
 
 NAME = "mlp"
 HELP = "time one NeRF-trunk training step (ours vs PyTorch eager)"
@@ -41,21 +40,11 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _time_steps(step, repeats: int) -> list[float]:
-    step()  # warm-up: allocations, thread pools, code paths
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        step()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return times
-
-
 def _run_ours(points: int, repeats: int) -> list[float]:
     from snerl import _snerl
 
     bench = _snerl.TrunkStep(points, PE_DIM, LATENT_DIM, WIDTH, DEPTH, [SKIP], OUT, 0)
-    return _time_steps(bench.step, repeats)
+    return time_steps(bench.step, repeats)
 
 
 def _run_torch(points: int, repeats: int, threads: int) -> list[float]:
@@ -87,7 +76,7 @@ def _run_torch(points: int, repeats: int, threads: int) -> list[float]:
         loss.backward()
         opt.step()
 
-    return _time_steps(step, repeats)
+    return time_steps(step, repeats)
 
 
 def _worker(which: str, points: int, repeats: int, threads: int) -> None:
@@ -97,17 +86,8 @@ def _worker(which: str, points: int, repeats: int, threads: int) -> None:
 
 
 def _spawn(which: str, args) -> dict | None:
-    # Both sides get the same thread count and the same allocator policy: the extension keeps
-    # freed large blocks for reuse (snerl_core::alloc); glibc's tunables do the same for torch.
-    env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads), OMP_NUM_THREADS=str(args.threads),
-               MALLOC_MMAP_THRESHOLD_=str(1 << 30), MALLOC_TRIM_THRESHOLD_=str(1 << 30))
-    cmd = [sys.executable, "-m", "snerl.benchmarks.mlp", "--worker", which,
-           "--points", str(args.points), "--repeats", str(args.repeats), "--threads", str(args.threads)]
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
-    if proc.returncode != 0:
-        print(f"{which}: worker failed:\n{proc.stderr.strip()}", file=sys.stderr)
-        return None
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    argv = ["--points", str(args.points), "--repeats", str(args.repeats), "--threads", str(args.threads)]
+    return run_worker("snerl.benchmarks.mlp", which, argv, args.threads)
 
 
 def _torch_available() -> bool:

@@ -13,10 +13,9 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
-import sys
 import tempfile
-import time
+
+from snerl.benchmarks._peer import run_worker, time_steps
 
 NAME = "pretrain"
 HELP = "time one full SNeRL pretraining step (ours vs PyTorch eager)"
@@ -32,23 +31,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="PATH")
 
 
-def _time(step, repeats):
-    step()
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        step()
-        out.append((time.perf_counter() - t0) * 1e3)
-    return out
-
-
 def _ours(dataset, rays, samples, repeats):
     from snerl import _snerl, pretrain
 
     model = pretrain.model_config(dataset, features=False, aux=False)
     model["samples"] = samples
     t = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps({"rays": rays}))
-    return _time(lambda: t.train(1, None, 0), repeats)
+    return time_steps(lambda: t.train(1, None, 0), repeats)
 
 
 def _torch(rays, samples, repeats, threads, classes=5, size=128, views=3):
@@ -122,7 +111,7 @@ def _torch(rays, samples, repeats, threads, classes=5, size=128, views=3):
         loss.backward()
         opt.step()
 
-    return _time(step, repeats)
+    return time_steps(step, repeats)
 
 
 def _worker(args):
@@ -132,16 +121,9 @@ def _worker(args):
 
 
 def _spawn(which, args, dataset):
-    env = dict(os.environ, RAYON_NUM_THREADS=str(args.threads), OMP_NUM_THREADS=str(args.threads),
-               MALLOC_MMAP_THRESHOLD_=str(1 << 30), MALLOC_TRIM_THRESHOLD_=str(1 << 30))
-    cmd = [sys.executable, "-m", "snerl.benchmarks.pretrain", "--worker", which, "--rays", str(args.rays),
-           "--samples", str(args.samples), "--repeats", str(args.repeats), "--threads", str(args.threads),
-           "--dataset", str(dataset)]
-    p = subprocess.run(cmd, env=env, capture_output=True, text=True)
-    if p.returncode != 0:
-        print(f"{which}: worker failed:\n{p.stderr.strip()}", file=sys.stderr)
-        return None
-    return json.loads(p.stdout.strip().splitlines()[-1])
+    argv = ["--rays", str(args.rays), "--samples", str(args.samples), "--repeats", str(args.repeats),
+            "--threads", str(args.threads), "--dataset", str(dataset)]
+    return run_worker("snerl.benchmarks.pretrain", which, argv, args.threads)
 
 
 def run(args) -> int:

@@ -1,0 +1,39 @@
+"""What the benchmarks that compare with a peer share: timing a step, and running each side
+in a fresh worker subprocess with the same threads and allocator policy (so each side's time
+and peak memory are its own)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+
+def time_steps(step, repeats: int) -> list[float]:
+    """Runs ``step`` once to warm up (allocations, thread pools), then ``repeats`` times;
+    returns each timed run in milliseconds."""
+    step()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        step()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return times
+
+
+def run_worker(module: str, which: str, argv: list[str], threads: int) -> dict | None:
+    """Runs ``python -m module --worker which *argv`` and returns the JSON object its last
+    output line holds (None, with the worker's stderr printed, if it failed).
+
+    Both sides get ``threads`` threads and the same allocator policy: the extension keeps freed
+    large blocks for reuse (snerl_core::alloc); glibc's tunables do the same for the peer."""
+    env = dict(os.environ, RAYON_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads),
+               MALLOC_MMAP_THRESHOLD_=str(1 << 30), MALLOC_TRIM_THRESHOLD_=str(1 << 30))
+    cmd = [sys.executable, "-m", module, "--worker", which, *argv]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        print(f"{which}: worker failed:\n{proc.stderr.strip()}", file=sys.stderr)
+        return None
+    return json.loads(proc.stdout.strip().splitlines()[-1])
