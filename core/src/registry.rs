@@ -4,7 +4,7 @@
 //! The registry is a value (no global): the trainer builds one, registers what it needs and
 //! creates components from recipe configs.
 //!
-//! ```ignore
+//! ```text
 //! let mut reg = Registry::with_builtins();
 //! reg.load_plugins(&plugin_path(&[]));          // SNERL_PLUGIN_PATH + given directories
 //! let head = reg.field_head("semantic", &serde_json::json!({"classes": 5}), &mut rng)?;

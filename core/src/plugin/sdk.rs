@@ -1,7 +1,7 @@
 //! The plugin author's side: turns native [`FieldHead`] / [`AuxLoss`] implementations (built
 //! with this crate's `Graph`/`Var`) into the C function table of [`super::abi`].
 //!
-//! ```ignore
+//! ```text
 //! use snerl_core::plugin::sdk::{HeadDecl, PluginInfo};
 //! fn make_depth(config: &ComponentConfig, rng: &mut Rng) -> Result<Box<dyn FieldHead>> { ... }
 //! snerl_core::export_plugin! {
