@@ -154,14 +154,14 @@ struct Backward<'a> {
 
 impl Backward<'_> {
     /// Backward of rows `row0..row0 + r`: accumulates into `acc`, writes the block's rows of
-    /// each needed input gradient into `dxs[i]` (which holds exactly those rows).
-    fn block(&self, row0: usize, r: usize, acc: &mut Partial, dxs: &mut [&mut [f32]], par: Par) {
+    /// each needed input gradient into `dxs[i]` (which holds exactly those rows); `dz` (r x out)
+    /// is scratch for the masked gradient, fully overwritten.
+    fn block(&self, row0: usize, r: usize, dz: &mut [f32], acc: &mut Partial, dxs: &mut [&mut [f32]], par: Par) {
         let d = &self.d;
         let rows = row0 * d.out..(row0 + r) * d.out;
         let (dy, y) = (&self.dy[rows.clone()], &self.y[rows]);
         // One pass: mask the gradient by the ReLU and add it into the bias gradient
         // (branch-free, so it vectorises).
-        let mut dz = vec![0.0f32; dy.len()];
         let relu = self.act == Activation::Relu;
         for ((dz_row, dy_row), y_row) in dz.chunks_mut(d.out).zip(dy.chunks(d.out)).zip(y.chunks(d.out)) {
             for (((z, &g), &y), b) in dz_row.iter_mut().zip(dy_row).zip(y_row).zip(acc.bias.iter_mut()) {
@@ -173,9 +173,9 @@ impl Backward<'_> {
         for i in 0..self.xs.len() {
             let k = d.ins[i];
             let xb = &self.xs[i][row0 * k..(row0 + r) * k];
-            gemm(&mut acc.weights[i], true, &dz, (r, d.out), Transpose::Yes, xb, (r, k), Transpose::No, par);
+            gemm(&mut acc.weights[i], true, dz, (r, d.out), Transpose::Yes, xb, (r, k), Transpose::No, par);
             if self.need_input[i] {
-                gemm(dxs[i], false, &dz, (r, d.out), Transpose::No, self.ws[i], (d.out, k), Transpose::No, par);
+                gemm(dxs[i], false, dz, (r, d.out), Transpose::No, self.ws[i], (d.out, k), Transpose::No, par);
             }
         }
     }
@@ -183,6 +183,8 @@ impl Backward<'_> {
     /// Backward of a chunk of rows, block by block, into a fresh partial.
     fn chunk(&self, row0: usize, rows: usize, dxs: &mut [&mut [f32]], par: Par) -> Partial {
         let mut acc = Partial::zeros(&self.d);
+        // One scratch block for the whole chunk, not a fresh allocation per block.
+        let mut dz = vec![0.0f32; BACKWARD_BLOCK_ROWS.min(rows) * self.d.out];
         let mut start = 0;
         while start < rows {
             let r = BACKWARD_BLOCK_ROWS.min(rows - start);
@@ -191,7 +193,7 @@ impl Backward<'_> {
                 .zip(&self.d.ins)
                 .map(|(dx, &k)| if dx.is_empty() { &mut [][..] } else { &mut dx[start * k..(start + r) * k] })
                 .collect();
-            self.block(row0 + start, r, &mut acc, &mut block_dxs, par);
+            self.block(row0 + start, r, &mut dz[..r * self.d.out], &mut acc, &mut block_dxs, par);
             start += r;
         }
         acc
