@@ -36,6 +36,11 @@ pub struct Problem {
 }
 
 impl Problem {
+    /// A problem of a whole tensor or file (no scene or view).
+    fn whole(path: PathBuf, tensor: impl Into<String>, message: String) -> Problem {
+        Problem { path, tensor: tensor.into(), scene: None, global_scene: None, view: None, message }
+    }
+
     /// `tensor[scene 3 (dataset scene 123), view 1]`, or just the tensor.
     pub fn what(&self) -> String {
         let mut idx = Vec::new();
@@ -142,14 +147,8 @@ impl<'a> Collector<'a> {
     fn finish(mut self) -> Vec<Problem> {
         for (tensor, count) in std::mem::take(&mut self.counts) {
             if count > MAX_PROBLEMS_PER_TENSOR {
-                self.out.push(Problem {
-                    path: self.path.to_path_buf(),
-                    tensor,
-                    scene: None,
-                    global_scene: None,
-                    view: None,
-                    message: format!("... and {} more problems in this tensor", count - MAX_PROBLEMS_PER_TENSOR),
-                });
+                let message = format!("... and {} more problems in this tensor", count - MAX_PROBLEMS_PER_TENSOR);
+                self.out.push(Problem::whole(self.path.to_path_buf(), tensor, message));
             }
         }
         self.out
@@ -199,28 +198,16 @@ impl Dataset {
             problems.extend(p);
             if let Some(ep) = ep {
                 if let Some(&(_, first)) = episodes.iter().find(|(e, _)| *e == ep) {
-                    problems.push(Problem {
-                        path: self.shards()[i].path().to_path_buf(),
-                        tensor: "episode".into(),
-                        scene: None,
-                        global_scene: None,
-                        view: None,
-                        message: format!("episode {ep} is also the episode of {}", self.meta().shards[first].file),
-                    });
+                    let message = format!("episode {ep} is also the episode of {}", self.meta().shards[first].file);
+                    problems.push(Problem::whole(self.shards()[i].path().to_path_buf(), "episode", message));
                 } else {
                     if let Some(&(prev, j)) = episodes.last() {
                         if ep < prev {
-                            problems.push(Problem {
-                                path: self.shards()[i].path().to_path_buf(),
-                                tensor: "episode".into(),
-                                scene: None,
-                                global_scene: None,
-                                view: None,
-                                message: format!(
-                                    "episode {ep} is listed after episode {prev} ({}); meta.json lists shards in episode order",
-                                    self.meta().shards[j].file
-                                ),
-                            });
+                            let message = format!(
+                                "episode {ep} is listed after episode {prev} ({}); meta.json lists shards in episode order",
+                                self.meta().shards[j].file
+                            );
+                            problems.push(Problem::whole(self.shards()[i].path().to_path_buf(), "episode", message));
                         }
                     }
                     episodes.push((ep, i));
@@ -229,14 +216,8 @@ impl Dataset {
         }
         if let Some(episodes) = self.meta().episodes {
             if self.shards().len() as u64 > episodes {
-                problems.push(Problem {
-                    path: self.dir().join("meta.json"),
-                    tensor: "shards".into(),
-                    scene: None,
-                    global_scene: None,
-                    view: None,
-                    message: format!("{} shards listed, expected at most episodes = {episodes}", self.shards().len()),
-                });
+                let message = format!("{} shards listed, expected at most episodes = {episodes}", self.shards().len());
+                problems.push(Problem::whole(self.dir().join("meta.json"), "shards", message));
             }
         }
         Report { problems, shards_checked: self.shards().len(), scenes_checked: self.num_scenes(), dir: self.dir().to_path_buf() }
