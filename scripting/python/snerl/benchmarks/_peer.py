@@ -37,3 +37,15 @@ def run_worker(module: str, which: str, argv: list[str], threads: int) -> dict |
         print(f"{which}: worker failed:\n{proc.stderr.strip()}", file=sys.stderr)
         return None
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def finish(figures: dict, json_path: str | None) -> int:
+    """Prints ``speedup vs torch: X.XX`` when both ``ours_ms`` and ``torch_ms`` were measured
+    (stored as ``speedup_vs_torch``), and writes ``figures`` to ``json_path`` if given."""
+    if "ours_ms" in figures and "torch_ms" in figures:
+        figures["speedup_vs_torch"] = figures["torch_ms"] / figures["ours_ms"]
+        print(f"speedup vs torch: {figures['speedup_vs_torch']:.2f}")
+    if json_path:
+        with open(json_path, "w") as f:
+            json.dump(figures, f, indent=2)
+    return 0

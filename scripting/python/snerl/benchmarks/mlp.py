@@ -14,7 +14,7 @@ import os
 import resource
 import statistics
 
-from snerl.benchmarks._peer import run_worker, time_steps
+from snerl.benchmarks._peer import finish, run_worker, time_steps
 
 NAME = "mlp"
 HELP = "time one NeRF-trunk training step (ours vs PyTorch eager)"
@@ -120,14 +120,9 @@ def run(args) -> int:
         if peer is not None:
             figures["torch_ms"] = _report("torch", peer, flops, args.points)
             figures["torch_peak_rss_mb"] = peer["peak_rss_mb"]
-            figures["speedup_vs_torch"] = figures["torch_ms"] / figures["ours_ms"]
-            print(f"speedup vs torch: {figures['speedup_vs_torch']:.2f}")
     else:
         print("torch: not importable (pip install 'snerl[torch]' to compare)")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(figures, f, indent=2)
-    return 0
+    return finish(figures, args.json)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ import os
 import statistics
 import tempfile
 
-from snerl.benchmarks._peer import run_worker, time_steps
+from snerl.benchmarks._peer import finish, run_worker, time_steps
 
 NAME = "pretrain"
 HELP = "time one full SNeRL pretraining step (ours vs PyTorch eager)"
@@ -148,13 +148,7 @@ def run(args) -> int:
         med = statistics.median(r["times_ms"])
         figures[f"{which}_ms"] = med
         print(f"{which:>6}: {med:8.1f} ms/step (min {min(r['times_ms']):.1f}), {args.rays / med * 1e3:8.0f} rays/s")
-    if "torch_ms" in figures:
-        figures["speedup_vs_torch"] = figures["torch_ms"] / figures["ours_ms"]
-        print(f"speedup vs torch: {figures['speedup_vs_torch']:.2f}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(figures, f, indent=2)
-    return 0
+    return finish(figures, args.json)
 
 
 if __name__ == "__main__":
