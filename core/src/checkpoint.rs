@@ -14,8 +14,16 @@ use crate::tensor::Tensor;
 
 /// Writes `tensors` (unique names) and `metadata` to `path` atomically.
 pub fn save(path: &Path, tensors: &[(String, Tensor)], metadata: &HashMap<String, String>) -> Result<()> {
+    save_with_bytes(path, tensors, &[], metadata)
+}
+
+/// A u8 tensor to write: name, shape, row-major data (images: a replay buffer's frames).
+pub type ByteTensor<'a> = (String, Vec<usize>, &'a [u8]);
+
+/// [`save`] with u8 tensors besides the f32 ones (all names unique).
+pub fn save_with_bytes(path: &Path, tensors: &[(String, Tensor)], byte_tensors: &[ByteTensor<'_>], metadata: &HashMap<String, String>) -> Result<()> {
     let mut seen = std::collections::HashSet::new();
-    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
+    let floats: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
         .iter()
         .map(|(name, t)| {
             if !seen.insert(name.as_str()) {
@@ -25,13 +33,20 @@ pub fn save(path: &Path, tensors: &[(String, Tensor)], metadata: &HashMap<String
             Ok((name.clone(), data, t.shape().to_vec()))
         })
         .collect::<Result<_>>()?;
-    let views: Vec<(String, TensorView<'_>)> = bytes
+    let mut views: Vec<(String, TensorView<'_>)> = floats
         .iter()
         .map(|(name, data, shape)| {
             let view = TensorView::new(Dtype::F32, shape.clone(), data).expect("sizes agree by construction");
             (name.clone(), view)
         })
         .collect();
+    for (name, shape, data) in byte_tensors {
+        if !seen.insert(name.as_str()) {
+            return Err(Error::invalid(path, name, "two tensors with this name"));
+        }
+        let view = TensorView::new(Dtype::U8, shape.clone(), data).map_err(|e| Error::invalid(path, name, format!("shape {shape:?} for {} bytes: {e}", data.len())))?;
+        views.push((name.clone(), view));
+    }
     let meta = (!metadata.is_empty()).then(|| metadata.clone());
     let serialized = safetensors::serialize(views, meta).map_err(|e| Error::invalid(path, "checkpoint", e.to_string()))?;
     write_atomic(path, &canonical_header(serialized))
@@ -75,27 +90,33 @@ pub fn save_params(path: &Path, params: &[Param], extra: Vec<(String, Tensor)>, 
 pub struct Checkpoint {
     path: PathBuf,
     tensors: BTreeMap<String, Tensor>,
+    /// u8 tensors: shape and data.
+    byte_tensors: BTreeMap<String, (Vec<usize>, Vec<u8>)>,
     metadata: HashMap<String, String>,
 }
 
 impl Checkpoint {
-    /// Reads a checkpoint; every tensor must be f32.
+    /// Reads a checkpoint; every tensor must be f32 or u8.
     pub fn load(path: &Path) -> Result<Checkpoint> {
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         let st = SafeTensors::deserialize(&bytes)
             .map_err(|e| Error::invalid(path, "file", format!("not a safetensors file: {e}")))?;
         let (_, header) = SafeTensors::read_metadata(&bytes)
             .map_err(|e| Error::invalid(path, "header", e.to_string()))?;
-        let mut tensors = BTreeMap::new();
+        let (mut tensors, mut byte_tensors) = (BTreeMap::new(), BTreeMap::new());
         for (name, view) in st.tensors() {
+            if view.dtype() == Dtype::U8 {
+                byte_tensors.insert(name, (view.shape().to_vec(), view.data().to_vec()));
+                continue;
+            }
             if view.dtype() != Dtype::F32 {
-                return Err(Error::invalid(path, &name, format!("dtype {:?}, expected F32", view.dtype())));
+                return Err(Error::invalid(path, &name, format!("dtype {:?}, expected F32 (or U8)", view.dtype())));
             }
             let data: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
             tensors.insert(name, Tensor::from_vec(data, view.shape()));
         }
         let metadata = header.metadata().clone().unwrap_or_default();
-        Ok(Checkpoint { path: path.to_path_buf(), tensors, metadata })
+        Ok(Checkpoint { path: path.to_path_buf(), tensors, byte_tensors, metadata })
     }
 
     pub fn path(&self) -> &Path {
@@ -107,7 +128,12 @@ impl Checkpoint {
         self.tensors.get(name).cloned()
     }
 
-    /// Tensor names, sorted.
+    /// The u8 tensor called `name`: shape and data.
+    pub fn get_u8(&self, name: &str) -> Option<(&[usize], &[u8])> {
+        self.byte_tensors.get(name).map(|(s, d)| (s.as_slice(), d.as_slice()))
+    }
+
+    /// Names of the f32 tensors, sorted.
     pub fn names(&self) -> impl Iterator<Item = &str> {
         self.tensors.keys().map(String::as_str)
     }
@@ -200,6 +226,23 @@ mod tests {
         std::fs::write(&path, safetensors::serialize(vec![("a", view)], None).unwrap()).unwrap();
         let e = Checkpoint::load(&path).unwrap_err().to_string();
         assert!(e.contains("a: dtype F64, expected F32"), "{e}");
+        std::fs::remove_file(path).unwrap();
+    }
+
+    #[test]
+    fn byte_tensors_round_trip_next_to_floats() {
+        let path = tmp("bytes.safetensors");
+        let frames: Vec<u8> = (0..24).map(|i| (i * 11) as u8).collect();
+        let floats = [("w".to_string(), Tensor::from_vec(vec![0.5, -1.0], &[2]))];
+        save_with_bytes(&path, &floats, &[("frames".into(), vec![2, 3, 4], &frames)], &HashMap::new()).unwrap();
+        let ck = Checkpoint::load(&path).unwrap();
+        assert_eq!(ck.get_u8("frames"), Some((&[2usize, 3, 4][..], &frames[..])));
+        assert_eq!(ck.get("w").unwrap().to_vec(), vec![0.5, -1.0]);
+        assert!(ck.get("frames").is_none() && ck.get_u8("w").is_none());
+        let e = save_with_bytes(&path, &floats, &[("w".into(), vec![1], &frames[..1])], &HashMap::new()).unwrap_err().to_string();
+        assert!(e.contains("w: two tensors with this name"), "{e}");
+        let e = save_with_bytes(&path, &[], &[("f".into(), vec![5], &frames)], &HashMap::new()).unwrap_err().to_string();
+        assert!(e.contains("f: shape [5] for 24 bytes"), "{e}");
         std::fs::remove_file(path).unwrap();
     }
 }

@@ -7,13 +7,14 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use snerl_core::components::Agent;
-use snerl_core::{Error, Tensor};
-use snerl_sac::{FrameStack, SacAgent, SacConfig};
+use snerl_core::components::{Agent, Encoder, Frames, Observation, Transition};
+use snerl_core::model::{ConvEncoder, EncoderConfig};
+use snerl_core::{Error, Graph, Rng, Tensor};
+use snerl_sac::{EncoderMode, FrameStack, SacAgent, SacConfig};
 
 fn to_py(e: Error) -> PyErr {
     match e {
@@ -26,20 +27,73 @@ fn slice<'a>(a: &'a PyReadonlyArray1<'_, f32>, what: &str) -> PyResult<&'a [f32]
     a.as_slice().map_err(|_| PyValueError::new_err(format!("{what}: expected a contiguous float32 array")))
 }
 
-/// Soft Actor-Critic on vector observations (Meta-World state or z), in Rust.
+/// Contiguous u8 frames [B, K, V, H, W, 3] and poses [B, K, V, 4, 4] as the agent takes them
+/// (`batched: false`: [K, V, H, W, 3] and [K, V, 4, 4], a batch of one).
+fn frames<'a>(images: &'a PyReadonlyArrayDyn<'_, u8>, poses: &'a PyReadonlyArrayDyn<'_, f32>, what: &str, batched: bool) -> PyResult<Frames<'a>> {
+    let mut sh = images.shape().to_vec();
+    let mut pose_shape = poses.shape().to_vec();
+    if !batched {
+        sh.insert(0, 1);
+        pose_shape.insert(0, 1);
+    }
+    if sh.len() != 6 || sh[5] != 3 {
+        let want = if batched { "[B, K, V, H, W, 3]" } else { "[K, V, H, W, 3]" };
+        return Err(PyValueError::new_err(format!("{what}: images of shape {:?}, expected {want} uint8", images.shape())));
+    }
+    let want = [sh[0], sh[1], sh[2], 4, 4];
+    if pose_shape != want {
+        return Err(PyValueError::new_err(format!("{what}: poses of shape {:?}, expected {want:?} float32", poses.shape())));
+    }
+    let images_slice = images.as_slice().map_err(|_| PyValueError::new_err(format!("{what}: images must be a contiguous uint8 array")))?;
+    let poses_slice = poses.as_slice().map_err(|_| PyValueError::new_err(format!("{what}: poses must be a contiguous float32 array")))?;
+    Ok(Frames { images: images_slice, poses: poses_slice, shape: [sh[0], sh[1], sh[2], sh[3], sh[4]] })
+}
+
+/// Soft Actor-Critic, in Rust.
 ///
-/// `Sac(config_json)`: a JSON object of `SacConfig` fields (see docs/sac.md; `frame_dim` and
-/// `action_dim` are required, unknown fields are an error). Observations are stacked frames,
-/// `[frame_stack * frame_dim]` (use `FrameStack`).
+/// `Sac(config_json, encoder=None)`: a JSON object of `SacConfig` fields (see docs/sac.md;
+/// `frame_dim` and `action_dim` are required, unknown fields are an error). With
+/// `encoder_mode` `none` observations are stacked vectors `[frame_stack * frame_dim]` (use
+/// `FrameStack`): `act` / `observe`. With `reference` or `finetune`, `encoder` (a
+/// `PixelEncoder`) is the pretrained encoder the agent copies, and observations are stacked
+/// frames: `act_frames` / `observe_frames`.
 #[pyclass(name = "Sac", module = "snerl._snerl", unsendable)]
 pub struct PySac(SacAgent);
 
 #[pymethods]
 impl PySac {
     #[new]
-    fn new(config_json: &str) -> PyResult<Self> {
+    #[pyo3(signature = (config_json, encoder=None))]
+    fn new(config_json: &str, encoder: Option<PyRef<'_, PyPixelEncoder>>) -> PyResult<Self> {
         let config = SacConfig::from_json(config_json, "sac config").map_err(to_py)?;
-        Ok(PySac(SacAgent::new(config).map_err(to_py)?))
+        let agent = match (config.encoder_mode, encoder) {
+            (EncoderMode::None, None) => SacAgent::new(config),
+            (EncoderMode::None, Some(_)) => return Err(PyValueError::new_err("Sac: an encoder was given but encoder_mode is none (vector observations); compute z with the encoder and pass vectors, or set encoder_mode")),
+            (mode, None) => return Err(PyValueError::new_err(format!("Sac: encoder_mode {mode:?} needs the pretrained encoder (Sac(config, encoder=PixelEncoder.load(path)))"))),
+            (_, Some(e)) => SacAgent::with_encoder(config, &e.0),
+        };
+        Ok(PySac(agent.map_err(to_py)?))
+    }
+
+    /// images uint8 [B, K, V, H, W, 3], poses float32 [B, K, V, 4, 4] -> action float32
+    /// [B, A] (pixel encoder modes).
+    #[pyo3(signature = (images, poses, deterministic=false))]
+    fn act_frames<'py>(&mut self, py: Python<'py>, images: PyReadonlyArrayDyn<'py, u8>, poses: PyReadonlyArrayDyn<'py, f32>, deterministic: bool) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let f = frames(&images, &poses, "act_frames", true)?;
+        let a = self.0.act(&Observation::Frames(f), deterministic).map_err(to_py)?;
+        a.into_vec().into_pyarray(py).reshape([f.shape[0], self.0.config.action_dim])
+    }
+
+    /// Stores a transition of frames: observation images [K, V, H, W, 3] and poses
+    /// [K, V, 4, 4], action [A], reward, the next observation's (the observation shifted by
+    /// one frame), and whether the state is terminal. Each frame is stored once.
+    #[allow(clippy::too_many_arguments)]
+    fn observe_frames(&mut self, images: PyReadonlyArrayDyn<'_, u8>, poses: PyReadonlyArrayDyn<'_, f32>, action: PyReadonlyArray1<'_, f32>, reward: f32, next_images: PyReadonlyArrayDyn<'_, u8>, next_poses: PyReadonlyArrayDyn<'_, f32>, terminal: bool) -> PyResult<()> {
+        let obs = frames(&images, &poses, "observe_frames", false)?;
+        let next = frames(&next_images, &next_poses, "observe_frames (next)", false)?;
+        let act = slice(&action, "action")?;
+        let t = Transition { observation: Observation::Frames(obs), action: act, reward, next_observation: Observation::Frames(next), terminal };
+        self.0.observe(&t).map_err(to_py)
     }
 
     /// The full configuration (defaults filled in) as JSON.
@@ -58,7 +112,7 @@ impl PySac {
             return Err(PyValueError::new_err(format!("act: observation of shape {shape:?}, expected [B, {o}] (frame_stack x frame_dim)")));
         }
         let data = observation.as_slice().map_err(|_| PyValueError::new_err("act: expected a contiguous float32 array"))?;
-        let a = self.0.act(&Tensor::from_slice(data, &shape), deterministic);
+        let a = self.0.act(&Observation::Vector(&Tensor::from_slice(data, &shape)), deterministic).map_err(to_py)?;
         a.into_vec().into_pyarray(py).reshape([shape[0], self.0.config.action_dim])
     }
 
@@ -72,11 +126,9 @@ impl PySac {
                 return Err(PyValueError::new_err(format!("observe: {what} of width {got}, expected {want}")));
             }
         }
-        if obs[o / self.0.config.frame_stack..] != next[..o - o / self.0.config.frame_stack] {
-            return Err(PyValueError::new_err("observe: next_observation is not observation shifted by one frame (stack frames with FrameStack)"));
-        }
-        self.0.observe(&Tensor::from_slice(obs, &[o]), &Tensor::from_slice(act, &[a]), reward, &Tensor::from_slice(next, &[o]), terminal);
-        Ok(())
+        let (obs, next) = (Tensor::from_slice(obs, &[o]), Tensor::from_slice(next, &[o]));
+        let t = Transition { observation: Observation::Vector(&obs), action: act, reward, next_observation: Observation::Vector(&next), terminal };
+        self.0.observe(&t).map_err(|e| PyValueError::new_err(format!("observe: {e}")))
     }
 
     /// One update; returns its metrics (critic_loss, q1, batch_reward, alpha, and on actor
@@ -106,7 +158,7 @@ impl PySac {
 
     /// Every checkpointed tensor by name (float32 arrays) and the metadata (strings).
     fn state<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyDict>, HashMap<String, String>)> {
-        let (tensors, meta) = self.0.state();
+        let (tensors, meta, _frames) = self.0.state();
         let d = PyDict::new(py);
         for (name, t) in tensors {
             let shape = t.shape().to_vec();
@@ -133,6 +185,71 @@ impl PySac {
     #[getter]
     fn replay_len(&self) -> usize {
         self.0.replay.len()
+    }
+}
+
+/// A pretrained (or randomly initialised) multi-view encoder: frames -> z.
+///
+/// `PixelEncoder.load(path)`: the encoder of a pretraining checkpoint (SNeRL or NeRF-RL);
+/// `PixelEncoder.random(config_json="{}", seed=0)`: a freshly initialised one (the
+/// random-encoder baseline).
+#[pyclass(name = "PixelEncoder", module = "snerl._snerl", unsendable)]
+pub struct PyPixelEncoder(ConvEncoder);
+
+#[pymethods]
+impl PyPixelEncoder {
+    #[staticmethod]
+    fn load(path: PathBuf) -> PyResult<Self> {
+        Ok(PyPixelEncoder(snerl_core::train::load_encoder(&path).map_err(to_py)?))
+    }
+
+    #[staticmethod]
+    #[pyo3(signature = (config_json="{}", seed=0))]
+    fn random(config_json: &str, seed: u64) -> PyResult<Self> {
+        let cfg: EncoderConfig = serde_json::from_str(config_json).map_err(|e| PyValueError::new_err(format!("encoder config: {e}")))?;
+        Ok(PyPixelEncoder(cfg.init("encoder", &mut Rng::new(seed))))
+    }
+
+    /// Width of z.
+    #[getter]
+    fn latent_dim(&self) -> usize {
+        self.0.config.latent_dim
+    }
+
+    /// (height, width) of the images it reads.
+    #[getter]
+    fn image_size(&self) -> (usize, usize) {
+        (self.0.config.image_size[0], self.0.config.image_size[1])
+    }
+
+    /// The encoder's config as JSON.
+    #[getter]
+    fn config_json(&self) -> String {
+        serde_json::to_string(&self.0.config).expect("config serialises")
+    }
+
+    /// images uint8 [B, V, H, W, 3], cam_to_world float32 [B, V, 4, 4] -> z float32 [B, D]
+    /// (no gradient).
+    fn encode<'py>(&self, py: Python<'py>, images: PyReadonlyArrayDyn<'py, u8>, poses: PyReadonlyArrayDyn<'py, f32>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let sh = images.shape().to_vec();
+        let [eh, ew] = self.0.config.image_size;
+        if sh.len() != 5 || sh[4] != 3 || sh[2] != eh || sh[3] != ew {
+            return Err(PyValueError::new_err(format!("PixelEncoder.encode: images of shape {sh:?}, expected [B, V, {eh}, {ew}, 3] uint8")));
+        }
+        if poses.shape() != [sh[0], sh[1], 4, 4] {
+            return Err(PyValueError::new_err(format!("PixelEncoder.encode: poses of shape {:?}, expected [{}, {}, 4, 4] float32", poses.shape(), sh[0], sh[1])));
+        }
+        let im = images.as_slice().map_err(|_| PyValueError::new_err("PixelEncoder.encode: images must be contiguous"))?;
+        let po = poses.as_slice().map_err(|_| PyValueError::new_err("PixelEncoder.encode: poses must be contiguous"))?;
+        let (b, v) = (sh[0], sh[1]);
+        let mut chw = Vec::with_capacity(im.len());
+        snerl_sac::pixel_replay::push_chw(im, eh * ew, &mut chw);
+        let g = Graph::no_grad();
+        let images = g.constant(Tensor::from_vec(chw, &[b, v, 3, eh, ew]));
+        let poses = g.constant(Tensor::from_slice(po, &[b, v, 4, 4]));
+        let z = self.0.encode(&g, &images, &poses).value().clone();
+        let d = self.0.config.latent_dim;
+        z.into_vec().into_pyarray(py).reshape([b, d])
     }
 }
 
@@ -174,5 +291,7 @@ impl PyFrameStack {
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySac>()?;
+    m.add_class::<PyPixelEncoder>()?;
     m.add_class::<PyFrameStack>()
 }
+

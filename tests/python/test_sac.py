@@ -45,7 +45,7 @@ def test_frame_stack_and_agent_round_trip(tmp_path):
         nxt = fs.push(rng.standard_normal(3).astype(np.float32))
         agent.observe(obs, a, 1.0, nxt, False)
         obs = nxt
-    with pytest.raises(ValueError, match="not observation shifted by one frame"):
+    with pytest.raises(ValueError, match="not the observation shifted by one frame"):
         agent.observe(obs, a, 1.0, np.zeros(6, np.float32), False)
     assert agent.updates_due() == 1
     metrics = agent.update()
@@ -99,6 +99,56 @@ def test_training_run_resumes_bitwise(tmp_path):
         rl.train(rl.RunConfig(**{**_cfg(300).__dict__, "seed": 4}), split, resume=True, quiet=True)
 
 
-def test_encoders_needing_the_pretrained_encoder_say_so(tmp_path):
-    with pytest.raises(NotImplementedError, match="pretrained SNeRL encoder"):
-        rl.train(rl.RunConfig(encoder="frozen", steps=10), tmp_path, quiet=True)
+@pytest.fixture(scope="module")
+def pretrained(tmp_path_factory):
+    """A SNeRL checkpoint of a tiny model pretrained briefly on 32 px window-open views."""
+    from snerl import pretrain
+    from snerl.collect import collect
+
+    root = tmp_path_factory.mktemp("sac-pixels")
+    collect("window-open", root / "ds", episodes=1, steps=3, policy="random", seed=1, image_size=32, progress=False)
+    model = pretrain.model_config(root / "ds", size="tiny", aux=False)
+    pretrain.run(root / "ds", root / "pre", model=model, train={"rays": 64, "seed": 0}, steps=2,
+                 render_every=0, checkpoint_every=2, progress_every=0)
+    return root / "pre" / "checkpoint.safetensors"
+
+
+def test_pixel_encoder_loads_a_pretraining_checkpoint(pretrained, tmp_path):
+    enc = _snerl.PixelEncoder.load(str(pretrained))
+    assert enc.image_size == (32, 32) and enc.latent_dim == 16
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 256, (2, 3, 32, 32, 3), dtype=np.uint8)
+    poses = np.tile(np.eye(4, dtype=np.float32), (2, 3, 1, 1))
+    z = enc.encode(images, poses)
+    assert z.shape == (2, 16) and np.all(np.abs(z) <= 1)  # tanh
+    assert not np.allclose(z[0], z[1])
+    with pytest.raises(ValueError, match=r"expected \[B, V, 32, 32, 3\]"):
+        enc.encode(images[:, :, :16], poses)
+    (tmp_path / "x.safetensors").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="x.safetensors"):
+        _snerl.PixelEncoder.load(str(tmp_path / "x.safetensors"))
+    with pytest.raises(ValueError, match="neither 'state', 'random' nor an existing"):
+        rl.train(rl.RunConfig(encoder=str(tmp_path / "missing.safetensors"), steps=10), tmp_path / "r", quiet=True)
+
+
+@pytest.mark.parametrize("mode", ["frozen", "reference", "finetune"])
+def test_pixel_encoder_modes_train_from_the_recipe_loop(pretrained, tmp_path, mode):
+    small = {**SMALL, "batch_size": 8, "initial_random_steps": 40}
+    cfg = rl.RunConfig(task="window-open", encoder=str(pretrained), encoder_mode=mode, steps=100, seed=1,
+                       eval_every=100, eval_episodes=1, log_every=50, checkpoint_every=100, sac=small)
+    summary = rl.train(cfg, tmp_path / mode, quiet=True)
+    assert summary["step"] == 100 and 0.0 <= summary["success_rate"] <= 1.0
+    lines = [json.loads(l) for l in open(tmp_path / mode / "log.jsonl")]
+    train = [l for l in lines if l["type"] == "train"]
+    assert train[-1]["updates_per_s"] > 0 and np.isfinite(train[-1]["critic_loss"])
+    assert (tmp_path / mode / "curve.png").exists()
+    agent, env, _ = rl.make_agent(cfg)
+    env.close()
+    agent.load(str(tmp_path / mode / "checkpoint-100.safetensors"))
+    tensors, _ = agent.state()
+    saved = {n for n in tensors if "encoder" in n}
+    if mode == "frozen":
+        assert saved == set() and tensors["replay.obs"].shape == (100, 2 * 16)  # z of two frames
+    else:
+        assert {"critic.encoder.fc.weight", "actor.encoder.fc.weight", "critic_target.encoder.convs.0.weight"} <= saved
+        assert agent.replay_len == 100

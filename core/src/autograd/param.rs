@@ -28,6 +28,11 @@ impl Param {
         }))
     }
 
+    /// Whether `self` and `other` are the same parameter (tied weights), not just equal.
+    pub fn ptr_eq(&self, other: &Param) -> bool {
+        Rc::ptr_eq(&self.0, &other.0)
+    }
+
     pub fn name(&self) -> &str {
         &self.0.name
     }

@@ -102,14 +102,58 @@ pub trait Teacher {
     fn features(&self, images: &Tensor) -> Result<Tensor>;
 }
 
+/// Stacked multi-view frames of `B` observations: `K` frames each, a frame being `V` images.
+#[derive(Clone, Copy, Debug)]
+pub struct Frames<'a> {
+    /// u8 [B, K, V, H, W, 3], row-major (as the environment renders them).
+    pub images: &'a [u8],
+    /// `cam_to_world` [B, K, V, 4, 4].
+    pub poses: &'a [f32],
+    /// [B, K, V, H, W].
+    pub shape: [usize; 5],
+}
+
+/// What a downstream agent observes.
+#[derive(Clone, Copy, Debug)]
+pub enum Observation<'a> {
+    /// [B, obs_dim]: stacked vectors (Meta-World's state, or latents computed outside the
+    /// agent by a frozen encoder).
+    Vector(&'a Tensor),
+    /// Stacked frames, for agents that encode (and train) the encoder themselves.
+    Frames(Frames<'a>),
+}
+
+impl Observation<'_> {
+    /// Observations in the batch.
+    pub fn batch(&self) -> usize {
+        match self {
+            Observation::Vector(t) => t.shape()[0],
+            Observation::Frames(f) => f.shape[0],
+        }
+    }
+}
+
+/// One transition of one environment (batch 1): the next observation is the observation
+/// shifted by one frame.
+#[derive(Clone, Copy, Debug)]
+pub struct Transition<'a> {
+    pub observation: Observation<'a>,
+    /// [action_dim]
+    pub action: &'a [f32],
+    pub reward: f32,
+    pub next_observation: Observation<'a>,
+    /// The episode ended in a terminal state (not a time limit): no bootstrapping.
+    pub terminal: bool,
+}
+
 /// A downstream agent.
 pub trait Agent {
     fn name(&self) -> &str;
-    /// observation [B, obs_dim] -> action [B, action_dim] in [-1, 1].
-    fn act(&mut self, observation: &Tensor, deterministic: bool) -> Tensor;
-    /// Stores one transition: observation [obs_dim], action [action_dim], reward,
-    /// next observation, and whether the episode ended in a terminal state.
-    fn observe(&mut self, observation: &Tensor, action: &Tensor, reward: f32, next_observation: &Tensor, terminal: bool);
+    /// An observation batch -> actions [B, action_dim] in [-1, 1]. An observation of the
+    /// wrong kind or shape is an error naming what was expected.
+    fn act(&mut self, observation: &Observation<'_>, deterministic: bool) -> Result<Tensor>;
+    /// Stores one transition.
+    fn observe(&mut self, transition: &Transition<'_>) -> Result<()>;
     /// One update step; returns named metrics (losses, temperature, ...).
     fn update(&mut self) -> BTreeMap<String, f32>;
     /// Writes everything needed to resume exactly.

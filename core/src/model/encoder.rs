@@ -80,6 +80,69 @@ pub struct ConvEncoder {
     pub ln: LayerNorm,
 }
 
+impl ConvEncoder {
+    /// The convolutions (ReLU after each) on images [N, 3, H, W] in [0, 1], flattened:
+    /// [N, filters * h * w]. Their weights enter `g` as parameters.
+    pub fn conv_features(&self, g: &Graph, images: &Var) -> Var {
+        let n = images.shape()[0];
+        let h = self.convs.iter().fold(images.clone(), |h, conv| conv.forward(g, &h).relu());
+        let width = h.value().numel() / n.max(1);
+        h.reshape(&[n, width])
+    }
+
+    /// Flattened convolution features [B * V, F] of `b` scenes of `v` views and their
+    /// `cam_to_world` [B * V, 16] -> per-view encodings [B, V, M] (`fc`, then `mlp1` over
+    /// `[fc, pose]`).
+    pub fn encode_conv_features(&self, g: &Graph, conv: &Var, pose: &Var, b: usize, v: usize) -> Var {
+        let f = self.fc.forward(g, conv);
+        // mlp1 over [f, pose] through split weight blocks (no concatenation).
+        let w = g.param(&self.mlp1.weight);
+        let bias = self.mlp1.bias.as_ref().map(|p| g.param(p));
+        let fd = self.config.feature_dim;
+        let (w_f, w_p) = (w.slice(1, 0, fd), w.slice(1, fd, fd + 16));
+        let mid = Var::linear(&[&f, pose], &[&w_f, &w_p], bias.as_ref(), Activation::Identity);
+        mid.reshape(&[b, v, self.config.mid_dim])
+    }
+
+    /// Parameters of the convolutions (frozen in SAC's `reference` encoder mode).
+    pub fn conv_params(&self) -> Vec<Param> {
+        self.convs.iter().flat_map(Module::params).collect()
+    }
+
+    /// Parameters after the convolutions: `fc`, `mlp1`, `mlp2`, `ln` (what the reference code
+    /// trains with the critic).
+    pub fn head_params(&self) -> Vec<Param> {
+        let mut p = self.fc.params();
+        p.extend(self.mlp1.params());
+        p.extend(self.mlp2.params());
+        p.extend(self.ln.params());
+        p
+    }
+
+    /// A copy with fresh parameters (same values) named `{name}.{...}` instead of the
+    /// original's prefix; `share_convs` keeps the convolution parameters themselves (tied
+    /// weights: the SAC actor's encoder shares the critic's convolutions).
+    pub fn renamed(&self, name: &str, share_convs: bool) -> ConvEncoder {
+        let fresh = |p: &Param, suffix: &str| Param::new(join(name, suffix), p.value());
+        let linear = |l: &Linear, layer: &str| Linear {
+            weight: fresh(&l.weight, &format!("{layer}.weight")),
+            bias: l.bias.as_ref().map(|b| fresh(b, &format!("{layer}.bias"))),
+        };
+        let mut e = self.clone();
+        if !share_convs {
+            for (i, c) in e.convs.iter_mut().enumerate() {
+                c.weight = fresh(&c.weight, &format!("convs.{i}.weight"));
+                c.bias = fresh(&c.bias, &format!("convs.{i}.bias"));
+            }
+        }
+        e.fc = linear(&self.fc, "fc");
+        e.mlp1 = linear(&self.mlp1, "mlp1");
+        e.mlp2 = linear(&self.mlp2, "mlp2");
+        e.ln = LayerNorm { weight: fresh(&self.ln.weight, "ln.weight"), bias: fresh(&self.ln.bias, "ln.bias"), eps: self.ln.eps };
+        e
+    }
+}
+
 impl Encoder for ConvEncoder {
     fn latent_dim(&self) -> usize {
         self.config.latent_dim
@@ -91,20 +154,8 @@ impl Encoder for ConvEncoder {
         assert_eq!([sh[3], sh[4]], self.config.image_size, "encoder: images {}x{}, configured for {:?}", sh[3], sh[4], self.config.image_size);
         assert_eq!(cam_to_world.shape(), &[sh[0], sh[1], 4, 4], "encoder: cam_to_world shape");
         let (b, v) = (sh[0], sh[1]);
-        let mut h = images.reshape(&[b * v, 3, sh[3], sh[4]]);
-        for conv in &self.convs {
-            h = conv.forward(g, &h).relu();
-        }
-        let flat = h.reshape(&[b * v, h.value().numel() / (b * v)]);
-        let f = self.fc.forward(g, &flat);
-        let pose = cam_to_world.reshape(&[b * v, 16]);
-        // mlp1 over [f, pose] through split weight blocks (no concatenation).
-        let w = g.param(&self.mlp1.weight);
-        let bias = self.mlp1.bias.as_ref().map(|p| g.param(p));
-        let fd = self.config.feature_dim;
-        let (w_f, w_p) = (w.slice(1, 0, fd), w.slice(1, fd, fd + 16));
-        let mid = Var::linear(&[&f, &pose], &[&w_f, &w_p], bias.as_ref(), Activation::Identity);
-        mid.reshape(&[b, v, self.config.mid_dim])
+        let conv = self.conv_features(g, &images.reshape(&[b * v, 3, sh[3], sh[4]]));
+        self.encode_conv_features(g, &conv, &cam_to_world.reshape(&[b * v, 16]), b, v)
     }
 
     fn pool(&self, g: &Graph, per_view: &Var) -> Var {
@@ -118,11 +169,8 @@ impl Encoder for ConvEncoder {
     }
 
     fn params(&self) -> Vec<Param> {
-        let mut p: Vec<Param> = self.convs.iter().flat_map(Module::params).collect();
-        p.extend(self.fc.params());
-        p.extend(self.mlp1.params());
-        p.extend(self.mlp2.params());
-        p.extend(self.ln.params());
+        let mut p = self.conv_params();
+        p.extend(self.head_params());
         p
     }
 }

@@ -128,3 +128,22 @@ fn semantic_and_feature_losses_do_not_shape_the_density_and_fine_network_renders
     assert!(model.coarse.field.density.weight.grad().map_or(true, |t| t.data().iter().all(|&v| v == 0.0)));
     assert!(model.coarse.heads[1].params()[0].grad().is_some());
 }
+
+#[test]
+fn renamed_encoder_copies_values_under_new_names() {
+    use crate::components::Encoder;
+    let cfg = EncoderConfig { image_size: [16, 16], filters: 4, feature_dim: 8, mid_dim: 8, latent_dim: 8, ..EncoderConfig::default() };
+    let e = cfg.init("encoder", &mut Rng::new(1));
+    let copy = e.renamed("critic.encoder", false);
+    let tied = copy.renamed("actor.encoder", true);
+    let names = |enc: &ConvEncoder| enc.params().iter().map(|p| p.name().to_string()).collect::<Vec<_>>();
+    let expected: Vec<String> = names(&e).iter().map(|n| n.replacen("encoder.", "critic.encoder.", 1)).collect();
+    assert_eq!(names(&copy), expected);
+    assert!(names(&tied).iter().all(|n| n.starts_with("critic.encoder.convs.") || n.starts_with("actor.encoder.")), "{:?}", names(&tied));
+    assert!(tied.head_params().iter().all(|p| p.name().starts_with("actor.encoder.") && !p.name().contains("encoder.encoder")));
+    for (a, b) in e.params().iter().zip(copy.params()) {
+        assert_eq!(a.value().to_vec(), b.value().to_vec());
+        assert!(!a.ptr_eq(&b));
+    }
+    assert!(tied.conv_params().iter().zip(copy.conv_params()).all(|(a, b)| a.ptr_eq(&b)));
+}

@@ -18,7 +18,7 @@ use crate::checkpoint::{self, Checkpoint};
 use crate::components::{Encoder, RayTargets};
 use crate::data::{Dataset, RayBatch, RaySampler, SamplerConfig, TargetView};
 use crate::error::{Error, Result};
-use crate::model::{BuiltinComponents, ComponentFactory, ModelConfig, RaySet, SnerlModel};
+use crate::model::{BuiltinComponents, ComponentFactory, ConvEncoder, ModelConfig, RaySet, SnerlModel};
 use crate::optim::{Adam, AdamConfig, ExponentialDecay};
 use crate::rng::Rng;
 use crate::tensor::Tensor;
@@ -309,6 +309,16 @@ pub fn load_model(path: &Path, factory: &dyn ComponentFactory) -> Result<SnerlMo
     let model = SnerlModel::with_factory(&config, factory, &mut Rng::new(train.seed))?;
     ck.load_params(&model.params())?;
     Ok(model)
+}
+
+/// The encoder of a pretraining checkpoint (SNeRL or NeRF-RL), its parameters named
+/// `encoder.*` as in training; the rest of the model is not built.
+pub fn load_encoder(path: &Path) -> Result<ConvEncoder> {
+    let ck = Checkpoint::load(path)?;
+    let (config, _) = checkpoint_configs(&ck)?;
+    let encoder = config.encoder.init("encoder", &mut Rng::new(0));
+    ck.load_params(&encoder.params())?;
+    Ok(encoder)
 }
 
 /// See [`Trainer::render_view`].

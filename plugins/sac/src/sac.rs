@@ -30,13 +30,16 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
-use snerl_core::checkpoint::{self, Checkpoint};
-use snerl_core::components::Agent;
+use snerl_core::checkpoint::{self, ByteTensor, Checkpoint};
+use snerl_core::components::{Agent, Frames, Observation, Transition};
+use snerl_core::model::ConvEncoder;
 use snerl_core::nn::{Init, Mlp, MlpConfig, Module};
 use snerl_core::optim::{Adam, AdamConfig};
 use snerl_core::tensor::Activation;
 use snerl_core::{Error, Graph, Param, Result, Rng, Tensor, Var};
 
+use crate::encoders::{self, EncoderMode, Encoders};
+use crate::pixel_replay::{self, FrameShape, PixelBatch, PixelReplay};
 pub use crate::replay::{Batch, FrameStack, ReplayBuffer};
 
 /// Every setting of SAC. Defaults are the paper's (SNeRL table 3, appendix A.1) and the
@@ -95,6 +98,15 @@ pub struct SacConfig {
     pub action_repeat: usize,
     /// Seed of every random draw of the agent (initial weights, exploration, sampling).
     pub seed: u64,
+    /// How the agent sees observations: `none` (vectors: the state, or z of a frozen encoder
+    /// computed outside the agent), `reference` or `finetune` (frames through the agent's own
+    /// copies of a pretrained encoder; see [`crate::encoders`]). Pixel modes need
+    /// [`SacAgent::with_encoder`].
+    pub encoder_mode: EncoderMode,
+    /// Polyak rate of the target critic's encoder (reference `train.py`: 0.05).
+    pub encoder_tau: f32,
+    /// Camera views per frame in the pixel modes (SNeRL: 3).
+    pub views: usize,
 }
 
 impl Default for SacConfig {
@@ -124,6 +136,9 @@ impl Default for SacConfig {
             log_std_max: 2.0,
             action_repeat: 5,
             seed: 0,
+            encoder_mode: EncoderMode::None,
+            encoder_tau: 0.05,
+            views: 3,
         }
     }
 }
@@ -151,6 +166,7 @@ impl SacConfig {
             ("critic_target_update_every", self.critic_target_update_every),
             ("actor_update_every", self.actor_update_every),
             ("action_repeat", self.action_repeat),
+            ("views", self.views),
         ];
         for (field, v) in positive {
             if v == 0 {
@@ -165,6 +181,9 @@ impl SacConfig {
         }
         if !(0.0..=1.0).contains(&self.tau) {
             return bad("tau", format!("expected 0 <= tau <= 1, got {}", self.tau));
+        }
+        if !(0.0..=1.0).contains(&self.encoder_tau) {
+            return bad("encoder_tau", format!("expected 0 <= encoder_tau <= 1, got {}", self.encoder_tau));
         }
         if !(0.0..=1.0).contains(&self.discount) {
             return bad("discount", format!("expected 0 <= discount <= 1, got {}", self.discount));
@@ -221,6 +240,68 @@ pub struct PolicyOutput {
     pub log_std: Var,
 }
 
+/// Where the agent keeps its transitions.
+#[derive(Clone, Debug)]
+pub enum Replay {
+    /// Stacked vectors (encoder mode `none`).
+    Vectors(ReplayBuffer),
+    /// Frames (the pixel encoder modes).
+    Frames(PixelReplay),
+}
+
+impl Replay {
+    pub fn len(&self) -> usize {
+        match self {
+            Replay::Vectors(r) => r.len(),
+            Replay::Frames(r) => r.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// A pixel batch with what every network's view of it needs: which image rows are the
+/// observation's and the next observation's frames, and the critic's convolution features of
+/// all images at the start of the update (in `reference` mode every encoder's convolutions
+/// are these).
+struct FrameBatch<'a> {
+    batch: &'a PixelBatch,
+    obs_rows: Vec<usize>,
+    next_rows: Vec<usize>,
+    conv: Tensor,
+    /// (B, K, V)
+    dims: (usize, usize, usize),
+}
+
+/// The batch an update trains on.
+enum UpdateBatch<'a> {
+    Vectors(&'a Batch),
+    Frames(FrameBatch<'a>),
+}
+
+impl UpdateBatch<'_> {
+    fn action(&self) -> &Tensor {
+        match self {
+            UpdateBatch::Vectors(b) => &b.action,
+            UpdateBatch::Frames(f) => &f.batch.action,
+        }
+    }
+    fn reward(&self) -> &Tensor {
+        match self {
+            UpdateBatch::Vectors(b) => &b.reward,
+            UpdateBatch::Frames(f) => &f.batch.reward,
+        }
+    }
+    fn not_done(&self) -> &Tensor {
+        match self {
+            UpdateBatch::Vectors(b) => &b.not_done,
+            UpdateBatch::Frames(f) => &f.batch.not_done,
+        }
+    }
+}
+
 /// The SAC agent: networks, optimisers, temperature, replay buffer and counters.
 pub struct SacAgent {
     pub config: SacConfig,
@@ -233,7 +314,9 @@ pub struct SacAgent {
     actor_opt: Adam,
     critic_opt: Adam,
     alpha_opt: Adam,
-    pub replay: ReplayBuffer,
+    /// The agent's encoders in the pixel modes.
+    pub encoders: Option<Encoders>,
+    pub replay: Replay,
     /// `act` calls that drew random numbers (the exploration stream's counter).
     acts: u64,
     /// Updates done (the update stream's counter; also decides actor and target updates).
@@ -265,9 +348,32 @@ fn minimum(a: &Var, b: &Var) -> Var {
 }
 
 impl SacAgent {
-    /// A fresh agent: orthogonally initialised networks (biases zero, as the reference's
-    /// `weight_init`), targets copied from the critics, `log_alpha = ln(init_temperature)`.
+    /// A fresh agent on vector observations (encoder mode `none`): orthogonally initialised
+    /// networks (biases zero, as the reference's `weight_init`), targets copied from the
+    /// critics, `log_alpha = ln(init_temperature)`.
     pub fn new(config: SacConfig) -> Result<SacAgent> {
+        if config.encoder_mode != EncoderMode::None {
+            return Err(Error::invalid("sac config", "encoder_mode", format!("{:?} reads frames through a pretrained encoder: build the agent with SacAgent::with_encoder", config.encoder_mode)));
+        }
+        Self::build(config, None)
+    }
+
+    /// A fresh agent on frames (encoder mode `reference` or `finetune`) whose critic, target
+    /// critic and actor start from copies of `pretrained`; `frame_dim` must be its latent
+    /// width.
+    pub fn with_encoder(config: SacConfig, pretrained: &ConvEncoder) -> Result<SacAgent> {
+        if config.encoder_mode == EncoderMode::None {
+            return Err(Error::invalid("sac config", "encoder_mode", "none: an agent on vectors has no encoder (use SacAgent::new)"));
+        }
+        let d = pretrained.config.latent_dim;
+        if config.frame_dim != d {
+            return Err(Error::invalid("sac config", "frame_dim", format!("{}, expected the encoder's latent width {d}", config.frame_dim)));
+        }
+        let encoders = Encoders::new(pretrained, config.encoder_mode);
+        Self::build(config, Some(encoders))
+    }
+
+    fn build(config: SacConfig, encoders: Option<Encoders>) -> Result<SacAgent> {
         config.validate("sac config")?;
         let (o, a) = (config.obs_dim(), config.action_dim);
         let mut rng = Rng::new(config.seed).fork(STREAM_INIT);
@@ -289,11 +395,22 @@ impl SacAgent {
         let critic_target = Critic { q1: copy(&critic.q1, "q1"), q2: copy(&critic.q2, "q2") };
         let log_alpha = Param::new("log_alpha", Tensor::from_vec(vec![config.init_temperature.ln()], &[1]));
         let adam = |lr: f32, beta1: f32| AdamConfig::adam(lr).with_betas(beta1, 0.999);
-        let actor_opt = Adam::new(actor.params(), adam(config.actor_lr, config.actor_beta1));
-        let critic_opt = Adam::new(critic.params(), adam(config.critic_lr, config.critic_beta1));
+        let (mut actor_params, mut critic_params) = (actor.params(), critic.params());
+        if let Some(e) = &encoders {
+            actor_params.extend(e.actor_trainable());
+            critic_params.extend(e.critic_trainable());
+        }
+        let actor_opt = Adam::new(actor_params, adam(config.actor_lr, config.actor_beta1));
+        let critic_opt = Adam::new(critic_params, adam(config.critic_lr, config.critic_beta1));
         let alpha_opt = Adam::new(vec![log_alpha.clone()], adam(config.alpha_lr, config.alpha_beta1));
-        let replay = ReplayBuffer::new(config.replay_capacity, config.frame_stack, config.frame_dim, a);
-        Ok(SacAgent { config, actor, critic, critic_target, log_alpha, actor_opt, critic_opt, alpha_opt, replay, acts: 0, updates: 0, observed: 0 })
+        let replay = match &encoders {
+            None => Replay::Vectors(ReplayBuffer::new(config.replay_capacity, config.frame_stack, config.frame_dim, a)),
+            Some(e) => {
+                let [height, width] = e.critic.config.image_size;
+                Replay::Frames(PixelReplay::new(config.replay_capacity, config.frame_stack, a, FrameShape { views: config.views, height, width }))
+            }
+        };
+        Ok(SacAgent { config, actor, critic, critic_target, log_alpha, actor_opt, critic_opt, alpha_opt, encoders, replay, acts: 0, updates: 0, observed: 0 })
     }
 
     /// The generator of `stream` at `counter`.
@@ -351,20 +468,29 @@ impl SacAgent {
     /// The critic's regression target [B, 1], without gradient; `noise_next` [B, A] samples
     /// the next action.
     pub fn critic_target_values(&self, batch: &Batch, noise_next: &Tensor) -> Tensor {
+        self.target_values(&batch.next_obs, &batch.next_obs, &batch.reward, &batch.not_done, noise_next)
+    }
+
+    /// The target from the next observation as the actor sees it (`next_actor` [B, O]) and as
+    /// the target critic does (`next_target` [B, O]; the same vectors unless the agent has
+    /// encoders).
+    fn target_values(&self, next_actor: &Tensor, next_target: &Tensor, reward: &Tensor, not_done: &Tensor, noise_next: &Tensor) -> Tensor {
         let g = Graph::no_grad();
-        let next_obs = g.constant(batch.next_obs.clone());
-        let p = self.policy(&g, &next_obs, Some(noise_next));
-        let (t1, t2) = Self::q_values(&g, &self.critic_target, &next_obs, &p.pi, false);
+        let p = self.policy(&g, &g.constant(next_actor.clone()), Some(noise_next));
+        let (t1, t2) = Self::q_values(&g, &self.critic_target, &g.constant(next_target.clone()), &p.pi, false);
         let alpha = g.constant(Tensor::scalar(self.alpha()));
         let target_v = minimum(&t1, &t2).sub(&alpha.mul(&p.log_pi));
-        let not_done = g.constant(batch.not_done.clone());
-        g.constant(batch.reward.clone()).add(&not_done.mul(&target_v).mul_scalar(self.config.discount)).value().clone()
+        let not_done = g.constant(not_done.clone());
+        g.constant(reward.clone()).add(&not_done.mul(&target_v).mul_scalar(self.config.discount)).value().clone()
     }
 
     /// The critic loss (a scalar) and Q1 [B, 1] on `g`, against `target_q` [B, 1].
     pub fn critic_loss(&self, g: &Graph, batch: &Batch, target_q: &Tensor) -> (Var, Var) {
-        let (obs, action) = (g.constant(batch.obs.clone()), g.constant(batch.action.clone()));
-        let (q1, q2) = Self::q_values(g, &self.critic, &obs, &action, true);
+        self.critic_loss_on(g, &g.constant(batch.obs.clone()), &batch.action, target_q)
+    }
+
+    fn critic_loss_on(&self, g: &Graph, obs: &Var, action: &Tensor, target_q: &Tensor) -> (Var, Var) {
+        let (q1, q2) = Self::q_values(g, &self.critic, obs, &g.constant(action.clone()), true);
         let t = g.constant(target_q.clone());
         (q1.mse(&t).add(&q2.mse(&t)), q1)
     }
@@ -373,8 +499,14 @@ impl SacAgent {
     /// (its `log_pi` feeds the temperature loss); `noise` [B, A].
     pub fn actor_loss(&self, g: &Graph, obs: &Tensor, noise: &Tensor) -> (Var, PolicyOutput) {
         let obs = g.constant(obs.clone());
-        let p = self.policy(g, &obs, Some(noise));
-        let (q1, q2) = Self::q_values(g, &self.critic, &obs, &p.pi, false);
+        self.actor_loss_on(g, &obs, &obs, noise)
+    }
+
+    /// The actor loss on the observation as the actor sees it (`actor_obs`, through its
+    /// encoder when it has one) and as the critic does (`critic_obs`, a constant).
+    fn actor_loss_on(&self, g: &Graph, actor_obs: &Var, critic_obs: &Var, noise: &Tensor) -> (Var, PolicyOutput) {
+        let p = self.policy(g, actor_obs, Some(noise));
+        let (q1, q2) = Self::q_values(g, &self.critic, critic_obs, &p.pi, false);
         let alpha = g.constant(Tensor::scalar(self.alpha()));
         (alpha.mul(&p.log_pi).sub(&minimum(&q1, &q2)).mean(), p)
     }
@@ -387,7 +519,8 @@ impl SacAgent {
         g.param(&self.log_alpha).exp().mul(&weight).mean()
     }
 
-    /// `target <- tau critic + (1 - tau) target`, every parameter.
+    /// `target <- tau critic + (1 - tau) target`, every parameter; the target's encoder
+    /// with `encoder_tau`.
     pub fn soft_update_targets(&self) {
         let tau = self.config.tau;
         let keep = (1.0 - tau as f64) as f32;
@@ -395,26 +528,106 @@ impl SacAgent {
             let new = p.value().zip_with(&t.value(), |p, t| tau * p + keep * t);
             t.set_value(new);
         }
+        if let Some(e) = &self.encoders {
+            e.soft_update_target(self.config.encoder_tau);
+        }
+    }
+
+    fn encoders(&self) -> &Encoders {
+        self.encoders.as_ref().expect("a frame batch implies encoders")
+    }
+
+    /// The next observation as the actor and as the target critic see it, [B, O] each.
+    fn next_views(&self, batch: &UpdateBatch<'_>) -> (Tensor, Tensor) {
+        let f = match batch {
+            UpdateBatch::Vectors(b) => return (b.next_obs.clone(), b.next_obs.clone()),
+            UpdateBatch::Frames(f) => f,
+        };
+        let (e, (b, k, v)) = (self.encoders(), f.dims);
+        let poses = f.batch.poses.index_select(0, &f.next_rows);
+        let conv = f.conv.index_select(0, &f.next_rows);
+        let target_conv = match e.mode {
+            EncoderMode::Finetune => encoders::conv_features(&e.critic_target, &f.batch.images.index_select(0, &f.next_rows)),
+            _ => conv.clone(),
+        };
+        let g = Graph::no_grad();
+        let view = |enc: &ConvEncoder, conv: Tensor| encoders::stack(&encoders::latents(&g, enc, &g.constant(conv), &poses, b * k, v), b).value().clone();
+        (view(&e.actor, conv), view(&e.critic_target, target_conv))
+    }
+
+    /// The observation as the critic sees it, on `g`: its encoder's trainable layers enter
+    /// as parameters.
+    fn critic_view(&self, g: &Graph, batch: &UpdateBatch<'_>) -> Var {
+        let f = match batch {
+            UpdateBatch::Vectors(b) => return g.constant(b.obs.clone()),
+            UpdateBatch::Frames(f) => f,
+        };
+        let (e, (b, k, v)) = (self.encoders(), f.dims);
+        let conv = match e.mode {
+            EncoderMode::Finetune => e.critic.conv_features(g, &g.constant(f.batch.images.index_select(0, &f.obs_rows))),
+            _ => g.constant(f.conv.index_select(0, &f.obs_rows)),
+        };
+        let poses = f.batch.poses.index_select(0, &f.obs_rows);
+        encoders::stack(&encoders::latents(g, &e.critic, &conv, &poses, b * k, v), b)
+    }
+
+    /// The observation as the actor sees it (its encoder's layers after the convolutions
+    /// trainable) and as the critic sees it (a constant), after the critic step.
+    fn actor_views(&self, g: &Graph, batch: &UpdateBatch<'_>) -> (Var, Var) {
+        let f = match batch {
+            UpdateBatch::Vectors(b) => {
+                let obs = g.constant(b.obs.clone());
+                return (obs.clone(), obs);
+            }
+            UpdateBatch::Frames(f) => f,
+        };
+        let (e, (b, k, v)) = (self.encoders(), f.dims);
+        let conv = match e.mode {
+            // The critic step changed the (tied) convolutions.
+            EncoderMode::Finetune => encoders::conv_features(&e.critic, &f.batch.images.index_select(0, &f.obs_rows)),
+            _ => f.conv.index_select(0, &f.obs_rows),
+        };
+        let poses = f.batch.poses.index_select(0, &f.obs_rows);
+        let actor = encoders::stack(&encoders::latents(g, &e.actor, &g.constant(conv.clone()), &poses, b * k, v), b);
+        let ng = Graph::no_grad();
+        let critic = encoders::stack(&encoders::latents(&ng, &e.critic, &ng.constant(conv), &poses, b * k, v), b);
+        (actor, g.constant(critic.value().clone()))
     }
 
     /// One update on a given batch and noise (the deterministic core of [`SacAgent::update`]).
+    pub fn update_with(&mut self, batch: &Batch, noise_next: &Tensor, noise: &Tensor) -> BTreeMap<String, f32> {
+        self.update_on(&UpdateBatch::Vectors(batch), noise_next, noise)
+    }
+
+    /// One update on a batch of frames (the pixel modes).
+    pub fn update_with_frames(&mut self, batch: &PixelBatch, noise_next: &Tensor, noise: &Tensor) -> BTreeMap<String, f32> {
+        let (k, v, n) = (self.config.frame_stack, self.config.views, batch.action.shape()[0]);
+        let rows = |offset: usize| -> Vec<usize> { (0..n).flat_map(|i| (0..k * v).map(move |j| i * (k + 1) * v + offset + j)).collect() };
+        let conv = encoders::conv_features(&self.encoders().critic, &batch.images);
+        let frames = FrameBatch { batch, obs_rows: rows(0), next_rows: rows(v), conv, dims: (n, k, v) };
+        self.update_on(&UpdateBatch::Frames(frames), noise_next, noise)
+    }
+
     // `%` rather than `is_multiple_of`: the workspace's MSRV (1.85) predates it.
     #[allow(clippy::manual_is_multiple_of)]
-    pub fn update_with(&mut self, batch: &Batch, noise_next: &Tensor, noise: &Tensor) -> BTreeMap<String, f32> {
+    fn update_on(&mut self, batch: &UpdateBatch<'_>, noise_next: &Tensor, noise: &Tensor) -> BTreeMap<String, f32> {
         let mut m = BTreeMap::new();
-        let target_q = self.critic_target_values(batch, noise_next);
+        let (next_actor, next_target) = self.next_views(batch);
+        let target_q = self.target_values(&next_actor, &next_target, batch.reward(), batch.not_done(), noise_next);
         let g = Graph::new();
-        let (loss, q1) = self.critic_loss(&g, batch, &target_q);
+        let obs = self.critic_view(&g, batch);
+        let (loss, q1) = self.critic_loss_on(&g, &obs, batch.action(), &target_q);
         self.critic_opt.zero_grad();
         g.backward(&loss);
         self.critic_opt.step();
         m.insert("critic_loss".into(), loss.item());
         m.insert("q1".into(), q1.value().mean_all().item());
-        m.insert("batch_reward".into(), batch.reward.mean_all().item());
+        m.insert("batch_reward".into(), batch.reward().mean_all().item());
 
         if self.updates % self.config.actor_update_every as u64 == 0 {
             let g = Graph::new();
-            let (loss, p) = self.actor_loss(&g, &batch.obs, noise);
+            let (actor_obs, critic_obs) = self.actor_views(&g, batch);
+            let (loss, p) = self.actor_loss_on(&g, &actor_obs, &critic_obs, noise);
             self.actor_opt.zero_grad();
             g.backward(&loss);
             self.actor_opt.step();
@@ -439,22 +652,50 @@ impl SacAgent {
         m
     }
 
+    /// Stacked latents [B, K * D] of frames as the actor sees them (no gradient).
+    fn actor_features(&self, frames: &Frames<'_>) -> Result<Tensor> {
+        let e = self.encoders.as_ref().ok_or_else(|| Error::invalid("sac act", "observation", "frames, but this agent (encoder_mode none) takes vectors [B, frame_stack x frame_dim]"))?;
+        let [b, k, v, h, w] = frames.shape;
+        let [eh, ew] = e.actor.config.image_size;
+        let want = [b, self.config.frame_stack, self.config.views, eh, ew];
+        if frames.shape != want {
+            return Err(Error::invalid("sac act", "observation frames", format!("shape [B, K, V, H, W] = {:?}, expected {want:?} (frame_stack, views, the encoder's image size)", frames.shape)));
+        }
+        check_frames(frames, "sac act")?;
+        let mut images = Vec::with_capacity(b * k * v * 3 * h * w);
+        pixel_replay::push_chw(frames.images, h * w, &mut images);
+        let images = Tensor::from_vec(images, &[b * k * v, 3, h, w]);
+        let poses = Tensor::from_slice(frames.poses, &[b * k * v, 16]);
+        let z = encoders::latents_no_grad(&e.actor, &images, &poses, b * k, v);
+        Ok(z.reshape(&[b, k * self.config.frame_dim]))
+    }
+
     /// Every tensor of the agent's state, by checkpoint name (parameters, targets, optimiser
     /// moments, replay contents), and the metadata that completes it (counters, config).
-    pub fn state(&self) -> (Vec<(String, Tensor)>, HashMap<String, String>) {
+    /// A pixel replay's frames are u8 tensors, the third element.
+    pub fn state(&self) -> (Vec<(String, Tensor)>, HashMap<String, String>, Vec<ByteTensor<'_>>) {
         let params: Vec<Param> = self.all_params();
         let mut tensors: Vec<(String, Tensor)> = params.iter().map(|p| (p.name().to_string(), p.value())).collect();
         tensors.extend(self.actor_opt.state_tensors("optim.actor."));
         tensors.extend(self.critic_opt.state_tensors("optim.critic."));
         tensors.extend(self.alpha_opt.state_tensors("optim.alpha."));
-        let (replay, mut meta) = self.replay.state("replay.");
+        let (replay, mut meta, bytes) = match &self.replay {
+            Replay::Vectors(r) => {
+                let (t, m) = r.state("replay.");
+                (t, m, Vec::new())
+            }
+            Replay::Frames(r) => {
+                let (t, b, m) = r.state("replay.");
+                (t, m, b)
+            }
+        };
         tensors.extend(replay);
         meta.insert("format".into(), "snerl-sac-v1".into());
         meta.insert("sac.config".into(), serde_json::to_string(&self.config).expect("config serialises"));
         meta.insert("sac.acts".into(), self.acts.to_string());
         meta.insert("sac.updates".into(), self.updates.to_string());
         meta.insert("sac.observed".into(), self.observed.to_string());
-        (tensors, meta)
+        (tensors, meta, bytes)
     }
 
     /// Actor, critics, target critics and log alpha.
@@ -463,6 +704,9 @@ impl SacAgent {
         p.extend(self.critic.params());
         p.extend(self.critic_target.params());
         p.push(self.log_alpha.clone());
+        if let Some(e) = &self.encoders {
+            p.extend(e.all_params());
+        }
         p
     }
 
@@ -472,48 +716,115 @@ impl SacAgent {
     }
 }
 
+/// Errors for frames whose buffers do not match their shape.
+fn check_frames(frames: &Frames<'_>, what: &str) -> Result<()> {
+    let [b, k, v, h, w] = frames.shape;
+    if frames.images.len() != b * k * v * h * w * 3 {
+        return Err(Error::invalid(what, "observation images", format!("{} bytes, expected B*K*V*H*W*3 = {}", frames.images.len(), b * k * v * h * w * 3)));
+    }
+    if frames.poses.len() != b * k * v * 16 {
+        return Err(Error::invalid(what, "observation poses", format!("{} values, expected B*K*V*16 = {}", frames.poses.len(), b * k * v * 16)));
+    }
+    Ok(())
+}
+
 impl Agent for SacAgent {
     fn name(&self) -> &str {
         "sac"
     }
 
-    /// observation [B, O] -> action [B, A] in [-1, 1]: uniformly random during the initial
-    /// random steps, else `tanh(mu)` (deterministic) or a sample of the policy.
-    fn act(&mut self, observation: &Tensor, deterministic: bool) -> Tensor {
+    /// observation [B, O] (or frames [B, K, V, H, W] in the pixel modes) -> action [B, A] in
+    /// [-1, 1]: uniformly random during the initial random steps, else `tanh(mu)`
+    /// (deterministic) or a sample of the policy.
+    fn act(&mut self, observation: &Observation<'_>, deterministic: bool) -> Result<Tensor> {
         let (o, a) = (self.config.obs_dim(), self.config.action_dim);
-        assert!(observation.rank() == 2 && observation.shape()[1] == o, "sac act: observation of shape {:?}, expected [B, {o}] (frame_stack x frame_dim)", observation.shape());
-        let b = observation.shape()[0];
+        let obs = match observation {
+            Observation::Vector(t) => {
+                if self.encoders.is_some() {
+                    return Err(Error::invalid("sac act", "observation", format!("vectors, but this agent (encoder_mode {:?}) takes frames", self.config.encoder_mode)));
+                }
+                if t.rank() != 2 || t.shape()[1] != o {
+                    return Err(Error::invalid("sac act", "observation", format!("shape {:?}, expected [B, {o}] (frame_stack x frame_dim)", t.shape())));
+                }
+                (*t).clone()
+            }
+            Observation::Frames(f) => self.actor_features(f)?,
+        };
+        let b = obs.shape()[0];
         if deterministic {
             let g = Graph::no_grad();
-            return self.policy(&g, &g.constant(observation.clone()), None).mu.value().clone();
+            return Ok(self.policy(&g, &g.constant(obs), None).mu.value().clone());
         }
         let mut rng = self.rng(STREAM_ACT, self.acts);
         self.acts += 1;
         if self.observed < self.config.initial_random_steps as u64 {
-            return rng.uniform_tensor(&[b, a], -1.0, 1.0);
+            return Ok(rng.uniform_tensor(&[b, a], -1.0, 1.0));
         }
         let noise = rng.normal_tensor(&[b, a], 0.0, 1.0);
         let g = Graph::no_grad();
-        self.policy(&g, &g.constant(observation.clone()), Some(&noise)).pi.value().clone()
+        Ok(self.policy(&g, &g.constant(obs), Some(&noise)).pi.value().clone())
     }
 
-    fn observe(&mut self, observation: &Tensor, action: &Tensor, reward: f32, next_observation: &Tensor, terminal: bool) {
-        self.replay.add(observation.data(), action.data(), reward, next_observation.data(), terminal);
+    fn observe(&mut self, t: &Transition<'_>) -> Result<()> {
+        let (o, a) = (self.config.obs_dim(), self.config.action_dim);
+        if t.action.len() != a {
+            return Err(Error::invalid("sac observe", "action", format!("width {}, expected {a}", t.action.len())));
+        }
+        match (&mut self.replay, &t.observation, &t.next_observation) {
+            (Replay::Vectors(r), Observation::Vector(obs), Observation::Vector(next)) => {
+                for (what, x) in [("observation", obs), ("next_observation", next)] {
+                    if x.shape() != [1, o] && x.shape() != [o] {
+                        return Err(Error::invalid("sac observe", what, format!("shape {:?}, expected [{o}] (frame_stack x frame_dim)", x.shape())));
+                    }
+                }
+                let (obs, next, d) = (obs.data(), next.data(), self.config.frame_dim);
+                if obs[d..] != next[..o - d] {
+                    return Err(Error::invalid("sac observe", "next_observation", "not the observation shifted by one frame (stack frames with FrameStack)"));
+                }
+                r.add(obs, t.action, t.reward, next, t.terminal);
+            }
+            (Replay::Frames(r), Observation::Frames(obs), Observation::Frames(next)) => {
+                let s = r.shape();
+                let want = [1, self.config.frame_stack, s.views, s.height, s.width];
+                for (what, f) in [("observation", obs), ("next_observation", next)] {
+                    if f.shape != want {
+                        return Err(Error::invalid("sac observe", what, format!("frames of shape {:?}, expected {want:?}", f.shape)));
+                    }
+                    check_frames(f, "sac observe")?;
+                }
+                r.add(obs.images, obs.poses, t.action, t.reward, next.images, next.poses, t.terminal)?;
+            }
+            _ => {
+                let want = if self.encoders.is_some() { "frames" } else { "vectors" };
+                return Err(Error::invalid("sac observe", "observation", format!("expected {want} (encoder_mode {:?}) for both observations", self.config.encoder_mode)));
+            }
+        }
         self.observed += 1;
+        Ok(())
     }
 
     fn update(&mut self) -> BTreeMap<String, f32> {
         let (b, a) = (self.config.batch_size, self.config.action_dim);
         let mut rng = self.rng(STREAM_UPDATE, self.updates);
-        let batch = self.replay.sample(b, &mut rng);
-        let noise_next = rng.normal_tensor(&[b, a], 0.0, 1.0);
-        let noise = rng.normal_tensor(&[b, a], 0.0, 1.0);
-        self.update_with(&batch, &noise_next, &noise)
+        match &self.replay {
+            Replay::Vectors(r) => {
+                let batch = r.sample(b, &mut rng);
+                let noise_next = rng.normal_tensor(&[b, a], 0.0, 1.0);
+                let noise = rng.normal_tensor(&[b, a], 0.0, 1.0);
+                self.update_with(&batch, &noise_next, &noise)
+            }
+            Replay::Frames(r) => {
+                let batch = r.sample(b, &mut rng);
+                let noise_next = rng.normal_tensor(&[b, a], 0.0, 1.0);
+                let noise = rng.normal_tensor(&[b, a], 0.0, 1.0);
+                self.update_with_frames(&batch, &noise_next, &noise)
+            }
+        }
     }
 
     fn save(&self, path: &Path) -> Result<()> {
-        let (tensors, meta) = self.state();
-        checkpoint::save(path, &tensors, &meta)
+        let (tensors, meta, bytes) = self.state();
+        checkpoint::save_with_bytes(path, &tensors, &bytes, &meta)
     }
 
     fn load(&mut self, path: &Path) -> Result<()> {
@@ -540,7 +851,10 @@ impl Agent for SacAgent {
         self.actor_opt.load_state("optim.actor.", |n| ck.get(n), path)?;
         self.critic_opt.load_state("optim.critic.", |n| ck.get(n), path)?;
         self.alpha_opt.load_state("optim.alpha.", |n| ck.get(n), path)?;
-        self.replay.load_state("replay.", &ck)?;
+        match &mut self.replay {
+            Replay::Vectors(r) => r.load_state("replay.", &ck)?,
+            Replay::Frames(r) => r.load_state("replay.", &ck)?,
+        }
         (self.acts, self.updates, self.observed) = (acts, updates, observed);
         Ok(())
     }

@@ -2,7 +2,7 @@
 //! untrained agent does not) and exact resume (a run interrupted by save/load is bitwise the
 //! uninterrupted one).
 
-use snerl_core::components::Agent;
+use snerl_core::components::{Agent, Observation, Transition};
 use snerl_core::{Rng, Tensor};
 use snerl_sac::{FrameStack, SacAgent, SacConfig};
 
@@ -51,14 +51,16 @@ fn train(agent: &mut SacAgent, first: u64, episodes: u64) {
         let mut obs = fs.reset(&env.frame()).to_vec();
         loop {
             let o = Tensor::from_vec(obs.clone(), &[1, obs.len()]);
-            let action = agent.act(&o, false);
+            let action = agent.act(&Observation::Vector(&o), false).unwrap();
             for _ in 0..agent.updates_due() {
                 agent.update();
             }
             let (reward, over) = env.step(action.data());
             let next = fs.push(&env.frame()).to_vec();
             // The time limit is not a terminal state: the critic bootstraps through it.
-            agent.observe(&o.reshape(&[obs.len()]), &action.reshape(&[2]), reward, &Tensor::from_slice(&next, &[next.len()]), false);
+            let next_t = Tensor::from_slice(&next, &[next.len()]);
+            let t = Transition { observation: Observation::Vector(&o), action: action.data(), reward, next_observation: Observation::Vector(&next_t), terminal: false };
+            agent.observe(&t).unwrap();
             obs = next;
             if over {
                 break;
@@ -75,7 +77,7 @@ fn success_rate(agent: &mut SacAgent, n: u64) -> f32 {
         let mut fs = FrameStack::new(agent.config.frame_stack, 4);
         let mut obs = fs.reset(&env.frame()).to_vec();
         loop {
-            let a = agent.act(&Tensor::from_vec(obs.clone(), &[1, obs.len()]), true);
+            let a = agent.act(&Observation::Vector(&Tensor::from_vec(obs.clone(), &[1, obs.len()])), true).unwrap();
             let (_, over) = env.step(a.data());
             obs = fs.push(&env.frame()).to_vec();
             if over {
@@ -129,8 +131,8 @@ fn resume_is_bitwise_the_uninterrupted_run() {
     resumed.load(&path).unwrap();
     train(&mut resumed, 6, 6);
 
-    let (a, ma) = straight.state();
-    let (b, mb) = resumed.state();
+    let (a, ma, _) = straight.state();
+    let (b, mb, _) = resumed.state();
     assert_eq!(ma, mb, "counters and metadata");
     assert_eq!(a.len(), b.len());
     for ((na, ta), (nb, tb)) in a.iter().zip(&b) {

@@ -16,8 +16,11 @@ with seed ``seed * 1_000_003 + k``, so the environment needs no saved state. Eva
 its own environment and seeds, so it never disturbs training.
 
 Encoders (docs/sac.md): ``state`` (Meta-World's 39-d state; the upper bound that checks the
-agent) works now; ``frozen`` (z of the pretrained SNeRL encoder, computed once per step),
-``reference`` and ``finetune`` need the pretrained encoder and raise until it exists.
+agent), ``random`` (a randomly initialised multi-view encoder) or the path of a pretraining
+checkpoint (SNeRL or NeRF-RL). A pixel encoder is used in one of three modes
+(``encoder_mode``): ``frozen`` (z computed once per step, the replay buffer stores z),
+``reference`` (as the reference code: convolutions frozen, the layers after them train with
+the critic and actor) or ``finetune`` (everything trains); the last two keep the frames.
 """
 
 from __future__ import annotations
@@ -32,8 +35,7 @@ import numpy as np
 
 from snerl.store.io import atomic_write_bytes
 
-ENCODERS = ("state", "frozen", "reference", "finetune")
-NEEDS_PRETRAINED = ("frozen", "reference", "finetune")
+ENCODER_MODES = ("frozen", "reference", "finetune")
 
 
 @dataclass
@@ -41,6 +43,9 @@ class RunConfig:
     """Settings of the environment loop; ``sac`` holds the agent's (``SacConfig`` fields)."""
     task: str = "window-open"
     encoder: str = "state"
+    """``state``, ``random``, or the path of a pretraining checkpoint (its encoder)."""
+    encoder_mode: str = "frozen"
+    """How a pixel encoder is used: frozen, reference or finetune (ignored for ``state``)."""
     steps: int = 100_000
     """Environment (agent) steps; each repeats its action ``sac['action_repeat']`` times."""
     seed: int = 0
@@ -93,34 +98,130 @@ class StateEnv:
         self._mw.close()
 
 
-def make_env(cfg: RunConfig, seed: int):
-    """The training or evaluation environment of ``cfg.encoder``."""
-    if cfg.encoder not in ENCODERS:
-        raise ValueError(f"encoder: expected one of {ENCODERS}, got {cfg.encoder!r}")
-    if cfg.encoder in NEEDS_PRETRAINED:
-        raise NotImplementedError(
-            f"encoder {cfg.encoder!r} needs the pretrained SNeRL encoder (the Encoder "
-            "component of the pretraining issue), which does not exist yet: use --encoder state")
-    return StateEnv(cfg.task, int(cfg.sac.get("action_repeat", 5)), seed)
+class PixelEnv:
+    """Meta-World seen by the SNeRL cameras (:class:`snerl.envs.MultiViewMetaWorld`, at the
+    encoder's image size). A frame is z of the frozen ``encoder`` (``frame_dim`` wide) or,
+    when the agent trains its own encoder copies (``raw=True``), the views themselves:
+    (images uint8 [V, H, W, 3], cam_to_world float32 [V, 4, 4])."""
+
+    def __init__(self, task: str, action_repeat: int, seed: int, encoder, raw: bool, cameras=None):
+        from snerl.envs import make_env as make_multiview
+
+        h, w = encoder.image_size
+        self._env = make_multiview(task, cameras=cameras, image_size=(h, w),
+                                   action_repeat=action_repeat, seed=seed)
+        self.encoder, self.raw = encoder, raw
+        self.action_dim = int(self._env.action_space.shape[0])
+        self.frame_dim = encoder.latent_dim
+        self.views = self._env.num_views
+
+    def _frame(self, obs):
+        if self.raw:
+            return obs["rgb"], obs["cam_to_world"]
+        return self.encoder.encode(obs["rgb"][None], obs["cam_to_world"][None])[0]
+
+    def reset(self, seed: int):
+        obs, _ = self._env.reset(seed=int(seed))
+        return self._frame(obs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self._env.step(np.asarray(action, dtype=np.float32))
+        return self._frame(obs), reward, terminated, truncated, info
+
+    def close(self):
+        self._env.close()
+
+
+def load_encoder(name: str, seed: int, image_size: int = 128):
+    """The pixel encoder called ``name``: ``random`` (freshly initialised from ``seed``, the
+    paper's sizes at ``image_size``) or the path of a pretraining checkpoint."""
+    from snerl._snerl import PixelEncoder
+
+    if name == "random":
+        return PixelEncoder.random(json.dumps({"image_size": [image_size, image_size]}), seed)
+    path = Path(name)
+    if not path.exists():
+        raise ValueError(f"encoder: {name!r} is neither 'state', 'random' nor an existing "
+                         "pretraining checkpoint (e.g. runs/pretrain/checkpoint.safetensors)")
+    return PixelEncoder.load(str(path))
+
+
+def make_env(cfg: RunConfig, seed: int, encoder=None):
+    """The training or evaluation environment of ``cfg.encoder`` (``encoder``: the loaded
+    pixel encoder, unless the state is observed)."""
+    repeat = int(cfg.sac.get("action_repeat", 5))
+    if cfg.encoder == "state":
+        return StateEnv(cfg.task, repeat, seed)
+    if cfg.encoder_mode not in ENCODER_MODES:
+        raise ValueError(f"encoder_mode: expected one of {ENCODER_MODES}, got {cfg.encoder_mode!r}")
+    return PixelEnv(cfg.task, repeat, seed, encoder, raw=cfg.encoder_mode != "frozen", cameras=cfg.cameras)
+
+
+class Frames:
+    """The last ``k`` raw frames (images, poses) of an episode, stacked as the agent takes
+    them: images [k, V, H, W, 3], poses [k, V, 4, 4] (the first frame repeated on reset)."""
+
+    def __init__(self, k: int):
+        self.k = k
+
+    def reset(self, frame):
+        images, poses = frame
+        self.images = np.repeat(images[None], self.k, axis=0)
+        self.poses = np.repeat(poses[None], self.k, axis=0)
+        return self.images, self.poses
+
+    def push(self, frame):
+        images, poses = frame
+        self.images = np.concatenate([self.images[1:], images[None]])
+        self.poses = np.concatenate([self.poses[1:], poses[None]])
+        return self.images, self.poses
+
+
+class AgentIO:
+    """How the loop talks to the agent: vectors (``act`` / ``observe`` with ``FrameStack``)
+    or stacked frames (``act_frames`` / ``observe_frames``)."""
+
+    def __init__(self, agent, env, frame_stack: int):
+        self.agent, self.k = agent, frame_stack
+        self.frames = isinstance(env, PixelEnv) and env.raw
+        self.frame_dim = env.frame_dim
+
+    def stack(self):
+        from snerl._snerl import FrameStack
+
+        return Frames(self.k) if self.frames else FrameStack(self.k, self.frame_dim)
+
+    def act(self, obs, deterministic: bool = False):
+        if self.frames:
+            return self.agent.act_frames(obs[0][None], obs[1][None], deterministic=deterministic)[0]
+        return self.agent.act(obs[None], deterministic=deterministic)[0]
+
+    def observe(self, obs, action, reward, next_obs, terminal: bool) -> None:
+        if self.frames:
+            self.agent.observe_frames(obs[0], obs[1], action, reward, next_obs[0], next_obs[1], terminal)
+        else:
+            self.agent.observe(obs, action, reward, next_obs, terminal)
 
 
 def sac_config(cfg: RunConfig, env) -> dict:
-    """The agent's SacConfig for this run: the problem's widths, the run's seed, overrides."""
-    return {"frame_dim": env.frame_dim, "action_dim": env.action_dim, "seed": cfg.seed, **cfg.sac}
+    """The agent's SacConfig for this run: the problem's widths, the run's seed, the encoder
+    mode, overrides."""
+    extra = {}
+    if isinstance(env, PixelEnv) and env.raw:
+        extra = {"encoder_mode": cfg.encoder_mode, "views": env.views}
+    return {"frame_dim": env.frame_dim, "action_dim": env.action_dim, "seed": cfg.seed, **extra, **cfg.sac}
 
 
-def evaluate(agent, cfg: RunConfig, env, frame_stack: int) -> dict:
+def evaluate(io: AgentIO, cfg: RunConfig, env) -> dict:
     """Deterministic episodes: success rate (Meta-World's ``success`` at the episode's last
     step, as the reference's evaluation) and mean return."""
-    from snerl._snerl import FrameStack
-
     returns, successes = [], []
     for i in range(cfg.eval_episodes):
-        fs = FrameStack(frame_stack, env.frame_dim)
+        fs = io.stack()
         obs = fs.reset(env.reset(seed=10**9 + cfg.seed * 1_000 + i))
         ret, info = 0.0, {}
         while True:
-            action = agent.act(obs[None], deterministic=True)[0]
+            action = io.act(obs, deterministic=True)
             frame, reward, terminated, truncated, info = env.step(action)
             obs = fs.push(frame)
             ret += reward
@@ -156,6 +257,18 @@ def plot_curve(log_path: Path, png_path: Path, title: str) -> None:
     os.replace(tmp, png_path)
 
 
+def make_agent(cfg: RunConfig):
+    """A fresh agent for ``cfg``, its training environment and the pixel encoder (None for
+    ``state``)."""
+    from snerl._snerl import Sac
+
+    encoder = None if cfg.encoder == "state" else load_encoder(cfg.encoder, cfg.seed, cfg.image_size)
+    env = make_env(cfg, cfg.seed, encoder)
+    config = sac_config(cfg, env)
+    agent = Sac(json.dumps(config), encoder if config.get("encoder_mode", "none") != "none" else None)
+    return agent, env, encoder
+
+
 def _due(step: int, every: int, last: int) -> bool:
     """Whether a multiple of ``every`` lies in (last, step] (or nothing was done yet)."""
     return last < 0 or step // every > last // every
@@ -163,15 +276,11 @@ def _due(step: int, every: int, last: int) -> bool:
 
 def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) -> dict:
     """Runs (or resumes) SAC training; returns the final summary (last evaluation, rates)."""
-    from snerl._snerl import FrameStack, Sac
-
     out.mkdir(parents=True, exist_ok=True)
     log_path, run_path = out / "log.jsonl", out / "run.json"
-    env = make_env(cfg, cfg.seed)
-    eval_env = make_env(cfg, cfg.seed + 1)
-    agent = Sac(json.dumps(sac_config(cfg, env)))
-    sac = json.loads(agent.config_json)
-    k = sac["frame_stack"]
+    agent, env, encoder = make_agent(cfg)
+    eval_env = make_env(cfg, cfg.seed + 1, encoder)
+    io = AgentIO(agent, env, json.loads(agent.config_json)["frame_stack"])
     state = {"step": 0, "episode": 0, "last_eval": -1, "last_checkpoint": -1, "checkpoint": None,
              "config": asdict(cfg)}
     if resume and run_path.exists():
@@ -210,12 +319,12 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
         # Episode boundary: evaluate, checkpoint, stop.
         if _due(step, cfg.eval_every, state["last_eval"]) or step >= cfg.steps:
             t0 = time.perf_counter()
-            result = evaluate(agent, cfg, eval_env, k)
+            result = evaluate(io, cfg, eval_env)
             state["last_eval"] = step
             entry = {"type": "eval", "step": step, "episode": state["episode"], **result,
                      "alpha": agent.alpha, "eval_seconds": round(time.perf_counter() - t0, 2)}
             log(entry)
-            plot_curve(log_path, out / "curve.png", f"SAC {cfg.task} ({cfg.encoder})")
+            plot_curve(log_path, out / "curve.png", f"SAC {cfg.task} ({encoder_label(cfg)})")
             summary = entry
             if not quiet:
                 print(f"[eval] step {step}: success {result['success_rate']:.2f}, "
@@ -227,10 +336,10 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
         if _due(step, cfg.checkpoint_every, state["last_checkpoint"]) and step > 0:
             checkpoint()
 
-        fs = FrameStack(k, env.frame_dim)
+        fs = io.stack()
         obs = fs.reset(env.reset(seed=cfg.seed * 1_000_003 + state["episode"]))
         while True:
-            action = agent.act(obs[None])[0]
+            action = io.act(obs)
             for _ in range(agent.updates_due()):
                 for key, v in agent.update().items():
                     window["metrics"].setdefault(key, []).append(v)
@@ -238,7 +347,7 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
             frame, reward, terminated, truncated, info = env.step(action)
             next_obs = fs.push(frame)
             # A time limit is not a terminal state: the critic bootstraps through it (as the reference).
-            agent.observe(obs, action, reward, next_obs, terminated)
+            io.observe(obs, action, reward, next_obs, terminated)
             obs, step = next_obs, step + 1
             window["steps"] += 1
             if step % cfg.log_every == 0:
@@ -262,13 +371,24 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
     return summary
 
 
+def encoder_label(cfg: RunConfig) -> str:
+    """``state``, or the encoder's name and mode (``snerl frozen``)."""
+    if cfg.encoder == "state":
+        return "state"
+    name = "random" if cfg.encoder == "random" else Path(cfg.encoder).parent.name or Path(cfg.encoder).stem
+    return f"{name} {cfg.encoder_mode}"
+
+
 def add_arguments(p) -> None:
     """The command-line options of ``snerl train-sac`` and the recipe."""
     d = RunConfig()
     p.add_argument("--task", default=d.task)
-    p.add_argument("--encoder", default=d.encoder, choices=ENCODERS,
-                   help="observation: state (works now), or z of the pretrained encoder (frozen, "
-                        "reference, finetune: need the pretrained encoder, docs/sac.md)")
+    p.add_argument("--encoder", default=d.encoder,
+                   help="state (Meta-World's state vector), random (a randomly initialised "
+                        "encoder), or the path of a pretraining checkpoint (SNeRL or NeRF-RL)")
+    p.add_argument("--encoder-mode", default=d.encoder_mode, choices=ENCODER_MODES,
+                   help="pixel encoders: frozen (z once per step), reference (as the reference "
+                        "code: convolutions frozen, the rest trains with the agent), finetune")
     p.add_argument("--steps", type=int, default=d.steps, help="environment steps")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", default=None, help="run directory (default runs/sac-TASK-ENCODER-sSEED)")
@@ -288,13 +408,15 @@ def run_from_args(args) -> int:
         raise SystemExit(f"--sac: not a JSON object: {e}")
     if not isinstance(overrides, dict):
         raise SystemExit(f"--sac: expected a JSON object, got {args.sac!r}")
-    cfg = RunConfig(task=args.task, encoder=args.encoder, steps=args.steps, seed=args.seed,
+    cfg = RunConfig(task=args.task, encoder=args.encoder, encoder_mode=args.encoder_mode,
+                    steps=args.steps, seed=args.seed,
                     eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                     log_every=args.log_every, checkpoint_every=args.checkpoint_every, sac=overrides)
-    out = Path(args.out or f"runs/sac-{args.task}-{args.encoder}-s{args.seed}")
+    label = encoder_label(cfg).replace(" ", "-")
+    out = Path(args.out or f"runs/sac-{args.task}-{label}-s{args.seed}")
     try:
         summary = train(cfg, out, resume=args.resume)
-    except NotImplementedError as e:
+    except ValueError as e:
         raise SystemExit(str(e))
     print(f"done: {out}/log.jsonl, {out}/curve.png; last eval: success "
           f"{summary.get('success_rate', float('nan')):.2f}, return {summary.get('mean_return', float('nan')):.1f}")

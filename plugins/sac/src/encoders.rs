@@ -1,0 +1,129 @@
+//! The agent's own copies of a pretrained pixel encoder, for the encoder modes in which the
+//! encoder keeps training with the agent (docs/sac.md, "Encoder modes").
+//!
+//! As the reference code (SNeRL's `curl_sac.py` with `MeanEncoder`): the critic, the target
+//! critic and the actor each hold an encoder, all starting from the pretrained weights.
+//! - `reference`: the convolutions stay as pretrained; `fc`, `mlp1`, `mlp2` and `ln` of the
+//!   critic's copy train with the critic loss, those of the actor's copy with the actor loss;
+//!   the target's copy follows the critic's by Polyak averaging (`encoder_tau`).
+//! - `finetune`: the critic's convolutions train too (the actor's are tied to them and see
+//!   the critic's features detached, as SAC-AE / CURL), and the target's follow by Polyak.
+//!
+//! Each frame is encoded on its own (its `V` views pooled into one z); a stacked observation
+//! is the concatenation of its frames' z, `[B, K * D]`.
+
+use serde::{Deserialize, Serialize};
+use snerl_core::components::Encoder;
+use snerl_core::model::ConvEncoder;
+use snerl_core::{Graph, Param, Tensor, Var};
+
+/// How the agent sees observations.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EncoderMode {
+    /// Vectors: Meta-World's state, or z computed outside the agent by a frozen encoder
+    /// (the `frozen` mode of `snerl train-sac`).
+    #[default]
+    None,
+    /// Frames through the agent's encoders; convolutions frozen, the layers after them train.
+    Reference,
+    /// Frames through the agent's encoders; everything trains.
+    Finetune,
+}
+
+/// Images converted per convolution pass without a gradient: bounds the im2col buffers
+/// (64 images of 128 x 128 need about 0.3 GB).
+const CONV_CHUNK: usize = 64;
+
+/// The critic's, target critic's and actor's encoders.
+#[derive(Clone, Debug)]
+pub struct Encoders {
+    pub mode: EncoderMode,
+    pub critic: ConvEncoder,
+    pub critic_target: ConvEncoder,
+    /// Shares the critic's convolution parameters.
+    pub actor: ConvEncoder,
+}
+
+impl Encoders {
+    /// Three copies of `pretrained`, parameters named `critic.encoder.*`,
+    /// `critic_target.encoder.*` and `actor.encoder.*` (the actor's convolutions are the
+    /// critic's).
+    pub fn new(pretrained: &ConvEncoder, mode: EncoderMode) -> Encoders {
+        assert!(mode != EncoderMode::None, "Encoders for the vector mode");
+        let critic = pretrained.renamed("critic.encoder", false);
+        let critic_target = pretrained.renamed("critic_target.encoder", false);
+        let actor = critic.renamed("actor.encoder", true);
+        Encoders { mode, critic, critic_target, actor }
+    }
+
+    /// Parameters the critic optimiser trains.
+    pub fn critic_trainable(&self) -> Vec<Param> {
+        match self.mode {
+            EncoderMode::Finetune => self.critic.params(),
+            _ => self.critic.head_params(),
+        }
+    }
+
+    /// Parameters the actor optimiser trains.
+    pub fn actor_trainable(&self) -> Vec<Param> {
+        self.actor.head_params()
+    }
+
+    /// Every parameter once (for checkpoints): the actor's tied convolutions are the critic's.
+    pub fn all_params(&self) -> Vec<Param> {
+        let mut p = self.critic.params();
+        p.extend(self.critic_target.params());
+        p.extend(self.actor.head_params());
+        p
+    }
+
+    /// `target <- tau critic + (1 - tau) target` on the encoder parameters that train (in
+    /// `reference` mode the convolutions are equal and stay so).
+    pub fn soft_update_target(&self, tau: f32) {
+        let (critic, target) = match self.mode {
+            EncoderMode::Finetune => (self.critic.params(), self.critic_target.params()),
+            _ => (self.critic.head_params(), self.critic_target.head_params()),
+        };
+        let keep = (1.0 - tau as f64) as f32;
+        for (p, t) in critic.iter().zip(target) {
+            t.set_value(p.value().zip_with(&t.value(), |p, t| tau * p + keep * t));
+        }
+    }
+}
+
+/// The convolution features [N, F] of images [N, 3, H, W], without a gradient, a chunk of
+/// images at a time.
+pub fn conv_features(encoder: &ConvEncoder, images: &Tensor) -> Tensor {
+    let n = images.shape()[0];
+    let parts: Vec<Tensor> = (0..n)
+        .step_by(CONV_CHUNK)
+        .map(|start| {
+            let g = Graph::no_grad();
+            let chunk = images.slice(0, start, (start + CONV_CHUNK).min(n));
+            encoder.conv_features(&g, &g.constant(chunk)).value().clone()
+        })
+        .collect();
+    Tensor::concat(&parts.iter().collect::<Vec<_>>(), 0)
+}
+
+/// Latents of `frames` frames of `views` views from their convolution features `conv`
+/// [frames * V, F] and poses [frames * V, 16]: [frames, D]. The layers after the
+/// convolutions enter `g` as parameters (a no-grad graph holds them fixed).
+pub fn latents(g: &Graph, encoder: &ConvEncoder, conv: &Var, poses: &Tensor, frames: usize, views: usize) -> Var {
+    let per_view = encoder.encode_conv_features(g, conv, &g.constant(poses.clone()), frames, views);
+    encoder.pool(g, &per_view)
+}
+
+/// Stacked observations [B, K * D] from per-frame latents [B * K, D].
+pub fn stack(z: &Var, batch: usize) -> Var {
+    let d = z.shape()[1] * z.shape()[0] / batch.max(1);
+    z.reshape(&[batch, d])
+}
+
+/// Latents without any gradient, from images [frames * V, 3, H, W]: [frames, D].
+pub fn latents_no_grad(encoder: &ConvEncoder, images: &Tensor, poses: &Tensor, frames: usize, views: usize) -> Tensor {
+    let conv = conv_features(encoder, images);
+    let g = Graph::no_grad();
+    latents(&g, encoder, &g.constant(conv), poses, frames, views).value().clone()
+}

@@ -1,0 +1,331 @@
+//! The replay buffer of pixel observations, for the encoder modes that train the encoder
+//! with the critic (`reference`, `finetune`): the encoder must see the frames again at every
+//! update, so the buffer keeps the images, not latents.
+//!
+//! An observation is `k` stacked frames; a frame is `V` images u8 [H, W, 3] (as the
+//! environment renders them) and their `cam_to_world` [V, 4, 4]. Consecutive transitions
+//! share frames (the next observation is the observation shifted by one frame), so each frame
+//! is stored once, in a ring of frame slots, and a transition holds the ids of its `k + 1`
+//! frames (the `k` observation frames, then the new one). An episode's first observation
+//! (every slot the same frame, as [`crate::FrameStack`] starts) costs one frame, every later
+//! transition one more: at most `2 * capacity` frames are alive, so `2 * capacity + k` slots
+//! never overwrite a frame a stored transition still needs. Memory grows as frames arrive
+//! (chunks of [`FRAMES_PER_CHUNK`]), 147 KB per frame at 3 x 128 x 128.
+
+use std::collections::HashMap;
+
+use snerl_core::checkpoint::{ByteTensor, Checkpoint};
+use snerl_core::{Error, Result, Rng, Tensor};
+
+/// Frame slots allocated together.
+pub const FRAMES_PER_CHUNK: usize = 256;
+
+/// Sizes of a frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameShape {
+    pub views: usize,
+    pub height: usize,
+    pub width: usize,
+}
+
+impl FrameShape {
+    /// Bytes of a frame's images, `V * H * W * 3`.
+    pub fn image_bytes(&self) -> usize {
+        self.views * self.height * self.width * 3
+    }
+
+    /// Floats of a frame's poses, `V * 16`.
+    pub fn pose_floats(&self) -> usize {
+        self.views * 16
+    }
+}
+
+/// A sampled batch of `B` transitions.
+#[derive(Clone, Debug)]
+pub struct PixelBatch {
+    /// Each transition's `k + 1` frames, oldest first (observation = frames `0..k`, next
+    /// observation = frames `1..=k`), every view: images [B * (k + 1) * V, 3, H, W] in [0, 1].
+    pub images: Tensor,
+    /// `cam_to_world` in the same order, [B * (k + 1) * V, 16].
+    pub poses: Tensor,
+    /// [B, A]
+    pub action: Tensor,
+    /// [B, 1]
+    pub reward: Tensor,
+    /// [B, 1]: 0 where the transition ended in a terminal state, else 1.
+    pub not_done: Tensor,
+}
+
+/// A fixed-capacity ring of pixel transitions, sampled uniformly with replacement.
+#[derive(Clone, Debug)]
+pub struct PixelReplay {
+    capacity: usize,
+    frame_stack: usize,
+    action_dim: usize,
+    shape: FrameShape,
+    /// Frame slots of the ring: `2 * capacity + frame_stack`.
+    slots: usize,
+    /// Images of the slots, in chunks of [`FRAMES_PER_CHUNK`] slots, allocated on first use.
+    chunks: Vec<Vec<u8>>,
+    /// Poses of the slots, [slots, V * 16] (grows as slots are first used).
+    poses: Vec<f32>,
+    /// Frames stored so far; frame `id` lives in slot `id % slots`.
+    frames_written: u64,
+    /// Per transition, its `k + 1` frame ids.
+    frame_ids: Vec<u64>,
+    action: Vec<f32>,
+    reward: Vec<f32>,
+    not_done: Vec<f32>,
+    position: usize,
+    len: usize,
+    /// Frame ids of the last transition's next observation: the next transition's
+    /// observation is expected to be these frames.
+    last_next: Vec<u64>,
+}
+
+impl PixelReplay {
+    pub fn new(capacity: usize, frame_stack: usize, action_dim: usize, shape: FrameShape) -> Self {
+        assert!(capacity > 0 && frame_stack > 0, "pixel replay of capacity {capacity}, frame stack {frame_stack}");
+        PixelReplay {
+            capacity,
+            frame_stack,
+            action_dim,
+            shape,
+            slots: 2 * capacity + frame_stack,
+            chunks: Vec::new(),
+            poses: Vec::new(),
+            frames_written: 0,
+            frame_ids: Vec::new(),
+            action: Vec::new(),
+            reward: Vec::new(),
+            not_done: Vec::new(),
+            position: 0,
+            len: 0,
+            last_next: Vec::new(),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    pub fn shape(&self) -> FrameShape {
+        self.shape
+    }
+
+    /// Bytes of images held (what the frames cost in memory).
+    pub fn image_bytes_held(&self) -> usize {
+        self.chunks.iter().map(Vec::len).sum()
+    }
+
+    fn frame(&self, id: u64) -> (&[u8], &[f32]) {
+        let slot = (id % self.slots as u64) as usize;
+        let (fb, pf) = (self.shape.image_bytes(), self.shape.pose_floats());
+        let (c, i) = (slot / FRAMES_PER_CHUNK, slot % FRAMES_PER_CHUNK);
+        (&self.chunks[c][i * fb..(i + 1) * fb], &self.poses[slot * pf..(slot + 1) * pf])
+    }
+
+    fn store_frame(&mut self, image: &[u8], pose: &[f32]) -> u64 {
+        let id = self.frames_written;
+        let slot = (id % self.slots as u64) as usize;
+        let (fb, pf) = (self.shape.image_bytes(), self.shape.pose_floats());
+        let (c, i) = (slot / FRAMES_PER_CHUNK, slot % FRAMES_PER_CHUNK);
+        if c == self.chunks.len() {
+            let n = FRAMES_PER_CHUNK.min(self.slots - c * FRAMES_PER_CHUNK);
+            self.chunks.push(vec![0; n * fb]);
+        }
+        self.chunks[c][i * fb..(i + 1) * fb].copy_from_slice(image);
+        if self.poses.len() < (slot + 1) * pf {
+            self.poses.resize((slot + 1) * pf, 0.0);
+        }
+        self.poses[slot * pf..(slot + 1) * pf].copy_from_slice(pose);
+        self.frames_written += 1;
+        id
+    }
+
+    /// Stores a transition: observation images u8 [k, V, H, W, 3] and poses [k, V, 4, 4],
+    /// the action, reward, next observation (the observation shifted by one frame) and
+    /// whether the state is terminal. The observation must be an episode's first (every
+    /// frame the same) or the previous transition's next observation.
+    #[allow(clippy::too_many_arguments)]
+    pub fn add(&mut self, obs_images: &[u8], obs_poses: &[f32], action: &[f32], reward: f32, next_images: &[u8], next_poses: &[f32], terminal: bool) -> Result<()> {
+        let (k, fb, pf) = (self.frame_stack, self.shape.image_bytes(), self.shape.pose_floats());
+        let sizes = [
+            ("observation images", obs_images.len(), k * fb),
+            ("observation poses", obs_poses.len(), k * pf),
+            ("next observation images", next_images.len(), k * fb),
+            ("next observation poses", next_poses.len(), k * pf),
+            ("action", action.len(), self.action_dim),
+        ];
+        for (what, got, want) in sizes {
+            if got != want {
+                return Err(Error::invalid("pixel replay", what, format!("{got} values, expected {want}")));
+            }
+        }
+        let frame = |images: &'_ [u8], poses: &'_ [f32], j: usize| (images[j * fb..(j + 1) * fb].to_vec(), poses[j * pf..(j + 1) * pf].to_vec());
+        let shifted = (0..k - 1).all(|j| frame(obs_images, obs_poses, j + 1) == frame(next_images, next_poses, j));
+        if !shifted {
+            return Err(Error::invalid("pixel replay", "next observation", "not the observation shifted by one frame (stack frames with FrameStack)"));
+        }
+        let continues = !self.last_next.is_empty() && (0..k).all(|j| {
+            let (im, po) = self.frame(self.last_next[j]);
+            (im, po) == (&obs_images[j * fb..(j + 1) * fb], &obs_poses[j * pf..(j + 1) * pf])
+        });
+        let obs_ids: Vec<u64> = if continues {
+            self.last_next.clone()
+        } else if (1..k).all(|j| frame(obs_images, obs_poses, j) == frame(obs_images, obs_poses, 0)) {
+            vec![self.store_frame(&obs_images[..fb], &obs_poses[..pf]); k]
+        } else {
+            return Err(Error::invalid(
+                "pixel replay",
+                "observation",
+                "neither an episode's first (every stacked frame the same) nor the previous transition's next observation",
+            ));
+        };
+        let new_id = self.store_frame(&next_images[(k - 1) * fb..], &next_poses[(k - 1) * pf..]);
+        let ids: Vec<u64> = obs_ids.iter().copied().chain(std::iter::once(new_id)).collect();
+        let not_done = if terminal { 0.0 } else { 1.0 };
+        if self.len < self.capacity {
+            self.frame_ids.extend_from_slice(&ids);
+            self.action.extend_from_slice(action);
+            self.reward.push(reward);
+            self.not_done.push(not_done);
+        } else {
+            let i = self.position;
+            self.frame_ids[i * (k + 1)..(i + 1) * (k + 1)].copy_from_slice(&ids);
+            self.action[i * self.action_dim..(i + 1) * self.action_dim].copy_from_slice(action);
+            self.reward[i] = reward;
+            self.not_done[i] = not_done;
+        }
+        self.last_next = ids[1..].to_vec();
+        self.position = (self.position + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+        Ok(())
+    }
+
+    /// `batch` transitions drawn uniformly with replacement.
+    pub fn sample(&self, batch: usize, rng: &mut Rng) -> PixelBatch {
+        assert!(!self.is_empty(), "sampling an empty replay buffer");
+        let indices: Vec<usize> = (0..batch).map(|_| rng.below(self.len)).collect();
+        self.gather(&indices)
+    }
+
+    /// The transitions at `indices`, images converted to [3, H, W] floats in [0, 1].
+    pub fn gather(&self, indices: &[usize]) -> PixelBatch {
+        let (k1, a) = (self.frame_stack + 1, self.action_dim);
+        let FrameShape { views, height: h, width: w } = self.shape;
+        debug_assert_eq!(self.shape.image_bytes() % (h * w * 3), 0);
+        let n = indices.len() * k1 * views;
+        let mut images = Vec::with_capacity(n * 3 * h * w);
+        let mut poses = Vec::with_capacity(n * 16);
+        let mut action = Vec::with_capacity(indices.len() * a);
+        for &i in indices {
+            for &id in &self.frame_ids[i * k1..(i + 1) * k1] {
+                let (im, po) = self.frame(id);
+                push_chw(im, h * w, &mut images);
+                poses.extend_from_slice(po);
+            }
+            action.extend_from_slice(&self.action[i * a..(i + 1) * a]);
+        }
+        PixelBatch {
+            images: Tensor::from_vec(images, &[n, 3, h, w]),
+            poses: Tensor::from_vec(poses, &[n, 16]),
+            action: Tensor::from_vec(action, &[indices.len(), a]),
+            reward: Tensor::from_vec(indices.iter().map(|&i| self.reward[i]).collect(), &[indices.len(), 1]),
+            not_done: Tensor::from_vec(indices.iter().map(|&i| self.not_done[i]).collect(), &[indices.len(), 1]),
+        }
+    }
+
+    /// The buffer's tensors (f32 and u8) and metadata under `prefix`, for a checkpoint.
+    pub fn state(&self, prefix: &str) -> (Vec<(String, Tensor)>, Vec<ByteTensor<'_>>, HashMap<String, String>) {
+        let (n, k1) = (self.len, self.frame_stack + 1);
+        let floats = vec![
+            (format!("{prefix}action"), Tensor::from_slice(&self.action, &[n, self.action_dim])),
+            (format!("{prefix}reward"), Tensor::from_slice(&self.reward, &[n])),
+            (format!("{prefix}not_done"), Tensor::from_slice(&self.not_done, &[n])),
+            (format!("{prefix}poses"), Tensor::from_slice(&self.poses, &[self.poses.len() / self.shape.pose_floats(), self.shape.pose_floats()])),
+        ];
+        let fb = self.shape.image_bytes();
+        let mut bytes: Vec<ByteTensor<'_>> = self.chunks.iter().enumerate().map(|(c, chunk)| (format!("{prefix}frames.{c}"), vec![chunk.len() / fb, fb], chunk.as_slice())).collect();
+        // Frame ids as little-endian u64 bytes (exact, unlike f32).
+        bytes.push((format!("{prefix}frame_ids"), vec![n, k1 * 8], bytemuck::cast_slice(&self.frame_ids)));
+        bytes.push((format!("{prefix}last_next"), vec![self.last_next.len() * 8], bytemuck::cast_slice(&self.last_next)));
+        let meta = HashMap::from([
+            (format!("{prefix}position"), self.position.to_string()),
+            (format!("{prefix}len"), self.len.to_string()),
+            (format!("{prefix}capacity"), self.capacity.to_string()),
+            (format!("{prefix}frames_written"), self.frames_written.to_string()),
+            (format!("{prefix}chunks"), self.chunks.len().to_string()),
+        ]);
+        (floats, bytes, meta)
+    }
+
+    /// Restores what [`PixelReplay::state`] wrote (same capacity, stack and frame shape).
+    pub fn load_state(&mut self, prefix: &str, ck: &Checkpoint) -> Result<()> {
+        let path = ck.path();
+        let meta = |key: &str| -> Result<u64> {
+            let k = format!("{prefix}{key}");
+            let v = ck.metadata().get(&k).ok_or_else(|| Error::invalid(path, &k, "missing pixel-replay metadata"))?;
+            v.parse().map_err(|_| Error::invalid(path, format!("{prefix}{key}"), format!("{v:?} is not a non-negative integer")))
+        };
+        let capacity = meta("capacity")? as usize;
+        if capacity != self.capacity {
+            return Err(Error::invalid(path, format!("{prefix}capacity"), format!("{capacity}, expected {} (the configured replay_capacity)", self.capacity)));
+        }
+        let (len, position, written, chunks) = (meta("len")? as usize, meta("position")? as usize, meta("frames_written")?, meta("chunks")? as usize);
+        if len > capacity || position >= capacity || (len < capacity && position != len) {
+            return Err(Error::invalid(path, format!("{prefix}position"), format!("position {position} with len {len} in a buffer of capacity {capacity}")));
+        }
+        let (k1, fb, pf) = (self.frame_stack + 1, self.shape.image_bytes(), self.shape.pose_floats());
+        let ids = |key: &str, count: usize| -> Result<Vec<u64>> {
+            let k = format!("{prefix}{key}");
+            let (_, data) = ck.get_u8(&k).ok_or_else(|| Error::invalid(path, &k, "missing frame ids"))?;
+            if data.len() != count * 8 {
+                return Err(Error::invalid(path, &k, format!("{} bytes, expected {} ({count} u64 ids)", data.len(), count * 8)));
+            }
+            Ok(data.chunks_exact(8).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes"))).collect())
+        };
+        let frame_ids = ids("frame_ids", len * k1)?;
+        let last_next = ids("last_next", if len > 0 { k1 - 1 } else { 0 })?;
+        let get = |key: &str, shape: &[usize]| -> Result<Vec<f32>> {
+            let k = format!("{prefix}{key}");
+            let t = ck.get(&k).ok_or_else(|| Error::invalid(path, &k, format!("missing pixel-replay tensor (expected shape {shape:?})")))?;
+            if t.shape() != shape {
+                return Err(Error::invalid(path, &k, format!("shape {:?}, expected {shape:?}", t.shape())));
+            }
+            Ok(t.into_vec())
+        };
+        let used_slots = (written as usize).min(self.slots);
+        let mut frames = Vec::with_capacity(chunks);
+        for c in 0..chunks {
+            let k = format!("{prefix}frames.{c}");
+            let want = FRAMES_PER_CHUNK.min(self.slots - c * FRAMES_PER_CHUNK);
+            match ck.get_u8(&k) {
+                Some((shape, data)) if shape == [want, fb] => frames.push(data.to_vec()),
+                Some((shape, _)) => return Err(Error::invalid(path, &k, format!("shape {shape:?}, expected [{want}, {fb}] (frames of {:?})", self.shape))),
+                None => return Err(Error::invalid(path, &k, "missing frame chunk")),
+            }
+        }
+        self.poses = get("poses", &[used_slots, pf])?;
+        self.action = get("action", &[len, self.action_dim])?;
+        self.reward = get("reward", &[len])?;
+        self.not_done = get("not_done", &[len])?;
+        self.chunks = frames;
+        (self.frame_ids, self.last_next) = (frame_ids, last_next);
+        (self.len, self.position, self.frames_written) = (len, position, written);
+        Ok(())
+    }
+}
+
+/// Appends images u8 [n, H, W, 3] (`pixels = H * W` each) as floats [n, 3, H, W] in [0, 1].
+pub fn push_chw(images: &[u8], pixels: usize, out: &mut Vec<f32>) {
+    for image in images.chunks_exact(pixels * 3) {
+        for c in 0..3 {
+            out.extend(image.iter().skip(c).step_by(3).map(|&b| b as f32 / 255.0));
+        }
+    }
+}
