@@ -124,12 +124,13 @@ impl PyRegistry {
 /// The registry configured from Python: built-ins, plugins on `SNERL_PLUGIN_PATH` and in
 /// `snerl.plugins.plugin_dirs()`, and the heads declared with `snerl.plugins.register_head`.
 /// Plugin libraries that fail to load are skipped (`snerl plugins` reports them).
-#[allow(dead_code)] // for the model bindings
-pub fn registry(py: Python<'_>) -> PyResult<Registry> {
+/// `extra_dirs` are searched before the package's own plugin directory.
+pub fn registry_with(py: Python<'_>, mut extra_dirs: Vec<std::path::PathBuf>) -> PyResult<Registry> {
     let module = py.import("snerl.plugins")?;
     let mut reg = Registry::with_builtins();
     let dirs: Vec<std::path::PathBuf> = module.call_method0("plugin_dirs")?.extract()?;
-    reg.load_plugins(&snerl_core::registry::plugin_path(&dirs));
+    extra_dirs.extend(dirs.into_iter().filter(|d| !extra_dirs.contains(d)).collect::<Vec<_>>());
+    reg.load_plugins(&snerl_core::registry::plugin_path(&extra_dirs));
     let specs: Vec<String> = module.call_method0("declared_head_specs")?.extract()?;
     for s in specs {
         let spec = DeclarativeHeadSpec::from_config(&parse_json(&s, "head spec")?, "declarative head").map_err(to_py)?;

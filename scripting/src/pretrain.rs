@@ -14,7 +14,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use snerl_core::data::Dataset;
 use snerl_core::model::RegistryComponents;
-use snerl_core::registry::{plugin_path, Registry};
+use snerl_core::registry::Registry;
 use snerl_core::tensor::Tensor;
 use snerl_core::train::{self, Trainer};
 use snerl_core::Error;
@@ -26,10 +26,10 @@ fn to_py(e: Error) -> PyErr {
     }
 }
 
-fn registry(plugin_dirs: Vec<PathBuf>) -> Registry {
-    let mut reg = Registry::with_builtins();
-    let _ = reg.load_plugins(&plugin_path(&plugin_dirs));
-    reg
+/// Built-ins, plugins (on `SNERL_PLUGIN_PATH`, in `plugin_dirs` and beside the package) and
+/// the heads declared with `snerl.plugins.register_head`.
+fn registry(py: Python<'_>, plugin_dirs: Vec<PathBuf>) -> PyResult<Registry> {
+    crate::plugins::registry_with(py, plugin_dirs)
 }
 
 fn maps_to_dict<'py>(py: Python<'py>, maps: BTreeMap<String, Tensor>) -> PyResult<Bound<'py, PyDict>> {
@@ -55,10 +55,10 @@ impl PyTrainer {
     /// strings (missing keys take their defaults).
     #[new]
     #[pyo3(signature = (dataset, model_config="{}", train_config="{}", plugin_dirs=vec![]))]
-    fn new(dataset: PathBuf, model_config: &str, train_config: &str, plugin_dirs: Vec<PathBuf>) -> PyResult<Self> {
+    fn new(py: Python<'_>, dataset: PathBuf, model_config: &str, train_config: &str, plugin_dirs: Vec<PathBuf>) -> PyResult<Self> {
         let (model, config) = train::parse_configs(model_config, train_config).map_err(|e| PyValueError::new_err(e.to_string()))?;
         let ds = Dataset::open(&dataset).map_err(to_py)?;
-        let reg = registry(plugin_dirs);
+        let reg = registry(py, plugin_dirs)?;
         let trainer = Trainer::with_factory(model, config, ds, &RegistryComponents(&reg)).map_err(to_py)?;
         Ok(PyTrainer { trainer, _registry: reg })
     }
@@ -99,9 +99,9 @@ impl PyTrainer {
     /// Resumes the run saved in `checkpoint` on `dataset`.
     #[staticmethod]
     #[pyo3(signature = (checkpoint, dataset, plugin_dirs=vec![]))]
-    fn resume(checkpoint: PathBuf, dataset: PathBuf, plugin_dirs: Vec<PathBuf>) -> PyResult<Self> {
+    fn resume(py: Python<'_>, checkpoint: PathBuf, dataset: PathBuf, plugin_dirs: Vec<PathBuf>) -> PyResult<Self> {
         let ds = Dataset::open(&dataset).map_err(to_py)?;
-        let reg = registry(plugin_dirs);
+        let reg = registry(py, plugin_dirs)?;
         let trainer = Trainer::resume_with_factory(&checkpoint, ds, &RegistryComponents(&reg)).map_err(to_py)?;
         Ok(PyTrainer { trainer, _registry: reg })
     }
@@ -117,6 +117,17 @@ impl PyTrainer {
     /// Writes a checkpoint (atomic safetensors).
     fn save(&self, path: PathBuf) -> PyResult<()> {
         self.trainer.save(&path).map_err(to_py)
+    }
+
+    /// The step the run aims for (progress shows the whole run's ETA); None: each call's end.
+    #[getter]
+    fn get_run_until(&self) -> Option<u64> {
+        self.trainer.run_until
+    }
+
+    #[setter]
+    fn set_run_until(&mut self, until: Option<u64>) {
+        self.trainer.run_until = until;
     }
 
     /// Steps done.
@@ -166,7 +177,7 @@ impl PyTrainer {
 #[pyo3(signature = (checkpoint, dataset, scene, view, chunk=4096, plugin_dirs=vec![]))]
 fn render_checkpoint<'py>(py: Python<'py>, checkpoint: PathBuf, dataset: PathBuf, scene: usize, view: usize, chunk: usize, plugin_dirs: Vec<PathBuf>) -> PyResult<Bound<'py, PyDict>> {
     let ds = Dataset::open(&dataset).map_err(to_py)?;
-    let reg = registry(plugin_dirs);
+    let reg = registry(py, plugin_dirs)?;
     let ck = snerl_core::checkpoint::Checkpoint::load(&checkpoint).map_err(to_py)?;
     let (_, tc) = train::checkpoint_configs(&ck).map_err(to_py)?;
     let model = train::load_model(&checkpoint, &RegistryComponents(&reg)).map_err(to_py)?;

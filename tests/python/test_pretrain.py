@@ -182,3 +182,42 @@ def test_missing_plugin_component_is_a_clear_error_unless_fallback_allowed(datas
     t, _ = pretrain.make_trainer(dataset, pretrain.model_config(dataset, size="tiny", aux=False, features=False),
                                  {"rays": 64}, allow_fallback=True)
     assert {c["name"]: c["origin"] for c in t.components}["semantic"] == "built-in fallback"
+
+
+def test_a_python_registered_head_trains(dataset, tmp_path):
+    from snerl import plugins
+
+    # A diffuse-colour head: view-independent RGB from the trunk feature (the worked example
+    # of recipes/pretrain_custom_head.py), declared from Python only.
+    plugins.register_head("diffuse", output_dim=3, hidden=[16], output_activation="sigmoid",
+                          loss="mse", weight=0.5, target_key="rgb", replace=True)
+    try:
+        model = _model(dataset)
+        model["heads"].append({"name": "diffuse"})
+        trainer, _ = pretrain.make_trainer(dataset, model, {"rays": 128, "lr": 3e-3, "seed": 0})
+        assert {c["name"]: c["origin"] for c in trainer.components}["diffuse"] == "declarative"
+        log = tmp_path / "log.jsonl"
+        trainer.train(40, str(log), 0)
+        rows = pretrain.read_log(log)
+        first = np.mean([r["loss/diffuse"] for r in rows[:5]])
+        last = np.mean([r["loss/diffuse"] for r in rows[-5:]])
+        assert last < 0.8 * first, (first, last)
+        # Its weight enters the total: total = rgb + 0.5 diffuse + 0.004-weighted semantic.
+        r = rows[-1]
+        assert r["loss/total"] == pytest.approx(r["loss/rgb"] + 0.5 * r["loss/diffuse"] + 0.004 * r["loss/semantic"], rel=1e-4)
+    finally:
+        plugins.unregister_head("diffuse")
+
+
+def test_custom_head_recipe_runs(dataset, tmp_path):
+    out = tmp_path / "custom"
+    recipe = Path(__file__).resolve().parents[2] / "recipes" / "pretrain_custom_head.py"
+    r = subprocess.run([sys.executable, str(recipe), str(dataset), "--out", str(out), "--steps", "4",
+                        "--size", "tiny", "--rays", "64"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "'diffuse'" in r.stdout
+    assert "loss/diffuse" in pretrain.read_log(out / "log.jsonl")[-1]
+    from PIL import Image
+
+    # GT | RGB | GT sem | sem | diffuse | depth: six 32 px tiles.
+    assert np.asarray(Image.open(sorted((out / "renders").glob("*.png"))[-1])).shape[1] == 6 * 32 + 5 * 2

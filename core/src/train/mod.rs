@@ -86,6 +86,9 @@ pub struct Trainer {
     optimizer: Adam,
     sampler: RaySampler,
     step: u64,
+    /// The step a run aims for, so progress shows the ETA of the whole run when it trains in
+    /// several calls (between renders and checkpoints); `None`: the end of each call.
+    pub run_until: Option<u64>,
 }
 
 /// Encoder input of a scene: images `[1, V, 3, H, W]` and poses `[1, V, 4, 4]`.
@@ -170,7 +173,7 @@ impl Trainer {
             sampler = sampler.with_scenes(s.clone());
         }
         sampler.check(&dataset)?;
-        Ok(Trainer { model, config, dataset, optimizer, sampler, step: 0 })
+        Ok(Trainer { model, config, dataset, optimizer, sampler, step: 0, run_until: None })
     }
 
     /// Steps done so far.
@@ -239,9 +242,10 @@ impl Trainer {
                 writeln!(f, "{}", serde_json::Value::Object(line)).map_err(|e| Error::io(p, e))?;
             }
             if progress_every > 0 && ((i + 1) % progress_every == 0 || i + 1 == steps) {
-                let eta = elapsed / (i + 1) as f64 * (steps - i - 1) as f64;
+                let end = self.run_until.unwrap_or(self.step + steps - i - 1).max(s.step);
+                let eta = elapsed / (i + 1) as f64 * (end - s.step) as f64;
                 eprintln!(
-                    "step {:>7} | loss {:.5} | rgb {:.5} | lr {:.2e} | {:.0} rays/s | ETA {:.0}s",
+                    "step {:>7}/{end} | loss {:.5} | rgb {:.5} | lr {:.2e} | {:.0} rays/s | ETA {:.0}s",
                     s.step,
                     s.losses["total"],
                     s.losses.get("rgb").copied().unwrap_or(f32::NAN),

@@ -129,9 +129,23 @@ def _pca_rgb(x: np.ndarray) -> np.ndarray:
     return (np.clip((y - lo) / np.maximum(hi - lo, 1e-8), 0, 1) * 255).astype(np.uint8)
 
 
+def _tile(values: np.ndarray, h: int, w: int) -> np.ndarray:
+    """uint8 [h, w, 3] of a rendered map [h * w, C]: C = 3 as colours in [0, 1], C = 1
+    (or a flat map) as grey scaled to its range, more channels by PCA."""
+    x = np.asarray(values, np.float32).reshape(h * w, -1)
+    if x.shape[1] == 3:
+        return (np.clip(x, 0, 1).reshape(h, w, 3) * 255).astype(np.uint8)
+    if x.shape[1] > 3:
+        return _pca_rgb(x).reshape(h, w, 3)
+    d = x[:, 0].reshape(h, w)
+    d = (d - d.min()) / max(float(d.max() - d.min()), 1e-8)
+    return (np.stack([d] * 3, -1) * 255).astype(np.uint8)
+
+
 def render_panel(maps: dict, dataset, scene: int, view: int) -> np.ndarray:
     """One image: ground-truth RGB | rendered RGB | (GT semantic | rendered semantic) |
-    (rendered features, PCA) | depth."""
+    (rendered features, PCA) | (other heads, in order: 3 channels as RGB in [0, 1], 1 as
+    grey, more by PCA) | depth."""
     from snerl import _snerl
 
     ds = _snerl.Dataset(str(dataset))
@@ -145,9 +159,9 @@ def render_panel(maps: dict, dataset, scene: int, view: int) -> np.ndarray:
         tiles.append(PALETTE[maps["semantic"].argmax(-1).reshape(h, w) % len(PALETTE)])
     if "feature" in maps:
         tiles.append(_pca_rgb(maps["feature"]).reshape(h, w, 3))
-    depth = maps["depth"].reshape(h, w)
-    d = (depth - depth.min()) / max(float(depth.max() - depth.min()), 1e-8)
-    tiles.append((np.stack([d] * 3, -1) * 255).astype(np.uint8))
+    for name in sorted(set(maps) - {"rgb", "semantic", "feature", "depth", "acc"}):
+        tiles.append(_tile(maps[name], h, w))
+    tiles.append(_tile(maps["depth"], h, w))
     sep = np.full((h, 2, 3), 128, np.uint8)
     row = []
     for t in tiles:
@@ -233,6 +247,7 @@ def run(dataset, out, *, model: dict | None = None, train: dict | None = None, s
 
     t0 = time.perf_counter()
     start_step = trainer.step
+    trainer.run_until = steps
     if trainer.step == 0 or not (out / "renders").exists():
         render()
     while trainer.step < steps:
