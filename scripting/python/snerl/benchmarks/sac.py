@@ -1,5 +1,8 @@
-"""``snerl bench sac``: SAC throughput: env steps/s (with and without rendering) and updates/s
-of the Rust agent for the state encoder and the frozen-z path."""
+"""``snerl bench sac``: SAC throughput: env steps/s (with and without rendering, with the
+frozen encoder's z) and updates/s of the Rust agent for every encoder mode: ``state``,
+``frozen`` (z stored), ``reference`` and ``finetune`` (frames stored, the agent's encoder
+copies run in every update). Paper sizes by default: hidden 1024, batch 128, 3 views of
+128 px, the paper's encoder (randomly initialised: the weights do not change the cost)."""
 
 from __future__ import annotations
 
@@ -9,7 +12,7 @@ import time
 import numpy as np
 
 NAME = "sac"
-HELP = "SAC env steps/s (multi-view rendering / state only) and updates/s (state, frozen z)"
+HELP = "SAC env steps/s (rendering, frozen z, state only) and updates/s for every encoder mode"
 
 
 def add_arguments(parser) -> None:
@@ -17,17 +20,36 @@ def add_arguments(parser) -> None:
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--env-steps", type=int, default=100, help="timed environment steps")
     parser.add_argument("--updates", type=int, default=20, help="timed updates per observation kind")
-    parser.add_argument("--z-dim", type=int, default=63,
-                        help="width of the synthetic z (the frozen path, until the encoder exists)")
+    parser.add_argument("--pixel-updates", type=int, default=3,
+                        help="timed updates of the reference and finetune modes (seconds each at paper sizes)")
     parser.add_argument("--sac", default="{}", help="SacConfig overrides as JSON (default: the paper's)")
 
 
-def _agent(frame_dim: int, action_dim: int, overrides: dict):
+def _agent(frame_dim: int, action_dim: int, overrides: dict, encoder=None, mode: str = "none"):
     from snerl._snerl import Sac
 
     # No random steps: the timed updates run the full network sizes from the first call.
-    cfg = {"frame_dim": frame_dim, "action_dim": action_dim, "initial_random_steps": 0, **overrides}
-    return Sac(json.dumps(cfg))
+    cfg = {"frame_dim": frame_dim, "action_dim": action_dim, "initial_random_steps": 0,
+           "encoder_mode": mode, **overrides}
+    return Sac(json.dumps(cfg), encoder)
+
+
+def _fill_frames(agent, n: int, views: int, size: int, rng) -> None:
+    """n transitions of random frames (one episode, stacked consistently)."""
+    cfg = json.loads(agent.config_json)
+    k = cfg["frame_stack"]
+    pose = np.tile(np.eye(4, dtype=np.float32), (views, 1, 1))
+
+    def frame():
+        return rng.integers(0, 256, (views, size, size, 3), dtype=np.uint8)
+
+    images, poses = np.repeat(frame()[None], k, 0), np.repeat(pose[None], k, 0)
+    for _ in range(n):
+        nxt_images = np.concatenate([images[1:], frame()[None]])
+        nxt_poses = np.concatenate([poses[1:], pose[None]])
+        agent.observe_frames(images, poses, rng.uniform(-1, 1, cfg["action_dim"]).astype(np.float32),
+                             float(rng.standard_normal()), nxt_images, nxt_poses, False)
+        images, poses = nxt_images, nxt_poses
 
 
 def _fill(agent, frame_dim: int, n: int, rng) -> None:
@@ -61,26 +83,34 @@ def run(args) -> int:
 
     overrides = json.loads(args.sac)
     rng = np.random.default_rng(0)
+    encoder = _snerl.PixelEncoder.random(json.dumps({"image_size": [args.image_size] * 2}), 0)
+    d = encoder.latent_dim
     agent = _agent(39, 4, overrides)
     cfg = json.loads(agent.config_json)
     repeat, k = cfg["action_repeat"], cfg["frame_stack"]
     print(f"SAC, hidden {cfg['hidden']}, batch {cfg['batch_size']}, frame stack {k}, "
           f"action repeat {repeat}, {_snerl.num_threads()} threads")
 
-    # Env steps/s with rendering (what the SNeRL encoder's input costs) and acting on z.
+    # Env steps/s with rendering (the pixel modes' input), plus the frozen encoder's z.
     env = make_env(args.task, image_size=args.image_size, action_repeat=repeat, seed=0)
-    zagent = _agent(args.z_dim, 4, overrides)
-    _fill(zagent, args.z_dim, 1, rng)  # leaves the initial random steps: act runs the actor
-    env.reset(seed=0)
-    z = np.zeros(k * args.z_dim, np.float32)
-    t = time.perf_counter()
-    for _ in range(args.env_steps):
-        a = zagent.act(z[None])[0]
-        obs, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            env.reset(seed=0)
-    rendered = args.env_steps / (time.perf_counter() - t)
     views = env.num_views
+    zagent = _agent(d, 4, overrides)
+    _fill(zagent, d, 1, rng)  # leaves the initial random steps: act runs the actor
+
+    def steps_per_s(encode: bool) -> float:
+        env.reset(seed=0)
+        z = np.zeros(k * d, np.float32)
+        t = time.perf_counter()
+        for _ in range(args.env_steps):
+            a = zagent.act(z[None])[0]
+            obs, _, term, trunc, _ = env.step(a)
+            if encode:
+                z[:d], z[d:] = z[d:], encoder.encode(obs["rgb"][None], obs["cam_to_world"][None])[0]
+            if term or trunc:
+                env.reset(seed=0)
+        return args.env_steps / (time.perf_counter() - t)
+
+    rendered, frozen = steps_per_s(False), steps_per_s(True)
     env.close()
 
     senv = StateEnv(args.task, repeat, 0)
@@ -97,15 +127,22 @@ def run(args) -> int:
     senv.close()
 
     print(f"env steps/s (x{repeat} physics steps each, actor acting):")
-    print(f"  rendered {views} views RGB+semantic at {args.image_size}px  {rendered:8.1f}")
-    print(f"  state only (no rendering)                      {state_only:8.1f}")
+    for label, rate in ((f"rendered {views} views RGB+semantic at {args.image_size}px", rendered),
+                        ("rendered + frozen encoder z (no gradient)", frozen),
+                        ("state only (no rendering)", state_only)):
+        print(f"  {label:44s} {rate:8.1f}")
 
     n_fill = max(cfg["batch_size"], 1000)
     _fill(agent, 39, n_fill, rng)
-    _fill(zagent, args.z_dim, n_fill, rng)
-    u_state = _updates_per_s(agent, args.updates)
-    u_z = _updates_per_s(zagent, args.updates)
+    _fill(zagent, d, n_fill, rng)
+    rows = [(f"state      obs {k}x39 = {k * 39}", _updates_per_s(agent, args.updates)),
+            (f"frozen     obs {k}x{d} = {k * d} (z stored)", _updates_per_s(zagent, args.updates))]
+    for mode in ("reference", "finetune"):
+        pagent = _agent(d, 4, {**overrides, "views": views}, encoder, mode)
+        _fill_frames(pagent, cfg["batch_size"] + 1, views, args.image_size, rng)
+        rows.append((f"{mode:10s} frames {k}x{views}x{args.image_size}px", _updates_per_s(pagent, args.pixel_updates)))
+        del pagent
     print("updates/s (critic every update, actor + temperature + targets every 2nd):")
-    print(f"  state  obs {k}x39 = {k * 39:4d}                    {u_state:8.2f}")
-    print(f"  frozen z obs {k}x{args.z_dim} = {k * args.z_dim:4d} (synthetic z)     {u_z:8.2f}")
+    for label, rate in rows:
+        print(f"  {label:44s} {rate:8.2f}")
     return 0
