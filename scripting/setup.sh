@@ -50,10 +50,10 @@ PY
   echo "$want" > "$stamp"
 fi
 
-step "SNeRL's plugins (semantic field, feature field, self-predictive) into snerl/plugin_libs/"
-cargo build --release -q -p snerl-semantic-field -p snerl-feature-field -p snerl-self-predictive
+step "SNeRL's plugins (semantic field, feature field, self-predictive, SAC) into snerl/plugin_libs/"
+cargo build --release -q -p snerl-semantic-field -p snerl-feature-field -p snerl-self-predictive -p snerl-sac
 mkdir -p scripting/python/snerl/plugin_libs
-for lib in snerl_semantic_field snerl_feature_field snerl_self_predictive; do
+for lib in snerl_semantic_field snerl_feature_field snerl_self_predictive snerl_sac; do
   cp -f "target/release/lib$lib.so" scripting/python/snerl/plugin_libs/
 done
 

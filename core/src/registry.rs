@@ -1,5 +1,6 @@
-//! Components by name: a [`Registry`] maps names to factories of field heads and aux losses,
-//! built in, declared (a [`DeclarativeHeadSpec`]) or loaded from dynamic plugins.
+//! Components by name: a [`Registry`] maps names to factories of field heads, aux losses
+//! and downstream agents, built in, declared (a [`DeclarativeHeadSpec`]) or loaded from
+//! dynamic plugins.
 //!
 //! The registry is a value (no global): the trainer builds one, registers what it needs and
 //! creates components from recipe configs.
@@ -17,7 +18,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-use crate::components::{AuxLoss, ComponentConfig, FieldHead};
+use crate::components::{Agent, AuxLoss, ComponentConfig, FieldHead};
 use crate::error::{Error, Result};
 pub use crate::heads::declarative::{DeclarativeHeadSpec, HeadActivation, HeadLossKind};
 pub use crate::plugin::host::{plugin_path, PluginLoadReport};
@@ -28,6 +29,7 @@ use crate::rng::Rng;
 pub enum Kind {
     FieldHead,
     AuxLoss,
+    Agent,
 }
 
 impl Kind {
@@ -36,6 +38,7 @@ impl Kind {
         match self {
             Kind::FieldHead => "field_head",
             Kind::AuxLoss => "aux_loss",
+            Kind::Agent => "agent",
         }
     }
 }
@@ -77,11 +80,15 @@ pub type FieldHeadFactory = Rc<dyn Fn(&ComponentConfig, &mut Rng) -> Result<Box<
 /// Makes an aux loss from its config; `rng` seeds its initialisation.
 pub type AuxLossFactory = Rc<dyn Fn(&ComponentConfig, &mut Rng) -> Result<Box<dyn AuxLoss>>>;
 
+/// Makes an agent from its config (the agent seeds itself from it).
+pub type AgentFactory = Rc<dyn Fn(&ComponentConfig) -> Result<Box<dyn Agent>>>;
+
 /// Name -> factory, per kind. Cheap to clone (factories are shared).
 #[derive(Clone, Default)]
 pub struct Registry {
     field_heads: BTreeMap<String, (Entry, FieldHeadFactory)>,
     aux_losses: BTreeMap<String, (Entry, AuxLossFactory)>,
+    agents: BTreeMap<String, (Entry, AgentFactory)>,
 }
 
 impl Registry {
@@ -118,6 +125,13 @@ impl Registry {
         Ok(())
     }
 
+    /// Registers an agent factory under `entry.name` (`entry.kind` must be `Agent`).
+    pub fn register_agent(&mut self, entry: Entry, factory: AgentFactory) -> Result<()> {
+        self.check_new(&entry, Kind::Agent)?;
+        self.agents.insert(entry.name.clone(), (entry, factory));
+        Ok(())
+    }
+
     /// Registers a declarative head under `spec.name`; a create-time config may override
     /// any field of the spec (e.g. `input_dim` from the trunk's width).
     pub fn register_declarative_head(&mut self, spec: DeclarativeHeadSpec) -> Result<()> {
@@ -151,6 +165,7 @@ impl Registry {
             match e.kind {
                 Kind::FieldHead => self.register_field_head(e.clone(), plugin.field_head_factory(&e.name))?,
                 Kind::AuxLoss => self.register_aux_loss(e.clone(), plugin.aux_loss_factory(&e.name))?,
+                Kind::Agent => self.register_agent(e.clone(), plugin.agent_factory(&e.name))?,
             }
         }
         Ok(entries)
@@ -181,18 +196,25 @@ impl Registry {
         factory(config, rng)
     }
 
+    /// Creates agent `name` from `config`.
+    pub fn agent(&self, name: &str, config: &ComponentConfig) -> Result<Box<dyn Agent>> {
+        let (_, factory) = self.agents.get(name).ok_or_else(|| self.unknown(name, Kind::Agent))?;
+        factory(config)
+    }
+
     /// The entry registered under `name` for `kind`.
     pub fn entry(&self, name: &str, kind: Kind) -> Option<&Entry> {
         match kind {
             Kind::FieldHead => self.field_heads.get(name).map(|(e, _)| e),
             Kind::AuxLoss => self.aux_losses.get(name).map(|(e, _)| e),
+            Kind::Agent => self.agents.get(name).map(|(e, _)| e),
         }
     }
 
-    /// Every entry, field heads first, each kind sorted by name.
+    /// Every entry, field heads first, then aux losses, then agents, each kind sorted by name.
     pub fn list(&self) -> Vec<Entry> {
         let heads = self.field_heads.values().map(|(e, _)| e.clone());
-        heads.chain(self.aux_losses.values().map(|(e, _)| e.clone())).collect()
+        heads.chain(self.aux_losses.values().map(|(e, _)| e.clone())).chain(self.agents.values().map(|(e, _)| e.clone())).collect()
     }
 
     /// The names registered for `kind`, sorted.
@@ -200,6 +222,7 @@ impl Registry {
         match kind {
             Kind::FieldHead => self.field_heads.keys().cloned().collect(),
             Kind::AuxLoss => self.aux_losses.keys().cloned().collect(),
+            Kind::Agent => self.agents.keys().cloned().collect(),
         }
     }
 

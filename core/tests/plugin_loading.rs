@@ -105,7 +105,7 @@ impl<T> Pipe for T {}
 fn a_plugin_of_another_abi_version_is_refused() {
     let path = plugin_library("snerl_test_bad_abi");
     let err = Registry::new().load_plugin(&path).unwrap_err().to_string();
-    assert!(err.contains("plugin ABI version 999") && err.contains("speaks plugin ABI version 1"), "{err}");
+    assert!(err.contains("plugin ABI version 999") && err.contains(&format!("speaks plugin ABI version {}", snerl_core::plugin::abi::ABI_VERSION)), "{err}");
     assert!(err.contains(&path.display().to_string()), "{err}");
 }
 

@@ -8,7 +8,7 @@ mod data;
 mod teacher;
 mod plugins;
 mod pretrain;
-mod sac;
+mod agents;
 
 /// Version of the Rust core linked into this extension.
 #[pyfunction]
@@ -36,6 +36,6 @@ fn _snerl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     teacher::register(m)?;
     plugins::register(m)?;
     pretrain::register(m)?;
-    sac::register(m)?;
+    agents::register(m)?;
     Ok(())
 }

@@ -43,7 +43,8 @@ fn kind(name: &str) -> PyResult<Kind> {
     match name {
         "field_head" => Ok(Kind::FieldHead),
         "aux_loss" => Ok(Kind::AuxLoss),
-        other => Err(PyValueError::new_err(format!("kind must be \"field_head\" or \"aux_loss\", got {other:?}"))),
+        "agent" => Ok(Kind::Agent),
+        other => Err(PyValueError::new_err(format!("kind must be \"field_head\", \"aux_loss\" or \"agent\", got {other:?}"))),
     }
 }
 
@@ -87,8 +88,9 @@ impl PyRegistry {
         PyList::new(py, items)
     }
 
-    /// Creates a component (`kind` "field_head" or "aux_loss") from a JSON config and
-    /// describes it: its settings and its parameters' names and shapes.
+    /// Creates a component (`kind` "field_head", "aux_loss" or "agent") from a JSON config
+    /// and describes it: its settings and its parameters' names and shapes (an agent: its
+    /// info, and its checkpoint tensors' names and shapes).
     #[pyo3(signature = (name, config_json = "{}", kind_name = "field_head", seed = 0))]
     fn describe<'py>(&self, py: Python<'py>, name: &str, config_json: &str, kind_name: &str, seed: u64) -> PyResult<Bound<'py, PyDict>> {
         let config = parse_json(config_json, "config")?;
@@ -100,22 +102,29 @@ impl PyRegistry {
         let params = match kind(kind_name)? {
             Kind::FieldHead => {
                 let h = self.inner.field_head(name, &config, &mut rng).map_err(to_py)?;
+                let params = h.params().iter().map(|p| (p.name().to_string(), p.shape())).collect::<Vec<_>>();
                 d.set_item("name", h.name())?;
                 d.set_item("output_dim", h.output_dim())?;
                 d.set_item("view_dependent", h.view_dependent())?;
                 d.set_item("detach_weights", h.detach_weights())?;
                 d.set_item("target_key", h.target_key())?;
                 d.set_item("weight", h.weight())?;
-                h.params()
+                params
             }
             Kind::AuxLoss => {
                 let a = self.inner.aux_loss(name, &config, &mut rng).map_err(to_py)?;
                 d.set_item("name", a.name())?;
                 d.set_item("weight", a.weight())?;
-                a.params()
+                a.params().iter().map(|p| (p.name().to_string(), p.shape())).collect()
+            }
+            Kind::Agent => {
+                let a = self.inner.agent(name, &config).map_err(to_py)?;
+                d.set_item("name", a.name())?;
+                d.set_item("info", a.info().to_string())?;
+                a.state_tensors().iter().map(|(n, t)| (n.clone(), t.shape().to_vec())).collect()
             }
         };
-        let shapes: Vec<(String, Vec<usize>)> = params.iter().map(|p| (p.name().to_string(), p.shape())).collect();
+        let shapes: Vec<(String, Vec<usize>)> = params;
         d.set_item("params", shapes)?;
         Ok(d)
     }

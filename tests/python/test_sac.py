@@ -1,6 +1,7 @@
-"""SAC from Python: the binding (config errors, frame stack, act/observe/update), and the
-training loop on window-open with the state encoder: log, curve, checkpoints, and a resumed
-run that is bitwise the uninterrupted one."""
+"""SAC from Python: the agent of the snerl-sac plugin through the plugin C ABI (config
+errors, frame stack, act/observe/update/save/load), the training loop on window-open with
+the state encoder (log, curve, checkpoints, a resumed run bitwise the uninterrupted one),
+and the pixel encoder modes on a briefly pretrained checkpoint."""
 
 import json
 
@@ -8,20 +9,32 @@ import numpy as np
 import pytest
 
 _snerl = pytest.importorskip("snerl._snerl")
-if not hasattr(_snerl, "Sac"):
-    pytest.skip("extension built without SAC: run bash scripting/setup.sh", allow_module_level=True)
-
 from snerl import rl  # noqa: E402
+
+
+def Sac(config_json: str, encoder=None):
+    return rl.make_sac(json.loads(config_json), encoder)
+
+
+def test_sac_comes_from_its_plugin():
+    from snerl import plugins
+
+    reg, failures = plugins.registry()
+    entry = {(e["kind"], e["name"]): e for e in reg.list()}[("agent", "sac")]
+    assert "snerl-sac" in entry["origin"] and "plugin_libs" in entry["origin"], entry
+    assert Sac(json.dumps({"frame_dim": 3, "action_dim": 2})).name == "sac"
+    with pytest.raises(ValueError, match='unknown agent "nope"'):
+        _snerl.Agent("nope", "{}")
 
 SMALL = {"hidden": [32, 32], "initial_random_steps": 50, "batch_size": 32, "replay_capacity": 150}
 
 
 def test_config_errors_name_the_field():
     with pytest.raises(ValueError, match="frame_dim: expected >= 1"):
-        _snerl.Sac(json.dumps({"action_dim": 4}))
+        Sac(json.dumps({"action_dim": 4}))
     with pytest.raises(ValueError, match="unknown field `hiden`"):
-        _snerl.Sac(json.dumps({"frame_dim": 3, "action_dim": 2, "hiden": [8]}))
-    cfg = json.loads(_snerl.Sac(json.dumps({"frame_dim": 3, "action_dim": 2})).config_json)
+        Sac(json.dumps({"frame_dim": 3, "action_dim": 2, "hiden": [8]}))
+    cfg = json.loads(Sac(json.dumps({"frame_dim": 3, "action_dim": 2})).config_json)
     # The paper's settings are the defaults.
     assert cfg["hidden"] == [1024, 1024] and cfg["frame_stack"] == 2 and cfg["batch_size"] == 128
     assert (cfg["actor_lr"], cfg["alpha_lr"], cfg["alpha_beta1"], cfg["tau"]) == (1e-3, 1e-4, 0.5, 0.01)
@@ -29,13 +42,13 @@ def test_config_errors_name_the_field():
 
 
 def test_frame_stack_and_agent_round_trip(tmp_path):
-    fs = _snerl.FrameStack(2, 3)
+    fs = rl.FrameStack(2, 3)
     np.testing.assert_array_equal(fs.reset(np.array([1, 2, 3], np.float32)), [1, 2, 3, 1, 2, 3])
     np.testing.assert_array_equal(fs.push(np.array([4, 5, 6], np.float32)), [1, 2, 3, 4, 5, 6])
-    with pytest.raises(ValueError, match="frame of width 2, expected 3"):
+    with pytest.raises(ValueError, match=r"frame of shape \(2,\), expected \(3,\)"):
         fs.push(np.zeros(2, np.float32))
 
-    agent = _snerl.Sac(json.dumps({"frame_dim": 3, "action_dim": 2, **SMALL, "initial_random_steps": 4}))
+    agent = Sac(json.dumps({"frame_dim": 3, "action_dim": 2, **SMALL, "initial_random_steps": 4}))
     rng = np.random.default_rng(0)
     obs = fs.reset(rng.standard_normal(3).astype(np.float32))
     assert agent.updates_due() == 0
@@ -52,10 +65,10 @@ def test_frame_stack_and_agent_round_trip(tmp_path):
     assert {"critic_loss", "actor_loss", "alpha_loss", "alpha"} <= set(metrics)
     assert "actor_loss" not in agent.update()  # the actor trains every 2nd update
     agent.save(str(tmp_path / "a.safetensors"))
-    other = _snerl.Sac(agent.config_json)
+    other = Sac(agent.config_json)
     other.load(str(tmp_path / "a.safetensors"))
-    (ta, ma), (tb, mb) = agent.state(), other.state()
-    assert ma == mb and ta.keys() == tb.keys()
+    ta, tb = agent.state(), other.state()
+    assert agent.info == other.info and ta.keys() == tb.keys()
     assert all(np.array_equal(ta[k], tb[k]) for k in ta)
     np.testing.assert_array_equal(agent.act(obs[None], deterministic=True), other.act(obs[None], deterministic=True))
 
@@ -74,12 +87,12 @@ def test_training_run_resumes_bitwise(tmp_path):
     assert run["step"] == 200 and (split / run["checkpoint"]).exists()
     rl.train(_cfg(300), split, resume=True, quiet=True)
 
-    a = _snerl.Sac(json.dumps({"frame_dim": 39, "action_dim": 4, "seed": 3, **SMALL}))
-    b = _snerl.Sac(a.config_json)
+    a = Sac(json.dumps({"frame_dim": 39, "action_dim": 4, "seed": 3, **SMALL}))
+    b = Sac(a.config_json)
     a.load(str(straight / "checkpoint-300.safetensors"))
     b.load(str(split / "checkpoint-300.safetensors"))
-    (ta, ma), (tb, mb) = a.state(), b.state()
-    assert ma == mb
+    ta, tb = a.state(), b.state()
+    assert a.info == b.info and ta.keys() == tb.keys()
     for k in ta:
         assert ta[k].tobytes() == tb[k].tobytes(), k
     assert a.observed == 300 and a.updates == 250 and a.replay_len == 150
@@ -145,7 +158,7 @@ def test_pixel_encoder_modes_train_from_the_recipe_loop(pretrained, tmp_path, mo
     agent, env, _ = rl.make_agent(cfg)
     env.close()
     agent.load(str(tmp_path / mode / "checkpoint-100.safetensors"))
-    tensors, _ = agent.state()
+    tensors = agent.state()
     saved = {n for n in tensors if "encoder" in n}
     if mode == "frozen":
         assert saved == set() and tensors["replay.obs"].shape == (100, 2 * 16)  # z of two frames

@@ -154,8 +154,15 @@ pub trait Agent {
     fn act(&mut self, observation: &Observation<'_>, deterministic: bool) -> Result<Tensor>;
     /// Stores one transition.
     fn observe(&mut self, transition: &Transition<'_>) -> Result<()>;
+    /// Updates the environment loop should run before its next step (none while the agent
+    /// is still collecting its initial random steps).
+    fn updates_due(&self) -> usize;
     /// One update step; returns named metrics (losses, temperature, ...).
-    fn update(&mut self) -> BTreeMap<String, f32>;
+    fn update(&mut self) -> Result<BTreeMap<String, f32>>;
+    /// What the agent is: its config and counters, as a JSON object.
+    fn info(&self) -> serde_json::Value;
+    /// Every f32 tensor a checkpoint holds, by name (to inspect and compare agents).
+    fn state_tensors(&self) -> Vec<(String, Tensor)>;
     /// Writes everything needed to resume exactly.
     fn save(&self, path: &Path) -> Result<()>;
     /// Restores what [`Agent::save`] wrote.

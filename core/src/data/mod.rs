@@ -12,6 +12,7 @@
 
 pub mod dataset;
 pub mod meta;
+pub mod pixels;
 pub mod rays;
 pub mod shard;
 pub mod synth;

@@ -20,7 +20,7 @@
 use std::ffi::c_void;
 
 /// Version of this ABI. Bump it on any change to the structs, tables or protocol.
-pub const ABI_VERSION: u32 = 1;
+pub const ABI_VERSION: u32 = 2;
 /// `extern "C" fn() -> u32`: the plugin's ABI version (checked before anything else).
 pub const VERSION_SYMBOL: &[u8] = b"snerl_plugin_abi_version\0";
 /// `extern "C" fn() -> *const PluginVTable`.
@@ -38,6 +38,27 @@ pub const KIND_FIELD_HEAD: u32 = 0;
 /// Component kind: an auxiliary loss ([`crate::components::AuxLoss`]).
 pub const KIND_AUX_LOSS: u32 = 1;
 
+/// Component kind: a downstream agent ([`crate::components::Agent`]), driven through
+/// [`PluginVTable::agent`].
+pub const KIND_AGENT: u32 = 2;
+/// Op of an agent: inputs `[observation [B, O]]` or `[images [B, K, V, H, W, 3], poses
+/// [B, K, V, 4, 4]]` (image bytes as f32 values 0..=255); text `"deterministic"` or empty ->
+/// tensor 0: actions [B, A].
+pub const OP_AGENT_ACT: u32 = 10;
+/// Op of an agent: inputs `[observation, action [A], reward [1], next observation]` (each
+/// observation one tensor [1, O], or two: images and poses as for act, B = 1); text
+/// `"terminal"` or empty.
+pub const OP_AGENT_OBSERVE: u32 = 11;
+/// Op of an agent: one update; sends its metrics as one JSON object text.
+pub const OP_AGENT_UPDATE: u32 = 12;
+/// Op of an agent: text = path; writes everything needed to resume.
+pub const OP_AGENT_SAVE: u32 = 13;
+/// Op of an agent: text = path; restores what save wrote.
+pub const OP_AGENT_LOAD: u32 = 14;
+/// Op of an agent: sends one JSON object text ([`crate::components::Agent::info`]).
+pub const OP_AGENT_INFO: u32 = 15;
+/// Op of an agent: sends each state tensor's name (text) and value (tensor j).
+pub const OP_AGENT_STATE: u32 = 16;
 /// Op of a field head: inputs `[feature [N, W], directions [N, 3] or absent]` -> output [N, out].
 pub const OP_HEAD_FORWARD: u32 = 0;
 /// Op of a field head: inputs `[rendered [R, out], target]` -> unweighted loss [] (scalar).
@@ -121,6 +142,9 @@ pub struct PluginVTable {
     pub release: unsafe extern "C" fn(handle: *mut c_void, ctx_id: u64),
     /// Destroys an instance (and everything it recorded).
     pub destroy: unsafe extern "C" fn(handle: *mut c_void),
+    /// Runs agent op `op` (`OP_AGENT_*`) on an agent instance with a text argument and
+    /// tensor inputs; outputs go to the sink as each op documents.
+    pub agent: unsafe extern "C" fn(handle: *mut c_void, op: u32, text: AbiStr, inputs: *const AbiTensor, n_inputs: usize, out: *const AbiSink) -> i32,
 }
 
 impl AbiStr {

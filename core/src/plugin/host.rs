@@ -2,7 +2,7 @@
 //! components as [`FieldHead`] / [`AuxLoss`] whose ops are nodes of the host's graph.
 
 use std::cell::{Cell, RefCell};
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::ffi::c_void;
 use std::mem::ManuallyDrop;
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -13,9 +13,9 @@ use serde::Deserialize;
 
 use super::abi::*;
 use crate::autograd::{Graph, Param, Var};
-use crate::components::{AuxInputs, AuxLoss, ComponentConfig, FieldHead};
+use crate::components::{Agent, AuxInputs, AuxLoss, ComponentConfig, FieldHead, Observation, Transition};
 use crate::error::{Error, Result};
-use crate::registry::{AuxLossFactory, Entry, FieldHeadFactory, Kind, Origin};
+use crate::registry::{AgentFactory, AuxLossFactory, Entry, FieldHeadFactory, Kind, Origin};
 use crate::rng::Rng;
 use crate::tensor::Tensor;
 
@@ -143,6 +143,7 @@ impl LoadedPlugin {
         let kind = |k: &str| match k {
             "field_head" => Some(Kind::FieldHead),
             "aux_loss" => Some(Kind::AuxLoss),
+            "agent" => Some(Kind::Agent),
             _ => None,
         };
         self.desc
@@ -173,6 +174,12 @@ impl LoadedPlugin {
     pub fn field_head_factory(self: &Rc<Self>, name: &str) -> FieldHeadFactory {
         let (plugin, name) = (self.clone(), name.to_string());
         Rc::new(move |config, rng| Ok(Box::new(PluginHead::create(&plugin, &name, config, rng)?) as Box<dyn FieldHead>))
+    }
+
+    /// A registry factory for agent `name`.
+    pub fn agent_factory(self: &Rc<Self>, name: &str) -> AgentFactory {
+        let (plugin, name) = (self.clone(), name.to_string());
+        Rc::new(move |config| Ok(Box::new(PluginAgent::create(&plugin, &name, config)?) as Box<dyn Agent>))
     }
 
     /// A registry factory for aux loss `name`.
@@ -307,6 +314,13 @@ fn op_name(op: u32) -> &'static str {
         OP_HEAD_FORWARD => "forward",
         OP_HEAD_LOSS => "loss",
         OP_AUX_LOSS => "aux loss",
+        OP_AGENT_ACT => "act",
+        OP_AGENT_OBSERVE => "observe",
+        OP_AGENT_UPDATE => "update",
+        OP_AGENT_SAVE => "save",
+        OP_AGENT_LOAD => "load",
+        OP_AGENT_INFO => "info",
+        OP_AGENT_STATE => "state",
         _ => "op",
     }
 }
@@ -447,5 +461,97 @@ impl AuxLoss for PluginAuxLoss {
     }
     fn params(&self) -> Vec<Param> {
         self.params.clone()
+    }
+}
+
+/// A plugin's agent, driven through [`PluginVTable::agent`]: observations cross as f32
+/// buffers (frame bytes as values 0..=255), results come back through the sink.
+pub struct PluginAgent {
+    instance: Rc<Instance>,
+    name: String,
+}
+
+impl PluginAgent {
+    pub fn create(plugin: &Rc<LoadedPlugin>, name: &str, config: &ComponentConfig) -> Result<Self> {
+        // Agents seed themselves from their config; the create seed is unused.
+        let (instance, _, _) = plugin.create(KIND_AGENT, name, config, &mut Rng::new(0))?;
+        Ok(PluginAgent { instance, name: name.to_string() })
+    }
+
+    /// Runs agent op `op`; returns what the plugin sent.
+    fn run(&self, op: u32, text: &str, inputs: &[Tensor]) -> Result<Collector> {
+        let vecs: Vec<Vec<f32>> = inputs.iter().map(Tensor::to_vec).collect();
+        let abi: Vec<AbiTensor> = inputs.iter().zip(&vecs).map(|(t, v)| AbiTensor::borrow(v, t.shape())).collect();
+        let mut sink = Collector::default();
+        let inst = &self.instance;
+        let status = unsafe { (inst.plugin.table().agent)(inst.handle, op, AbiStr::from_str(text), abi.as_ptr(), abi.len(), &sink.abi()) };
+        sink.check(status, &format!("agent {} {}", self.name, op_name(op))).map_err(|m| inst.plugin.error(m))?;
+        Ok(sink)
+    }
+
+    fn json(&self, op: u32) -> Result<serde_json::Value> {
+        let mut sink = self.run(op, "", &[])?;
+        let text = sink.texts.pop().unwrap_or_default();
+        serde_json::from_str(&text).map_err(|e| self.instance.plugin.error(format!("agent {} {}: not JSON ({e}): {text}", self.name, op_name(op))))
+    }
+}
+
+/// The tensors an observation crosses the boundary as.
+fn observation_tensors(obs: &Observation<'_>) -> Vec<Tensor> {
+    match obs {
+        Observation::Vector(t) => vec![(*t).clone()],
+        Observation::Frames(f) => {
+            let [b, k, v, h, w] = f.shape;
+            let images: Vec<f32> = f.images.iter().map(|&x| x as f32).collect();
+            vec![Tensor::from_vec(images, &[b, k, v, h, w, 3]), Tensor::from_slice(f.poses, &[b, k, v, 4, 4])]
+        }
+    }
+}
+
+impl Agent for PluginAgent {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn act(&mut self, observation: &Observation<'_>, deterministic: bool) -> Result<Tensor> {
+        let mut sink = self.run(OP_AGENT_ACT, if deterministic { "deterministic" } else { "" }, &observation_tensors(observation))?;
+        sink.tensors.remove(&0).ok_or_else(|| self.instance.plugin.error(format!("agent {} act: no action", self.name)))
+    }
+
+    fn observe(&mut self, t: &Transition<'_>) -> Result<()> {
+        let mut inputs = observation_tensors(&t.observation);
+        inputs.push(Tensor::from_slice(t.action, &[t.action.len()]));
+        inputs.push(Tensor::from_vec(vec![t.reward], &[1]));
+        inputs.extend(observation_tensors(&t.next_observation));
+        self.run(OP_AGENT_OBSERVE, if t.terminal { "terminal" } else { "" }, &inputs).map(|_| ())
+    }
+
+    fn updates_due(&self) -> usize {
+        self.info()["updates_due"].as_u64().unwrap_or(0) as usize
+    }
+
+    fn update(&mut self) -> Result<BTreeMap<String, f32>> {
+        let v = self.json(OP_AGENT_UPDATE)?;
+        serde_json::from_value(v).map_err(|e| self.instance.plugin.error(format!("agent {} update: metrics {e}", self.name)))
+    }
+
+    /// The plugin's info; a failing call gives `{"error": message}`.
+    fn info(&self) -> serde_json::Value {
+        self.json(OP_AGENT_INFO).unwrap_or_else(|e| serde_json::json!({"error": e.to_string()}))
+    }
+
+    fn state_tensors(&self) -> Vec<(String, Tensor)> {
+        match self.run(OP_AGENT_STATE, "", &[]) {
+            Ok(mut sink) => std::mem::take(&mut sink.texts).into_iter().enumerate().filter_map(|(j, n)| Some((n, sink.tensors.remove(&j)?))).collect(),
+            Err(_) => Vec::new(),
+        }
+    }
+
+    fn save(&self, path: &Path) -> Result<()> {
+        self.run(OP_AGENT_SAVE, &path.to_string_lossy(), &[]).map(|_| ())
+    }
+
+    fn load(&mut self, path: &Path) -> Result<()> {
+        self.run(OP_AGENT_LOAD, &path.to_string_lossy(), &[]).map(|_| ())
     }
 }

@@ -24,7 +24,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use super::abi::*;
 use crate::autograd::{Graph, Param, Var};
-use crate::components::{AuxInputs, AuxLoss, ComponentConfig, FieldHead};
+use crate::components::{Agent, AuxInputs, AuxLoss, ComponentConfig, FieldHead, Frames, Observation, Transition};
 use crate::error::Result;
 use crate::rng::Rng;
 use crate::tensor::Tensor;
@@ -49,11 +49,22 @@ pub struct AuxDecl {
 }
 
 /// What a plugin offers.
+/// Makes an agent from its JSON config.
+pub type AgentFactory = fn(&ComponentConfig) -> Result<Box<dyn Agent>>;
+
+/// An agent a plugin offers.
+pub struct AgentDecl {
+    pub name: &'static str,
+    pub description: &'static str,
+    pub create: AgentFactory,
+}
+
 pub struct PluginInfo {
     pub name: &'static str,
     pub version: &'static str,
     pub field_heads: Vec<HeadDecl>,
     pub aux_losses: Vec<AuxDecl>,
+    pub agents: Vec<AgentDecl>,
 }
 
 /// Implemented by [`crate::export_plugin!`] for the plugin crate.
@@ -73,12 +84,14 @@ pub const fn vtable<P: PluginDef>() -> PluginVTable {
         backward: backward_fn,
         release: release_fn,
         destroy: destroy_fn,
+        agent: agent_fn,
     }
 }
 
 enum Component {
     Head(Box<dyn FieldHead>),
     Aux(Box<dyn AuxLoss>),
+    Agent(RefCell<Box<dyn Agent>>),
 }
 
 struct Saved {
@@ -136,9 +149,10 @@ unsafe extern "C" fn describe<P: PluginDef>(out: *const AbiSink) -> i32 {
         let info = P::info();
         let heads = info.field_heads.iter().map(|h| serde_json::json!({"kind": "field_head", "name": h.name, "description": h.description}));
         let aux = info.aux_losses.iter().map(|a| serde_json::json!({"kind": "aux_loss", "name": a.name, "description": a.description}));
+        let agents = info.agents.iter().map(|a| serde_json::json!({"kind": "agent", "name": a.name, "description": a.description}));
         let desc = serde_json::json!({
             "plugin": info.name, "version": info.version, "core_version": crate::VERSION,
-            "components": heads.chain(aux).collect::<Vec<_>>(),
+            "components": heads.chain(aux).chain(agents).collect::<Vec<_>>(),
         });
         send_text(out, &desc.to_string());
         Ok(())
@@ -160,6 +174,10 @@ unsafe extern "C" fn create<P: PluginDef>(kind: u32, name: AbiStr, config_json: 
                 let decl = info.aux_losses.iter().find(|a| a.name == name).ok_or_else(|| plugin_error(format!("{} has no aux loss {name}", info.name)))?;
                 Component::Aux((decl.create)(&config, &mut rng)?)
             }
+            KIND_AGENT => {
+                let decl = info.agents.iter().find(|a| a.name == name).ok_or_else(|| plugin_error(format!("{} has no agent {name}", info.name)))?;
+                Component::Agent(RefCell::new((decl.create)(&config)?))
+            }
             k => return Err(plugin_error(format!("unknown component kind {k}"))),
         };
         let (info_json, params) = match &component {
@@ -169,6 +187,7 @@ unsafe extern "C" fn create<P: PluginDef>(kind: u32, name: AbiStr, config_json: 
                 h.params(),
             ),
             Component::Aux(a) => (serde_json::json!({"name": a.name(), "weight": a.weight()}), a.params()),
+            Component::Agent(a) => (a.borrow().info(), vec![]),
         };
         send_text(out, &info_json.to_string());
         let instance = Box::new(Instance { component, params, saved: RefCell::default(), next_id: Cell::new(1) });
@@ -231,6 +250,74 @@ fn run(inst: &Instance, g: &Graph, op: u32, inputs: &[Option<Tensor>]) -> Result
         }
         (_, op) => Err(plugin_error(format!("op {op} does not apply to this component"))),
     }
+}
+
+/// An observation from agent inputs starting at `at`: one tensor (vectors) or two
+/// (images as f32 byte values, poses) when the agent reads frames. Returns it with the
+/// number of inputs it used; `bytes` holds the images converted back to u8.
+fn observation<'a>(inputs: &'a [Option<Tensor>], at: usize, frames: bool, bytes: &'a mut Vec<u8>) -> Result<(Observation<'a>, usize)> {
+    let first = inputs.get(at).and_then(Option::as_ref).ok_or_else(|| plugin_error(format!("input {at} (observation) is missing")))?;
+    if !frames {
+        return Ok((Observation::Vector(first), 1));
+    }
+    let poses = inputs.get(at + 1).and_then(Option::as_ref).ok_or_else(|| plugin_error(format!("input {} (poses) is missing", at + 1)))?;
+    let sh = first.shape();
+    if sh.len() != 6 {
+        return Err(plugin_error(format!("frames of shape {sh:?}, expected [B, K, V, H, W, 3]")));
+    }
+    *bytes = first.data().iter().map(|&v| v as u8).collect();
+    Ok((Observation::Frames(Frames { images: bytes, poses: poses.data(), shape: [sh[0], sh[1], sh[2], sh[3], sh[4]] }), 2))
+}
+
+fn run_agent(agent: &RefCell<Box<dyn Agent>>, op: u32, text: &str, inputs: &[Option<Tensor>], out: *const AbiSink) -> Result<()> {
+    let mut agent = agent.borrow_mut();
+    // An agent reads frames when its first input is an image batch (rank 6).
+    let frames = inputs.first().and_then(Option::as_ref).is_some_and(|t| t.rank() == 6);
+    match op {
+        OP_AGENT_ACT => {
+            let mut bytes = Vec::new();
+            let (obs, _) = observation(inputs, 0, frames, &mut bytes)?;
+            send_tensor(out, 0, &agent.act(&obs, text == "deterministic")?);
+        }
+        OP_AGENT_OBSERVE => {
+            let (mut b1, mut b2) = (Vec::new(), Vec::new());
+            let (obs, n) = observation(inputs, 0, frames, &mut b1)?;
+            let action = required(inputs, n, "action")?;
+            let reward = required(inputs, n + 1, "reward")?;
+            let (next, _) = observation(inputs, n + 2, frames, &mut b2)?;
+            let t = Transition { observation: obs, action: action.data(), reward: reward.data()[0], next_observation: next, terminal: text == "terminal" };
+            agent.observe(&t)?;
+        }
+        OP_AGENT_UPDATE => {
+            let metrics = agent.update()?;
+            send_text(out, &serde_json::to_string(&metrics).expect("metrics serialise"));
+        }
+        OP_AGENT_SAVE => agent.save(std::path::Path::new(text))?,
+        OP_AGENT_LOAD => agent.load(std::path::Path::new(text))?,
+        OP_AGENT_INFO => {
+            let mut info = agent.info();
+            info["updates_due"] = agent.updates_due().into();
+            send_text(out, &info.to_string());
+        }
+        OP_AGENT_STATE => {
+            for (j, (name, t)) in agent.state_tensors().iter().enumerate() {
+                send_text(out, name);
+                send_tensor(out, j, t);
+            }
+        }
+        op => return Err(plugin_error(format!("op {op} is not an agent op"))),
+    }
+    Ok(())
+}
+
+unsafe extern "C" fn agent_fn(handle: *mut c_void, op: u32, text: AbiStr, inputs: *const AbiTensor, n_inputs: usize, out: *const AbiSink) -> i32 {
+    guard(out, || {
+        let inst = instance(handle);
+        let Component::Agent(agent) = &inst.component else {
+            return Err(plugin_error("agent op on a component that is not an agent".into()));
+        };
+        run_agent(agent, op, &text.to_string_lossy(), &read_tensors(inputs, n_inputs), out)
+    })
 }
 
 unsafe fn read_tensors(ptr: *const AbiTensor, n: usize) -> Vec<Option<Tensor>> {
@@ -312,7 +399,8 @@ macro_rules! export_plugin {
         name: $name:expr,
         version: $version:expr,
         field_heads: [$($hname:literal => $hfactory:path : $hdesc:literal),* $(,)?],
-        aux_losses: [$($aname:literal => $afactory:path : $adesc:literal),* $(,)?] $(,)?
+        aux_losses: [$($aname:literal => $afactory:path : $adesc:literal),* $(,)?]
+        $(, agents: [$($gname:literal => $gfactory:path : $gdesc:literal),* $(,)?])? $(,)?
     ) => {
         #[doc(hidden)]
         pub struct __SnerlPluginDef;
@@ -324,6 +412,7 @@ macro_rules! export_plugin {
                     version: $version,
                     field_heads: vec![$($crate::plugin::sdk::HeadDecl { name: $hname, description: $hdesc, create: $hfactory }),*],
                     aux_losses: vec![$($crate::plugin::sdk::AuxDecl { name: $aname, description: $adesc, create: $afactory }),*],
+                    agents: vec![$($($crate::plugin::sdk::AgentDecl { name: $gname, description: $gdesc, create: $gfactory }),*)?],
                 }
             }
         }

@@ -9,7 +9,9 @@ use std::path::{Path, PathBuf};
 /// Directories searched: `SNERL_TEST_PLUGIN_DIR`, then `$CARGO_TARGET_DIR` and the
 /// workspace's `target/`, each with `release/` and `debug/`.
 fn search_dirs() -> Vec<PathBuf> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf();
+    // The workspace root: the nearest ancestor of the testing crate with a Cargo.lock.
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let root = manifest.ancestors().skip(1).find(|d| d.join("Cargo.lock").is_file()).unwrap_or(manifest).to_path_buf();
     let mut targets = vec![];
     if let Some(d) = std::env::var_os("SNERL_TEST_PLUGIN_DIR") {
         targets.push(PathBuf::from(d));

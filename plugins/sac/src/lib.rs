@@ -2,11 +2,13 @@
 //!
 //! [`sac`] holds the algorithm, readable top to bottom; [`replay`] the replay buffer and the
 //! frame stack; [`encoders`] and [`pixel_replay`] the pixel encoder modes (frames through
-//! the agent's own copies of a pretrained encoder). The agent implements [`snerl_core::components::Agent`]. Built as an rlib
+//! the agent's own copies of a pretrained encoder). [`plugin`] exports the agent as `sac`
+//! through the plugin C ABI; the cdylib is what `snerl` loads. The agent implements [`snerl_core::components::Agent`]. Built as an rlib
 //! (linked into the Python extension) and a cdylib (the dynamic-plugin form, once the plugin
 //! ABI in `snerl_core::plugin` exists).
 
 pub mod encoders;
+pub mod plugin;
 pub mod pixel_replay;
 pub mod replay;
 pub mod sac;

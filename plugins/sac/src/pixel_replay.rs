@@ -15,6 +15,7 @@
 use std::collections::HashMap;
 
 use snerl_core::checkpoint::{ByteTensor, Checkpoint};
+pub use snerl_core::data::pixels::push_chw;
 use snerl_core::{Error, Result, Rng, Tensor};
 
 /// Frame slots allocated together.
@@ -321,11 +322,3 @@ impl PixelReplay {
     }
 }
 
-/// Appends images u8 [n, H, W, 3] (`pixels = H * W` each) as floats [n, 3, H, W] in [0, 1].
-pub fn push_chw(images: &[u8], pixels: usize, out: &mut Vec<f32>) {
-    for image in images.chunks_exact(pixels * 3) {
-        for c in 0..3 {
-            out.extend(image.iter().skip(c).step_by(3).map(|&b| b as f32 / 255.0));
-        }
-    }
-}

@@ -803,7 +803,28 @@ impl Agent for SacAgent {
         Ok(())
     }
 
-    fn update(&mut self) -> BTreeMap<String, f32> {
+    fn updates_due(&self) -> usize {
+        SacAgent::updates_due(self)
+    }
+
+    /// `{"config": SacConfig, "alpha", "updates", "observed", "replay_len"}`.
+    fn info(&self) -> serde_json::Value {
+        serde_json::json!({
+            // Through the text form: f32 fields keep their shortest decimal form (0.001, not
+            // 0.0010000000474974513 as an f64 value would).
+            "config": serde_json::from_str::<serde_json::Value>(&self.config.to_json()).expect("config serialises"),
+            "alpha": self.alpha(), "updates": self.updates, "observed": self.observed, "replay_len": self.replay.len(),
+        })
+    }
+
+    fn state_tensors(&self) -> Vec<(String, Tensor)> {
+        self.state().0
+    }
+
+    fn update(&mut self) -> Result<BTreeMap<String, f32>> {
+        if self.replay.is_empty() {
+            return Err(Error::invalid("sac update", "replay buffer", "empty: observe transitions first"));
+        }
         let (b, a) = (self.config.batch_size, self.config.action_dim);
         let mut rng = self.rng(STREAM_UPDATE, self.updates);
         match &self.replay {
@@ -811,13 +832,13 @@ impl Agent for SacAgent {
                 let batch = r.sample(b, &mut rng);
                 let noise_next = rng.normal_tensor(&[b, a], 0.0, 1.0);
                 let noise = rng.normal_tensor(&[b, a], 0.0, 1.0);
-                self.update_with(&batch, &noise_next, &noise)
+                Ok(self.update_with(&batch, &noise_next, &noise))
             }
             Replay::Frames(r) => {
                 let batch = r.sample(b, &mut rng);
                 let noise_next = rng.normal_tensor(&[b, a], 0.0, 1.0);
                 let noise = rng.normal_tensor(&[b, a], 0.0, 1.0);
-                self.update_with_frames(&batch, &noise_next, &noise)
+                Ok(self.update_with_frames(&batch, &noise_next, &noise))
             }
         }
     }

@@ -70,7 +70,7 @@ fn run(agent: &mut SacAgent, first: u64, episodes: u64, steps: u64) {
             let obs = Observation::Frames(Frames { images: &im, poses: &po, shape: [1, K, V, S, S] });
             let action = agent.act(&obs, false).unwrap();
             for _ in 0..agent.updates_due() {
-                agent.update();
+                agent.update().unwrap();
             }
             let next = stack.push(frame(ep, t));
             let (nim, npo) = (next.images(), next.poses());

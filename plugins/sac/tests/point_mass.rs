@@ -53,7 +53,7 @@ fn train(agent: &mut SacAgent, first: u64, episodes: u64) {
             let o = Tensor::from_vec(obs.clone(), &[1, obs.len()]);
             let action = agent.act(&Observation::Vector(&o), false).unwrap();
             for _ in 0..agent.updates_due() {
-                agent.update();
+                agent.update().unwrap();
             }
             let (reward, over) = env.step(action.data());
             let next = fs.push(&env.frame()).to_vec();

@@ -1,4 +1,5 @@
-"""Downstream RL with SAC (the Rust agent ``snerl._snerl.Sac``) on Meta-World.
+"""Downstream RL with SAC (the Rust agent ``sac`` of the ``snerl-sac`` plugin, driven
+through the plugin C ABI as :class:`snerl._snerl.Agent`) on Meta-World.
 
 Shared by ``snerl train-sac`` and ``recipes/train_sac.py``. A run directory holds:
 
@@ -157,39 +158,62 @@ def make_env(cfg: RunConfig, seed: int, encoder=None):
     return PixelEnv(cfg.task, repeat, seed, encoder, raw=cfg.encoder_mode != "frozen", cameras=cfg.cameras)
 
 
-class Frames:
-    """The last ``k`` raw frames (images, poses) of an episode, stacked as the agent takes
-    them: images [k, V, H, W, 3], poses [k, V, 4, 4] (the first frame repeated on reset)."""
+class FrameStack:
+    """The last ``k`` frames of an episode, oldest first; ``reset(frame)`` fills every slot
+    with the first frame (as the reference's ``FrameStack`` wrapper), ``push(frame)`` drops
+    the oldest. A frame is a vector [frame_dim] (stacked: [k * frame_dim]) or a pair
+    (images uint8 [V, H, W, 3], poses float32 [V, 4, 4]) (stacked: images [k, V, H, W, 3],
+    poses [k, V, 4, 4])."""
 
-    def __init__(self, k: int):
-        self.k = k
+    def __init__(self, k: int, frame_dim: int | None = None):
+        if k < 1 or (frame_dim is not None and frame_dim < 1):
+            raise ValueError(f"FrameStack: expected k >= 1 and frame_dim >= 1, got {k} and {frame_dim}")
+        self.k, self.frame_dim = k, frame_dim
+
+    def _check(self, frame):
+        if self.frame_dim is not None and np.shape(frame) != (self.frame_dim,):
+            raise ValueError(f"FrameStack: frame of shape {np.shape(frame)}, expected ({self.frame_dim},)")
 
     def reset(self, frame):
-        images, poses = frame
-        self.images = np.repeat(images[None], self.k, axis=0)
-        self.poses = np.repeat(poses[None], self.k, axis=0)
-        return self.images, self.poses
+        self._check(frame)
+        parts = frame if isinstance(frame, tuple) else (frame,)
+        self.stacked = tuple(np.repeat(np.asarray(p)[None], self.k, axis=0) for p in parts)
+        return self.observation()
 
     def push(self, frame):
-        images, poses = frame
-        self.images = np.concatenate([self.images[1:], images[None]])
-        self.poses = np.concatenate([self.poses[1:], poses[None]])
-        return self.images, self.poses
+        self._check(frame)
+        parts = frame if isinstance(frame, tuple) else (frame,)
+        self.stacked = tuple(np.concatenate([s[1:], np.asarray(p)[None]]) for s, p in zip(self.stacked, parts))
+        return self.observation()
+
+    def observation(self):
+        if len(self.stacked) == 1:
+            return np.ascontiguousarray(self.stacked[0].reshape(-1), dtype=np.float32)
+        return self.stacked
+
+
+def make_sac(config: dict, encoder=None):
+    """The ``sac`` agent of the ``snerl-sac`` plugin (:class:`snerl._snerl.Agent`) from
+    ``SacConfig`` fields; ``encoder`` (a :class:`snerl._snerl.PixelEncoder`) is the
+    pretrained encoder the pixel modes copy."""
+    from snerl._snerl import Agent
+
+    if encoder is not None:
+        config = {**config, "encoder": json.loads(encoder.source_json)}
+    return Agent("sac", json.dumps(config))
 
 
 class AgentIO:
-    """How the loop talks to the agent: vectors (``act`` / ``observe`` with ``FrameStack``)
-    or stacked frames (``act_frames`` / ``observe_frames``)."""
+    """How the loop talks to the agent: stacked vectors (``act`` / ``observe``) or stacked
+    frames (``act_frames`` / ``observe_frames``)."""
 
     def __init__(self, agent, env, frame_stack: int):
         self.agent, self.k = agent, frame_stack
         self.frames = isinstance(env, PixelEnv) and env.raw
         self.frame_dim = env.frame_dim
 
-    def stack(self):
-        from snerl._snerl import FrameStack
-
-        return Frames(self.k) if self.frames else FrameStack(self.k, self.frame_dim)
+    def stack(self) -> FrameStack:
+        return FrameStack(self.k, None if self.frames else self.frame_dim)
 
     def act(self, obs, deterministic: bool = False):
         if self.frames:
@@ -260,12 +284,10 @@ def plot_curve(log_path: Path, png_path: Path, title: str) -> None:
 def make_agent(cfg: RunConfig):
     """A fresh agent for ``cfg``, its training environment and the pixel encoder (None for
     ``state``)."""
-    from snerl._snerl import Sac
-
     encoder = None if cfg.encoder == "state" else load_encoder(cfg.encoder, cfg.seed, cfg.image_size)
     env = make_env(cfg, cfg.seed, encoder)
     config = sac_config(cfg, env)
-    agent = Sac(json.dumps(config), encoder if config.get("encoder_mode", "none") != "none" else None)
+    agent = make_sac(config, encoder if config.get("encoder_mode", "none") != "none" else None)
     return agent, env, encoder
 
 

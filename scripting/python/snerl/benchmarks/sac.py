@@ -26,12 +26,12 @@ def add_arguments(parser) -> None:
 
 
 def _agent(frame_dim: int, action_dim: int, overrides: dict, encoder=None, mode: str = "none"):
-    from snerl._snerl import Sac
+    from snerl.rl import make_sac
 
     # No random steps: the timed updates run the full network sizes from the first call.
     cfg = {"frame_dim": frame_dim, "action_dim": action_dim, "initial_random_steps": 0,
            "encoder_mode": mode, **overrides}
-    return Sac(json.dumps(cfg), encoder)
+    return make_sac(cfg, encoder)
 
 
 def _fill_frames(agent, n: int, views: int, size: int, rng) -> None:
@@ -54,7 +54,7 @@ def _fill_frames(agent, n: int, views: int, size: int, rng) -> None:
 
 def _fill(agent, frame_dim: int, n: int, rng) -> None:
     """n transitions of random frames (stacked consistently) and actions."""
-    from snerl._snerl import FrameStack
+    from snerl.rl import FrameStack
 
     cfg = json.loads(agent.config_json)
     fs = FrameStack(cfg["frame_stack"], frame_dim)
