@@ -10,7 +10,9 @@
 use faer::Par;
 use rayon::prelude::*;
 
-use super::matmul::{gemm, par_for, Transpose};
+use std::mem::MaybeUninit;
+
+use super::matmul::{assume_init, gemm, gemm_init, par_for, uninit_buffer, Transpose};
 use super::Tensor;
 
 /// The activation fused into a linear layer.
@@ -97,22 +99,34 @@ impl<'a> ForwardWeights<'a> {
         }
     }
 
-    /// `y (r x out) (+)= x (r x k) W_i^T`.
-    fn multiply(&self, i: usize, y: &mut [f32], accumulate: bool, x: &[f32], (r, k, out): (usize, usize, usize), par: Par) {
+    /// `y (r x out) += x (r x k) W_i^T`.
+    fn accumulate(&self, i: usize, y: &mut [f32], x: &[f32], (r, k, out): (usize, usize, usize), par: Par) {
         match self {
-            ForwardWeights::Transposed(wts) => gemm(y, accumulate, x, (r, k), Transpose::No, &wts[i], (k, out), Transpose::No, par),
-            ForwardWeights::AsStored(ws) => gemm(y, accumulate, x, (r, k), Transpose::No, ws[i], (out, k), Transpose::Yes, par),
+            ForwardWeights::Transposed(wts) => gemm(y, true, x, (r, k), Transpose::No, &wts[i], (k, out), Transpose::No, par),
+            ForwardWeights::AsStored(ws) => gemm(y, true, x, (r, k), Transpose::No, ws[i], (out, k), Transpose::Yes, par),
+        }
+    }
+
+    /// `y (r x out) = x (r x k) W_i^T` into a block with no values yet.
+    fn write<'y>(&self, i: usize, y: &'y mut [MaybeUninit<f32>], x: &[f32], (r, k, out): (usize, usize, usize), par: Par) -> &'y mut [f32] {
+        match self {
+            ForwardWeights::Transposed(wts) => gemm_init(y, x, (r, k), Transpose::No, &wts[i], (k, out), Transpose::No, par),
+            ForwardWeights::AsStored(ws) => gemm_init(y, x, (r, k), Transpose::No, ws[i], (out, k), Transpose::Yes, par),
         }
     }
 }
 
-/// Forward of the block of rows starting at `row0` into `y` (r x out).
-fn forward_block(y: &mut [f32], row0: usize, xs: &[&[f32]], weights: &ForwardWeights<'_>, d: &LinearDims, par: Par) {
+#[allow(clippy::too_many_arguments)]
+/// Forward of the block of rows starting at `row0` into `y` (r x out, no values yet), then
+/// bias and activation while the block is in cache.
+fn forward_block(y: &mut [MaybeUninit<f32>], row0: usize, xs: &[&[f32]], weights: &ForwardWeights<'_>, d: &LinearDims, b: Option<&[f32]>, act: Activation, par: Par) {
     let r = y.len() / d.out;
-    for (i, x) in xs.iter().enumerate() {
-        let k = d.ins[i];
-        weights.multiply(i, y, i > 0, &x[row0 * k..(row0 + r) * k], (r, k, d.out), par);
+    let rows = |i: usize| &xs[i][row0 * d.ins[i]..(row0 + r) * d.ins[i]];
+    let y = weights.write(0, y, rows(0), (r, d.ins[0], d.out), par);
+    for i in 1..xs.len() {
+        weights.accumulate(i, y, rows(i), (r, d.ins[i], d.out), par);
     }
+    epilogue(y, d.out, b, act);
 }
 
 /// What backward returns: gradients of each input (when asked), each weight, and the bias.
@@ -156,7 +170,7 @@ impl Backward<'_> {
     /// Backward of rows `row0..row0 + r`: accumulates into `acc`, writes the block's rows of
     /// each needed input gradient into `dxs[i]` (which holds exactly those rows); `dz` (r x out)
     /// is scratch for the masked gradient, fully overwritten.
-    fn block(&self, row0: usize, r: usize, dz: &mut [f32], acc: &mut Partial, dxs: &mut [&mut [f32]], par: Par) {
+    fn block(&self, row0: usize, r: usize, dz: &mut [f32], acc: &mut Partial, dxs: &mut [&mut [MaybeUninit<f32>]], par: Par) {
         let d = &self.d;
         let rows = row0 * d.out..(row0 + r) * d.out;
         let (dy, y) = (&self.dy[rows.clone()], &self.y[rows]);
@@ -175,20 +189,20 @@ impl Backward<'_> {
             let xb = &self.xs[i][row0 * k..(row0 + r) * k];
             gemm(&mut acc.weights[i], true, dz, (r, d.out), Transpose::Yes, xb, (r, k), Transpose::No, par);
             if self.need_input[i] {
-                gemm(dxs[i], false, dz, (r, d.out), Transpose::No, self.ws[i], (d.out, k), Transpose::No, par);
+                gemm_init(dxs[i], dz, (r, d.out), Transpose::No, self.ws[i], (d.out, k), Transpose::No, par);
             }
         }
     }
 
     /// Backward of a chunk of rows, block by block, into a fresh partial.
-    fn chunk(&self, row0: usize, rows: usize, dxs: &mut [&mut [f32]], par: Par) -> Partial {
+    fn chunk(&self, row0: usize, rows: usize, dxs: &mut [&mut [MaybeUninit<f32>]], par: Par) -> Partial {
         let mut acc = Partial::zeros(&self.d);
         // One scratch block for the whole chunk, not a fresh allocation per block.
         let mut dz = vec![0.0f32; BACKWARD_BLOCK_ROWS.min(rows) * self.d.out];
         let mut start = 0;
         while start < rows {
             let r = BACKWARD_BLOCK_ROWS.min(rows - start);
-            let mut block_dxs: Vec<&mut [f32]> = dxs
+            let mut block_dxs: Vec<&mut [MaybeUninit<f32>]> = dxs
                 .iter_mut()
                 .zip(&self.d.ins)
                 .map(|(dx, &k)| if dx.is_empty() { &mut [][..] } else { &mut dx[start * k..(start + r) * k] })
@@ -208,18 +222,18 @@ impl Tensor {
         let xd: Vec<&[f32]> = xs.iter().map(|x| x.data()).collect();
         let weights = ForwardWeights::new(ws, &d);
         let bd = b.map(|b| b.data());
-        let mut y = vec![0.0f32; d.rows * d.out];
+        // No zero-fill: every block's first GEMM writes all of it.
+        let mut y = uninit_buffer(d.rows * d.out);
         if d.rows >= 2 * FORWARD_BLOCK_ROWS {
             y.par_chunks_mut(FORWARD_BLOCK_ROWS * d.out).enumerate().for_each(|(blk, yb)| {
-                forward_block(yb, blk * FORWARD_BLOCK_ROWS, &xd, &weights, &d, Par::Seq);
-                epilogue(yb, d.out, bd, act);
+                forward_block(yb, blk * FORWARD_BLOCK_ROWS, &xd, &weights, &d, bd, act, Par::Seq);
             });
-        } else if d.rows > 0 {
+        } else if d.rows > 0 && d.out > 0 {
             let par = par_for(d.rows, d.ins.iter().sum(), d.out);
-            forward_block(&mut y, 0, &xd, &weights, &d, par);
-            epilogue(&mut y, d.out, bd, act);
+            forward_block(&mut y, 0, &xd, &weights, &d, bd, act, par);
         }
-        Tensor::from_vec(y, &[d.rows, d.out])
+        // SAFETY: the blocks cover every row (no rows or no outputs: nothing to write).
+        Tensor::from_vec(unsafe { assume_init(y) }, &[d.rows, d.out])
     }
 
     /// Backward of [`Tensor::linear`]: `y` is its output (the ReLU mask is read from it), `dy`
@@ -236,8 +250,9 @@ impl Tensor {
         let d = dims(xs, ws, None);
         assert_eq!(dy.shape(), &[d.rows, d.out], "linear backward gradient shape");
         let (rows, ins) = (d.rows, d.ins.clone());
-        let mut dxs: Vec<Vec<f32>> =
-            ins.iter().zip(need_input).map(|(&k, &need)| if need { vec![0.0; rows * k] } else { Vec::new() }).collect();
+        // No zero-fill: every block's input-gradient GEMM writes all of its rows.
+        let mut dxs: Vec<Vec<MaybeUninit<f32>>> =
+            ins.iter().zip(need_input).map(|(&k, &need)| if need { uninit_buffer(rows * k) } else { Vec::new() }).collect();
         let bw = Backward {
             d,
             xs: xs.iter().map(|x| x.data()).collect(),
@@ -249,12 +264,12 @@ impl Tensor {
         };
         let total = if rows < 2 * BACKWARD_CHUNK_ROWS {
             let par = par_for(rows, bw.d.out, ins.iter().sum());
-            let mut all: Vec<&mut [f32]> = dxs.iter_mut().map(|v| v.as_mut_slice()).collect();
+            let mut all: Vec<&mut [MaybeUninit<f32>]> = dxs.iter_mut().map(|v| v.as_mut_slice()).collect();
             bw.chunk(0, rows, &mut all, if rows > BACKWARD_BLOCK_ROWS { Par::Seq } else { par })
         } else {
             // Split every input gradient into the chunks' row ranges, then run chunks in parallel.
             let nchunks = rows.div_ceil(BACKWARD_CHUNK_ROWS);
-            let mut per_chunk: Vec<Vec<&mut [f32]>> = (0..nchunks).map(|_| Vec::new()).collect();
+            let mut per_chunk: Vec<Vec<&mut [MaybeUninit<f32>]>> = (0..nchunks).map(|_| Vec::new()).collect();
             for (dx, &k) in dxs.iter_mut().zip(&ins) {
                 if dx.is_empty() {
                     per_chunk.iter_mut().for_each(|c| c.push(&mut [][..]));
@@ -282,7 +297,8 @@ impl Tensor {
                 .into_iter()
                 .zip(&ins)
                 .zip(need_input)
-                .map(|((v, &k), &need)| need.then(|| Tensor::from_vec(v, &[rows, k])))
+                // SAFETY: the blocks covered every row of each needed gradient.
+                .map(|((v, &k), &need)| need.then(|| Tensor::from_vec(unsafe { assume_init(v) }, &[rows, k])))
                 .collect(),
             weights: total.weights.into_iter().zip(&ins).map(|(v, &k)| Tensor::from_vec(v, &[out, k])).collect(),
             bias: Tensor::from_vec(total.bias, &[out]),

@@ -2,6 +2,8 @@
 //! op (forward or backward) copies a matrix to transpose it.
 
 use faer::linalg::matmul::matmul as faer_matmul;
+use std::mem::MaybeUninit;
+
 use faer::{Accum, MatMut, MatRef, Par};
 
 use super::shape::numel;
@@ -44,6 +46,51 @@ pub(crate) fn gemm(
     let d = MatMut::from_row_major_slice_mut(dst, m, n);
     let beta = if accumulate { Accum::Add } else { Accum::Replace };
     faer_matmul(d, beta, av, bv, 1.0f32, par);
+}
+
+/// `dst (m x n) = op(a) op(b)` into memory that holds no values yet (an output a kernel
+/// fills entirely: no zero-fill pass); returns `dst` as initialised floats.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm_init<'d>(
+    dst: &'d mut [MaybeUninit<f32>],
+    a: &[f32],
+    (a_rows, a_cols): (usize, usize),
+    ta: Transpose,
+    b: &[f32],
+    (b_rows, b_cols): (usize, usize),
+    tb: Transpose,
+    par: Par,
+) -> &'d mut [f32] {
+    let av = view(a, a_rows, a_cols, ta);
+    let bv = view(b, b_rows, b_cols, tb);
+    assert_eq!(av.ncols(), bv.nrows(), "matmul of {}x{} by {}x{}", av.nrows(), av.ncols(), bv.nrows(), bv.ncols());
+    let (m, n) = (av.nrows(), bv.ncols());
+    assert_eq!(dst.len(), m * n, "matmul output of {} values for {m}x{n}", dst.len());
+    // SAFETY: `dst` holds m * n elements, a row-major m x n matrix; with `Accum::Replace`
+    // faer writes every element and reads none ("the preexisting values in acc are not
+    // read", faer's matmul docs; k = 0 fills zeros), so all are initialised afterwards.
+    unsafe {
+        let d = MatMut::from_raw_parts_mut(dst.as_mut_ptr() as *mut f32, m, n, n as isize, 1);
+        faer_matmul(d, Accum::Replace, av, bv, 1.0f32, par);
+        &mut *(dst as *mut [MaybeUninit<f32>] as *mut [f32])
+    }
+}
+
+/// A buffer of `n` floats with no values yet, for [`gemm_init`].
+pub(crate) fn uninit_buffer(n: usize) -> Vec<MaybeUninit<f32>> {
+    let mut v = Vec::with_capacity(n);
+    // SAFETY: `MaybeUninit` elements need no initialisation.
+    unsafe { v.set_len(n) };
+    v
+}
+
+/// The floats of a buffer whose every element was written (by [`gemm_init`]).
+///
+/// # Safety
+/// Every element of `v` must be initialised.
+pub(crate) unsafe fn assume_init(v: Vec<MaybeUninit<f32>>) -> Vec<f32> {
+    let mut v = std::mem::ManuallyDrop::new(v);
+    Vec::from_raw_parts(v.as_mut_ptr() as *mut f32, v.len(), v.capacity())
 }
 
 /// faer parallelism for a product of `m x k` by `k x n`: threads only when the work pays for them.
