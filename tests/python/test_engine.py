@@ -23,3 +23,16 @@ def test_trunk_step_is_reproducible_for_a_seed():
 
     assert run(1) == run(1)
     assert run(1) != run(2)
+
+
+def test_pretrain_bench_counts_the_trunks_matmuls():
+    from snerl.benchmarks.pretrain import matmul_flops
+
+    # The trunk part of the count equals the engine's dense count for the same trunk less
+    # the latent's share (once per scene) and layer 0's input gradient.
+    trunk = _snerl.TrunkStep(1024, pe_dim=63, latent_dim=63, width=256, depth=8, skips=[4], output_dim=4)
+    with_heads = matmul_flops(16, 64, features=False)
+    more = matmul_flops(16, 64, features=True)
+    assert more - with_heads == 6 * (256 * 256 + 256 * 384) * 16 * 64
+    assert 0 < with_heads < 2 * trunk.dense_flops
+    assert _snerl.gemm_flops_per_s(64, 64, 64, 1) > 1e6

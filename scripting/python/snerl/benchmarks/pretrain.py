@@ -1,10 +1,12 @@
 """``snerl bench pretrain``: one full SNeRL pretraining step at the paper's size.
 
 One scene: 3 views 128x128 -> encoder -> z (63); 1024 rays x 64 samples through the trunk
-(8x256, skip) with density, RGB and semantic heads, compositing, RGB MSE + 0.004 semantic
-cross-entropy, backward, Adam. Ours (``snerl._snerl.Trainer`` on a small collected dataset)
-and the same step written in PyTorch from the paper (eager) each run in a fresh subprocess
-with the same thread count; prints ms/step, rays/s and ``speedup vs torch: X.XX``.
+(8x256, skip) with density and all three heads (RGB, semantic 256 -> 256 -> 5, DINO feature
+256 -> 256 -> 384), compositing, RGB MSE + 0.004 semantic cross-entropy + 0.04 feature L1,
+backward, Adam. Ours (``snerl._snerl.Trainer`` on a small collected dataset whose teacher
+features come from a randomly initialised DINO ViT-S/8: the step's cost does not depend on
+the weights) and the same step written in PyTorch from the paper (eager) each run in a fresh
+subprocess with the same thread count; prints ms/step, rays/s and ``speedup vs torch: X.XX``.
 """
 
 from __future__ import annotations
@@ -28,19 +30,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--dataset", help="dataset to use (default: collect 1 episode of window-open)")
     parser.add_argument("--no-torch", action="store_true")
+    parser.add_argument("--no-features", action="store_true", help="RGB + semantic heads only")
     parser.add_argument("--json", metavar="PATH")
 
 
-def _ours(dataset, rays, samples, repeats):
+def _ours(dataset, rays, samples, repeats, features):
     from snerl import _snerl, pretrain
 
-    model = pretrain.model_config(dataset, features=False, aux=False)
+    model = pretrain.model_config(dataset, features=features, aux=False)
     model["samples"] = samples
     t = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps({"rays": rays}))
     return time_steps(lambda: t.train(1, None, 0), repeats)
 
 
-def _torch(rays, samples, repeats, threads, classes=5, size=128, views=3):
+def _torch(rays, samples, repeats, threads, features, classes=5, size=128, views=3, dim=384):
     import torch
     import torch.nn as nn
     import torch.nn.functional as F
@@ -73,7 +76,8 @@ def _torch(rays, samples, repeats, threads, classes=5, size=128, views=3):
             d = 126
             self.pts = nn.ModuleList([nn.Linear(d, W)] + [nn.Linear(W + d if i == 4 else W, W) for i in range(7)])
             self.alpha, self.feat, self.views, self.rgb = nn.Linear(W, 1), nn.Linear(W, W), nn.Linear(W + 27, W // 2), nn.Linear(W // 2, 3)
-            self.sem = nn.Sequential(nn.Linear(W, W), nn.Linear(W, classes))
+            self.sem = nn.Sequential(nn.Linear(W, W), nn.ReLU(), nn.Linear(W, classes))
+            self.fea = nn.Sequential(nn.Linear(W, W), nn.ReLU(), nn.Linear(W, dim)) if features else None
 
         def forward(self, x, d, z):
             inp = torch.cat([pe(x, 10), z.expand(len(x), 63)], -1)
@@ -83,14 +87,14 @@ def _torch(rays, samples, repeats, threads, classes=5, size=128, views=3):
                 if i == 4:
                     h = torch.cat([inp, h], -1)
             rgb = torch.sigmoid(self.rgb(torch.relu(self.views(torch.cat([self.feat(h), pe(d, 4)], -1)))))
-            return rgb, self.alpha(h)[..., 0], self.sem(h)
+            return rgb, self.alpha(h)[..., 0], self.sem(h), self.fea(h) if features else None
 
     enc, nerf = Enc(), Nerf()
     opt = torch.optim.Adam(list(enc.parameters()) + list(nerf.parameters()), lr=5e-4)
     imgs, poses = torch.rand(views, 3, size, size), torch.randn(views, 4, 4)
     o = torch.zeros(rays, 3)
     dirs = F.normalize(torch.randn(rays, 3), dim=-1)
-    target, sem_t = torch.rand(rays, 3), torch.randint(0, classes, (rays,))
+    target, sem_t, fea_t = torch.rand(rays, 3), torch.randint(0, classes, (rays,)), torch.randn(rays, dim)
 
     def step():
         z = enc(imgs, poses)
@@ -99,7 +103,7 @@ def _torch(rays, samples, repeats, threads, classes=5, size=128, views=3):
         lo, hi = torch.cat([t[:, :1], mids], -1), torch.cat([mids, t[:, -1:]], -1)
         t = lo + (hi - lo) * torch.rand(rays, samples)
         pts = (o[:, None] + dirs[:, None] * t[..., None]).reshape(-1, 3)
-        rgb, sigma, sem = nerf(pts, dirs[:, None].expand(rays, samples, 3).reshape(-1, 3), z)
+        rgb, sigma, sem, fea = nerf(pts, dirs[:, None].expand(rays, samples, 3).reshape(-1, 3), z)
         rgb, sigma, sem = rgb.view(rays, samples, 3), sigma.view(rays, samples), sem.view(rays, samples, classes)
         dist = torch.cat([t[:, 1:] - t[:, :-1], torch.full((rays, 1), 1e10)], -1)
         alpha = 1 - torch.exp(-F.relu(sigma) * dist)
@@ -107,6 +111,9 @@ def _torch(rays, samples, repeats, threads, classes=5, size=128, views=3):
         rgb_map = (w[..., None] * rgb).sum(1) + (1 - w.sum(1, keepdim=True))
         sem_map = (w[..., None].detach() * sem).sum(1)
         loss = F.mse_loss(rgb_map, target) + 0.004 * F.cross_entropy(sem_map, sem_t)
+        if features:
+            fea_map = (w[..., None].detach() * fea.view(rays, samples, dim)).sum(1)
+            loss = loss + 0.04 * F.l1_loss(fea_map, fea_t)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -114,15 +121,37 @@ def _torch(rays, samples, repeats, threads, classes=5, size=128, views=3):
     return time_steps(step, repeats)
 
 
+def matmul_flops(rays: int, samples: int, features: bool, classes: int = 5, dim: int = 384,
+                 width: int = 256, depth: int = 8, pe: int = 63, dirs: int = 27, views: int = 3) -> float:
+    """FLOPs of the step's matrix products (forward 2 x MACs; backward the weight and input
+    gradients, 4 x MACs, less the first layers' input gradients, which nothing needs):
+    the trunk per sample (the latent's share is once per scene), the heads per sample, the
+    encoder's convolutions (as im2col GEMMs) and fc per view."""
+    n = rays * samples
+    trunk = pe * width + (depth - 1) * width * width + pe * width  # skip re-injects PE(x)
+    heads = width * 1 + width * width + (width + dirs) * (width // 2) + (width // 2) * 3  # density, RGB
+    heads += width * width + width * classes + (width * width + width * dim if features else 0)
+    first_inputs = pe * width  # layer 0's input gradient is not needed
+    per_sample = 6 * (trunk + heads) - 2 * first_inputs
+    convs, hw = [], 128
+    for i, (c_in, stride) in enumerate([(3, 2), (32, 1), (32, 1), (32, 1)]):
+        hw = (hw - 3) // stride + 1
+        convs.append((c_in * 9, hw * hw, i > 0))
+    conv = sum(2 * 32 * k * p * (3 if needs_dx else 2) for k, p, needs_dx in convs) * views
+    fc = 6 * 32 * hw * hw * 63 * views
+    return float(per_sample) * n + conv + fc
+
+
 def _worker(args):
-    times = _ours(args.dataset, args.rays, args.samples, args.repeats) if args.worker == "ours" else \
-        _torch(args.rays, args.samples, args.repeats, args.threads)
+    features = not args.no_features
+    times = _ours(args.dataset, args.rays, args.samples, args.repeats, features) if args.worker == "ours" else \
+        _torch(args.rays, args.samples, args.repeats, args.threads, features)
     print(json.dumps({"times_ms": times}))
 
 
 def _spawn(which, args, dataset):
     argv = ["--rays", str(args.rays), "--samples", str(args.samples), "--repeats", str(args.repeats),
-            "--threads", str(args.threads), "--dataset", str(dataset)]
+            "--threads", str(args.threads), "--dataset", str(dataset)] + (["--no-features"] if args.no_features else [])
     return run_worker("snerl.benchmarks.pretrain", which, argv, args.threads)
 
 
@@ -136,8 +165,14 @@ def run(args) -> int:
         tmp = tempfile.TemporaryDirectory()
         dataset = os.path.join(tmp.name, "ds")
         collect("window-open", dataset, episodes=1, steps=2, policy="random", seed=0, progress=False)
+        if not args.no_features:
+            from snerl.teacher import make_teacher
+            from snerl.teacher import run as teacher_run
+
+            teacher_run(dataset, make_teacher("dino_vits8", stride=4, random_seed=0), progress=False)
+    heads = "RGB + semantic heads" if args.no_features else "RGB + semantic + feature heads"
     print(f"SNeRL pretraining step: 3 views 128x128 -> z 63, {args.rays} rays x {args.samples} samples, "
-          f"trunk 8x256, RGB + semantic heads; {args.threads} threads, median of {args.repeats}")
+          f"trunk 8x256, {heads}; {args.threads} threads, median of {args.repeats}")
     figures = {"rays": args.rays, "samples": args.samples, "threads": args.threads}
     for which in ("ours", "torch"):
         if which == "torch" and args.no_torch:
@@ -148,6 +183,17 @@ def run(args) -> int:
         med = statistics.median(r["times_ms"])
         figures[f"{which}_ms"] = med
         print(f"{which:>6}: {med:8.1f} ms/step (min {min(r['times_ms']):.1f}), {args.rays / med * 1e3:8.0f} rays/s")
+    # The matmul-only time: the step's matmul FLOPs at the engine's GEMM rate on the
+    # trunk's dominant product (65,536 x 256 by 256 x 256).
+    from snerl import _snerl
+
+    flops = matmul_flops(args.rays, args.samples, not args.no_features)
+    rate = _snerl.gemm_flops_per_s(args.rays * args.samples, 256, 256, 5)
+    matmul_ms = flops / rate * 1e3
+    figures.update(matmul_gflop=round(flops / 1e9, 1), gemm_gflops=round(rate / 1e9, 1), matmul_ms=round(matmul_ms, 1),
+                   step_over_matmul=round(figures["ours_ms"] / matmul_ms, 2))
+    print(f"matmuls: {flops / 1e9:.1f} GFLOP a step; at the engine's GEMM rate ({rate / 1e9:.0f} GFLOP/s) "
+          f"{matmul_ms:.0f} ms; ours / matmul time: {figures['step_over_matmul']:.2f} (goal <= 1.5)")
     return finish(figures, args.json)
 
 
