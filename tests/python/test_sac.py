@@ -165,3 +165,23 @@ def test_pixel_encoder_modes_train_from_the_recipe_loop(pretrained, tmp_path, mo
     else:
         assert {"critic.encoder.fc.weight", "actor.encoder.fc.weight", "critic_target.encoder.convs.0.weight"} <= saved
         assert agent.replay_len == 100
+
+
+def test_frozen_z_can_be_standardised(pretrained, tmp_path):
+    small = {**SMALL, "batch_size": 8, "initial_random_steps": 40}
+    cfg = rl.RunConfig(task="window-open", encoder=str(pretrained), encoder_mode="frozen", steps=100, seed=2,
+                       eval_every=100, eval_episodes=1, log_every=50, checkpoint_every=100,
+                       z_norm_episodes=1, sac=small)
+    rl.train(cfg, tmp_path / "norm", quiet=True)
+    agent, env, _ = rl.make_agent(cfg)
+    assert env.z_mean.shape == (16,) and np.all(env.z_std > 0)
+    env.close()
+    agent.load(str(tmp_path / "norm" / "checkpoint-100.safetensors"))
+    z = agent.state()["replay.obs"][:, :16]
+    # Standardised by the statistics of another (random-action) episode: of order one,
+    # where the raw z of this encoder moves far less between scenes.
+    raw_env = rl.make_env(cfg, 2, rl.load_encoder(cfg.encoder, 2))
+    rng = np.random.default_rng(0)
+    raw = [raw_env.reset(seed=5)] + [raw_env.step(rng.uniform(-1, 1, 4))[0] for _ in range(30)]
+    raw_env.close()
+    assert 0.1 < z.std(0).mean() < 10 and z.std(0).mean() > 10 * np.std(raw, 0).mean(), (z.std(0), np.std(raw, 0))

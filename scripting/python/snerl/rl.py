@@ -58,6 +58,12 @@ class RunConfig:
     """Checkpoint at the first episode boundary at or after every multiple of this (and at the end)."""
     image_size: int = 128
     cameras: str | None = None
+    z_norm_episodes: int = 0
+    """Frozen mode: standardise each z dimension by its mean and std over this many episodes
+    of uniformly random actions (own environment and seed, computed at the start, so a
+    resumed run computes the same). A frozen SNeRL z moves little between scenes (its
+    LayerNorm normalises across dimensions, not across scenes), which the reference mode's
+    trainable layers can rescale but a frozen encoder cannot. 0: off (as the paper)."""
     sac: dict = field(default_factory=dict)
 
 
@@ -112,6 +118,7 @@ class PixelEnv:
         self._env = make_multiview(task, cameras=cameras, image_size=(h, w),
                                    action_repeat=action_repeat, seed=seed)
         self.encoder, self.raw = encoder, raw
+        self.z_mean, self.z_std = None, None
         self.action_dim = int(self._env.action_space.shape[0])
         self.frame_dim = encoder.latent_dim
         self.views = self._env.num_views
@@ -119,7 +126,25 @@ class PixelEnv:
     def _frame(self, obs):
         if self.raw:
             return obs["rgb"], obs["cam_to_world"]
-        return self.encoder.encode(obs["rgb"][None], obs["cam_to_world"][None])[0]
+        z = self.encoder.encode(obs["rgb"][None], obs["cam_to_world"][None])[0]
+        if self.z_mean is not None:
+            z = ((z - self.z_mean) / self.z_std).astype(np.float32)
+        return z
+
+    def z_statistics(self, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per-dimension mean and std of z over ``episodes`` episodes of uniformly random
+        actions (seeded), on this environment."""
+        rng = np.random.default_rng(seed)
+        zs = []
+        for i in range(episodes):
+            zs.append(self.reset(seed=seed * 1_000 + i))
+            while True:
+                z, _, terminated, truncated, _ = self.step(rng.uniform(-1, 1, self.action_dim))
+                zs.append(z)
+                if terminated or truncated:
+                    break
+        zs = np.stack(zs)
+        return zs.mean(0), np.maximum(zs.std(0), 1e-6)
 
     def reset(self, seed: int):
         obs, _ = self._env.reset(seed=int(seed))
@@ -286,6 +311,10 @@ def make_agent(cfg: RunConfig):
     ``state``)."""
     encoder = None if cfg.encoder == "state" else load_encoder(cfg.encoder, cfg.seed, cfg.image_size)
     env = make_env(cfg, cfg.seed, encoder)
+    if cfg.z_norm_episodes > 0 and isinstance(env, PixelEnv) and not env.raw:
+        stats_env = make_env(cfg, cfg.seed + 2, encoder)
+        env.z_mean, env.z_std = stats_env.z_statistics(cfg.z_norm_episodes, cfg.seed + 2)
+        stats_env.close()
     config = sac_config(cfg, env)
     agent = make_sac(config, encoder if config.get("encoder_mode", "none") != "none" else None)
     return agent, env, encoder
@@ -302,6 +331,8 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
     log_path, run_path = out / "log.jsonl", out / "run.json"
     agent, env, encoder = make_agent(cfg)
     eval_env = make_env(cfg, cfg.seed + 1, encoder)
+    if isinstance(env, PixelEnv):
+        eval_env.z_mean, eval_env.z_std = env.z_mean, env.z_std
     io = AgentIO(agent, env, json.loads(agent.config_json)["frame_stack"])
     state = {"step": 0, "episode": 0, "last_eval": -1, "last_checkpoint": -1, "checkpoint": None,
              "config": asdict(cfg)}
@@ -418,6 +449,8 @@ def add_arguments(p) -> None:
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
     p.add_argument("--log-every", type=int, default=d.log_every)
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
+    p.add_argument("--z-norm-episodes", type=int, default=d.z_norm_episodes,
+                   help="frozen mode: standardise z by its statistics over this many random episodes (0: off)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--sac", default="{}",
                    help='SacConfig overrides as JSON, e.g. \'{"hidden": [256, 256], "batch_size": 64}\'')
@@ -433,7 +466,8 @@ def run_from_args(args) -> int:
     cfg = RunConfig(task=args.task, encoder=args.encoder, encoder_mode=args.encoder_mode,
                     steps=args.steps, seed=args.seed,
                     eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                    log_every=args.log_every, checkpoint_every=args.checkpoint_every, sac=overrides)
+                    log_every=args.log_every, checkpoint_every=args.checkpoint_every,
+                    z_norm_episodes=args.z_norm_episodes, sac=overrides)
     label = encoder_label(cfg).replace(" ", "-")
     out = Path(args.out or f"runs/sac-{args.task}-{label}-s{args.seed}")
     try:
