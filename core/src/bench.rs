@@ -57,17 +57,20 @@ impl TrunkStep {
     }
 }
 
-/// The engine's matrix-product rate on an `m x k` by `k x n` product (row-major operands,
-/// all threads), in FLOP/s (2 m k n per product): the best of `repeats` after a warm-up.
-/// `snerl bench pretrain` divides a step's matmul FLOPs by it for the matmul-only time.
+/// The engine's matrix-product rate on an `m x k` by `k x n` product, as its layers run
+/// them (the fused linear op, no bias or activation, all threads), in FLOP/s (2 m k n per
+/// product): the best of `repeats` after a warm-up. `snerl bench pretrain` divides a step's
+/// matmul FLOPs by it for the matmul-only time.
 pub fn gemm_flops_per_s(m: usize, k: usize, n: usize, repeats: usize) -> f64 {
+    use crate::tensor::Activation;
     let mut rng = Rng::new(0);
-    let (a, b) = (rng.uniform_tensor(&[m, k], -1.0, 1.0), rng.uniform_tensor(&[k, n], -1.0, 1.0));
-    let _ = a.matmul(&b);
+    let (a, w) = (rng.uniform_tensor(&[m, k], -1.0, 1.0), rng.uniform_tensor(&[n, k], -1.0, 1.0));
+    let product = || Tensor::linear(&[&a], &[&w], None, Activation::Identity);
+    let _ = product();
     let best = (0..repeats.max(1))
         .map(|_| {
             let t = std::time::Instant::now();
-            let c = a.matmul(&b);
+            let c = product();
             let s = t.elapsed().as_secs_f64();
             assert_eq!(c.shape(), &[m, n]);
             s

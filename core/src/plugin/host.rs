@@ -17,6 +17,7 @@ use crate::components::{Agent, AuxInputs, AuxLoss, ComponentConfig, FieldHead, O
 use crate::error::{Error, Result};
 use crate::registry::{AgentFactory, AuxLossFactory, Entry, FieldHeadFactory, Kind, Origin};
 use crate::rng::Rng;
+use crate::device::Device;
 use crate::tensor::Tensor;
 
 /// Environment variable listing plugin directories (or library files), `:`-separated.
@@ -277,13 +278,12 @@ impl Instance {
 
     /// Runs `op`; returns the output and, when `record`, the record for backward.
     fn call(self: &Rc<Self>, op: u32, inputs: &[Option<Tensor>], params: &[Tensor], record: bool) -> Result<(Tensor, Option<Record>)> {
-        let in_vecs: Vec<Option<Vec<f32>>> = inputs.iter().map(|t| t.as_ref().map(Tensor::to_vec)).collect();
-        let p_vecs: Vec<Vec<f32>> = params.iter().map(Tensor::to_vec).collect();
-        let abi_in: Vec<AbiTensor> = inputs.iter().zip(&in_vecs).map(|(t, v)| match (t, v) {
-            (Some(t), Some(v)) => AbiTensor::borrow(v, t.shape()),
-            _ => AbiTensor::absent(),
-        }).collect();
-        let abi_p: Vec<AbiTensor> = params.iter().zip(&p_vecs).map(|(t, v)| AbiTensor::borrow(v, t.shape())).collect();
+        // Borrowed, not copied: the plugin copies what it keeps (host tensors on another
+        // device come to the CPU first).
+        let in_cpu: Vec<Option<Tensor>> = inputs.iter().map(|t| t.as_ref().map(|t| t.to_device(&Device::Cpu))).collect();
+        let p_cpu: Vec<Tensor> = params.iter().map(|t| t.to_device(&Device::Cpu)).collect();
+        let abi_in: Vec<AbiTensor> = in_cpu.iter().map(|t| t.as_ref().map_or(AbiTensor::absent(), |t| AbiTensor::borrow(t.data(), t.shape()))).collect();
+        let abi_p: Vec<AbiTensor> = p_cpu.iter().map(|t| AbiTensor::borrow(t.data(), t.shape())).collect();
         let mut sink = Collector::default();
         let mut id = 0u64;
         let status = unsafe {
@@ -300,10 +300,10 @@ impl Record {
     /// The plugin's gradients by index (inputs first, then parameters).
     fn backward(&self, grad: &Tensor) -> Result<HashMap<usize, Tensor>> {
         self.consumed.set(true);
-        let data = grad.to_vec();
+        let grad = grad.to_device(&Device::Cpu);
         let mut sink = Collector::default();
         let inst = &self.instance;
-        let status = unsafe { (inst.plugin.table().backward)(inst.handle, self.id, AbiTensor::borrow(&data, grad.shape()), &sink.abi()) };
+        let status = unsafe { (inst.plugin.table().backward)(inst.handle, self.id, AbiTensor::borrow(grad.data(), grad.shape()), &sink.abi()) };
         sink.check(status, &format!("{} backward", inst.name)).map_err(|m| inst.plugin.error(m))?;
         Ok(sink.tensors)
     }
@@ -480,8 +480,8 @@ impl PluginAgent {
 
     /// Runs agent op `op`; returns what the plugin sent.
     fn run(&self, op: u32, text: &str, inputs: &[Tensor]) -> Result<Collector> {
-        let vecs: Vec<Vec<f32>> = inputs.iter().map(Tensor::to_vec).collect();
-        let abi: Vec<AbiTensor> = inputs.iter().zip(&vecs).map(|(t, v)| AbiTensor::borrow(v, t.shape())).collect();
+        let cpu: Vec<Tensor> = inputs.iter().map(|t| t.to_device(&Device::Cpu)).collect();
+        let abi: Vec<AbiTensor> = cpu.iter().map(|t| AbiTensor::borrow(t.data(), t.shape())).collect();
         let mut sink = Collector::default();
         let inst = &self.instance;
         let status = unsafe { (inst.plugin.table().agent)(inst.handle, op, AbiStr::from_str(text), abi.as_ptr(), abi.len(), &sink.abi()) };

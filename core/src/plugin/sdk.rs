@@ -136,8 +136,9 @@ fn send_text(out: *const AbiSink, text: &str) {
 }
 
 fn send_tensor(out: *const AbiSink, index: usize, t: &Tensor) {
-    let data = t.to_vec();
-    unsafe { ((*out).tensor)((*out).ctx, index, AbiTensor::borrow(&data, t.shape())) }
+    // Borrowed for the call: the host copies what it is sent.
+    let t = t.to_device(&crate::device::Device::Cpu);
+    unsafe { ((*out).tensor)((*out).ctx, index, AbiTensor::borrow(t.data(), t.shape())) }
 }
 
 fn plugin_error(message: String) -> crate::error::Error {
