@@ -39,6 +39,28 @@ def run_worker(module: str, which: str, argv: list[str], threads: int) -> dict |
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def alternate(spawn, sides: list[str], rounds: int) -> dict[str, dict | None]:
+    """Runs each side's worker ``rounds`` times, alternating (ours, torch, ours, torch, ...),
+    so a burst of load on this shared machine hits both sides rather than one; returns per
+    side the merged result: every round's ``times_ms``, the largest peak RSS (None if a
+    worker failed)."""
+    merged: dict[str, dict | None] = {side: {} for side in sides}
+    for _ in range(max(1, rounds)):
+        for side in sides:
+            if merged[side] is None:
+                continue
+            r = spawn(side)
+            if r is None:
+                merged[side] = None
+                continue
+            m = merged[side]
+            m["times_ms"] = m.get("times_ms", []) + r["times_ms"]
+            for key, value in r.items():
+                if key != "times_ms":
+                    m[key] = max(m.get(key, value), value) if isinstance(value, (int, float)) else value
+    return merged
+
+
 def finish(figures: dict, json_path: str | None) -> int:
     """Prints ``speedup vs torch: X.XX`` when both ``ours_ms`` and ``torch_ms`` were measured
     (stored as ``speedup_vs_torch``), and writes ``figures`` to ``json_path`` if given."""

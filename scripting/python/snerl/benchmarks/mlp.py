@@ -14,7 +14,7 @@ import os
 import resource
 import statistics
 
-from snerl.benchmarks._peer import finish, run_worker, time_steps
+from snerl.benchmarks._peer import alternate, finish, run_worker, time_steps
 
 NAME = "mlp"
 HELP = "time one NeRF-trunk training step (ours vs PyTorch eager)"
@@ -24,7 +24,8 @@ PE_DIM, LATENT_DIM, WIDTH, DEPTH, SKIP, OUT = 63, 63, 256, 8, 4, 4
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--points", type=int, default=65536, help="points per step (rays x samples)")
-    parser.add_argument("--repeats", type=int, default=7, help="timed steps (the median is reported)")
+    parser.add_argument("--repeats", type=int, default=7, help="timed steps per round (the median over all rounds is reported)")
+    parser.add_argument("--rounds", type=int, default=2, help="worker runs per side, alternating ours and torch")
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="threads for both sides")
     parser.add_argument("--no-torch", action="store_true", help="skip the PyTorch peer")
     parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON to PATH")
@@ -107,16 +108,19 @@ def _report(label: str, r: dict, flops: float, points: int) -> float:
 def run(args) -> int:
     flops = dense_flops(args.points)
     print(f"NeRF trunk training step: {args.points} points, input {PE_DIM}+{LATENT_DIM}, {DEPTH}x{WIDTH}, "
-          f"skip at {SKIP}, output {OUT}; {args.threads} threads, median of {args.repeats}; "
+          f"skip at {SKIP}, output {OUT}; {args.threads} threads, median of {args.rounds} x {args.repeats} "
+          f"(alternating rounds); "
           f"{flops / 1e9:.1f} GFLOP per step (dense count)")
     figures = {"points": args.points, "threads": args.threads, "dense_gflop": flops / 1e9}
-    ours = _spawn("ours", args)
+    with_torch = not args.no_torch and _torch_available()
+    results = alternate(lambda side: _spawn(side, args), ["ours", "torch"] if with_torch else ["ours"], args.rounds)
+    ours = results["ours"]
     if ours is None:
         return 1
     figures["ours_ms"] = _report("ours", ours, flops, args.points)
     figures["ours_peak_rss_mb"] = ours["peak_rss_mb"]
-    if not args.no_torch and _torch_available():
-        peer = _spawn("torch", args)
+    if with_torch:
+        peer = results["torch"]
         if peer is not None:
             figures["torch_ms"] = _report("torch", peer, flops, args.points)
             figures["torch_peak_rss_mb"] = peer["peak_rss_mb"]

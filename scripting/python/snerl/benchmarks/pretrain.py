@@ -17,7 +17,7 @@ import os
 import statistics
 import tempfile
 
-from snerl.benchmarks._peer import finish, run_worker, time_steps
+from snerl.benchmarks._peer import alternate, finish, run_worker, time_steps
 
 NAME = "pretrain"
 HELP = "time one full SNeRL pretraining step (ours vs PyTorch eager)"
@@ -26,7 +26,8 @@ HELP = "time one full SNeRL pretraining step (ours vs PyTorch eager)"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rays", type=int, default=1024)
     parser.add_argument("--samples", type=int, default=64)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=5, help="timed steps per round")
+    parser.add_argument("--rounds", type=int, default=2, help="worker runs per side, alternating ours and torch")
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--dataset", help="dataset to use (default: collect 1 episode of window-open)")
     parser.add_argument("--no-torch", action="store_true")
@@ -172,12 +173,12 @@ def run(args) -> int:
             teacher_run(dataset, make_teacher("dino_vits8", stride=4, random_seed=0), progress=False)
     heads = "RGB + semantic heads" if args.no_features else "RGB + semantic + feature heads"
     print(f"SNeRL pretraining step: 3 views 128x128 -> z 63, {args.rays} rays x {args.samples} samples, "
-          f"trunk 8x256, {heads}; {args.threads} threads, median of {args.repeats}")
+          f"trunk 8x256, {heads}; {args.threads} threads, median of {args.rounds} x {args.repeats} (alternating rounds)")
     figures = {"rays": args.rays, "samples": args.samples, "threads": args.threads}
-    for which in ("ours", "torch"):
-        if which == "torch" and args.no_torch:
-            continue
-        r = _spawn(which, args, dataset)
+    sides = ["ours"] if args.no_torch else ["ours", "torch"]
+    results = alternate(lambda side: _spawn(side, args, dataset), sides, args.rounds)
+    for which in sides:
+        r = results[which]
         if r is None:
             return 1 if which == "ours" else 0
         med = statistics.median(r["times_ms"])
