@@ -411,9 +411,11 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
                          **{key: float(np.mean(v)) for key, v in window["metrics"].items()}}
                 log(entry)
                 if not quiet:
+                    loss = f"{entry['critic_loss']:.4f}" if "critic_loss" in entry else "- (random steps)"
+                    eta = (cfg.steps - step) / max(entry["env_steps_per_s"], 1e-9)
                     print(f"step {step}/{cfg.steps}: {entry['env_steps_per_s']:.1f} env steps/s, "
-                          f"{entry['updates_per_s']:.1f} updates/s, critic loss "
-                          f"{entry.get('critic_loss', float('nan')):.4f}, alpha {agent.alpha:.4f}", flush=True)
+                          f"{entry['updates_per_s']:.1f} updates/s, critic loss {loss}, "
+                          f"alpha {agent.alpha:.4f}, ETA {eta / 60:.0f} min (evaluations not included)", flush=True)
                 window = {"t": time.perf_counter(), "steps": 0, "updates": 0, "metrics": {}}
             if terminated or truncated:
                 break
