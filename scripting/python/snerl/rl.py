@@ -412,7 +412,7 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
                 log(entry)
                 if not quiet:
                     loss = f"{entry['critic_loss']:.4f}" if "critic_loss" in entry else "- (random steps)"
-                    eta = (cfg.steps - step) / max(entry["env_steps_per_s"], 1e-9)
+                    eta = max(0, cfg.steps - step) / max(entry["env_steps_per_s"], 1e-9)
                     print(f"step {step}/{cfg.steps}: {entry['env_steps_per_s']:.1f} env steps/s, "
                           f"{entry['updates_per_s']:.1f} updates/s, critic loss {loss}, "
                           f"alpha {agent.alpha:.4f}, ETA {eta / 60:.0f} min (evaluations not included)", flush=True)
