@@ -71,6 +71,23 @@ pub trait FieldHead {
     /// Unweighted loss of the composited output [R, out] against `target`.
     fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Var;
     fn params(&self) -> Vec<Param>;
+    /// `Some(H)` when the output is a linear layer of an `H`-wide hidden activation
+    /// (`out = W h + b`, no output activation): compositing is linear, so the renderer may
+    /// composite `h` with the (detached) weights and apply the layer per ray instead of per
+    /// sample, exactly: `sum_i w_i (W h_i + b) = W sum_i w_i h_i + b sum_i w_i`.
+    fn linear_tail(&self) -> Option<usize> {
+        None
+    }
+    /// feature [N, W] (and directions) -> the hidden activation h [N, H] before the linear
+    /// output layer. Only called when [`FieldHead::linear_tail`] is `Some`.
+    fn forward_hidden(&self, _g: &Graph, _feature: &Var, _directions: Option<&Tensor>) -> Var {
+        panic!("head {} has no linear tail", self.name())
+    }
+    /// Composited hidden activations [R, H] and the rays' summed weights `acc` [R, 1] ->
+    /// the composited output [R, out] (`W h + b acc`).
+    fn project(&self, _g: &Graph, _hidden: &Var, _acc: &Tensor) -> Var {
+        panic!("head {} has no linear tail", self.name())
+    }
 }
 
 /// What an [`AuxLoss`] sees of a training step.

@@ -258,6 +258,25 @@ impl FieldHead for DeclarativeHead {
         head_loss(g, self.spec.loss, rendered, target)
     }
 
+    fn linear_tail(&self) -> Option<usize> {
+        (self.spec.output_activation == HeadActivation::None && self.layers.len() >= 2).then(|| self.spec.hidden[self.spec.hidden.len() - 1])
+    }
+
+    fn forward_hidden(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
+        assert!(self.linear_tail().is_some(), "head {} has no linear tail", self.spec.name);
+        let x = match (self.spec.view_dependent, directions) {
+            (true, Some(d)) => Var::concat(&[feature, &g.constant(d.clone())], -1),
+            (true, None) => panic!("head {} is view-dependent but was given no directions", self.spec.name),
+            (false, _) => feature.clone(),
+        };
+        let last = self.layers.len() - 1;
+        self.layers[..last].iter().fold(x, |h, l| layer(g, l, &h, self.spec.activation))
+    }
+
+    fn project(&self, g: &Graph, hidden: &Var, acc: &Tensor) -> Var {
+        super::project(g, &self.layers[self.layers.len() - 1], hidden, acc)
+    }
+
     fn params(&self) -> Vec<Param> {
         self.layers.iter().flat_map(Module::params).collect()
     }

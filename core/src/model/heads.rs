@@ -163,6 +163,15 @@ impl FieldHead for LinearHead {
     fn params(&self) -> Vec<Param> {
         self.layers.iter().flat_map(Module::params).collect()
     }
+    fn linear_tail(&self) -> Option<usize> {
+        Some(self.layers[0].weight.shape()[0])
+    }
+    fn forward_hidden(&self, g: &Graph, feature: &Var, _directions: Option<&Tensor>) -> Var {
+        self.layers[0].forward(g, feature)
+    }
+    fn project(&self, g: &Graph, hidden: &Var, acc: &Tensor) -> Var {
+        crate::heads::project(g, &self.layers[1], hidden, acc)
+    }
 }
 
 /// Builds a built-in head from its config (`{"name": "rgb" | "semantic" | "feature", ...}`)

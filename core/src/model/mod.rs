@@ -266,12 +266,19 @@ impl SnerlModel {
         let (points, dirs) = render::sample_points(rays.origins, rays.directions, depths);
         let out = branch.field.forward(g, &points, z);
         let density = out.density.reshape(&[r, s]);
+        let background = |h: &dyn FieldHead| (self.config.white_background && h.target_key() == "rgb").then_some(1.0);
+        // A head with a linear output layer on detached weights composites its hidden
+        // activation and applies the layer per ray (exact, see FieldHead::linear_tail).
+        let tail = |h: &dyn FieldHead| h.linear_tail().filter(|_| h.detach_weights() && background(h).is_none());
         let values: Vec<Var> = branch
             .heads
             .iter()
             .map(|h| {
-                let v = h.forward(g, &out.feature, h.view_dependent().then_some(&dirs));
-                v.reshape(&[r, s, h.output_dim()])
+                let d = h.view_dependent().then_some(&dirs);
+                match tail(h.as_ref()) {
+                    Some(hidden) => h.forward_hidden(g, &out.feature, d).reshape(&[r, s, hidden]),
+                    None => h.forward(g, &out.feature, d).reshape(&[r, s, h.output_dim()]),
+                }
             })
             .collect();
         let inputs: Vec<CompositeInput<'_>> = branch
@@ -281,12 +288,18 @@ impl SnerlModel {
             .map(|(h, v)| CompositeInput {
                 values: v,
                 detach_weights: h.detach_weights(),
-                background: (self.config.white_background && h.target_key() == "rgb").then_some(1.0),
+                background: background(h.as_ref()),
             })
             .collect();
         let dists = render::intervals(depths, rays.directions);
         let c = render::composite(&density, &dists, &inputs);
-        let maps = branch.heads.iter().zip(c.maps).map(|(h, m)| (h.name().to_string(), m)).collect();
+        let acc = c.acc.reshape(&[r, 1]);
+        let maps = branch
+            .heads
+            .iter()
+            .zip(c.maps)
+            .map(|(h, m)| (h.name().to_string(), if tail(h.as_ref()).is_some() { h.project(g, &m, &acc) } else { m }))
+            .collect();
         BranchOutput { maps, weights: c.weights, depths: depths.clone(), acc: c.acc }
     }
 

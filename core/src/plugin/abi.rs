@@ -63,6 +63,12 @@ pub const OP_AGENT_STATE: u32 = 16;
 pub const OP_HEAD_FORWARD: u32 = 0;
 /// Op of a field head: inputs `[rendered [R, out], target]` -> unweighted loss [] (scalar).
 pub const OP_HEAD_LOSS: u32 = 1;
+/// Op of a field head with a linear tail (its info's `linear_tail` is H): inputs `[feature
+/// [N, W], directions [N, 3] or absent]` -> hidden activation [N, H].
+pub const OP_HEAD_HIDDEN: u32 = 3;
+/// Op of a field head with a linear tail: inputs `[composited hidden [R, H], acc [R, 1]]` ->
+/// composited output [R, out].
+pub const OP_HEAD_PROJECT: u32 = 4;
 /// Op of an aux loss: inputs `[per_view [B, V, M], z [B, D]]` -> unweighted loss [] (scalar).
 pub const OP_AUX_LOSS: u32 = 2;
 

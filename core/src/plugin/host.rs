@@ -313,6 +313,8 @@ fn op_name(op: u32) -> &'static str {
     match op {
         OP_HEAD_FORWARD => "forward",
         OP_HEAD_LOSS => "loss",
+        OP_HEAD_HIDDEN => "hidden",
+        OP_HEAD_PROJECT => "project",
         OP_AUX_LOSS => "aux loss",
         OP_AGENT_ACT => "act",
         OP_AGENT_OBSERVE => "observe",
@@ -361,6 +363,9 @@ struct HeadInfo {
     detach_weights: bool,
     target_key: String,
     weight: f32,
+    /// Plugins built before linear tails existed send none.
+    #[serde(default)]
+    linear_tail: Option<usize>,
 }
 
 /// A field head living in a plugin. Its parameters are host [`Param`]s (the optimiser and
@@ -382,6 +387,16 @@ impl PluginHead {
     /// [`FieldHead::forward`] that reports plugin failures as errors.
     pub fn try_forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Result<Var> {
         run_op(&self.instance, g, OP_HEAD_FORWARD, &[feature], vec![directions.cloned()], &self.params)
+    }
+
+    /// [`FieldHead::forward_hidden`] that reports plugin failures as errors.
+    pub fn try_forward_hidden(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Result<Var> {
+        run_op(&self.instance, g, OP_HEAD_HIDDEN, &[feature], vec![directions.cloned()], &self.params)
+    }
+
+    /// [`FieldHead::project`] that reports plugin failures as errors.
+    pub fn try_project(&self, g: &Graph, hidden: &Var, acc: &Tensor) -> Result<Var> {
+        run_op(&self.instance, g, OP_HEAD_PROJECT, &[hidden], vec![Some(acc.clone())], &self.params)
     }
 
     /// [`FieldHead::loss`] that reports plugin failures as errors.
@@ -419,6 +434,15 @@ impl FieldHead for PluginHead {
     }
     fn params(&self) -> Vec<Param> {
         self.params.clone()
+    }
+    fn linear_tail(&self) -> Option<usize> {
+        self.info.linear_tail
+    }
+    fn forward_hidden(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
+        self.try_forward_hidden(g, feature, directions).unwrap_or_else(|e| panic!("{e}"))
+    }
+    fn project(&self, g: &Graph, hidden: &Var, acc: &Tensor) -> Var {
+        self.try_project(g, hidden, acc).unwrap_or_else(|e| panic!("{e}"))
     }
 }
 

@@ -184,7 +184,8 @@ unsafe extern "C" fn create<P: PluginDef>(kind: u32, name: AbiStr, config_json: 
         let (info_json, params) = match &component {
             Component::Head(h) => (
                 serde_json::json!({"name": h.name(), "output_dim": h.output_dim(), "view_dependent": h.view_dependent(),
-                    "detach_weights": h.detach_weights(), "target_key": h.target_key(), "weight": h.weight()}),
+                    "detach_weights": h.detach_weights(), "target_key": h.target_key(), "weight": h.weight(),
+                    "linear_tail": h.linear_tail()}),
                 h.params(),
             ),
             Component::Aux(a) => (serde_json::json!({"name": a.name(), "weight": a.weight()}), a.params()),
@@ -242,6 +243,16 @@ fn run(inst: &Instance, g: &Graph, op: u32, inputs: &[Option<Tensor>]) -> Result
             let rendered = g.input(required(inputs, 0, "rendered")?);
             let target = required(inputs, 1, "target")?;
             Ok((h.loss(g, &rendered, &target), vec![Some(rendered), None]))
+        }
+        (Component::Head(h), OP_HEAD_HIDDEN) if h.linear_tail().is_some() => {
+            let feature = g.input(required(inputs, 0, "feature")?);
+            let dirs = inputs.get(1).cloned().flatten();
+            Ok((h.forward_hidden(g, &feature, dirs.as_ref()), vec![Some(feature), None]))
+        }
+        (Component::Head(h), OP_HEAD_PROJECT) if h.linear_tail().is_some() => {
+            let hidden = g.input(required(inputs, 0, "hidden")?);
+            let acc = required(inputs, 1, "acc")?;
+            Ok((h.project(g, &hidden, &acc), vec![Some(hidden), None]))
         }
         (Component::Aux(a), OP_AUX_LOSS) => {
             let per_view = g.input(required(inputs, 0, "per_view")?);

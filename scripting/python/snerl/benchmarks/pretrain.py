@@ -124,23 +124,26 @@ def _torch(rays, samples, repeats, threads, features, classes=5, size=128, views
 
 def matmul_flops(rays: int, samples: int, features: bool, classes: int = 5, dim: int = 384,
                  width: int = 256, depth: int = 8, pe: int = 63, dirs: int = 27, views: int = 3) -> float:
-    """FLOPs of the step's matrix products (forward 2 x MACs; backward the weight and input
+    """FLOPs of our step's matrix products (forward 2 x MACs; backward the weight and input
     gradients, 4 x MACs, less the first layers' input gradients, which nothing needs):
-    the trunk per sample (the latent's share is once per scene), the heads per sample, the
-    encoder's convolutions (as im2col GEMMs) and fc per view."""
+    the trunk per sample (the latent's share is once per scene), the heads per sample except
+    the semantic and feature heads' linear output layers, which run per ray after compositing
+    (FieldHead::linear_tail), the encoder's convolutions (as im2col GEMMs) and fc per view."""
     n = rays * samples
     trunk = pe * width + (depth - 1) * width * width + pe * width  # skip re-injects PE(x)
     heads = width * 1 + width * width + (width + dirs) * (width // 2) + (width // 2) * 3  # density, RGB
-    heads += width * width + width * classes + (width * width + width * dim if features else 0)
+    heads += width * width + (width * width if features else 0)  # semantic, feature hidden layers
+    tails = width * classes + (width * dim if features else 0)  # their output layers, per ray
     first_inputs = pe * width  # layer 0's input gradient is not needed
     per_sample = 6 * (trunk + heads) - 2 * first_inputs
+    per_ray = 6 * tails
     convs, hw = [], 128
     for i, (c_in, stride) in enumerate([(3, 2), (32, 1), (32, 1), (32, 1)]):
         hw = (hw - 3) // stride + 1
         convs.append((c_in * 9, hw * hw, i > 0))
     conv = sum(2 * 32 * k * p * (3 if needs_dx else 2) for k, p, needs_dx in convs) * views
     fc = 6 * 32 * hw * hw * 63 * views
-    return float(per_sample) * n + conv + fc
+    return float(per_sample) * n + float(per_ray) * rays + conv + fc
 
 
 def _worker(args):
