@@ -85,10 +85,7 @@ impl Encoders {
             EncoderMode::Finetune => (self.critic.params(), self.critic_target.params()),
             _ => (self.critic.head_params(), self.critic_target.head_params()),
         };
-        let keep = (1.0 - tau as f64) as f32;
-        for (p, t) in critic.iter().zip(target) {
-            t.set_value(p.value().zip_with(&t.value(), |p, t| tau * p + keep * t));
-        }
+        crate::sac::polyak(&critic, &target, tau);
     }
 }
 

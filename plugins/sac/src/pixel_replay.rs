@@ -167,18 +167,19 @@ impl PixelReplay {
                 return Err(Error::invalid("pixel replay", what, format!("{got} values, expected {want}")));
             }
         }
-        let frame = |images: &'_ [u8], poses: &'_ [f32], j: usize| (images[j * fb..(j + 1) * fb].to_vec(), poses[j * pf..(j + 1) * pf].to_vec());
-        let shifted = (0..k - 1).all(|j| frame(obs_images, obs_poses, j + 1) == frame(next_images, next_poses, j));
+        // Frame j of a stack, borrowed (compared in place, never copied).
+        fn frame<'a>(images: &'a [u8], poses: &'a [f32], j: usize, (fb, pf): (usize, usize)) -> (&'a [u8], &'a [f32]) {
+            (&images[j * fb..(j + 1) * fb], &poses[j * pf..(j + 1) * pf])
+        }
+        let dims = (fb, pf);
+        let shifted = (0..k - 1).all(|j| frame(obs_images, obs_poses, j + 1, dims) == frame(next_images, next_poses, j, dims));
         if !shifted {
             return Err(Error::invalid("pixel replay", "next observation", "not the observation shifted by one frame (stack frames with FrameStack)"));
         }
-        let continues = !self.last_next.is_empty() && (0..k).all(|j| {
-            let (im, po) = self.frame(self.last_next[j]);
-            (im, po) == (&obs_images[j * fb..(j + 1) * fb], &obs_poses[j * pf..(j + 1) * pf])
-        });
+        let continues = !self.last_next.is_empty() && (0..k).all(|j| self.frame(self.last_next[j]) == frame(obs_images, obs_poses, j, dims));
         let obs_ids: Vec<u64> = if continues {
             self.last_next.clone()
-        } else if (1..k).all(|j| frame(obs_images, obs_poses, j) == frame(obs_images, obs_poses, 0)) {
+        } else if (1..k).all(|j| frame(obs_images, obs_poses, j, dims) == frame(obs_images, obs_poses, 0, dims)) {
             vec![self.store_frame(&obs_images[..fb], &obs_poses[..pf]); k]
         } else {
             return Err(Error::invalid(
@@ -219,7 +220,6 @@ impl PixelReplay {
     pub fn gather(&self, indices: &[usize]) -> PixelBatch {
         let (k1, a) = (self.frame_stack + 1, self.action_dim);
         let FrameShape { views, height: h, width: w } = self.shape;
-        debug_assert_eq!(self.shape.image_bytes() % (h * w * 3), 0);
         let n = indices.len() * k1 * views;
         let mut images = Vec::with_capacity(n * 3 * h * w);
         let mut poses = Vec::with_capacity(n * 16);

@@ -338,6 +338,14 @@ fn mlp_forward(g: &Graph, mlp: &Mlp, x: &Var, trainable: bool) -> Var {
     })
 }
 
+/// `target <- tau source + (1 - tau) target`, parameter by parameter.
+pub(crate) fn polyak(source: &[Param], target: &[Param], tau: f32) {
+    let keep = (1.0 - tau as f64) as f32;
+    for (p, t) in source.iter().zip(target) {
+        t.set_value(p.value().zip_with(&t.value(), |p, t| tau * p + keep * t));
+    }
+}
+
 /// Elementwise `min(a, b)` with torch's gradient (all of it to the smaller input). The
 /// selection mask is a constant, so the value is exactly the smaller one.
 fn minimum(a: &Var, b: &Var) -> Var {
@@ -522,12 +530,7 @@ impl SacAgent {
     /// `target <- tau critic + (1 - tau) target`, every parameter; the target's encoder
     /// with `encoder_tau`.
     pub fn soft_update_targets(&self) {
-        let tau = self.config.tau;
-        let keep = (1.0 - tau as f64) as f32;
-        for (p, t) in self.critic.params().iter().zip(self.critic_target.params()) {
-            let new = p.value().zip_with(&t.value(), |p, t| tau * p + keep * t);
-            t.set_value(new);
-        }
+        polyak(&self.critic.params(), &self.critic_target.params(), self.config.tau);
         if let Some(e) = &self.encoders {
             e.soft_update_target(self.config.encoder_tau);
         }
@@ -827,20 +830,21 @@ impl Agent for SacAgent {
         }
         let (b, a) = (self.config.batch_size, self.config.action_dim);
         let mut rng = self.rng(STREAM_UPDATE, self.updates);
-        match &self.replay {
-            Replay::Vectors(r) => {
-                let batch = r.sample(b, &mut rng);
-                let noise_next = rng.normal_tensor(&[b, a], 0.0, 1.0);
-                let noise = rng.normal_tensor(&[b, a], 0.0, 1.0);
-                Ok(self.update_with(&batch, &noise_next, &noise))
-            }
-            Replay::Frames(r) => {
-                let batch = r.sample(b, &mut rng);
-                let noise_next = rng.normal_tensor(&[b, a], 0.0, 1.0);
-                let noise = rng.normal_tensor(&[b, a], 0.0, 1.0);
-                Ok(self.update_with_frames(&batch, &noise_next, &noise))
-            }
+        enum Sampled {
+            Vectors(Batch),
+            Frames(PixelBatch),
         }
+        // The same draws in the same order for either buffer: the batch, then the noise.
+        let batch = match &self.replay {
+            Replay::Vectors(r) => Sampled::Vectors(r.sample(b, &mut rng)),
+            Replay::Frames(r) => Sampled::Frames(r.sample(b, &mut rng)),
+        };
+        let noise_next = rng.normal_tensor(&[b, a], 0.0, 1.0);
+        let noise = rng.normal_tensor(&[b, a], 0.0, 1.0);
+        Ok(match batch {
+            Sampled::Vectors(v) => self.update_with(&v, &noise_next, &noise),
+            Sampled::Frames(f) => self.update_with_frames(&f, &noise_next, &noise),
+        })
     }
 
     fn save(&self, path: &Path) -> Result<()> {
