@@ -180,6 +180,16 @@ impl DeclarativeHead {
     pub fn spec(&self) -> &DeclarativeHeadSpec {
         &self.spec
     }
+
+    /// What the first layer reads: the feature, with the directions appended when the head
+    /// is view-dependent.
+    fn input(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
+        match (self.spec.view_dependent, directions) {
+            (true, Some(d)) => Var::concat(&[feature, &g.constant(d.clone())], -1),
+            (true, None) => panic!("head {} is view-dependent but was given no directions", self.spec.name),
+            (false, _) => feature.clone(),
+        }
+    }
 }
 
 /// `act(x W^T + b)` with ReLU fused into the linear kernel.
@@ -242,11 +252,7 @@ impl FieldHead for DeclarativeHead {
 
     /// feature [N, input_dim] (+ directions [N, 3] when view-dependent) -> [N, output_dim].
     fn forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
-        let x = match (self.spec.view_dependent, directions) {
-            (true, Some(d)) => Var::concat(&[feature, &g.constant(d.clone())], -1),
-            (true, None) => panic!("head {} is view-dependent but was given no directions", self.spec.name),
-            (false, _) => feature.clone(),
-        };
+        let x = self.input(g, feature, directions);
         let last = self.layers.len() - 1;
         self.layers.iter().enumerate().fold(x, |h, (i, l)| {
             let act = if i == last { self.spec.output_activation } else { self.spec.activation };
@@ -264,11 +270,7 @@ impl FieldHead for DeclarativeHead {
 
     fn forward_hidden(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
         assert!(self.linear_tail().is_some(), "head {} has no linear tail", self.spec.name);
-        let x = match (self.spec.view_dependent, directions) {
-            (true, Some(d)) => Var::concat(&[feature, &g.constant(d.clone())], -1),
-            (true, None) => panic!("head {} is view-dependent but was given no directions", self.spec.name),
-            (false, _) => feature.clone(),
-        };
+        let x = self.input(g, feature, directions);
         let last = self.layers.len() - 1;
         self.layers[..last].iter().fold(x, |h, l| layer(g, l, &h, self.spec.activation))
     }

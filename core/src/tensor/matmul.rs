@@ -25,6 +25,13 @@ fn view(data: &[f32], rows: usize, cols: usize, t: Transpose) -> MatRef<'_, f32>
     }
 }
 
+/// The views `op(a)`, `op(b)` of a product, checked to conform.
+fn operands<'a>(a: &'a [f32], (a_rows, a_cols): (usize, usize), ta: Transpose, b: &'a [f32], (b_rows, b_cols): (usize, usize), tb: Transpose) -> (MatRef<'a, f32>, MatRef<'a, f32>) {
+    let (av, bv) = (view(a, a_rows, a_cols, ta), view(b, b_rows, b_cols, tb));
+    assert_eq!(av.ncols(), bv.nrows(), "matmul of {}x{} by {}x{}", av.nrows(), av.ncols(), bv.nrows(), bv.ncols());
+    (av, bv)
+}
+
 /// `dst (m x n) = op(a) op(b)` (or `+=` when `accumulate`), all row-major slices; `a` is stored
 /// as `a_rows x a_cols`, `b` as `b_rows x b_cols`.
 #[allow(clippy::too_many_arguments)]
@@ -39,11 +46,8 @@ pub(crate) fn gemm(
     tb: Transpose,
     par: Par,
 ) {
-    let av = view(a, a_rows, a_cols, ta);
-    let bv = view(b, b_rows, b_cols, tb);
-    assert_eq!(av.ncols(), bv.nrows(), "matmul of {}x{} by {}x{}", av.nrows(), av.ncols(), bv.nrows(), bv.ncols());
-    let (m, n) = (av.nrows(), bv.ncols());
-    let d = MatMut::from_row_major_slice_mut(dst, m, n);
+    let (av, bv) = operands(a, (a_rows, a_cols), ta, b, (b_rows, b_cols), tb);
+    let d = MatMut::from_row_major_slice_mut(dst, av.nrows(), bv.ncols());
     let beta = if accumulate { Accum::Add } else { Accum::Replace };
     faer_matmul(d, beta, av, bv, 1.0f32, par);
 }
@@ -61,9 +65,7 @@ pub(crate) fn gemm_init<'d>(
     tb: Transpose,
     par: Par,
 ) -> &'d mut [f32] {
-    let av = view(a, a_rows, a_cols, ta);
-    let bv = view(b, b_rows, b_cols, tb);
-    assert_eq!(av.ncols(), bv.nrows(), "matmul of {}x{} by {}x{}", av.nrows(), av.ncols(), bv.nrows(), bv.ncols());
+    let (av, bv) = operands(a, (a_rows, a_cols), ta, b, (b_rows, b_cols), tb);
     let (m, n) = (av.nrows(), bv.ncols());
     assert_eq!(dst.len(), m * n, "matmul output of {} values for {m}x{n}", dst.len());
     // SAFETY: `dst` holds m * n elements, a row-major m x n matrix; with `Accum::Replace`
