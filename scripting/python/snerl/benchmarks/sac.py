@@ -36,17 +36,18 @@ def _agent(frame_dim: int, action_dim: int, overrides: dict, encoder=None, mode:
 
 def _fill_frames(agent, n: int, views: int, size: int, rng) -> None:
     """n transitions of random frames (one episode, stacked consistently)."""
+    from snerl.rl import FrameStack
+
     cfg = json.loads(agent.config_json)
-    k = cfg["frame_stack"]
     pose = np.tile(np.eye(4, dtype=np.float32), (views, 1, 1))
 
     def frame():
-        return rng.integers(0, 256, (views, size, size, 3), dtype=np.uint8)
+        return rng.integers(0, 256, (views, size, size, 3), dtype=np.uint8), pose
 
-    images, poses = np.repeat(frame()[None], k, 0), np.repeat(pose[None], k, 0)
+    fs = FrameStack(cfg["frame_stack"])
+    images, poses = fs.reset(frame())
     for _ in range(n):
-        nxt_images = np.concatenate([images[1:], frame()[None]])
-        nxt_poses = np.concatenate([poses[1:], pose[None]])
+        nxt_images, nxt_poses = fs.push(frame())
         agent.observe_frames(images, poses, rng.uniform(-1, 1, cfg["action_dim"]).astype(np.float32),
                              float(rng.standard_normal()), nxt_images, nxt_poses, False)
         images, poses = nxt_images, nxt_poses
