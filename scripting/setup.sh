@@ -35,6 +35,11 @@ stamp=.venv/.snerl-deps
 want="$(sha256sum scripting/pyproject.toml | cut -d' ' -f1) $extras"
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   step "Python dependencies (extras: $extras)"
+  # No pip cache: torch's CUDA wheels alone are ~4 GB compressed, ~7 GB installed, and a second
+  # copy in ~/.cache/pip decides whether a machine with ~10 GB free runs out of disk (one CI run
+  # did). Free space is printed to explain an "[Errno 28] No space left on device" from pip.
+  echo "free disk at $root: $(df -h --output=avail "$root" | tail -1 | tr -d ' ') (extras torch,lerobot need ~9 GB)"
+  export PIP_NO_CACHE_DIR=1
   "$py" -m pip install -q --upgrade pip
   # Install the declared dependencies (not the package itself: maturin builds it below).
   "$py" - "$extras" <<'PY' > .venv/requirements.txt
