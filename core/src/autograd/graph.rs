@@ -3,6 +3,7 @@
 use std::cell::RefCell;
 use std::collections::HashMap;
 use std::rc::Rc;
+use std::time::{Duration, Instant};
 
 use super::param::Param;
 use crate::tensor::Tensor;
@@ -15,12 +16,46 @@ struct Node {
     parents: Vec<Option<usize>>,
     backward: Option<BackwardFn>,
     param: Option<Param>,
+    /// The op that recorded the node (its backward rule's type name).
+    op: &'static str,
+    /// Its output shape, kept only on a profiled graph.
+    shape: Vec<usize>,
 }
 
 #[derive(Default)]
 struct Tape {
     nodes: Vec<Node>,
     consumed: bool,
+    profile: Option<Profile>,
+}
+
+/// Time per op of a profiled graph ([`Graph::profiled`]).
+struct Profile {
+    /// When the last op was recorded: an op's forward time is the time since the previous one.
+    last: Instant,
+    ops: HashMap<(&'static str, Vec<usize>), OpTime>,
+}
+
+impl Profile {
+    fn entry(&mut self, op: &'static str, shape: &[usize]) -> &mut OpTime {
+        self.ops.entry((op, shape.to_vec())).or_insert_with(|| OpTime { op: op.to_string(), shape: shape.to_vec(), ..OpTime::default() })
+    }
+}
+
+/// Where a profiled graph's time went, per op (see [`Graph::profiled`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct OpTime {
+    /// The op: the module path of its backward rule, e.g. `snerl_core::autograd::ops::linalg::...`.
+    pub op: String,
+    /// The shape of its output (ops are told apart by op and shape).
+    pub shape: Vec<usize>,
+    /// Times the op was recorded.
+    pub calls: usize,
+    /// Wall time from the previous recorded op to this one (the op's forward, plus any
+    /// untracked work in between), summed over calls.
+    pub forward: Duration,
+    /// Wall time of its backward rule, summed over calls.
+    pub backward: Duration,
 }
 
 /// A tape of recorded ops (cheap to clone: clones share the tape).
@@ -40,6 +75,24 @@ impl Graph {
     /// A graph that records ops for backward.
     pub fn new() -> Self {
         Graph { tape: Rc::default(), recording: true }
+    }
+
+    /// A recording graph that also times each op, forward and backward; read with
+    /// [`Graph::profile`]. For finding where a step's time goes, not for training runs (the
+    /// clock is read once per recorded op).
+    pub fn profiled() -> Self {
+        let g = Self::new();
+        g.tape.borrow_mut().profile = Some(Profile { last: Instant::now(), ops: HashMap::new() });
+        g
+    }
+
+    /// Time per op and output shape, slowest (forward + backward) first; empty unless
+    /// [`Graph::profiled`].
+    pub fn profile(&self) -> Vec<OpTime> {
+        let tape = self.tape.borrow();
+        let mut ops: Vec<OpTime> = tape.profile.iter().flat_map(|p| p.ops.values().cloned()).collect();
+        ops.sort_by(|a, b| (b.forward + b.backward).cmp(&(a.forward + a.backward)));
+        ops
     }
 
     /// A graph that records nothing (inference): every variable is a constant.
@@ -69,7 +122,7 @@ impl Graph {
 
     /// A leaf whose gradient [`Graph::backward`] reports in its [`Gradients`].
     pub fn input(&self, value: Tensor) -> Var {
-        let node = self.push(Node { parents: vec![], backward: None, param: None });
+        let node = self.push(Node { parents: vec![], backward: None, param: None, op: "input", shape: vec![] });
         Var { value, node, graph: self.clone() }
     }
 
@@ -80,7 +133,7 @@ impl Graph {
         if !param.requires_grad() {
             return self.constant(value);
         }
-        let node = self.push(Node { parents: vec![], backward: None, param: Some(param.clone()) });
+        let node = self.push(Node { parents: vec![], backward: None, param: Some(param.clone()), op: "param", shape: vec![] });
         Var { value, node, graph: self.clone() }
     }
 
@@ -95,18 +148,26 @@ impl Graph {
     }
 
     /// Records an op's result: `backward` is kept only if some parent is tracked.
-    pub(crate) fn record(
-        &self,
-        value: Tensor,
-        parents: &[&Var],
-        backward: impl FnOnce(&Tensor, &[bool]) -> Vec<Option<Tensor>> + 'static,
-    ) -> Var {
+    pub(crate) fn record<F>(&self, value: Tensor, parents: &[&Var], backward: F) -> Var
+    where
+        F: FnOnce(&Tensor, &[bool]) -> Vec<Option<Tensor>> + 'static,
+    {
         for p in parents {
             assert!(Rc::ptr_eq(&p.graph.tape, &self.tape), "an op mixes variables of different graphs");
         }
+        let op = std::any::type_name::<F>();
+        let mut shape = vec![];
+        if let Some(profile) = self.tape.borrow_mut().profile.as_mut() {
+            let now = Instant::now();
+            let last = std::mem::replace(&mut profile.last, now);
+            let t = profile.entry(op, value.shape());
+            t.calls += 1;
+            t.forward += now - last;
+            shape = value.shape().to_vec();
+        }
         let ids: Vec<Option<usize>> = parents.iter().map(|p| p.node).collect();
         let node = if ids.iter().any(Option::is_some) {
-            self.push(Node { parents: ids, backward: Some(Box::new(backward)), param: None })
+            self.push(Node { parents: ids, backward: Some(Box::new(backward)), param: None, op, shape })
         } else {
             None
         };
@@ -140,7 +201,12 @@ impl Graph {
                 Some(backward) => {
                     let parents = std::mem::take(&mut node.parents);
                     let needs: Vec<bool> = parents.iter().map(Option::is_some).collect();
+                    let (op, shape) = (node.op, std::mem::take(&mut node.shape));
+                    let start = tape.profile.is_some().then(Instant::now);
                     let parent_grads = backward(&g, &needs);
+                    if let (Some(start), Some(profile)) = (start, tape.profile.as_mut()) {
+                        profile.entry(op, &shape).backward += start.elapsed();
+                    }
                     assert_eq!(parent_grads.len(), parents.len(), "backward rule returned the wrong number of gradients");
                     for (p, pg) in parents.into_iter().zip(parent_grads) {
                         if let (Some(p), Some(pg)) = (p, pg) {
@@ -221,6 +287,8 @@ impl Var {
 
 #[cfg(test)]
 mod tests {
+    use std::collections::BTreeMap;
+
     use super::*;
 
     #[test]
@@ -231,6 +299,25 @@ mod tests {
         assert!(!y.is_tracked());
         assert!(g.is_empty());
         assert_eq!(y.item(), 6.0);
+    }
+
+    #[test]
+    fn a_profiled_graph_times_each_op_and_a_plain_one_does_not() {
+        let run = |g: &Graph| {
+            let x = g.input(Tensor::full(&[4], 2.0));
+            let y = x.mul(&x).mul(&x).sum();
+            g.backward(&y);
+        };
+        let g = Graph::profiled();
+        run(&g);
+        let ops = g.profile();
+        let calls: BTreeMap<&str, usize> = ops.iter().map(|o| (o.op.rsplit("::").nth(1).unwrap_or(&o.op), o.calls)).collect();
+        // Both products go through the elementwise ops' shared binary rule.
+        assert_eq!(calls, BTreeMap::from([("binary", 2), ("sum", 1)]), "{ops:?}");
+        assert!(ops.iter().all(|o| o.backward > Duration::ZERO), "every recorded op ran its backward: {ops:?}");
+        let plain = Graph::new();
+        run(&plain);
+        assert!(plain.profile().is_empty());
     }
 
     #[test]

@@ -16,5 +16,5 @@ mod ops;
 mod param;
 
 pub use custom::CustomBackward;
-pub use graph::{Gradients, Graph, Var};
+pub use graph::{Gradients, Graph, OpTime, Var};
 pub use param::Param;

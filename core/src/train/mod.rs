@@ -13,7 +13,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use crate::autograd::Graph;
+use crate::autograd::{Graph, OpTime};
 use crate::checkpoint::{self, Checkpoint};
 use crate::components::{Encoder, RayTargets};
 use crate::data::{Dataset, RayBatch, RaySampler, SamplerConfig, TargetView};
@@ -188,6 +188,19 @@ impl Trainer {
 
     /// One training step.
     pub fn step(&mut self) -> Result<StepStats> {
+        self.step_on(&Graph::new())
+    }
+
+    /// One training step on a [`Graph::profiled`] graph: the step, and where its time went
+    /// per op (`snerl bench pretrain --profile`, `examples/pretrain_step.rs`). The step is the
+    /// same as [`Trainer::step`]'s.
+    pub fn step_profiled(&mut self) -> Result<(StepStats, Vec<OpTime>)> {
+        let g = Graph::profiled();
+        let stats = self.step_on(&g)?;
+        Ok((stats, g.profile()))
+    }
+
+    fn step_on(&mut self, g: &Graph) -> Result<StepStats> {
         let t0 = Instant::now();
         let mut rng = Rng::new(self.config.seed).fork(STEP_STREAM + self.step);
         let batch = self.sampler.sample(&self.dataset, &mut rng)?;
@@ -196,8 +209,7 @@ impl Trainer {
         let rays = RaySet { origins: &batch.origins, directions: &batch.directions, near: batch.near, far: batch.far };
         let lr = self.lr();
         self.optimizer.set_lr(0, lr);
-        let g = Graph::new();
-        let loss = self.model.loss(&g, &images, &poses, &rays, &targets, Some(&mut rng))?;
+        let loss = self.model.loss(g, &images, &poses, &rays, &targets, Some(&mut rng))?;
         if !loss.parts["total"].is_finite() {
             return Err(Error::Unsupported(format!("step {}: loss is {} ({:?})", self.step, loss.parts["total"], loss.parts)));
         }
