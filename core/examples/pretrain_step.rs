@@ -11,26 +11,52 @@ fn main() -> snerl_core::Result<()> {
     snerl_core::alloc::retain_freed_memory();
     let mut args = std::env::args().skip(1);
     let path = args.next().expect("usage: pretrain_step DATASET [STEPS]");
-    let steps: usize = args.next().map_or(4, |s| s.parse().expect("STEPS: a number"));
+    let steps: usize = args
+        .next()
+        .map_or(4, |s| s.parse().expect("STEPS: a number"));
     let ds = Dataset::open(&path)?;
-    let mut heads = vec![serde_json::json!({"name": "rgb"}), serde_json::json!({"name": "semantic", "classes": ds.classes().len()})];
+    let mut heads = vec![
+        serde_json::json!({"name": "rgb"}),
+        serde_json::json!({"name": "semantic", "classes": ds.classes().len()}),
+    ];
     if let Some((_, _, dim)) = ds.features_shape() {
         heads.push(serde_json::json!({"name": "feature", "dim": dim}));
     }
-    let model = ModelConfig { heads, ..Default::default() };
-    let mut trainer = Trainer::new(model, TrainConfig { rays: 1024, ..Default::default() }, ds)?;
+    let model = ModelConfig {
+        heads,
+        ..Default::default()
+    };
+    let mut trainer = Trainer::new(
+        model,
+        TrainConfig {
+            rays: 1024,
+            ..Default::default()
+        },
+        ds,
+    )?;
     for it in 0..steps {
         let t0 = Instant::now();
         let (stats, ops) = trainer.step_profiled()?;
         let total = t0.elapsed().as_secs_f64() * 1e3;
-        println!("step {it}: {total:.0} ms (loss {:.4})", stats.losses["total"]);
+        println!(
+            "step {it}: {total:.0} ms (loss {:.4})",
+            stats.losses["total"]
+        );
         if it + 1 == steps {
             let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
             let in_ops: f64 = ops.iter().map(|o| ms(o.forward) + ms(o.backward)).sum();
             println!("{:>9} {:>9} {:>6}  op (last step; the rest, {:.0} ms, is data, Adam and bookkeeping)", "fwd ms", "bwd ms", "calls", total - in_ops);
             for o in ops.iter().take(25) {
-                let name = o.op.trim_start_matches("snerl_core::").trim_end_matches("::{{closure}}");
-                println!("{:9.1} {:9.1} {:6}  {name} -> {:?}", ms(o.forward), ms(o.backward), o.calls, o.shape);
+                let name =
+                    o.op.trim_start_matches("snerl_core::")
+                        .trim_end_matches("::{{closure}}");
+                println!(
+                    "{:9.1} {:9.1} {:6}  {name} -> {:?}",
+                    ms(o.forward),
+                    ms(o.backward),
+                    o.calls,
+                    o.shape
+                );
             }
         }
     }

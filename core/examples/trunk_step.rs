@@ -10,7 +10,10 @@ fn main() {
     if std::env::var_os("SNERL_MALLOC_DEFAULTS").is_none() {
         snerl_core::alloc::retain_freed_memory();
     }
-    let cfg = TrunkConfig { output_dim: Some(4), ..Default::default() };
+    let cfg = TrunkConfig {
+        output_dim: Some(4),
+        ..Default::default()
+    };
     let mut rng = Rng::new(0);
     let trunk = cfg.init("trunk", &mut rng);
     let mut opt = Adam::new(trunk.params(), AdamConfig::adam(5e-4));
@@ -30,7 +33,12 @@ fn main() {
         opt.step();
         opt.zero_grad();
         let t3 = Instant::now();
-        println!("iter {it}: fwd {:.0} ms, bwd {:.0} ms, adam {:.0} ms, total {:.0} ms",
-            (t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3, (t3 - t2).as_secs_f64() * 1e3, (t3 - t0).as_secs_f64() * 1e3);
+        println!(
+            "iter {it}: fwd {:.0} ms, bwd {:.0} ms, adam {:.0} ms, total {:.0} ms",
+            (t1 - t0).as_secs_f64() * 1e3,
+            (t2 - t1).as_secs_f64() * 1e3,
+            (t3 - t2).as_secs_f64() * 1e3,
+            (t3 - t0).as_secs_f64() * 1e3
+        );
     }
 }

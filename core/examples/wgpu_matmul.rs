@@ -6,7 +6,12 @@ use snerl_core::{Device, Tensor};
 
 fn tensor(shape: &[usize], seed: f32) -> Tensor {
     let n: usize = shape.iter().product();
-    Tensor::from_vec((0..n).map(|i| 2.0 * ((i as f32 + 1.0) * 0.7548 + seed).sin()).collect(), shape)
+    Tensor::from_vec(
+        (0..n)
+            .map(|i| 2.0 * ((i as f32 + 1.0) * 0.7548 + seed).sin())
+            .collect(),
+        shape,
+    )
 }
 
 fn main() {

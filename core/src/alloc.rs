@@ -24,7 +24,9 @@ mod imp {
 
     pub fn retain_freed_memory() -> bool {
         // SAFETY: mallopt only changes allocator parameters; it is safe to call at any time.
-        unsafe { mallopt(M_MMAP_THRESHOLD, 1 << 30) == 1 && mallopt(M_TRIM_THRESHOLD, 1 << 30) == 1 }
+        unsafe {
+            mallopt(M_MMAP_THRESHOLD, 1 << 30) == 1 && mallopt(M_TRIM_THRESHOLD, 1 << 30) == 1
+        }
     }
 }
 

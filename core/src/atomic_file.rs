@@ -9,9 +9,15 @@ use crate::error::{Error, Result};
 
 /// Writes `bytes` to `path` through `path.tmp`: write, fsync, rename, fsync the directory.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let mut tmp_name = path.file_name().ok_or_else(|| Error::invalid(path, "path", "has no file name"))?.to_os_string();
+    let mut tmp_name = path
+        .file_name()
+        .ok_or_else(|| Error::invalid(path, "path", "has no file name"))?
+        .to_os_string();
     tmp_name.push(".tmp");
     let tmp = dir.join(tmp_name);
     let mut f = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
@@ -20,7 +26,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     drop(f);
     fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
     // The rename itself is durable only once the directory entry is flushed.
-    File::open(dir).and_then(|d| d.sync_all()).map_err(|e| Error::io(dir, e))?;
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| Error::io(dir, e))?;
     Ok(())
 }
 

@@ -28,8 +28,19 @@ impl TrunkStep {
         let optimizer = Adam::new(trunk.params(), AdamConfig::adam(5e-4));
         let pe = rng.uniform_tensor(&[points, config.pe_dim], -1.0, 1.0);
         let z = rng.uniform_tensor(&[config.latent_dim], -1.0, 1.0);
-        let target = rng.uniform_tensor(&[points, config.output_dim.unwrap_or(config.width)], 0.0, 1.0);
-        TrunkStep { config, trunk, optimizer, pe, z, target }
+        let target = rng.uniform_tensor(
+            &[points, config.output_dim.unwrap_or(config.width)],
+            0.0,
+            1.0,
+        );
+        TrunkStep {
+            config,
+            trunk,
+            optimizer,
+            pe,
+            z,
+            target,
+        }
     }
 
     /// Runs one step and returns the loss.
@@ -64,7 +75,10 @@ impl TrunkStep {
 pub fn gemm_flops_per_s(m: usize, k: usize, n: usize, repeats: usize) -> f64 {
     use crate::tensor::Activation;
     let mut rng = Rng::new(0);
-    let (a, w) = (rng.uniform_tensor(&[m, k], -1.0, 1.0), rng.uniform_tensor(&[n, k], -1.0, 1.0));
+    let (a, w) = (
+        rng.uniform_tensor(&[m, k], -1.0, 1.0),
+        rng.uniform_tensor(&[n, k], -1.0, 1.0),
+    );
     let product = || Tensor::linear(&[&a], &[&w], None, Activation::Identity);
     let _ = product();
     let best = (0..repeats.max(1))

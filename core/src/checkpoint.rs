@@ -13,7 +13,11 @@ use crate::error::{Error, Result};
 use crate::tensor::Tensor;
 
 /// Writes `tensors` (unique names) and `metadata` to `path` atomically.
-pub fn save(path: &Path, tensors: &[(String, Tensor)], metadata: &HashMap<String, String>) -> Result<()> {
+pub fn save(
+    path: &Path,
+    tensors: &[(String, Tensor)],
+    metadata: &HashMap<String, String>,
+) -> Result<()> {
     save_with_bytes(path, tensors, &[], metadata)
 }
 
@@ -21,7 +25,12 @@ pub fn save(path: &Path, tensors: &[(String, Tensor)], metadata: &HashMap<String
 pub type ByteTensor<'a> = (String, Vec<usize>, &'a [u8]);
 
 /// [`save`] with u8 tensors besides the f32 ones (all names unique).
-pub fn save_with_bytes(path: &Path, tensors: &[(String, Tensor)], byte_tensors: &[ByteTensor<'_>], metadata: &HashMap<String, String>) -> Result<()> {
+pub fn save_with_bytes(
+    path: &Path,
+    tensors: &[(String, Tensor)],
+    byte_tensors: &[ByteTensor<'_>],
+    metadata: &HashMap<String, String>,
+) -> Result<()> {
     let mut seen = std::collections::HashSet::new();
     let floats: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
         .iter()
@@ -36,7 +45,8 @@ pub fn save_with_bytes(path: &Path, tensors: &[(String, Tensor)], byte_tensors: 
     let mut views: Vec<(String, TensorView<'_>)> = floats
         .iter()
         .map(|(name, data, shape)| {
-            let view = TensorView::new(Dtype::F32, shape.clone(), data).expect("sizes agree by construction");
+            let view = TensorView::new(Dtype::F32, shape.clone(), data)
+                .expect("sizes agree by construction");
             (name.clone(), view)
         })
         .collect();
@@ -44,11 +54,18 @@ pub fn save_with_bytes(path: &Path, tensors: &[(String, Tensor)], byte_tensors: 
         if !seen.insert(name.as_str()) {
             return Err(Error::invalid(path, name, "two tensors with this name"));
         }
-        let view = TensorView::new(Dtype::U8, shape.clone(), data).map_err(|e| Error::invalid(path, name, format!("shape {shape:?} for {} bytes: {e}", data.len())))?;
+        let view = TensorView::new(Dtype::U8, shape.clone(), data).map_err(|e| {
+            Error::invalid(
+                path,
+                name,
+                format!("shape {shape:?} for {} bytes: {e}", data.len()),
+            )
+        })?;
         views.push((name.clone(), view));
     }
     let meta = (!metadata.is_empty()).then(|| metadata.clone());
-    let serialized = safetensors::serialize(views, meta).map_err(|e| Error::invalid(path, "checkpoint", e.to_string()))?;
+    let serialized = safetensors::serialize(views, meta)
+        .map_err(|e| Error::invalid(path, "checkpoint", e.to_string()))?;
     write_atomic(path, &canonical_header(serialized))
 }
 
@@ -57,10 +74,14 @@ pub fn save_with_bytes(path: &Path, tensors: &[(String, Tensor)], byte_tensors: 
 /// Re-serialising the same JSON with sorted keys keeps its length, hence every offset.
 fn canonical_header(mut bytes: Vec<u8>) -> Vec<u8> {
     let n = u64::from_le_bytes(bytes[..8].try_into().expect("8-byte length prefix")) as usize;
-    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).expect("safetensors wrote valid JSON");
+    let header: serde_json::Value =
+        serde_json::from_slice(&bytes[8..8 + n]).expect("safetensors wrote valid JSON");
     let mut text = serde_json::to_vec(&sorted_keys(header.clone())).expect("JSON re-serialises");
     text.resize(n, b' ');
-    debug_assert_eq!(serde_json::from_slice::<serde_json::Value>(&text).ok(), Some(header));
+    debug_assert_eq!(
+        serde_json::from_slice::<serde_json::Value>(&text).ok(),
+        Some(header)
+    );
     bytes[8..8 + n].copy_from_slice(&text);
     bytes
 }
@@ -72,15 +93,28 @@ fn sorted_keys(v: serde_json::Value) -> serde_json::Value {
         serde_json::Value::Object(map) => {
             let mut entries: Vec<(String, serde_json::Value)> = map.into_iter().collect();
             entries.sort_by(|a, b| a.0.cmp(&b.0));
-            serde_json::Value::Object(entries.into_iter().map(|(k, v)| (k, sorted_keys(v))).collect())
+            serde_json::Value::Object(
+                entries
+                    .into_iter()
+                    .map(|(k, v)| (k, sorted_keys(v)))
+                    .collect(),
+            )
         }
         other => other,
     }
 }
 
 /// Writes parameters (by their names) and extra tensors (e.g. optimiser state) to `path`.
-pub fn save_params(path: &Path, params: &[Param], extra: Vec<(String, Tensor)>, metadata: &HashMap<String, String>) -> Result<()> {
-    let mut tensors: Vec<(String, Tensor)> = params.iter().map(|p| (p.name().to_string(), p.value())).collect();
+pub fn save_params(
+    path: &Path,
+    params: &[Param],
+    extra: Vec<(String, Tensor)>,
+    metadata: &HashMap<String, String>,
+) -> Result<()> {
+    let mut tensors: Vec<(String, Tensor)> = params
+        .iter()
+        .map(|p| (p.name().to_string(), p.value()))
+        .collect();
     tensors.extend(extra);
     save(path, &tensors, metadata)
 }
@@ -110,13 +144,26 @@ impl Checkpoint {
                 continue;
             }
             if view.dtype() != Dtype::F32 {
-                return Err(Error::invalid(path, &name, format!("dtype {:?}, expected F32 (or U8)", view.dtype())));
+                return Err(Error::invalid(
+                    path,
+                    &name,
+                    format!("dtype {:?}, expected F32 (or U8)", view.dtype()),
+                ));
             }
-            let data: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            let data: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
             tensors.insert(name, Tensor::from_vec(data, view.shape()));
         }
         let metadata = header.metadata().clone().unwrap_or_default();
-        Ok(Checkpoint { path: path.to_path_buf(), tensors, byte_tensors, metadata })
+        Ok(Checkpoint {
+            path: path.to_path_buf(),
+            tensors,
+            byte_tensors,
+            metadata,
+        })
     }
 
     pub fn path(&self) -> &Path {
@@ -130,7 +177,9 @@ impl Checkpoint {
 
     /// The u8 tensor called `name`: shape and data.
     pub fn get_u8(&self, name: &str) -> Option<(&[usize], &[u8])> {
-        self.byte_tensors.get(name).map(|(s, d)| (s.as_slice(), d.as_slice()))
+        self.byte_tensors
+            .get(name)
+            .map(|(s, d)| (s.as_slice(), d.as_slice()))
     }
 
     /// Names of the f32 tensors, sorted.
@@ -147,10 +196,18 @@ impl Checkpoint {
     pub fn load_params(&self, params: &[Param]) -> Result<()> {
         for p in params {
             let t = self.tensors.get(p.name()).ok_or_else(|| {
-                Error::invalid(&self.path, p.name(), format!("missing parameter (expected shape {:?})", p.shape()))
+                Error::invalid(
+                    &self.path,
+                    p.name(),
+                    format!("missing parameter (expected shape {:?})", p.shape()),
+                )
             })?;
             if t.shape() != p.shape() {
-                return Err(Error::invalid(&self.path, p.name(), format!("shape {:?}, expected {:?}", t.shape(), p.shape())));
+                return Err(Error::invalid(
+                    &self.path,
+                    p.name(),
+                    format!("shape {:?}, expected {:?}", t.shape(), p.shape()),
+                ));
             }
         }
         for p in params {
@@ -199,31 +256,57 @@ mod tests {
     #[test]
     fn equal_content_gives_identical_files() {
         let path = tmp("canonical.safetensors");
-        let tensors = [("b".to_string(), Tensor::ones(&[2])), ("a".to_string(), Tensor::zeros(&[3]))];
-        let meta: HashMap<String, String> = (0..8).map(|i| (format!("key{i}"), format!("value{i}"))).collect();
+        let tensors = [
+            ("b".to_string(), Tensor::ones(&[2])),
+            ("a".to_string(), Tensor::zeros(&[3])),
+        ];
+        let meta: HashMap<String, String> = (0..8)
+            .map(|i| (format!("key{i}"), format!("value{i}")))
+            .collect();
         save(&path, &tensors, &meta).unwrap();
         let first = std::fs::read(&path).unwrap();
         for _ in 0..8 {
             save(&path, &tensors, &meta).unwrap();
             assert_eq!(std::fs::read(&path).unwrap(), first);
         }
-        assert_eq!(Checkpoint::load(&path).unwrap().metadata()["key3"], "value3");
+        assert_eq!(
+            Checkpoint::load(&path).unwrap().metadata()["key3"],
+            "value3"
+        );
         std::fs::remove_file(path).unwrap();
     }
 
     #[test]
     fn wrong_name_shape_or_dtype_is_a_clear_error() {
         let path = tmp("errors.safetensors");
-        save(&path, &[("a".into(), Tensor::zeros(&[2, 2]))], &HashMap::new()).unwrap();
+        save(
+            &path,
+            &[("a".into(), Tensor::zeros(&[2, 2]))],
+            &HashMap::new(),
+        )
+        .unwrap();
         let ck = Checkpoint::load(&path).unwrap();
-        let e = ck.load_params(&[Param::new("b", Tensor::zeros(&[2, 2]))]).unwrap_err().to_string();
-        assert!(e.contains("errors.safetensors") && e.contains("b: missing parameter"), "{e}");
-        let e = ck.load_params(&[Param::new("a", Tensor::zeros(&[4]))]).unwrap_err().to_string();
+        let e = ck
+            .load_params(&[Param::new("b", Tensor::zeros(&[2, 2]))])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("errors.safetensors") && e.contains("b: missing parameter"),
+            "{e}"
+        );
+        let e = ck
+            .load_params(&[Param::new("a", Tensor::zeros(&[4]))])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("a: shape [2, 2], expected [4]"), "{e}");
 
         let data = vec![0u8; 8];
         let view = TensorView::new(Dtype::F64, vec![1], &data).unwrap();
-        std::fs::write(&path, safetensors::serialize(vec![("a", view)], None).unwrap()).unwrap();
+        std::fs::write(
+            &path,
+            safetensors::serialize(vec![("a", view)], None).unwrap(),
+        )
+        .unwrap();
         let e = Checkpoint::load(&path).unwrap_err().to_string();
         assert!(e.contains("a: dtype F64, expected F32"), "{e}");
         std::fs::remove_file(path).unwrap();
@@ -234,14 +317,37 @@ mod tests {
         let path = tmp("bytes.safetensors");
         let frames: Vec<u8> = (0..24).map(|i| (i * 11) as u8).collect();
         let floats = [("w".to_string(), Tensor::from_vec(vec![0.5, -1.0], &[2]))];
-        save_with_bytes(&path, &floats, &[("frames".into(), vec![2, 3, 4], &frames)], &HashMap::new()).unwrap();
+        save_with_bytes(
+            &path,
+            &floats,
+            &[("frames".into(), vec![2, 3, 4], &frames)],
+            &HashMap::new(),
+        )
+        .unwrap();
         let ck = Checkpoint::load(&path).unwrap();
-        assert_eq!(ck.get_u8("frames"), Some((&[2usize, 3, 4][..], &frames[..])));
+        assert_eq!(
+            ck.get_u8("frames"),
+            Some((&[2usize, 3, 4][..], &frames[..]))
+        );
         assert_eq!(ck.get("w").unwrap().to_vec(), vec![0.5, -1.0]);
         assert!(ck.get("frames").is_none() && ck.get_u8("w").is_none());
-        let e = save_with_bytes(&path, &floats, &[("w".into(), vec![1], &frames[..1])], &HashMap::new()).unwrap_err().to_string();
+        let e = save_with_bytes(
+            &path,
+            &floats,
+            &[("w".into(), vec![1], &frames[..1])],
+            &HashMap::new(),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("w: two tensors with this name"), "{e}");
-        let e = save_with_bytes(&path, &[], &[("f".into(), vec![5], &frames)], &HashMap::new()).unwrap_err().to_string();
+        let e = save_with_bytes(
+            &path,
+            &[],
+            &[("f".into(), vec![5], &frames)],
+            &HashMap::new(),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("f: shape [5] for 24 bytes"), "{e}");
         std::fs::remove_file(path).unwrap();
     }

@@ -11,10 +11,17 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 #[derive(Debug)]
 pub enum Error {
     /// An I/O failure on a named file.
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     /// A file whose content is not what it should be: `what` names the field or tensor,
     /// `message` says what was expected and what was found.
-    Invalid { path: PathBuf, what: String, message: String },
+    Invalid {
+        path: PathBuf,
+        what: String,
+        message: String,
+    },
     /// A request the engine cannot carry out (an unknown name, an unsupported device op, ...).
     Unsupported(String),
     /// A plugin failed to load or reported an error.
@@ -23,13 +30,24 @@ pub enum Error {
 
 impl Error {
     /// An [`Error::Invalid`] for `path`, naming the field or tensor `what`.
-    pub fn invalid(path: impl Into<PathBuf>, what: impl Into<String>, message: impl Into<String>) -> Self {
-        Error::Invalid { path: path.into(), what: what.into(), message: message.into() }
+    pub fn invalid(
+        path: impl Into<PathBuf>,
+        what: impl Into<String>,
+        message: impl Into<String>,
+    ) -> Self {
+        Error::Invalid {
+            path: path.into(),
+            what: what.into(),
+            message: message.into(),
+        }
     }
 
     /// An [`Error::Io`] for `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io { path: path.into(), source }
+        Error::Io {
+            path: path.into(),
+            source,
+        }
     }
 }
 
@@ -37,7 +55,11 @@ impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Error::Io { path, source } => write!(f, "{}: {source}", path.display()),
-            Error::Invalid { path, what, message } => write!(f, "{}: {what}: {message}", path.display()),
+            Error::Invalid {
+                path,
+                what,
+                message,
+            } => write!(f, "{}: {what}: {message}", path.display()),
             Error::Unsupported(message) => write!(f, "{message}"),
             Error::Plugin { plugin, message } => write!(f, "plugin {plugin}: {message}"),
         }

@@ -13,9 +13,9 @@
 pub mod alloc;
 pub mod atomic_file;
 pub mod autograd;
-pub mod bench;
 #[cfg(feature = "wgpu")]
 pub mod backend;
+pub mod bench;
 pub mod checkpoint;
 pub mod components;
 pub mod data;

@@ -106,15 +106,23 @@ impl Registry {
             let spec = DeclarativeHeadSpec::from_config(config, "declarative")?;
             Ok(Box::new(spec.build(rng)?) as Box<dyn FieldHead>)
         });
-        reg.register_field_head(Entry::built_in("declarative", Kind::FieldHead, "a field head described by its config (DeclarativeHeadSpec)"), factory)
-            .expect("empty registry");
+        reg.register_field_head(
+            Entry::built_in(
+                "declarative",
+                Kind::FieldHead,
+                "a field head described by its config (DeclarativeHeadSpec)",
+            ),
+            factory,
+        )
+        .expect("empty registry");
         reg
     }
 
     /// Registers a field head factory under `entry.name` (`entry.kind` must be `FieldHead`).
     pub fn register_field_head(&mut self, entry: Entry, factory: FieldHeadFactory) -> Result<()> {
         self.check_new(&entry, Kind::FieldHead)?;
-        self.field_heads.insert(entry.name.clone(), (entry, factory));
+        self.field_heads
+            .insert(entry.name.clone(), (entry, factory));
         Ok(())
     }
 
@@ -163,8 +171,12 @@ impl Registry {
         }
         for e in &entries {
             match e.kind {
-                Kind::FieldHead => self.register_field_head(e.clone(), plugin.field_head_factory(&e.name))?,
-                Kind::AuxLoss => self.register_aux_loss(e.clone(), plugin.aux_loss_factory(&e.name))?,
+                Kind::FieldHead => {
+                    self.register_field_head(e.clone(), plugin.field_head_factory(&e.name))?
+                }
+                Kind::AuxLoss => {
+                    self.register_aux_loss(e.clone(), plugin.aux_loss_factory(&e.name))?
+                }
                 Kind::Agent => self.register_agent(e.clone(), plugin.agent_factory(&e.name))?,
             }
         }
@@ -185,20 +197,39 @@ impl Registry {
     }
 
     /// Creates field head `name` from `config`.
-    pub fn field_head(&self, name: &str, config: &ComponentConfig, rng: &mut Rng) -> Result<Box<dyn FieldHead>> {
-        let (_, factory) = self.field_heads.get(name).ok_or_else(|| self.unknown(name, Kind::FieldHead))?;
+    pub fn field_head(
+        &self,
+        name: &str,
+        config: &ComponentConfig,
+        rng: &mut Rng,
+    ) -> Result<Box<dyn FieldHead>> {
+        let (_, factory) = self
+            .field_heads
+            .get(name)
+            .ok_or_else(|| self.unknown(name, Kind::FieldHead))?;
         factory(config, rng)
     }
 
     /// Creates aux loss `name` from `config`.
-    pub fn aux_loss(&self, name: &str, config: &ComponentConfig, rng: &mut Rng) -> Result<Box<dyn AuxLoss>> {
-        let (_, factory) = self.aux_losses.get(name).ok_or_else(|| self.unknown(name, Kind::AuxLoss))?;
+    pub fn aux_loss(
+        &self,
+        name: &str,
+        config: &ComponentConfig,
+        rng: &mut Rng,
+    ) -> Result<Box<dyn AuxLoss>> {
+        let (_, factory) = self
+            .aux_losses
+            .get(name)
+            .ok_or_else(|| self.unknown(name, Kind::AuxLoss))?;
         factory(config, rng)
     }
 
     /// Creates agent `name` from `config`.
     pub fn agent(&self, name: &str, config: &ComponentConfig) -> Result<Box<dyn Agent>> {
-        let (_, factory) = self.agents.get(name).ok_or_else(|| self.unknown(name, Kind::Agent))?;
+        let (_, factory) = self
+            .agents
+            .get(name)
+            .ok_or_else(|| self.unknown(name, Kind::Agent))?;
         factory(config)
     }
 
@@ -214,7 +245,10 @@ impl Registry {
     /// Every entry, field heads first, then aux losses, then agents, each kind sorted by name.
     pub fn list(&self) -> Vec<Entry> {
         let heads = self.field_heads.values().map(|(e, _)| e.clone());
-        heads.chain(self.aux_losses.values().map(|(e, _)| e.clone())).chain(self.agents.values().map(|(e, _)| e.clone())).collect()
+        heads
+            .chain(self.aux_losses.values().map(|(e, _)| e.clone()))
+            .chain(self.agents.values().map(|(e, _)| e.clone()))
+            .collect()
     }
 
     /// The names registered for `kind`, sorted.
@@ -228,12 +262,20 @@ impl Registry {
 
     fn check_new(&self, entry: &Entry, kind: Kind) -> Result<()> {
         if entry.kind != kind {
-            return Err(Error::Unsupported(format!("registry entry {} has kind {} but was registered as {}", entry.name, entry.kind.as_str(), kind.as_str())));
+            return Err(Error::Unsupported(format!(
+                "registry entry {} has kind {} but was registered as {}",
+                entry.name,
+                entry.kind.as_str(),
+                kind.as_str()
+            )));
         }
         if let Some(prev) = self.entry(&entry.name, kind) {
             return Err(Error::Unsupported(format!(
                 "{} {:?} from {} is already registered (from {}): names must be unique",
-                kind.as_str(), entry.name, entry.origin, prev.origin
+                kind.as_str(),
+                entry.name,
+                entry.origin,
+                prev.origin
             )));
         }
         Ok(())
@@ -252,14 +294,21 @@ impl Registry {
 impl Entry {
     /// An entry for a component compiled into snerl-core (version = the core's).
     pub fn built_in(name: &str, kind: Kind, description: &str) -> Self {
-        Entry { name: name.into(), kind, version: crate::VERSION.into(), origin: Origin::BuiltIn, description: description.into() }
+        Entry {
+            name: name.into(),
+            kind,
+            version: crate::VERSION.into(),
+            origin: Origin::BuiltIn,
+            description: description.into(),
+        }
     }
 }
 
 /// Parses a component config from JSON text (for bindings that do not link serde_json);
 /// `what` names the text in the error.
 pub fn parse_config_text(text: &str, what: &str) -> Result<ComponentConfig> {
-    serde_json::from_str(text).map_err(|e| Error::Unsupported(format!("{what} is not valid JSON: {e}")))
+    serde_json::from_str(text)
+        .map_err(|e| Error::Unsupported(format!("{what} is not valid JSON: {e}")))
 }
 
 /// `base` with the keys of `overrides` replacing its own (both JSON objects; a non-object
@@ -282,8 +331,15 @@ mod tests {
     #[test]
     fn unknown_names_list_what_is_registered() {
         let reg = Registry::with_builtins();
-        let err = reg.field_head("nope", &json!({}), &mut Rng::new(0)).err().unwrap().to_string();
-        assert!(err.contains("unknown field_head \"nope\"") && err.contains("declarative"), "{err}");
+        let err = reg
+            .field_head("nope", &json!({}), &mut Rng::new(0))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("unknown field_head \"nope\"") && err.contains("declarative"),
+            "{err}"
+        );
     }
 
     #[test]

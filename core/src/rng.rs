@@ -79,7 +79,10 @@ mod tests {
         assert_eq!(xa, xb);
         let (mut f1, mut f2) = (a.fork(1), a.fork(2));
         assert_ne!(f1.next_u64(), f2.next_u64());
-        assert_eq!(Rng::new(7).fork(1).next_u64(), Rng::new(7).fork(1).next_u64());
+        assert_eq!(
+            Rng::new(7).fork(1).next_u64(),
+            Rng::new(7).fork(1).next_u64()
+        );
     }
 
     #[test]

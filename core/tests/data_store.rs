@@ -6,7 +6,9 @@ mod data {
     use std::sync::atomic::{AtomicUsize, Ordering};
 
     use serde_json::{json, Value};
-    use snerl_core::data::synth::{synth_camera, synth_class, synth_rgb, RawTensor, SynthDataset, SynthSpec};
+    use snerl_core::data::synth::{
+        synth_camera, synth_class, synth_rgb, RawTensor, SynthDataset, SynthSpec,
+    };
     use snerl_core::data::*;
 
     /// A fresh directory under the system temp dir, removed on drop.
@@ -15,7 +17,11 @@ mod data {
     impl TempDir {
         fn new(tag: &str) -> TempDir {
             static N: AtomicUsize = AtomicUsize::new(0);
-            let p = std::env::temp_dir().join(format!("snerl-data-{}-{}-{tag}", std::process::id(), N.fetch_add(1, Ordering::Relaxed)));
+            let p = std::env::temp_dir().join(format!(
+                "snerl-data-{}-{}-{tag}",
+                std::process::id(),
+                N.fetch_add(1, Ordering::Relaxed)
+            ));
             let _ = std::fs::remove_dir_all(&p);
             std::fs::create_dir_all(&p).unwrap();
             TempDir(p)
@@ -32,7 +38,10 @@ mod data {
     }
 
     fn spec() -> SynthSpec {
-        SynthSpec { features: Some((2, 3, 4)), ..SynthSpec::default() }
+        SynthSpec {
+            features: Some((2, 3, 4)),
+            ..SynthSpec::default()
+        }
     }
 
     /// Writes `ds` and opens it.
@@ -125,16 +134,31 @@ mod data {
         assert_eq!(imgs[240 + 5], ds.rgb(4, 0).unwrap()[5] as f32 / 255.0);
 
         // Out-of-range indices are errors, not panics.
-        assert!(ds.scene(6).unwrap_err().to_string().contains("scene index 6 out of range"));
-        assert!(ds.rgb(0, 3).unwrap_err().to_string().contains("view index 3 out of range"));
+        assert!(ds
+            .scene(6)
+            .unwrap_err()
+            .to_string()
+            .contains("scene index 6 out of range"));
+        assert!(ds
+            .rgb(0, 3)
+            .unwrap_err()
+            .to_string()
+            .contains("view index 3 out of range"));
         assert!(ds.ray(0, 0, 10, 0).is_err());
 
         // Typed views straight from the shard.
         let shard = &ds.shards()[1];
         assert_eq!(shard.info("rgb").unwrap().shape, vec![3, 3, 8, 10, 3]);
-        assert_eq!(shard.metadata().get("episode").map(String::as_str), Some("1"));
+        assert_eq!(
+            shard.metadata().get("episode").map(String::as_str),
+            Some("1")
+        );
         assert_eq!(shard.i32("episode").unwrap(), &[1, 1, 1]);
-        assert!(shard.f32("rgb").unwrap_err().to_string().contains("expected dtype F32, found U8"));
+        assert!(shard
+            .f32("rgb")
+            .unwrap_err()
+            .to_string()
+            .contains("expected dtype F32, found U8"));
 
         let report = ds.validate();
         assert!(report.is_ok(), "{report}");
@@ -144,7 +168,11 @@ mod data {
 
     #[test]
     fn without_semantics_or_features() {
-        let sp = SynthSpec { classes: 0, features: None, ..SynthSpec::default() };
+        let sp = SynthSpec {
+            classes: 0,
+            features: None,
+            ..SynthSpec::default()
+        };
         let (_dir, ds) = write_open(&SynthDataset::new(&sp), "plain");
         let ds = ds.unwrap();
         assert!(!ds.has_semantic() && !ds.has_features());
@@ -159,7 +187,11 @@ mod data {
         // Meta lists only the first shard, as after an interrupted collection.
         sd.meta["shards"].as_array_mut().unwrap().truncate(1);
         let (dir, ds) = write_open(&sd, "unlisted");
-        std::fs::write(dir.path().join("shards/episode-00002.safetensors.tmp"), b"partial").unwrap();
+        std::fs::write(
+            dir.path().join("shards/episode-00002.safetensors.tmp"),
+            b"partial",
+        )
+        .unwrap();
         let ds = ds.unwrap();
         assert_eq!(ds.num_scenes(), 3);
         assert!(ds.validate().is_ok());
@@ -172,7 +204,10 @@ mod data {
         let mut sd = SynthDataset::new(&spec());
         sd.shards[1].tensors.remove("intrinsics");
         let e = open_err(&sd, "missing");
-        assert!(e.contains(SHARD1) && e.contains("intrinsics: tensor is missing"), "{e}");
+        assert!(
+            e.contains(SHARD1) && e.contains("intrinsics: tensor is missing"),
+            "{e}"
+        );
         assert!(e.contains("F32 [3, 3, 3, 3]"), "{e}");
     }
 
@@ -181,15 +216,29 @@ mod data {
         let mut sd = SynthDataset::new(&spec());
         let t = sd.tensor_mut(0, "state");
         let vals = t.to_f32_values();
-        *t = RawTensor { dtype: Dtype::F64, shape: t.shape.clone(), data: vals.iter().flat_map(|&x| (x as f64).to_le_bytes()).collect() };
+        *t = RawTensor {
+            dtype: Dtype::F64,
+            shape: t.shape.clone(),
+            data: vals
+                .iter()
+                .flat_map(|&x| (x as f64).to_le_bytes())
+                .collect(),
+        };
         let e = open_err(&sd, "dtype");
-        assert!(e.contains("episode-00000.safetensors") && e.contains("state: expected dtype F32, found F64"), "{e}");
+        assert!(
+            e.contains("episode-00000.safetensors")
+                && e.contains("state: expected dtype F32, found F64"),
+            "{e}"
+        );
 
         let mut sd = SynthDataset::new(&spec());
         let t = sd.tensor_mut(1, "step");
         *t = RawTensor::f32(t.shape.clone(), &t.to_f32_values());
         let e = open_err(&sd, "dtype2");
-        assert!(e.contains(SHARD1) && e.contains("step: expected dtype I32, found F32"), "{e}");
+        assert!(
+            e.contains(SHARD1) && e.contains("step: expected dtype I32, found F32"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -197,20 +246,30 @@ mod data {
         let mut sd = SynthDataset::new(&spec());
         sd.tensor_mut(1, "rgb").shape = vec![3, 3, 10, 8, 3]; // H and W swapped
         let e = open_err(&sd, "shape");
-        assert!(e.contains(SHARD1) && e.contains("rgb: expected shape [3, 3, 8, 10, 3]"), "{e}");
+        assert!(
+            e.contains(SHARD1) && e.contains("rgb: expected shape [3, 3, 8, 10, 3]"),
+            "{e}"
+        );
         assert!(e.contains("found [3, 3, 10, 8, 3]"), "{e}");
 
         // Scene count disagreeing with meta.
         let mut sd = SynthDataset::new(&spec());
         sd.meta["shards"][0]["scenes"] = json!(4);
         let e = open_err(&sd, "scenes");
-        assert!(e.contains("episode-00000.safetensors") && e.contains("rgb: expected shape [4, 3, 8, 10, 3]"), "{e}");
+        assert!(
+            e.contains("episode-00000.safetensors")
+                && e.contains("rgb: expected shape [4, 3, 8, 10, 3]"),
+            "{e}"
+        );
         assert!(e.contains("shards[0].scenes"), "{e}");
 
         let mut sd = SynthDataset::new(&spec());
         sd.tensor_mut(0, "features").shape = vec![3, 3, 3, 2, 4];
         let e = open_err(&sd, "fshape");
-        assert!(e.contains("features: expected shape [3, 3, 2, 3, 4]"), "{e}");
+        assert!(
+            e.contains("features: expected shape [3, 3, 2, 3, 4]"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -218,32 +277,79 @@ mod data {
         let mut sd = SynthDataset::new(&spec());
         sd.shards[0].tensors.remove("semantic");
         let e = open_err(&sd, "nosem");
-        assert!(e.contains("episode-00000.safetensors") && e.contains("semantic: tensor is missing"), "{e}");
+        assert!(
+            e.contains("episode-00000.safetensors") && e.contains("semantic: tensor is missing"),
+            "{e}"
+        );
 
         let mut sd = SynthDataset::new(&spec());
         sd.meta["has_semantic"] = json!(false);
         let e = open_err(&sd, "extrasem");
-        assert!(e.contains("semantic: tensor is present but meta.json has_semantic is false"), "{e}");
+        assert!(
+            e.contains("semantic: tensor is present but meta.json has_semantic is false"),
+            "{e}"
+        );
 
         let mut sd = SynthDataset::new(&spec());
         sd.meta["features"] = Value::Null;
         let e = open_err(&sd, "extrafeat");
-        assert!(e.contains("features: tensor is present but meta.json features is null"), "{e}");
+        assert!(
+            e.contains("features: tensor is present but meta.json features is null"),
+            "{e}"
+        );
     }
 
     #[test]
     fn bad_meta_fields_are_named() {
         type Edit = Box<dyn Fn(&mut Value)>;
         let cases: Vec<(&str, Edit, &str)> = vec![
-            ("format", Box::new(|m| m["format"] = json!("nerf")), "format: expected \"snerl-dataset\", found \"nerf\""),
-            ("version", Box::new(|m| m["format_version"] = json!(2)), "format_version: expected 1, found 2"),
-            ("near", Box::new(|m| m["near"] = json!("0.1")), "near: expected a finite number, found a string"),
-            ("views", Box::new(|m| { m.as_object_mut().unwrap().remove("num_views"); }), "num_views: required field is missing"),
-            ("size", Box::new(|m| m["image_size"] = json!([8])), "image_size: expected a list of two non-negative integers"),
-            ("sha", Box::new(|m| m["shards"][1]["sha256"] = json!("xyz")), "shards[1].sha256: expected 64 hex digits"),
-            ("file", Box::new(|m| m["shards"][1]["file"] = json!("/etc/passwd")), "shards[1].file: expected a path relative"),
-            ("feat", Box::new(|m| m["features"]["grid"] = json!("2x3")), "features.grid: expected a list of two"),
-            ("json", Box::new(|m| *m = json!([1, 2])), "meta.json: expected a JSON object"),
+            (
+                "format",
+                Box::new(|m| m["format"] = json!("nerf")),
+                "format: expected \"snerl-dataset\", found \"nerf\"",
+            ),
+            (
+                "version",
+                Box::new(|m| m["format_version"] = json!(2)),
+                "format_version: expected 1, found 2",
+            ),
+            (
+                "near",
+                Box::new(|m| m["near"] = json!("0.1")),
+                "near: expected a finite number, found a string",
+            ),
+            (
+                "views",
+                Box::new(|m| {
+                    m.as_object_mut().unwrap().remove("num_views");
+                }),
+                "num_views: required field is missing",
+            ),
+            (
+                "size",
+                Box::new(|m| m["image_size"] = json!([8])),
+                "image_size: expected a list of two non-negative integers",
+            ),
+            (
+                "sha",
+                Box::new(|m| m["shards"][1]["sha256"] = json!("xyz")),
+                "shards[1].sha256: expected 64 hex digits",
+            ),
+            (
+                "file",
+                Box::new(|m| m["shards"][1]["file"] = json!("/etc/passwd")),
+                "shards[1].file: expected a path relative",
+            ),
+            (
+                "feat",
+                Box::new(|m| m["features"]["grid"] = json!("2x3")),
+                "features.grid: expected a list of two",
+            ),
+            (
+                "json",
+                Box::new(|m| *m = json!([1, 2])),
+                "meta.json: expected a JSON object",
+            ),
         ];
         for (tag, edit, want) in cases {
             let dir = TempDir::new(tag);
@@ -274,7 +380,10 @@ mod data {
         let bytes = std::fs::read(&p).unwrap();
         std::fs::write(&p, &bytes[..bytes.len() - 5]).unwrap();
         let e = Dataset::open(dir.path()).unwrap_err().to_string();
-        assert!(e.contains(SHARD1) && e.contains("not a valid safetensors file"), "{e}");
+        assert!(
+            e.contains(SHARD1) && e.contains("not a valid safetensors file"),
+            "{e}"
+        );
     }
 
     // ---------------------------------------------------------------- content errors (validate)
@@ -289,10 +398,15 @@ mod data {
     fn bad_checksum() {
         let dir = TempDir::new("sha");
         SynthDataset::new(&spec()).write(dir.path()).unwrap();
-        edit_meta(dir.path(), |m| m["shards"][1]["sha256"] = json!("ab".repeat(32)));
+        edit_meta(dir.path(), |m| {
+            m["shards"][1]["sha256"] = json!("ab".repeat(32))
+        });
         let report = Dataset::open(dir.path()).unwrap().validate();
         let p = single(&report);
-        assert!(p.contains(SHARD1) && p.contains(": file: sha256 is ") && p.contains(&"ab".repeat(32)), "{p}");
+        assert!(
+            p.contains(SHARD1) && p.contains(": file: sha256 is ") && p.contains(&"ab".repeat(32)),
+            "{p}"
+        );
 
         // A flipped data byte (structure still valid) is caught too.
         let dir = TempDir::new("flip");
@@ -313,19 +427,24 @@ mod data {
     #[test]
     fn nan_pose() {
         let mut sd = SynthDataset::new(&spec());
-        sd.tensor_mut(1, "cam_to_world").set_f32(pose_index(1, 2, 0, 3), f32::NAN);
+        sd.tensor_mut(1, "cam_to_world")
+            .set_f32(pose_index(1, 2, 0, 3), f32::NAN);
         let (_d, report) = report_of(&sd, "nan");
         let p = single(&report);
         assert!(p.contains(SHARD1), "{p}");
         assert!(p.contains("cam_to_world[scene 1 (dataset scene 4), view 2]: expected finite values, found NaN at [0][3]"), "{p}");
         let pr = &report.problems[0];
-        assert_eq!((pr.scene, pr.global_scene, pr.view), (Some(1), Some(4), Some(2)));
+        assert_eq!(
+            (pr.scene, pr.global_scene, pr.view),
+            (Some(1), Some(4), Some(2))
+        );
     }
 
     #[test]
     fn non_orthonormal_and_reflected_rotation() {
         let mut sd = SynthDataset::new(&spec());
-        sd.tensor_mut(0, "cam_to_world").set_f32(pose_index(2, 0, 1, 1), 0.3);
+        sd.tensor_mut(0, "cam_to_world")
+            .set_f32(pose_index(2, 0, 1, 1), 0.3);
         let (_d, report) = report_of(&sd, "ortho");
         let p = single(&report);
         assert!(p.contains("episode-00000.safetensors: cam_to_world[scene 2 (dataset scene 2), view 0]: rotation part is not orthonormal"), "{p}");
@@ -340,13 +459,19 @@ mod data {
         }
         let (_d, report) = report_of(&sd, "reflect");
         let p = single(&report);
-        assert!(p.contains("cam_to_world[scene 0 (dataset scene 3), view 1]: rotation determinant is -1"), "{p}");
+        assert!(
+            p.contains(
+                "cam_to_world[scene 0 (dataset scene 3), view 1]: rotation determinant is -1"
+            ),
+            "{p}"
+        );
     }
 
     #[test]
     fn bad_intrinsics() {
         let mut sd = SynthDataset::new(&spec());
-        sd.tensor_mut(1, "intrinsics").set_f32((2 * 3 + 1) * 9, -5.0); // fx of scene 2, view 1
+        sd.tensor_mut(1, "intrinsics")
+            .set_f32((2 * 3 + 1) * 9, -5.0); // fx of scene 2, view 1
         sd.tensor_mut(0, "intrinsics").set_f32(8, 2.0); // K[2][2] of scene 0, view 0
         let (_d, report) = report_of(&sd, "k");
         assert_eq!(report.problems.len(), 2, "{report}");
@@ -377,7 +502,10 @@ mod data {
         let all = report.to_string();
         assert_eq!(report.problems.len(), 2, "{all}");
         assert!(all.contains("episode-00001.safetensors: episode[scene 2 (dataset scene 5)]: expected 1 (one episode per shard, as at scene 0), found 7"), "{all}");
-        assert!(all.contains("episode-00001.safetensors: step[scene 1 (dataset scene 4)]: expected 1"), "{all}");
+        assert!(
+            all.contains("episode-00001.safetensors: step[scene 1 (dataset scene 4)]: expected 1"),
+            "{all}"
+        );
 
         // Whole shard labelled with another episode: disagrees with the name, and duplicates.
         let mut sd = SynthDataset::new(&spec());
@@ -386,7 +514,12 @@ mod data {
         let (_d, report) = report_of(&sd, "dupe");
         let all = report.to_string();
         assert!(all.contains("episode[scene 0 (dataset scene 3)]: expected 1 (from the file name shards/episode-00001.safetensors), found 0"), "{all}");
-        assert!(all.contains("episode: episode 0 is also the episode of shards/episode-00000.safetensors"), "{all}");
+        assert!(
+            all.contains(
+                "episode: episode 0 is also the episode of shards/episode-00000.safetensors"
+            ),
+            "{all}"
+        );
     }
 
     #[test]
@@ -395,7 +528,9 @@ mod data {
         sd.tensor_mut(0, "reward").set_f32(1, f32::INFINITY);
         sd.tensor_mut(0, "success").data[0] = 2;
         sd.tensor_mut(1, "state").set_f32(2 * 5 + 3, f32::NAN);
-        sd.shards[1].tensors.insert("depth".into(), RawTensor::f32(vec![1], &[0.0]));
+        sd.shards[1]
+            .tensors
+            .insert("depth".into(), RawTensor::f32(vec![1], &[0.0]));
         // Every pose of shard 1 broken: listed up to the cap, the rest counted.
         let t = sd.tensor_mut(1, "cam_to_world");
         for i in 0..9 {
@@ -403,31 +538,64 @@ mod data {
         }
         let (_d, report) = report_of(&sd, "many");
         let all = report.to_string();
-        assert!(all.contains("reward[scene 1 (dataset scene 1)]: expected finite values, found inf"), "{all}");
-        assert!(all.contains("success[scene 0 (dataset scene 0)]: expected 0 or 1, found 2"), "{all}");
-        assert!(all.contains("state[scene 2 (dataset scene 5)]: expected finite values, found NaN at element 3"), "{all}");
-        assert!(all.contains("episode-00001.safetensors: depth: unexpected tensor"), "{all}");
+        assert!(
+            all.contains("reward[scene 1 (dataset scene 1)]: expected finite values, found inf"),
+            "{all}"
+        );
+        assert!(
+            all.contains("success[scene 0 (dataset scene 0)]: expected 0 or 1, found 2"),
+            "{all}"
+        );
+        assert!(
+            all.contains(
+                "state[scene 2 (dataset scene 5)]: expected finite values, found NaN at element 3"
+            ),
+            "{all}"
+        );
+        assert!(
+            all.contains("episode-00001.safetensors: depth: unexpected tensor"),
+            "{all}"
+        );
         assert_eq!(all.matches("cam_to_world[").count(), 9, "{all}");
         let e = report.clone().into_result().unwrap_err().to_string();
-        assert!(e.contains(&format!("dataset: {} problems:", report.problems.len())), "{e}");
+        assert!(
+            e.contains(&format!("dataset: {} problems:", report.problems.len())),
+            "{e}"
+        );
         assert!(e.contains("expected last row [0, 0, 0, 1]"), "{e}");
     }
 
     #[test]
     fn header_metadata_and_shard_order() {
         let mut sd = SynthDataset::new(&spec());
-        sd.shards[1].metadata.as_mut().unwrap().insert("episode".into(), "9".into());
+        sd.shards[1]
+            .metadata
+            .as_mut()
+            .unwrap()
+            .insert("episode".into(), "9".into());
         let (_d, report) = report_of(&sd, "hdr");
         let p = single(&report);
-        assert!(p.contains(SHARD1) && p.contains("__metadata__: header metadata episode is \"9\", the episode tensor holds 1"), "{p}");
+        assert!(
+            p.contains(SHARD1)
+                && p.contains(
+                    "__metadata__: header metadata episode is \"9\", the episode tensor holds 1"
+                ),
+            "{p}"
+        );
 
         // Shards listed out of episode order.
         let mut sd = SynthDataset::new(&spec());
         sd.meta["shards"].as_array_mut().unwrap().reverse();
         let (_d, report) = report_of(&sd, "order");
         let p = single(&report);
-        assert!(p.contains("episode-00000.safetensors: episode: episode 0 is listed after episode 1"), "{p}");
-        assert_eq!(report.problems[0].path.file_name().unwrap(), "episode-00000.safetensors");
+        assert!(
+            p.contains("episode-00000.safetensors: episode: episode 0 is listed after episode 1"),
+            "{p}"
+        );
+        assert_eq!(
+            report.problems[0].path.file_name().unwrap(),
+            "episode-00000.safetensors"
+        );
     }
 
     #[test]
@@ -436,7 +604,10 @@ mod data {
         sd.meta["episodes"] = json!(1);
         let (_d, report) = report_of(&sd, "episodes");
         let p = single(&report);
-        assert!(p.contains("meta.json: shards: 2 shards listed, expected at most episodes = 1"), "{p}");
+        assert!(
+            p.contains("meta.json: shards: 2 shards listed, expected at most episodes = 1"),
+            "{p}"
+        );
     }
 
     // ---------------------------------------------------------------- rays
@@ -449,7 +620,11 @@ mod data {
     fn distance(r: &Ray, p: [f32; 3]) -> f32 {
         let q = [p[0] - r.origin[0], p[1] - r.origin[1], p[2] - r.origin[2]];
         let t = dot(q, r.direction);
-        let c = [q[0] - t * r.direction[0], q[1] - t * r.direction[1], q[2] - t * r.direction[2]];
+        let c = [
+            q[0] - t * r.direction[0],
+            q[1] - t * r.direction[1],
+            q[2] - t * r.direction[2],
+        ];
         dot(c, c).sqrt()
     }
 
@@ -464,7 +639,11 @@ mod data {
                 let all = ds.view_rays(g, v).unwrap();
                 assert_eq!(all.len(), 80);
                 for i in 0..80 {
-                    let d = [all.directions[3 * i], all.directions[3 * i + 1], all.directions[3 * i + 2]];
+                    let d = [
+                        all.directions[3 * i],
+                        all.directions[3 * i + 1],
+                        all.directions[3 * i + 2],
+                    ];
                     assert!((dot(d, d).sqrt() - 1.0).abs() < 1e-6);
                     assert_eq!(&all.origins[3 * i..3 * i + 3], &cam.origin());
                 }
@@ -481,7 +660,10 @@ mod data {
                     let r = cam.pixel_ray(u, row);
                     let p: [f32; 3] = std::array::from_fn(|i| r.origin[i] + 0.8 * r.direction[i]);
                     let [x, y] = cam.project(p).unwrap();
-                    assert!((x - (u as f32 + 0.5)).abs() < 1e-3 && (y - (row as f32 + 0.5)).abs() < 1e-3);
+                    assert!(
+                        (x - (u as f32 + 0.5)).abs() < 1e-3
+                            && (y - (row as f32 + 0.5)).abs() < 1e-3
+                    );
                     assert_eq!((x.floor() as usize, y.floor() as usize), (u, row));
                 }
                 // ...and a point that projects into pixel (u, v) is near that pixel's ray.
@@ -490,7 +672,10 @@ mod data {
                 let (u, row) = (x.floor() as usize, y.floor() as usize);
                 let r = cam.pixel_ray(u, row);
                 let (ru, rv) = ((x - x.floor() - 0.5).abs(), (y - y.floor() - 0.5).abs());
-                let depth = dot([p[0] - r.origin[0], p[1] - r.origin[1], p[2] - r.origin[2]], r.direction);
+                let depth = dot(
+                    [p[0] - r.origin[0], p[1] - r.origin[1], p[2] - r.origin[2]],
+                    r.direction,
+                );
                 let fx = cam.intrinsics[0][0];
                 assert!(distance(&r, p) <= depth * (ru.max(rv) * 1.5 / fx) + 1e-5);
             }
@@ -505,7 +690,12 @@ mod data {
     // ---------------------------------------------------------------- sampler
 
     fn sampler_dataset(tag: &str) -> (TempDir, Dataset) {
-        let sp = SynthSpec { height: 16, width: 12, views: 4, ..spec() };
+        let sp = SynthSpec {
+            height: 16,
+            width: 12,
+            views: 4,
+            ..spec()
+        };
         let (dir, ds) = write_open(&SynthDataset::new(&sp), tag);
         (dir, ds.unwrap())
     }
@@ -513,17 +703,31 @@ mod data {
     #[test]
     fn sampler_is_deterministic_for_a_seed() {
         let (_dir, ds) = sampler_dataset("det");
-        let s = RaySampler::new(SamplerConfig { rays: 50, input_views: Some(2), ..SamplerConfig::default() });
+        let s = RaySampler::new(SamplerConfig {
+            rays: 50,
+            input_views: Some(2),
+            ..SamplerConfig::default()
+        });
         let run = |seed| {
             let mut rng = SplitMix64::new(seed);
-            (0..5).map(|_| s.sample(&ds, &mut rng).unwrap()).collect::<Vec<_>>()
+            (0..5)
+                .map(|_| s.sample(&ds, &mut rng).unwrap())
+                .collect::<Vec<_>>()
         };
         let a = run(42);
         assert_eq!(a, run(42));
         assert_ne!(a, run(43));
         for b in &a {
             assert_eq!(b.len(), 50);
-            assert_eq!((b.origins.len(), b.directions.len(), b.rgb.len(), b.pixels.len()), (150, 150, 150, 100));
+            assert_eq!(
+                (
+                    b.origins.len(),
+                    b.directions.len(),
+                    b.rgb.len(),
+                    b.pixels.len()
+                ),
+                (150, 150, 150, 100)
+            );
             assert_eq!(b.input_views.len(), 2);
             assert!(b.input_views.windows(2).all(|w| w[0] < w[1]));
             assert_eq!((b.near, b.far), (ds.near(), ds.far()));
@@ -538,7 +742,10 @@ mod data {
     #[allow(clippy::needless_range_loop)]
     fn batch_matches_the_dataset() {
         let (_dir, ds) = sampler_dataset("match");
-        let s = RaySampler::new(SamplerConfig { rays: 100, ..SamplerConfig::default() });
+        let s = RaySampler::new(SamplerConfig {
+            rays: 100,
+            ..SamplerConfig::default()
+        });
         let mut rng = SplitMix64::new(1);
         for _ in 0..4 {
             let b = s.sample(&ds, &mut rng).unwrap();
@@ -566,24 +773,40 @@ mod data {
     #[test]
     fn centre_crop_bounds() {
         let (_dir, ds) = sampler_dataset("crop");
-        let mut s = RaySampler::new(SamplerConfig { rays: 48, centre_crop: Some(0.5), ..SamplerConfig::default() });
+        let mut s = RaySampler::new(SamplerConfig {
+            rays: 48,
+            centre_crop: Some(0.5),
+            ..SamplerConfig::default()
+        });
         // H = 16, W = 12, f = 0.5: rows 4..12, columns 3..9 (48 pixels: all of them).
         assert_eq!(crop_window(16, 12, Some(0.5)), (4, 12, 3, 9));
         let mut rng = SplitMix64::new(9);
         for _ in 0..10 {
             let b = s.sample(&ds, &mut rng).unwrap();
-            let mut px: Vec<(u32, u32)> = (0..b.len()).map(|i| (b.pixels[2 * i] as u32, b.pixels[2 * i + 1] as u32)).collect();
-            assert!(px.iter().all(|&(u, v)| (3..9).contains(&u) && (4..12).contains(&v)), "{px:?}");
+            let mut px: Vec<(u32, u32)> = (0..b.len())
+                .map(|i| (b.pixels[2 * i] as u32, b.pixels[2 * i + 1] as u32))
+                .collect();
+            assert!(
+                px.iter()
+                    .all(|&(u, v)| (3..9).contains(&u) && (4..12).contains(&v)),
+                "{px:?}"
+            );
             px.sort_unstable();
             px.dedup();
             assert_eq!(px.len(), 48, "the whole window, once each");
         }
         // One more ray than the window holds needs replacement.
         s.config.rays = 49;
-        assert!(s.sample(&ds, &mut rng).unwrap_err().to_string().contains("49 rays without replacement"));
+        assert!(s
+            .sample(&ds, &mut rng)
+            .unwrap_err()
+            .to_string()
+            .contains("49 rays without replacement"));
         s.config.with_replacement = true;
         let b = s.sample(&ds, &mut rng).unwrap();
-        assert!((0..b.len()).all(|i| (3.0..9.0).contains(&b.pixels[2 * i]) && (4.0..12.0).contains(&b.pixels[2 * i + 1])));
+        assert!((0..b.len())
+            .all(|i| (3.0..9.0).contains(&b.pixels[2 * i])
+                && (4.0..12.0).contains(&b.pixels[2 * i + 1])));
         // Crop off: pixels from the whole image appear.
         s.set_centre_crop(None);
         s.config.rays = 150;
@@ -596,9 +819,19 @@ mod data {
     fn target_choices_and_scene_subsets() {
         let (_dir, ds) = sampler_dataset("target");
         let mut rng = SplitMix64::new(3);
-        let held = RaySampler::new(SamplerConfig { rays: 4, input_views: Some(3), target: TargetView::HeldOut, ..SamplerConfig::default() })
-            .with_scenes(vec![1, 4]);
-        let inp = RaySampler::new(SamplerConfig { rays: 4, input_views: Some(2), target: TargetView::Input, ..SamplerConfig::default() });
+        let held = RaySampler::new(SamplerConfig {
+            rays: 4,
+            input_views: Some(3),
+            target: TargetView::HeldOut,
+            ..SamplerConfig::default()
+        })
+        .with_scenes(vec![1, 4]);
+        let inp = RaySampler::new(SamplerConfig {
+            rays: 4,
+            input_views: Some(2),
+            target: TargetView::Input,
+            ..SamplerConfig::default()
+        });
         let mut scenes = std::collections::BTreeSet::new();
         for _ in 0..40 {
             let b = held.sample(&ds, &mut rng).unwrap();
@@ -609,11 +842,22 @@ mod data {
             assert!(b.input_views.contains(&b.target_view));
         }
         assert_eq!(scenes.len(), 2);
-        let bad = RaySampler::new(SamplerConfig { input_views: Some(4), target: TargetView::HeldOut, ..SamplerConfig::default() });
+        let bad = RaySampler::new(SamplerConfig {
+            input_views: Some(4),
+            target: TargetView::HeldOut,
+            ..SamplerConfig::default()
+        });
         assert!(bad.check(&ds).unwrap_err().to_string().contains("HeldOut"));
-        let bad = RaySampler::new(SamplerConfig { input_views: Some(5), ..SamplerConfig::default() });
+        let bad = RaySampler::new(SamplerConfig {
+            input_views: Some(5),
+            ..SamplerConfig::default()
+        });
         assert!(bad.check(&ds).is_err());
-        let bad = RaySampler::new(SamplerConfig { rays: 4, ..SamplerConfig::default() }).with_scenes(vec![6]);
+        let bad = RaySampler::new(SamplerConfig {
+            rays: 4,
+            ..SamplerConfig::default()
+        })
+        .with_scenes(vec![6]);
         assert!(bad.check(&ds).unwrap_err().to_string().contains("scene 6"));
         // Direct pixel sampling of a chosen view.
         let b = sample_pixels(&ds, 5, 3, 10, None, false, &mut rng).unwrap();

@@ -19,10 +19,20 @@ fn run(head: &dyn FieldHead, feature: &Tensor, target: &Tensor) -> (f32, Tensor,
     let out = head.forward(&g, &x.mul_scalar(2.0), None).tanh();
     let loss = head.loss(&g, &out, target);
     let grads = g.backward(&loss);
-    (loss.item(), grads.get(&x).unwrap().clone(), head.params().iter().map(|p| p.grad().unwrap()).collect())
+    (
+        loss.item(),
+        grads.get(&x).unwrap().clone(),
+        head.params().iter().map(|p| p.grad().unwrap()).collect(),
+    )
 }
 
-fn compare(lib: &str, name: &str, config: serde_json::Value, native: DeclarativeHeadSpec, target: Tensor) {
+fn compare(
+    lib: &str,
+    name: &str,
+    config: serde_json::Value,
+    native: DeclarativeHeadSpec,
+    target: Tensor,
+) {
     let mut reg = Registry::new();
     reg.load_plugin(&plugin_library(lib)).unwrap();
     let plugin_head = reg.field_head(name, &config, &mut Rng::new(5)).unwrap();
@@ -35,10 +45,21 @@ fn compare(lib: &str, name: &str, config: serde_json::Value, native: Declarative
     let feature = Rng::new(7).normal_tensor(&[6, native.input_dim], 0.0, 1.0);
     let (lp, gp, pp) = run(plugin_head.as_ref(), &feature, &target);
     let (ln, gn, pn) = run(&native_head, &feature, &target);
-    assert!((lp - ln).abs() <= 1e-6 * ln.abs().max(1.0), "{name}: loss {lp} vs native {ln}");
-    assert!(gp.max_abs_diff(&gn) <= 1e-6, "{name}: input gradient differs by {}", gp.max_abs_diff(&gn));
+    assert!(
+        (lp - ln).abs() <= 1e-6 * ln.abs().max(1.0),
+        "{name}: loss {lp} vs native {ln}"
+    );
+    assert!(
+        gp.max_abs_diff(&gn) <= 1e-6,
+        "{name}: input gradient differs by {}",
+        gp.max_abs_diff(&gn)
+    );
     for (i, (a, b)) in pp.iter().zip(&pn).enumerate() {
-        assert!(a.max_abs_diff(b) <= 1e-6, "{name}: parameter {i} gradient differs by {}", a.max_abs_diff(b));
+        assert!(
+            a.max_abs_diff(b) <= 1e-6,
+            "{name}: parameter {i} gradient differs by {}",
+            a.max_abs_diff(b)
+        );
     }
 }
 
@@ -52,23 +73,47 @@ fn semantic_plugin_matches_the_native_head() {
         ..DeclarativeHeadSpec::new("semantic", 4)
     };
     let target = Tensor::from_vec(vec![0.0, 1.0, 2.0, 3.0, 1.0, 0.0], &[6]);
-    compare("snerl_semantic_field", "semantic", json!({"classes": 4, "input_dim": 16, "hidden": 12}), spec, target);
+    compare(
+        "snerl_semantic_field",
+        "semantic",
+        json!({"classes": 4, "input_dim": 16, "hidden": 12}),
+        spec,
+        target,
+    );
 }
 
 #[test]
 fn feature_plugin_matches_the_native_head_for_both_losses() {
     for (loss, kind) in [("l1", HeadLossKind::L1), ("mse", HeadLossKind::Mse)] {
-        let spec = DeclarativeHeadSpec { input_dim: 16, hidden: vec![12], loss: kind, ..DeclarativeHeadSpec::new("feature", 5) };
+        let spec = DeclarativeHeadSpec {
+            input_dim: 16,
+            hidden: vec![12],
+            loss: kind,
+            ..DeclarativeHeadSpec::new("feature", 5)
+        };
         let target = Rng::new(8).normal_tensor(&[6, 5], 0.0, 0.5);
-        compare("snerl_feature_field", "feature", json!({"dim": 5, "input_dim": 16, "hidden": 12, "loss": loss}), spec, target);
+        compare(
+            "snerl_feature_field",
+            "feature",
+            json!({"dim": 5, "input_dim": 16, "hidden": 12, "loss": loss}),
+            spec,
+            target,
+        );
     }
 }
 
 #[test]
 fn frozen_parameters_get_no_gradient_through_the_plugin() {
     let mut reg = Registry::new();
-    reg.load_plugin(&plugin_library("snerl_semantic_field")).unwrap();
-    let head = reg.field_head("semantic", &json!({"classes": 3, "input_dim": 8, "hidden": 4}), &mut Rng::new(0)).unwrap();
+    reg.load_plugin(&plugin_library("snerl_semantic_field"))
+        .unwrap();
+    let head = reg
+        .field_head(
+            "semantic",
+            &json!({"classes": 3, "input_dim": 8, "hidden": 4}),
+            &mut Rng::new(0),
+        )
+        .unwrap();
     let params = head.params();
     params[0].set_requires_grad(false);
     let g = Graph::new();

@@ -16,7 +16,10 @@ use snerl_core::field::FieldConfig;
 use snerl_core::model::{EncoderConfig, ModelConfig, RaySet, SnerlModel};
 use snerl_core::{Graph, Rng, Tensor};
 
-const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/snerl_loss.safetensors");
+const FIXTURE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/fixtures/snerl_loss.safetensors"
+);
 
 /// `|got - want| <= RTOL * (|want| + FLOOR * max|want|)`, per tensor: 1e-4 relative, and
 /// 2e-5 of the tensor's largest element for elements far below it (f32 accumulation noise
@@ -25,22 +28,38 @@ const RTOL: f32 = 1e-4;
 const FLOOR: f32 = 0.2;
 
 fn tensor(st: &SafeTensors<'_>, name: &str) -> Tensor {
-    let v = st.tensor(name).unwrap_or_else(|_| panic!("fixture has no tensor `{name}`"));
+    let v = st
+        .tensor(name)
+        .unwrap_or_else(|_| panic!("fixture has no tensor `{name}`"));
     assert_eq!(v.dtype(), Dtype::F32, "fixture tensor `{name}`");
-    let data = v.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
+    let data = v
+        .data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+        .collect();
     Tensor::from_vec(data, v.shape())
 }
 
 fn int_ids(st: &SafeTensors<'_>, name: &str) -> Tensor {
-    let v = st.tensor(name).unwrap_or_else(|_| panic!("fixture has no tensor `{name}`"));
+    let v = st
+        .tensor(name)
+        .unwrap_or_else(|_| panic!("fixture has no tensor `{name}`"));
     assert_eq!(v.dtype(), Dtype::I64, "fixture tensor `{name}`");
-    let data = v.data().chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().unwrap()) as f32).collect();
+    let data = v
+        .data()
+        .chunks_exact(8)
+        .map(|b| i64::from_le_bytes(b.try_into().unwrap()) as f32)
+        .collect();
     Tensor::from_vec(data, v.shape())
 }
 
 fn check(failures: &mut Vec<String>, what: &str, got: &Tensor, want: &Tensor) {
     if got.shape() != want.shape() {
-        failures.push(format!("{what}: shape {:?}, torch {:?}", got.shape(), want.shape()));
+        failures.push(format!(
+            "{what}: shape {:?}, torch {:?}",
+            got.shape(),
+            want.shape()
+        ));
         return;
     }
     let (g, w) = (got.to_vec(), want.to_vec());
@@ -63,18 +82,28 @@ fn check(failures: &mut Vec<String>, what: &str, got: &Tensor, want: &Tensor) {
 }
 
 fn u(cfg: &Value, key: &str) -> usize {
-    cfg[key].as_u64().unwrap_or_else(|| panic!("fixture config has no count `{key}`")) as usize
+    cfg[key]
+        .as_u64()
+        .unwrap_or_else(|| panic!("fixture config has no count `{key}`")) as usize
 }
 
 #[test]
 fn snerl_loss_and_gradients_match_pytorch() {
     let bytes = std::fs::read(FIXTURE).unwrap_or_else(|e| panic!("reading {FIXTURE}: {e}"));
     let (_, meta) = SafeTensors::read_metadata(&bytes).expect("fixture header");
-    let cfg: Value = serde_json::from_str(meta.metadata().as_ref().and_then(|m| m.get("snerl_parity")).expect("fixture metadata has no `snerl_parity`"))
-        .expect("fixture metadata is not JSON");
+    let cfg: Value = serde_json::from_str(
+        meta.metadata()
+            .as_ref()
+            .and_then(|m| m.get("snerl_parity"))
+            .expect("fixture metadata has no `snerl_parity`"),
+    )
+    .expect("fixture metadata is not JSON");
     let st = SafeTensors::deserialize(&bytes).expect("fixture is not a safetensors file");
 
-    let image_size = [cfg["image_size"][0].as_u64().unwrap() as usize, cfg["image_size"][1].as_u64().unwrap() as usize];
+    let image_size = [
+        cfg["image_size"][0].as_u64().unwrap() as usize,
+        cfg["image_size"][1].as_u64().unwrap() as usize,
+    ];
     let config = ModelConfig {
         encoder: EncoderConfig {
             image_size,
@@ -90,7 +119,12 @@ fn snerl_loss_and_gradients_match_pytorch() {
             latent_dim: u(&cfg, "latent_dim"),
             width: u(&cfg, "width"),
             depth: u(&cfg, "depth"),
-            skips: cfg["skips"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect(),
+            skips: cfg["skips"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_u64().unwrap() as usize)
+                .collect(),
             density_bias: 0.5,
         },
         heads: vec![
@@ -109,10 +143,18 @@ fn snerl_loss_and_gradients_match_pytorch() {
     // Weights by name, both ways.
     let params = model.params();
     let model_names: BTreeSet<String> = params.iter().map(|p| p.name().to_string()).collect();
-    let fixture_names: BTreeSet<String> = cfg["param_order"].as_array().expect("param_order").iter().map(|v| v.as_str().unwrap().to_string()).collect();
+    let fixture_names: BTreeSet<String> = cfg["param_order"]
+        .as_array()
+        .expect("param_order")
+        .iter()
+        .map(|v| v.as_str().unwrap().to_string())
+        .collect();
     let missing: Vec<_> = model_names.difference(&fixture_names).collect();
     let extra: Vec<_> = fixture_names.difference(&model_names).collect();
-    assert!(missing.is_empty() && extra.is_empty(), "parameters the fixture lacks: {missing:?}; fixture parameters the model lacks: {extra:?}");
+    assert!(
+        missing.is_empty() && extra.is_empty(),
+        "parameters the fixture lacks: {missing:?}; fixture parameters the model lacks: {extra:?}"
+    );
     for p in &params {
         p.set_value(tensor(&st, p.name()));
         p.zero_grad();
@@ -127,7 +169,12 @@ fn snerl_loss_and_gradients_match_pytorch() {
     let directions = tensor(&st, "in.directions").to_vec();
     let depths = tensor(&st, "in.depths");
     assert_eq!(depths.shape(), &[u(&cfg, "rays"), u(&cfg, "samples")]);
-    let rays = RaySet { origins: &origins, directions: &directions, near: cfg["near"].as_f64().unwrap() as f32, far: cfg["far"].as_f64().unwrap() as f32 };
+    let rays = RaySet {
+        origins: &origins,
+        directions: &directions,
+        near: cfg["near"].as_f64().unwrap() as f32,
+        far: cfg["far"].as_f64().unwrap() as f32,
+    };
     let mut targets = RayTargets::new();
     targets.insert("rgb".into(), tensor(&st, "target.rgb"));
     targets.insert("semantic".into(), int_ids(&st, "target.semantic"));
@@ -141,7 +188,12 @@ fn snerl_loss_and_gradients_match_pytorch() {
     let mut total: Option<snerl_core::Var> = None;
     for head in &model.coarse.heads {
         let l = head.loss(&g, &out.maps[head.name()], &targets[head.target_key()]);
-        check(&mut failures, &format!("loss part {}", head.name()), &Tensor::from_vec(vec![l.item()], &[1]), &tensor(&st, &format!("out.{}", head.name())));
+        check(
+            &mut failures,
+            &format!("loss part {}", head.name()),
+            &Tensor::from_vec(vec![l.item()], &[1]),
+            &tensor(&st, &format!("out.{}", head.name())),
+        );
         let wl = l.mul_scalar(head.weight());
         total = Some(match total.take() {
             None => wl,
@@ -149,13 +201,28 @@ fn snerl_loss_and_gradients_match_pytorch() {
         });
     }
     let total = total.unwrap();
-    check(&mut failures, "total loss", &Tensor::from_vec(vec![total.item()], &[1]), &tensor(&st, "out.loss"));
+    check(
+        &mut failures,
+        "total loss",
+        &Tensor::from_vec(vec![total.item()], &[1]),
+        &tensor(&st, "out.loss"),
+    );
     g.backward(&total);
     for p in &params {
         match p.grad() {
-            Some(grad) => check(&mut failures, &format!("grad {}", p.name()), &grad, &tensor(&st, &format!("grad.{}", p.name()))),
+            Some(grad) => check(
+                &mut failures,
+                &format!("grad {}", p.name()),
+                &grad,
+                &tensor(&st, &format!("grad.{}", p.name())),
+            ),
             None => failures.push(format!("grad {}: none reached the parameter", p.name())),
         }
     }
-    assert!(failures.is_empty(), "SNeRL vs PyTorch, {} mismatches:\n{}", failures.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "SNeRL vs PyTorch, {} mismatches:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
 }

@@ -8,7 +8,9 @@ use snerl_core::teacher::weights::read_f32_tensors;
 use snerl_core::teacher::{DinoConfig, DinoTeacher, Facet};
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(name)
 }
 
 /// (name, stride, facet, layer) of every case in the fixture's metadata.
@@ -22,9 +24,18 @@ fn cases() -> Vec<(String, usize, Facet, usize)> {
         .unwrap()
         .iter()
         .map(|(name, c)| {
-            assert_eq!(c["mean"], serde_json::json!([0.485, 0.456, 0.406]), "{name}: the fixture's normalisation is ImageNet's");
+            assert_eq!(
+                c["mean"],
+                serde_json::json!([0.485, 0.456, 0.406]),
+                "{name}: the fixture's normalisation is ImageNet's"
+            );
             let facet = Facet::parse(c["facet"].as_str().unwrap()).unwrap();
-            (name.clone(), c["stride"].as_u64().unwrap() as usize, facet, c["layer"].as_u64().unwrap() as usize)
+            (
+                name.clone(),
+                c["stride"].as_u64().unwrap() as usize,
+                facet,
+                c["layer"].as_u64().unwrap() as usize,
+            )
         })
         .collect()
 }
@@ -48,21 +59,42 @@ fn teacher_matches_the_extractor_on_a_tiny_vit() {
         let ours = teacher.features(image).unwrap();
         assert_eq!(ours.shape(), expect.shape(), "{name}: shape");
         let (h, w) = (image.shape()[2], image.shape()[3]);
-        assert_eq!(teacher.grid(h, w), (expect.shape()[1], expect.shape()[2]), "{name}: grid");
+        assert_eq!(
+            teacher.grid(h, w),
+            (expect.shape()[1], expect.shape()[2]),
+            "{name}: grid"
+        );
         let scale = expect.data().iter().fold(0.0f32, |m, v| m.max(v.abs()));
         let err = ours.max_abs_diff(expect);
-        assert!(err <= 1e-4 * scale, "{name}: max |ours - extractor| = {err}, {:.2e} of max |value| {scale}", err / scale);
+        assert!(
+            err <= 1e-4 * scale,
+            "{name}: max |ours - extractor| = {err}, {:.2e} of max |value| {scale}",
+            err / scale
+        );
         eprintln!("{name}: relative error {:.2e}", err / scale);
     }
 }
 
 #[test]
 fn teacher_weights_errors_name_the_file_and_shapes() {
-    let config = DinoConfig { weights: Some(fixture("absent.safetensors")), ..DinoConfig::snerl("dino_vits8").unwrap() };
+    let config = DinoConfig {
+        weights: Some(fixture("absent.safetensors")),
+        ..DinoConfig::snerl("dino_vits8").unwrap()
+    };
     let e = DinoTeacher::load(config).unwrap_err().to_string();
-    assert!(e.contains("absent.safetensors") && e.contains("no such file"), "{e}");
+    assert!(
+        e.contains("absent.safetensors") && e.contains("no such file"),
+        "{e}"
+    );
     // The tiny network's file is not ViT-S/8: the first mismatch is named with its shapes.
-    let config = DinoConfig { weights: Some(fixture("tiny_vit.safetensors")), ..DinoConfig::snerl("dino_vits8").unwrap() };
+    let config = DinoConfig {
+        weights: Some(fixture("tiny_vit.safetensors")),
+        ..DinoConfig::snerl("dino_vits8").unwrap()
+    };
     let e = DinoTeacher::load(config).unwrap_err().to_string();
-    assert!(e.contains("tiny_vit.safetensors") && e.contains("expected [1, 1, 384] for arch dino_vits8"), "{e}");
+    assert!(
+        e.contains("tiny_vit.safetensors")
+            && e.contains("expected [1, 1, 384] for arch dino_vits8"),
+        "{e}"
+    );
 }

@@ -16,17 +16,55 @@ use snerl_core::{Graph, Param, Tensor, Var};
 const ATOL: f32 = 1e-5;
 const RTOL: f32 = 1e-5;
 
-const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/torch_ops.safetensors");
+const FIXTURE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/fixtures/torch_ops.safetensors"
+);
 
 /// Cases that must be in the fixture: the op list this parity suite promises.
 const REQUIRED_CASES: &[&str] = &[
-    "neg", "abs", "relu", "sigmoid", "tanh", "softplus", "exp", "log", "sqrt", "pow", "clamp",
-    "add_2x3_3", "add_4x1x3_2x1", "sub_2x3_3", "sub_4x1x3_2x1",
-    "mul_2x3_3", "mul_4x1x3_2x1", "div_2x3_3", "div_4x1x3_2x1",
-    "sum_axis1", "mean_axism1_keep", "max_axis1",
-    "reshape", "permute", "concat", "slice", "index_select", "gather", "cumsum", "cumprod",
-    "matmul_2d", "matmul_batched", "linear", "linear_relu", "conv2d_s1_p0", "conv2d_s2_p1",
-    "layer_norm", "softmax", "log_softmax", "cross_entropy", "mse_loss", "l1_loss",
+    "neg",
+    "abs",
+    "relu",
+    "sigmoid",
+    "tanh",
+    "softplus",
+    "exp",
+    "log",
+    "sqrt",
+    "pow",
+    "clamp",
+    "add_2x3_3",
+    "add_4x1x3_2x1",
+    "sub_2x3_3",
+    "sub_4x1x3_2x1",
+    "mul_2x3_3",
+    "mul_4x1x3_2x1",
+    "div_2x3_3",
+    "div_4x1x3_2x1",
+    "sum_axis1",
+    "mean_axism1_keep",
+    "max_axis1",
+    "reshape",
+    "permute",
+    "concat",
+    "slice",
+    "index_select",
+    "gather",
+    "cumsum",
+    "cumprod",
+    "matmul_2d",
+    "matmul_batched",
+    "linear",
+    "linear_relu",
+    "conv2d_s1_p0",
+    "conv2d_s2_p1",
+    "layer_norm",
+    "softmax",
+    "log_softmax",
+    "cross_entropy",
+    "mse_loss",
+    "l1_loss",
     "cosine_similarity",
 ];
 
@@ -42,19 +80,32 @@ impl Fixture {
         let bytes = std::fs::read(FIXTURE).unwrap_or_else(|e| panic!("reading {FIXTURE}: {e}"));
         let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
         let (_, meta) = SafeTensors::read_metadata(bytes).expect("fixture header");
-        let entry = meta.metadata().as_ref().and_then(|m| m.get("snerl_torch_parity"));
+        let entry = meta
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get("snerl_torch_parity"));
         let entry = entry.expect("fixture metadata has no `snerl_torch_parity` entry");
-        let metadata = serde_json::from_str(entry).expect("fixture metadata `snerl_torch_parity` is not JSON");
+        let metadata =
+            serde_json::from_str(entry).expect("fixture metadata `snerl_torch_parity` is not JSON");
         let st = SafeTensors::deserialize(bytes).expect("fixture is not a safetensors file");
-        Fixture { st, metadata, used: RefCell::default() }
+        Fixture {
+            st,
+            metadata,
+            used: RefCell::default(),
+        }
     }
 
     fn meta_json(&self, key: &str) -> &Value {
-        self.metadata.get(key).unwrap_or_else(|| panic!("fixture metadata has no `{key}`"))
+        self.metadata
+            .get(key)
+            .unwrap_or_else(|| panic!("fixture metadata has no `{key}`"))
     }
 
     fn view(&self, name: &str, dtype: Dtype) -> safetensors::tensor::TensorView<'static> {
-        let v = self.st.tensor(name).unwrap_or_else(|_| panic!("fixture has no tensor `{name}`"));
+        let v = self
+            .st
+            .tensor(name)
+            .unwrap_or_else(|_| panic!("fixture has no tensor `{name}`"));
         assert_eq!(v.dtype(), dtype, "fixture tensor `{name}`");
         self.used.borrow_mut().insert(name.to_string());
         v
@@ -63,7 +114,11 @@ impl Fixture {
     /// A float32 tensor; panics if it is missing.
     fn tensor(&self, name: &str) -> Tensor {
         let v = self.view(name, Dtype::F32);
-        let data = v.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
+        let data = v
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+            .collect();
         Tensor::from_vec(data, v.shape())
     }
 
@@ -73,7 +128,9 @@ impl Fixture {
         let data = v
             .data()
             .chunks_exact(8)
-            .map(|b| usize::try_from(i64::from_le_bytes(b.try_into().unwrap())).expect("negative index"))
+            .map(|b| {
+                usize::try_from(i64::from_le_bytes(b.try_into().unwrap())).expect("negative index")
+            })
             .collect();
         (data, v.shape().to_vec())
     }
@@ -81,8 +138,13 @@ impl Fixture {
     /// Names of the fixture's tensors starting with `prefix` that no check has read.
     fn unused(&self, prefix: &str) -> Vec<String> {
         let used = self.used.borrow();
-        let mut names: Vec<String> =
-            self.st.names().into_iter().filter(|n| n.starts_with(prefix) && !used.contains(*n)).map(String::from).collect();
+        let mut names: Vec<String> = self
+            .st
+            .names()
+            .into_iter()
+            .filter(|n| n.starts_with(prefix) && !used.contains(*n))
+            .map(String::from)
+            .collect();
         names.sort();
         names
     }
@@ -92,7 +154,11 @@ impl Fixture {
 /// element) in `failures`.
 fn check(failures: &mut Vec<String>, what: &str, got: &Tensor, want: &Tensor) {
     if got.shape() != want.shape() {
-        failures.push(format!("{what}: shape {:?}, torch {:?}", got.shape(), want.shape()));
+        failures.push(format!(
+            "{what}: shape {:?}, torch {:?}",
+            got.shape(),
+            want.shape()
+        ));
         return;
     }
     let (g, w) = (got.to_vec(), want.to_vec());
@@ -104,7 +170,11 @@ fn check(failures: &mut Vec<String>, what: &str, got: &Tensor, want: &Tensor) {
         }
     }
     if let Some((i, _)) = worst {
-        let bad = g.iter().zip(&w).filter(|(a, b)| !((*a - *b).abs() <= ATOL + RTOL * b.abs())).count();
+        let bad = g
+            .iter()
+            .zip(&w)
+            .filter(|(a, b)| !((*a - *b).abs() <= ATOL + RTOL * b.abs()))
+            .count();
         failures.push(format!(
             "{what}: {bad}/{} elements off, worst at flat index {i}: got {}, torch {} (|diff| {:e})",
             g.len(),
@@ -116,19 +186,27 @@ fn check(failures: &mut Vec<String>, what: &str, got: &Tensor, want: &Tensor) {
 }
 
 fn p_f32(params: &Value, key: &str) -> f32 {
-    params[key].as_f64().unwrap_or_else(|| panic!("case parameter `{key}` missing or not a number")) as f32
+    params[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("case parameter `{key}` missing or not a number")) as f32
 }
 
 fn p_isize(params: &Value, key: &str) -> isize {
-    params[key].as_i64().unwrap_or_else(|| panic!("case parameter `{key}` missing or not an integer")) as isize
+    params[key]
+        .as_i64()
+        .unwrap_or_else(|| panic!("case parameter `{key}` missing or not an integer")) as isize
 }
 
 fn p_usize(params: &Value, key: &str) -> usize {
-    params[key].as_u64().unwrap_or_else(|| panic!("case parameter `{key}` missing or not a count")) as usize
+    params[key]
+        .as_u64()
+        .unwrap_or_else(|| panic!("case parameter `{key}` missing or not a count")) as usize
 }
 
 fn p_bool(params: &Value, key: &str) -> bool {
-    params[key].as_bool().unwrap_or_else(|| panic!("case parameter `{key}` missing or not a bool"))
+    params[key]
+        .as_bool()
+        .unwrap_or_else(|| panic!("case parameter `{key}` missing or not a bool"))
 }
 
 fn p_usizes(params: &Value, key: &str) -> Vec<usize> {
@@ -143,7 +221,9 @@ fn p_usizes(params: &Value, key: &str) -> Vec<usize> {
 /// Runs case `name` (op and parameters in `params`): forward, backward with the fixture's
 /// upstream gradient, and the comparison of the output and every input gradient.
 fn run_case(fx: &Fixture, name: &str, params: &Value) -> Vec<String> {
-    let op = params["op"].as_str().unwrap_or_else(|| panic!("case `{name}` has no op"));
+    let op = params["op"]
+        .as_str()
+        .unwrap_or_else(|| panic!("case `{name}` has no op"));
     let g = Graph::new();
     let t = |k: &str| fx.tensor(&format!("{name}.{k}"));
     let input = |k: &str| g.input(t(k));
@@ -154,7 +234,8 @@ fn run_case(fx: &Fixture, name: &str, params: &Value) -> Vec<String> {
         v
     };
     let y = match op {
-        "neg" | "abs" | "relu" | "sigmoid" | "tanh" | "softplus" | "exp" | "log" | "sqrt" | "pow" | "clamp" => {
+        "neg" | "abs" | "relu" | "sigmoid" | "tanh" | "softplus" | "exp" | "log" | "sqrt"
+        | "pow" | "clamp" => {
             let x = take("x");
             match op {
                 "neg" => x.neg(),
@@ -191,7 +272,11 @@ fn run_case(fx: &Fixture, name: &str, params: &Value) -> Vec<String> {
             let (a, b) = (take("a"), take("b"));
             Var::concat(&[&a, &b], p_isize(params, "axis"))
         }
-        "slice" => take("x").slice(p_isize(params, "axis"), p_usize(params, "start"), p_usize(params, "end")),
+        "slice" => take("x").slice(
+            p_isize(params, "axis"),
+            p_usize(params, "start"),
+            p_usize(params, "end"),
+        ),
         "index_select" => {
             let (idx, _) = fx.indices(&format!("{name}.index"));
             take("x").index_select(p_isize(params, "axis"), &idx)
@@ -208,17 +293,29 @@ fn run_case(fx: &Fixture, name: &str, params: &Value) -> Vec<String> {
         }
         "linear" => {
             let (x, w, b) = (take("x"), take("w"), take("bias"));
-            let act = if p_bool(params, "relu") { Activation::Relu } else { Activation::Identity };
+            let act = if p_bool(params, "relu") {
+                Activation::Relu
+            } else {
+                Activation::Identity
+            };
             Var::linear(&[&x], &[&w], Some(&b), act)
         }
         "linear_two_inputs" => {
-            let (x1, x2, w1, w2, b) = (take("x1"), take("x2"), take("w1"), take("w2"), take("bias"));
-            let act = if p_bool(params, "relu") { Activation::Relu } else { Activation::Identity };
+            let (x1, x2, w1, w2, b) =
+                (take("x1"), take("x2"), take("w1"), take("w2"), take("bias"));
+            let act = if p_bool(params, "relu") {
+                Activation::Relu
+            } else {
+                Activation::Identity
+            };
             Var::linear(&[&x1, &x2], &[&w1, &w2], Some(&b), act)
         }
         "conv2d" => {
             let (x, w, b) = (take("x"), take("w"), take("bias"));
-            let geometry = Conv2dGeometry { stride: p_usize(params, "stride"), padding: p_usize(params, "padding") };
+            let geometry = Conv2dGeometry {
+                stride: p_usize(params, "stride"),
+                padding: p_usize(params, "padding"),
+            };
             x.conv2d(&w, Some(&b), geometry)
         }
         "layer_norm" => {
@@ -243,13 +340,21 @@ fn run_case(fx: &Fixture, name: &str, params: &Value) -> Vec<String> {
             let (a, b) = (take("a"), take("b"));
             a.cosine_similarity(&b, p_f32(params, "eps"))
         }
-        other => return vec![format!("{name}: op `{other}` has no check in torch_parity.rs")],
+        other => {
+            return vec![format!(
+                "{name}: op `{other}` has no check in torch_parity.rs"
+            )]
+        }
     };
     let mut failures = Vec::new();
     check(&mut failures, &format!("{name}.y"), y.value(), &t("y"));
     let grad_out = t("grad_out");
     if grad_out.shape() != y.shape() {
-        failures.push(format!("{name}.grad_out: shape {:?} but the output is {:?}", grad_out.shape(), y.shape()));
+        failures.push(format!(
+            "{name}.grad_out: shape {:?} but the output is {:?}",
+            grad_out.shape(),
+            y.shape()
+        ));
         return failures;
     }
     let grads = g.backward_with(&y, grad_out);
@@ -268,28 +373,43 @@ fn run_case(fx: &Fixture, name: &str, params: &Value) -> Vec<String> {
 fn ops_match_torch() {
     let fx = Fixture::load();
     let cases = fx.meta_json("cases");
-    let cases = cases.as_object().expect("metadata `cases` is a JSON object");
+    let cases = cases
+        .as_object()
+        .expect("metadata `cases` is a JSON object");
     let mut failures: Vec<String> = REQUIRED_CASES
         .iter()
         .filter(|c| !cases.contains_key(**c))
         .map(|c| format!("{c}: required case missing from the fixture"))
         .collect();
     for (name, params) in cases {
-        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_case(&fx, name, params)));
+        let result =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_case(&fx, name, params)));
         match result {
             Ok(f) => failures.extend(f),
             Err(e) => {
-                let msg = e.downcast_ref::<String>().cloned().or_else(|| e.downcast_ref::<&str>().map(|s| s.to_string()));
+                let msg = e
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| e.downcast_ref::<&str>().map(|s| s.to_string()));
                 failures.push(format!("{name}: panicked: {}", msg.unwrap_or_default()));
             }
         }
     }
-    let unused: Vec<String> = fx.unused("").into_iter().filter(|n| !n.starts_with("net.")).collect();
+    let unused: Vec<String> = fx
+        .unused("")
+        .into_iter()
+        .filter(|n| !n.starts_with("net."))
+        .collect();
     if !unused.is_empty() {
         failures.push(format!("fixture tensors no check read: {unused:?}"));
     }
     assert!(cases.len() >= REQUIRED_CASES.len());
-    assert!(failures.is_empty(), "{} mismatches against torch:\n  {}", failures.len(), failures.join("\n  "));
+    assert!(
+        failures.is_empty(),
+        "{} mismatches against torch:\n  {}",
+        failures.len(),
+        failures.join("\n  ")
+    );
 }
 
 /// Which way the network feeds its concatenated features into `fc1`.
@@ -310,11 +430,26 @@ fn run_net(fc1_mode: Fc1) {
         padding: p_usize(&desc[layer], "padding"),
     };
     let names = [
-        "conv1.weight", "conv1.bias", "conv2.weight", "conv2.bias", "fc1.weight", "fc1.bias",
-        "fc2.weight", "fc2.bias", "norm.weight", "norm.bias",
+        "conv1.weight",
+        "conv1.bias",
+        "conv2.weight",
+        "conv2.bias",
+        "fc1.weight",
+        "fc1.bias",
+        "fc2.weight",
+        "fc2.bias",
+        "norm.weight",
+        "norm.bias",
     ];
-    let params: BTreeMap<&str, Param> =
-        names.iter().map(|&n| (n, Param::new(format!("net.{n}"), fx.tensor(&format!("net.{n}"))))).collect();
+    let params: BTreeMap<&str, Param> = names
+        .iter()
+        .map(|&n| {
+            (
+                n,
+                Param::new(format!("net.{n}"), fx.tensor(&format!("net.{n}"))),
+            )
+        })
+        .collect();
 
     let g = Graph::new();
     let p: BTreeMap<&str, Var> = params.iter().map(|(&n, prm)| (n, g.param(prm))).collect();
@@ -322,29 +457,64 @@ fn run_net(fc1_mode: Fc1) {
     let extra = g.input(fx.tensor("net.extra"));
     let target = g.constant(fx.tensor("net.target"));
 
-    let h = x.conv2d(&p["conv1.weight"], Some(&p["conv1.bias"]), geometry("conv1")).relu();
-    let h = h.conv2d(&p["conv2.weight"], Some(&p["conv2.bias"]), geometry("conv2")).relu();
+    let h = x
+        .conv2d(
+            &p["conv1.weight"],
+            Some(&p["conv1.bias"]),
+            geometry("conv1"),
+        )
+        .relu();
+    let h = h
+        .conv2d(
+            &p["conv2.weight"],
+            Some(&p["conv2.bias"]),
+            geometry("conv2"),
+        )
+        .relu();
     let batch = h.shape()[0];
     let flat = h.reshape(&[batch, h.value().numel() / batch]);
     let h = match fc1_mode {
         Fc1::Concat => {
             let features = Var::concat(&[&flat, &extra], 1);
-            Var::linear(&[&features], &[&p["fc1.weight"]], Some(&p["fc1.bias"]), Activation::Relu)
+            Var::linear(
+                &[&features],
+                &[&p["fc1.weight"]],
+                Some(&p["fc1.bias"]),
+                Activation::Relu,
+            )
         }
         Fc1::SplitWeight => {
             let (nf, w) = (flat.shape()[1], &p["fc1.weight"]);
             let (w_flat, w_extra) = (w.slice(1, 0, nf), w.slice(1, nf, w.shape()[1]));
-            Var::linear(&[&flat, &extra], &[&w_flat, &w_extra], Some(&p["fc1.bias"]), Activation::Relu)
+            Var::linear(
+                &[&flat, &extra],
+                &[&w_flat, &w_extra],
+                Some(&p["fc1.bias"]),
+                Activation::Relu,
+            )
         }
     };
-    let h = Var::linear(&[&h], &[&p["fc2.weight"]], Some(&p["fc2.bias"]), Activation::Identity);
+    let h = Var::linear(
+        &[&h],
+        &[&p["fc2.weight"]],
+        Some(&p["fc2.bias"]),
+        Activation::Identity,
+    );
     let out = h.layer_norm(&p["norm.weight"], &p["norm.bias"], eps).tanh();
     let loss = out.mse(&target);
 
     let mut failures = Vec::new();
-    check(&mut failures, "net.loss", loss.value(), &fx.tensor("net.loss"));
+    check(
+        &mut failures,
+        "net.loss",
+        loss.value(),
+        &fx.tensor("net.loss"),
+    );
     let grads = g.backward(&loss);
-    for (what, got) in [("net.x.grad", grads.get(&x)), ("net.extra.grad", grads.get(&extra))] {
+    for (what, got) in [
+        ("net.x.grad", grads.get(&x)),
+        ("net.extra.grad", grads.get(&extra)),
+    ] {
         match got {
             Some(got) => check(&mut failures, what, got, &fx.tensor(what)),
             None => failures.push(format!("{what}: no gradient reached the input")),
@@ -361,7 +531,12 @@ fn run_net(fc1_mode: Fc1) {
     if !unused.is_empty() {
         failures.push(format!("fixture tensors no check read: {unused:?}"));
     }
-    assert!(failures.is_empty(), "network ({fc1_mode:?}): {} mismatches against torch:\n  {}", failures.len(), failures.join("\n  "));
+    assert!(
+        failures.is_empty(),
+        "network ({fc1_mode:?}): {} mismatches against torch:\n  {}",
+        failures.len(),
+        failures.join("\n  ")
+    );
 }
 
 #[test]

@@ -21,7 +21,9 @@ fn gpu() -> Device {
 
 /// Deterministic values in about [-2, 2].
 fn values(n: usize, seed: f32) -> Vec<f32> {
-    (0..n).map(|i| 2.0 * ((i as f32 + 1.0) * 0.7548 + seed).sin()).collect()
+    (0..n)
+        .map(|i| 2.0 * ((i as f32 + 1.0) * 0.7548 + seed).sin())
+        .collect()
 }
 
 fn tensor(shape: &[usize], seed: f32) -> Tensor {
@@ -43,7 +45,10 @@ fn assert_close(got: &Tensor, want: &Tensor, rel: f32) {
             assert_eq!(g, w, "element {i}");
             continue;
         }
-        assert!((g - w).abs() <= rel * w.abs().max(1.0), "element {i}: got {g}, want {w}");
+        assert!(
+            (g - w).abs() <= rel * w.abs().max(1.0),
+            "element {i}: got {g}, want {w}"
+        );
     }
 }
 
@@ -102,7 +107,12 @@ fn matmul_transposes() {
 fn matmul_batched_and_shared() {
     // Both operands batched.
     check_matmul(&[3, 17, 9], Transpose::No, &[3, 9, 20], Transpose::No);
-    check_matmul(&[2, 2, 9, 17], Transpose::Yes, &[2, 2, 20, 9], Transpose::Yes);
+    check_matmul(
+        &[2, 2, 9, 17],
+        Transpose::Yes,
+        &[2, 2, 20, 9],
+        Transpose::Yes,
+    );
     // A matrix shared across batches (folded into one product), and with a transposed a.
     check_matmul(&[4, 19, 9], Transpose::No, &[9, 70], Transpose::No);
     check_matmul(&[4, 9, 19], Transpose::Yes, &[70, 9], Transpose::Yes);
@@ -129,20 +139,43 @@ fn grids_beyond_the_workgroup_limit_are_split() {
     let on = |shape: &[usize], seed| tensor(shape, seed);
     let check = |a: Tensor, ta, b: Tensor, tb| {
         let want = a.matmul_t(ta, &b, tb);
-        assert_close(&a.to_device(&g).matmul_t(ta, &b.to_device(&g), tb), &want, 1e-5);
+        assert_close(
+            &a.to_device(&g).matmul_t(ta, &b.to_device(&g), tb),
+            &want,
+            1e-5,
+        );
     };
     // 9 batches (3 dispatches of at most 4) of 5 row tiles (2 dispatches), within the
     // 16384-element binding limit.
-    check(on(&[9, 300, 3], 0.1), Transpose::No, on(&[9, 3, 6], 0.2), Transpose::No);
-    check(on(&[9, 3, 300], 0.1), Transpose::Yes, on(&[3, 6], 0.2), Transpose::No);
+    check(
+        on(&[9, 300, 3], 0.1),
+        Transpose::No,
+        on(&[9, 3, 6], 0.2),
+        Transpose::No,
+    );
+    check(
+        on(&[9, 3, 300], 0.1),
+        Transpose::Yes,
+        on(&[3, 6], 0.2),
+        Transpose::No,
+    );
     // A shared b folds 9 x 40 rows into 360: 6 row tiles.
-    check(on(&[9, 40, 3], 0.1), Transpose::No, on(&[3, 5], 0.2), Transpose::No);
+    check(
+        on(&[9, 40, 3], 0.1),
+        Transpose::No,
+        on(&[3, 5], 0.2),
+        Transpose::No,
+    );
     // Elementwise over more than 4 workgroups of 256: folded into a second dimension.
     let n = 7 * 450; // 13 workgroups
     let x = tensor(&[n], 0.3);
     assert_close(&x.to_device(&g).exp(), &x.exp(), 1e-5);
     let y = tensor(&[n / 7, 7], 0.5);
-    assert_close(&y.to_device(&g).mul(&x.to_device(&g).reshape(&[n / 7, 7])), &y.mul(&x.reshape(&[n / 7, 7])), 1e-6);
+    assert_close(
+        &y.to_device(&g).mul(&x.to_device(&g).reshape(&[n / 7, 7])),
+        &y.mul(&x.reshape(&[n / 7, 7])),
+        1e-6,
+    );
 }
 
 #[test]
@@ -150,8 +183,14 @@ fn buffers_beyond_the_binding_limit_fail_with_a_clear_error() {
     let d = small_dev();
     assert_eq!(d.max_buffer_elements(), 1 << 14);
     assert!(d.try_upload(&vec![1.0; 1 << 14]).is_ok());
-    let err = d.try_upload(&vec![1.0; (1 << 14) + 1]).unwrap_err().to_string();
-    assert!(err.contains("exceed the largest buffer") && err.contains("65536 bytes"), "{err}");
+    let err = d
+        .try_upload(&vec![1.0; (1 << 14) + 1])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("exceed the largest buffer") && err.contains("65536 bytes"),
+        "{err}"
+    );
     // Outputs are checked before allocating: a broadcast to too many elements panics clearly.
     let msg = std::panic::catch_unwind(|| {
         let x = small_dev().upload(&[1.0]);
@@ -165,7 +204,13 @@ fn buffers_beyond_the_binding_limit_fail_with_a_clear_error() {
 #[test]
 fn every_unary_op_matches_the_cpu() {
     let x = Tensor::from_vec(
-        [values(300, 0.2), vec![0.0, -0.0, 1e-4, -1e-4, 1e-8, 15.0, -15.0, 30.0, -30.0, 90.0, -90.0]].concat(),
+        [
+            values(300, 0.2),
+            vec![
+                0.0, -0.0, 1e-4, -1e-4, 1e-8, 15.0, -15.0, 30.0, -30.0, 90.0, -90.0,
+            ],
+        ]
+        .concat(),
         &[311],
     );
     let positive = x.unary(UnaryOp::Abs).add_scalar(1e-3);
@@ -199,13 +244,21 @@ fn every_unary_op_matches_the_cpu() {
         let got = input.to_device(&gpu()).unary(op);
         assert_eq!(got.device(), gpu());
         // Exp amplifies the input's rounding; pow goes through exp2(p log2 x).
-        let rel = if matches!(op, UnaryOp::Exp | UnaryOp::Pow(_)) { 1e-5 * 4.0 } else { 1e-5 };
+        let rel = if matches!(op, UnaryOp::Exp | UnaryOp::Pow(_)) {
+            1e-5 * 4.0
+        } else {
+            1e-5
+        };
         assert_close(&got, &want, rel);
     }
     // Integral powers of negative numbers, as powf gives them.
     let neg = Tensor::from_slice(&[-2.0, -0.5, -3.0], &[3]);
     for p in [2.0, 3.0, -1.0] {
-        assert_close(&neg.to_device(&gpu()).unary(UnaryOp::Pow(p)), &neg.unary(UnaryOp::Pow(p)), 1e-5);
+        assert_close(
+            &neg.to_device(&gpu()).unary(UnaryOp::Pow(p)),
+            &neg.unary(UnaryOp::Pow(p)),
+            1e-5,
+        );
     }
 }
 
@@ -230,7 +283,12 @@ fn every_binary_op_broadcasts_like_the_cpu() {
         }
     }
     let s = Tensor::scalar(3.0);
-    assert_eq!(s.to_device(&gpu()).mul(&Tensor::scalar(-2.0).to_device(&gpu())).item(), -6.0);
+    assert_eq!(
+        s.to_device(&gpu())
+            .mul(&Tensor::scalar(-2.0).to_device(&gpu()))
+            .item(),
+        -6.0
+    );
 }
 
 #[test]
@@ -243,11 +301,20 @@ fn tensor_api_on_the_gpu_matches_the_cpu() {
     let forward = |x: &Tensor, w1: &Tensor, b1: &Tensor, w2: &Tensor| {
         let h = x.matmul(w1).add(b1).relu();
         let y = h.matmul(w2).sigmoid();
-        y.sub(&y.mul(&y)).add_scalar(1.0).sqrt().div(&h.matmul(w2).exp().add_scalar(1.0)).tanh()
+        y.sub(&y.mul(&y))
+            .add_scalar(1.0)
+            .sqrt()
+            .div(&h.matmul(w2).exp().add_scalar(1.0))
+            .tanh()
     };
     let want = forward(&x, &w1, &b1, &w2);
     let g = gpu();
-    let got = forward(&x.to_device(&g), &w1.to_device(&g), &b1.to_device(&g), &w2.to_device(&g));
+    let got = forward(
+        &x.to_device(&g),
+        &w1.to_device(&g),
+        &b1.to_device(&g),
+        &w2.to_device(&g),
+    );
     assert_eq!(got.device(), g);
     assert_close(&got.to_device(&Device::Cpu), &want, 1e-5);
     assert!(got.max_abs_diff(&want) < 1e-5);

@@ -9,7 +9,10 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 
-use numpy::{IntoPyArray, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn,
+    PyUntypedArrayMethods,
+};
 use pyo3::exceptions::{PyAttributeError, PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -26,12 +29,18 @@ fn to_py(e: Error) -> PyErr {
 }
 
 fn slice<'a>(a: &'a PyReadonlyArray1<'_, f32>, what: &str) -> PyResult<&'a [f32]> {
-    a.as_slice().map_err(|_| PyValueError::new_err(format!("{what}: expected a contiguous float32 array")))
+    a.as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{what}: expected a contiguous float32 array")))
 }
 
 /// Contiguous u8 frames [B, K, V, H, W, 3] and poses [B, K, V, 4, 4] as an agent takes them
 /// (`batched: false`: [K, V, H, W, 3] and [K, V, 4, 4], a batch of one).
-fn frames<'a>(images: &'a PyReadonlyArrayDyn<'_, u8>, poses: &'a PyReadonlyArrayDyn<'_, f32>, what: &str, batched: bool) -> PyResult<Frames<'a>> {
+fn frames<'a>(
+    images: &'a PyReadonlyArrayDyn<'_, u8>,
+    poses: &'a PyReadonlyArrayDyn<'_, f32>,
+    what: &str,
+    batched: bool,
+) -> PyResult<Frames<'a>> {
     let mut sh = images.shape().to_vec();
     let mut pose_shape = poses.shape().to_vec();
     if !batched {
@@ -39,16 +48,34 @@ fn frames<'a>(images: &'a PyReadonlyArrayDyn<'_, u8>, poses: &'a PyReadonlyArray
         pose_shape.insert(0, 1);
     }
     if sh.len() != 6 || sh[5] != 3 {
-        let want = if batched { "[B, K, V, H, W, 3]" } else { "[K, V, H, W, 3]" };
-        return Err(PyValueError::new_err(format!("{what}: images of shape {:?}, expected {want} uint8", images.shape())));
+        let want = if batched {
+            "[B, K, V, H, W, 3]"
+        } else {
+            "[K, V, H, W, 3]"
+        };
+        return Err(PyValueError::new_err(format!(
+            "{what}: images of shape {:?}, expected {want} uint8",
+            images.shape()
+        )));
     }
     let want = [sh[0], sh[1], sh[2], 4, 4];
     if pose_shape != want {
-        return Err(PyValueError::new_err(format!("{what}: poses of shape {:?}, expected {want:?} float32", poses.shape())));
+        return Err(PyValueError::new_err(format!(
+            "{what}: poses of shape {:?}, expected {want:?} float32",
+            poses.shape()
+        )));
     }
-    let images_slice = images.as_slice().map_err(|_| PyValueError::new_err(format!("{what}: images must be a contiguous uint8 array")))?;
-    let poses_slice = poses.as_slice().map_err(|_| PyValueError::new_err(format!("{what}: poses must be a contiguous float32 array")))?;
-    Ok(Frames { images: images_slice, poses: poses_slice, shape: [sh[0], sh[1], sh[2], sh[3], sh[4]] })
+    let images_slice = images.as_slice().map_err(|_| {
+        PyValueError::new_err(format!("{what}: images must be a contiguous uint8 array"))
+    })?;
+    let poses_slice = poses.as_slice().map_err(|_| {
+        PyValueError::new_err(format!("{what}: poses must be a contiguous float32 array"))
+    })?;
+    Ok(Frames {
+        images: images_slice,
+        poses: poses_slice,
+        shape: [sh[0], sh[1], sh[2], sh[3], sh[4]],
+    })
 }
 
 /// A downstream agent from the component registry.
@@ -69,11 +96,20 @@ pub struct PyAgent {
 impl PyAgent {
     #[new]
     #[pyo3(signature = (name, config_json, plugin_dirs=vec![]))]
-    fn new(py: Python<'_>, name: &str, config_json: &str, plugin_dirs: Vec<PathBuf>) -> PyResult<Self> {
+    fn new(
+        py: Python<'_>,
+        name: &str,
+        config_json: &str,
+        plugin_dirs: Vec<PathBuf>,
+    ) -> PyResult<Self> {
         let reg = crate::plugins::registry_with(py, plugin_dirs)?;
-        let config = snerl_core::registry::parse_config_text(config_json, "agent config").map_err(to_py)?;
+        let config =
+            snerl_core::registry::parse_config_text(config_json, "agent config").map_err(to_py)?;
         let agent = reg.agent(name, &config).map_err(to_py)?;
-        Ok(PyAgent { agent, _registry: reg })
+        Ok(PyAgent {
+            agent,
+            _registry: reg,
+        })
     }
 
     /// The agent's name in the registry.
@@ -85,7 +121,8 @@ impl PyAgent {
     /// The agent's config and counters (a JSON object as a dict).
     #[getter]
     fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        py.import("json")?.call_method1("loads", (self.agent.info().to_string(),))
+        py.import("json")?
+            .call_method1("loads", (self.agent.info().to_string(),))
     }
 
     /// The full configuration (defaults filled in) as JSON.
@@ -96,16 +133,38 @@ impl PyAgent {
 
     fn __getattr__<'py>(&self, py: Python<'py>, key: &str) -> PyResult<Bound<'py, PyAny>> {
         let info = self.info(py)?;
-        info.get_item(key).map_err(|_| PyAttributeError::new_err(format!("Agent has no attribute {key:?} (info keys: {})", self.agent.info().as_object().map(|o| o.keys().cloned().collect::<Vec<_>>().join(", ")).unwrap_or_default())))
+        info.get_item(key).map_err(|_| {
+            PyAttributeError::new_err(format!(
+                "Agent has no attribute {key:?} (info keys: {})",
+                self.agent
+                    .info()
+                    .as_object()
+                    .map(|o| o.keys().cloned().collect::<Vec<_>>().join(", "))
+                    .unwrap_or_default()
+            ))
+        })
     }
 
     /// observation float32 [B, O] -> action float32 [B, A] in [-1, 1] (random during the
     /// initial random steps unless `deterministic`).
     #[pyo3(signature = (observation, deterministic=false))]
-    fn act<'py>(&mut self, py: Python<'py>, observation: PyReadonlyArray2<'py, f32>, deterministic: bool) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    fn act<'py>(
+        &mut self,
+        py: Python<'py>,
+        observation: PyReadonlyArray2<'py, f32>,
+        deterministic: bool,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let shape = observation.shape().to_vec();
-        let data = observation.as_slice().map_err(|_| PyValueError::new_err("act: expected a contiguous float32 array"))?;
-        let a = self.agent.act(&Observation::Vector(&Tensor::from_slice(data, &shape)), deterministic).map_err(to_py)?;
+        let data = observation
+            .as_slice()
+            .map_err(|_| PyValueError::new_err("act: expected a contiguous float32 array"))?;
+        let a = self
+            .agent
+            .act(
+                &Observation::Vector(&Tensor::from_slice(data, &shape)),
+                deterministic,
+            )
+            .map_err(to_py)?;
         let width = a.shape()[1];
         a.into_vec().into_pyarray(py).reshape([shape[0], width])
     }
@@ -113,19 +172,48 @@ impl PyAgent {
     /// images uint8 [B, K, V, H, W, 3], poses float32 [B, K, V, 4, 4] -> action float32
     /// [B, A] (agents that read frames).
     #[pyo3(signature = (images, poses, deterministic=false))]
-    fn act_frames<'py>(&mut self, py: Python<'py>, images: PyReadonlyArrayDyn<'py, u8>, poses: PyReadonlyArrayDyn<'py, f32>, deterministic: bool) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    fn act_frames<'py>(
+        &mut self,
+        py: Python<'py>,
+        images: PyReadonlyArrayDyn<'py, u8>,
+        poses: PyReadonlyArrayDyn<'py, f32>,
+        deterministic: bool,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let f = frames(&images, &poses, "act_frames", true)?;
-        let a = self.agent.act(&Observation::Frames(f), deterministic).map_err(to_py)?;
+        let a = self
+            .agent
+            .act(&Observation::Frames(f), deterministic)
+            .map_err(to_py)?;
         let width = a.shape()[1];
         a.into_vec().into_pyarray(py).reshape([f.shape[0], width])
     }
 
     /// Stores a transition: observation [O], action [A], reward, next observation [O]
     /// (the observation shifted by one frame), and whether the state is terminal.
-    fn observe(&mut self, observation: PyReadonlyArray1<'_, f32>, action: PyReadonlyArray1<'_, f32>, reward: f32, next_observation: PyReadonlyArray1<'_, f32>, terminal: bool) -> PyResult<()> {
-        let (obs, act, next) = (slice(&observation, "observation")?, slice(&action, "action")?, slice(&next_observation, "next_observation")?);
-        let (obs, next) = (Tensor::from_slice(obs, &[1, obs.len()]), Tensor::from_slice(next, &[1, next.len()]));
-        let t = Transition { observation: Observation::Vector(&obs), action: act, reward, next_observation: Observation::Vector(&next), terminal };
+    fn observe(
+        &mut self,
+        observation: PyReadonlyArray1<'_, f32>,
+        action: PyReadonlyArray1<'_, f32>,
+        reward: f32,
+        next_observation: PyReadonlyArray1<'_, f32>,
+        terminal: bool,
+    ) -> PyResult<()> {
+        let (obs, act, next) = (
+            slice(&observation, "observation")?,
+            slice(&action, "action")?,
+            slice(&next_observation, "next_observation")?,
+        );
+        let (obs, next) = (
+            Tensor::from_slice(obs, &[1, obs.len()]),
+            Tensor::from_slice(next, &[1, next.len()]),
+        );
+        let t = Transition {
+            observation: Observation::Vector(&obs),
+            action: act,
+            reward,
+            next_observation: Observation::Vector(&next),
+            terminal,
+        };
         self.agent.observe(&t).map_err(to_py)
     }
 
@@ -133,11 +221,26 @@ impl PyAgent {
     /// [K, V, 4, 4], action [A], reward, the next observation's (the observation shifted by
     /// one frame), and whether the state is terminal.
     #[allow(clippy::too_many_arguments)]
-    fn observe_frames(&mut self, images: PyReadonlyArrayDyn<'_, u8>, poses: PyReadonlyArrayDyn<'_, f32>, action: PyReadonlyArray1<'_, f32>, reward: f32, next_images: PyReadonlyArrayDyn<'_, u8>, next_poses: PyReadonlyArrayDyn<'_, f32>, terminal: bool) -> PyResult<()> {
+    fn observe_frames(
+        &mut self,
+        images: PyReadonlyArrayDyn<'_, u8>,
+        poses: PyReadonlyArrayDyn<'_, f32>,
+        action: PyReadonlyArray1<'_, f32>,
+        reward: f32,
+        next_images: PyReadonlyArrayDyn<'_, u8>,
+        next_poses: PyReadonlyArrayDyn<'_, f32>,
+        terminal: bool,
+    ) -> PyResult<()> {
         let obs = frames(&images, &poses, "observe_frames", false)?;
         let next = frames(&next_images, &next_poses, "observe_frames (next)", false)?;
         let act = slice(&action, "action")?;
-        let t = Transition { observation: Observation::Frames(obs), action: act, reward, next_observation: Observation::Frames(next), terminal };
+        let t = Transition {
+            observation: Observation::Frames(obs),
+            action: act,
+            reward,
+            next_observation: Observation::Frames(next),
+            terminal,
+        };
         self.agent.observe(&t).map_err(to_py)
     }
 
@@ -186,15 +289,22 @@ impl PyPixelEncoder {
     #[staticmethod]
     fn load(path: PathBuf) -> PyResult<Self> {
         let source = serde_json::json!({"checkpoint": path.to_string_lossy()});
-        Ok(PyPixelEncoder(snerl_core::train::load_encoder(&path).map_err(to_py)?, source))
+        Ok(PyPixelEncoder(
+            snerl_core::train::load_encoder(&path).map_err(to_py)?,
+            source,
+        ))
     }
 
     #[staticmethod]
     #[pyo3(signature = (config_json="{}", seed=0))]
     fn random(config_json: &str, seed: u64) -> PyResult<Self> {
-        let cfg: EncoderConfig = serde_json::from_str(config_json).map_err(|e| PyValueError::new_err(format!("encoder config: {e}")))?;
+        let cfg: EncoderConfig = serde_json::from_str(config_json)
+            .map_err(|e| PyValueError::new_err(format!("encoder config: {e}")))?;
         let source = serde_json::json!({"random": cfg, "seed": seed});
-        Ok(PyPixelEncoder(cfg.init("encoder", &mut Rng::new(seed)), source))
+        Ok(PyPixelEncoder(
+            cfg.init("encoder", &mut Rng::new(seed)),
+            source,
+        ))
     }
 
     /// Width of z.
@@ -224,17 +334,33 @@ impl PyPixelEncoder {
 
     /// images uint8 [B, V, H, W, 3], cam_to_world float32 [B, V, 4, 4] -> z float32 [B, D]
     /// (no gradient).
-    fn encode<'py>(&self, py: Python<'py>, images: PyReadonlyArrayDyn<'py, u8>, poses: PyReadonlyArrayDyn<'py, f32>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    fn encode<'py>(
+        &self,
+        py: Python<'py>,
+        images: PyReadonlyArrayDyn<'py, u8>,
+        poses: PyReadonlyArrayDyn<'py, f32>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let sh = images.shape().to_vec();
         let [eh, ew] = self.0.config.image_size;
         if sh.len() != 5 || sh[4] != 3 || sh[2] != eh || sh[3] != ew {
-            return Err(PyValueError::new_err(format!("PixelEncoder.encode: images of shape {sh:?}, expected [B, V, {eh}, {ew}, 3] uint8")));
+            return Err(PyValueError::new_err(format!(
+                "PixelEncoder.encode: images of shape {sh:?}, expected [B, V, {eh}, {ew}, 3] uint8"
+            )));
         }
         if poses.shape() != [sh[0], sh[1], 4, 4] {
-            return Err(PyValueError::new_err(format!("PixelEncoder.encode: poses of shape {:?}, expected [{}, {}, 4, 4] float32", poses.shape(), sh[0], sh[1])));
+            return Err(PyValueError::new_err(format!(
+                "PixelEncoder.encode: poses of shape {:?}, expected [{}, {}, 4, 4] float32",
+                poses.shape(),
+                sh[0],
+                sh[1]
+            )));
         }
-        let im = images.as_slice().map_err(|_| PyValueError::new_err("PixelEncoder.encode: images must be contiguous"))?;
-        let po = poses.as_slice().map_err(|_| PyValueError::new_err("PixelEncoder.encode: poses must be contiguous"))?;
+        let im = images
+            .as_slice()
+            .map_err(|_| PyValueError::new_err("PixelEncoder.encode: images must be contiguous"))?;
+        let po = poses
+            .as_slice()
+            .map_err(|_| PyValueError::new_err("PixelEncoder.encode: poses must be contiguous"))?;
         let (b, v) = (sh[0], sh[1]);
         let mut chw = Vec::with_capacity(im.len());
         snerl_core::data::pixels::push_chw(im, eh * ew, &mut chw);

@@ -15,8 +15,24 @@ impl PyTrunkStep {
     #[new]
     #[pyo3(signature = (points, pe_dim=63, latent_dim=63, width=256, depth=8, skips=vec![4], output_dim=4, seed=0))]
     #[allow(clippy::too_many_arguments)]
-    fn new(points: usize, pe_dim: usize, latent_dim: usize, width: usize, depth: usize, skips: Vec<usize>, output_dim: usize, seed: u64) -> Self {
-        let config = TrunkConfig { pe_dim, latent_dim, width, depth, skips, output_dim: Some(output_dim) };
+    fn new(
+        points: usize,
+        pe_dim: usize,
+        latent_dim: usize,
+        width: usize,
+        depth: usize,
+        skips: Vec<usize>,
+        output_dim: usize,
+        seed: u64,
+    ) -> Self {
+        let config = TrunkConfig {
+            pe_dim,
+            latent_dim,
+            width,
+            depth,
+            skips,
+            output_dim: Some(output_dim),
+        };
         PyTrunkStep(TrunkStep::new(config, points, seed))
     }
 

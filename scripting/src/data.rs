@@ -39,7 +39,9 @@ fn to_py(e: Error) -> PyErr {
 fn index(index: i64, len: usize, what: &str) -> PyResult<usize> {
     match usize::try_from(index) {
         Ok(i) if i < len => Ok(i),
-        _ => Err(PyIndexError::new_err(format!("{what} index {index} out of range: 0..{len}"))),
+        _ => Err(PyIndexError::new_err(format!(
+            "{what} index {index} out of range: 0..{len}"
+        ))),
     }
 }
 
@@ -47,8 +49,13 @@ fn index(index: i64, len: usize, what: &str) -> PyResult<usize> {
 ///
 /// Safety (upheld by every caller): `data` lies in a shard mapping owned by `owner`'s
 /// `Dataset`, which is frozen (never mutated or re-mapped) and lives while the array does.
-fn view<'py, T: Element, D: Dimension>(owner: &Bound<'py, PyDataset>, data: &[T], shape: impl IntoDimension<Dim = D>) -> PyResult<Bound<'py, PyArray<T, D>>> {
-    let v = ArrayView::from_shape(shape, data).map_err(|e| PyRuntimeError::new_err(format!("internal: view shape: {e}")))?;
+fn view<'py, T: Element, D: Dimension>(
+    owner: &Bound<'py, PyDataset>,
+    data: &[T],
+    shape: impl IntoDimension<Dim = D>,
+) -> PyResult<Bound<'py, PyArray<T, D>>> {
+    let v = ArrayView::from_shape(shape, data)
+        .map_err(|e| PyRuntimeError::new_err(format!("internal: view shape: {e}")))?;
     // SAFETY: see above; the mapping is read-only, so the array is marked non-writeable.
     let arr = unsafe { PyArray::borrow_from_array(&v, owner.clone().into_any()) };
     arr.getattr("flags")?.setattr("writeable", false)?;
@@ -79,7 +86,10 @@ impl PyDataset {
     }
 
     fn at(&self, scene: i64, view: i64) -> PyResult<(usize, usize)> {
-        Ok((self.scene_index(scene)?, index(view, self.0.num_views(), "view")?))
+        Ok((
+            self.scene_index(scene)?,
+            index(view, self.0.num_views(), "view")?,
+        ))
     }
 }
 
@@ -100,7 +110,9 @@ impl PyDataset {
     /// Opens the dataset directory `path`.
     #[new]
     fn new(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
-        py.detach(|| Dataset::open(&path)).map(PyDataset).map_err(to_py)
+        py.detach(|| Dataset::open(&path))
+            .map(PyDataset)
+            .map_err(to_py)
     }
 
     /// The dataset directory.
@@ -174,7 +186,8 @@ impl PyDataset {
     /// meta.json as a dict (parsed again from the reader's JSON value on each access).
     #[getter]
     fn meta<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        py.import("json")?.call_method1("loads", (self.0.meta().raw.to_string(),))
+        py.import("json")?
+            .call_method1("loads", (self.0.meta().raw.to_string(),))
     }
 
     /// `(shard_index, index_within_shard)` of global scene `scene`.
@@ -190,7 +203,11 @@ impl PyDataset {
     }
 
     /// RGB `(H, W, 3)` uint8, row 0 at the top (read-only view of the mapping).
-    fn rgb<'py>(slf: &Bound<'py, Self>, scene: i64, view: i64) -> PyResult<Bound<'py, PyArray3<u8>>> {
+    fn rgb<'py>(
+        slf: &Bound<'py, Self>,
+        scene: i64,
+        view: i64,
+    ) -> PyResult<Bound<'py, PyArray3<u8>>> {
         let me = slf.get();
         let (s, v) = me.at(scene, view)?;
         let (h, w) = me.0.image_size();
@@ -198,7 +215,11 @@ impl PyDataset {
     }
 
     /// Class ids `(H, W)` uint8 (read-only view), or None without semantics.
-    fn semantic<'py>(slf: &Bound<'py, Self>, scene: i64, view: i64) -> PyResult<Option<Bound<'py, PyArray2<u8>>>> {
+    fn semantic<'py>(
+        slf: &Bound<'py, Self>,
+        scene: i64,
+        view: i64,
+    ) -> PyResult<Option<Bound<'py, PyArray2<u8>>>> {
         let me = slf.get();
         let (s, v) = me.at(scene, view)?;
         let (h, w) = me.0.image_size();
@@ -209,10 +230,16 @@ impl PyDataset {
     }
 
     /// Teacher features `(Gh, Gw, C)` float16 (read-only view), or None when absent.
-    fn features<'py>(slf: &Bound<'py, Self>, scene: i64, view: i64) -> PyResult<Option<Bound<'py, PyAny>>> {
+    fn features<'py>(
+        slf: &Bound<'py, Self>,
+        scene: i64,
+        view: i64,
+    ) -> PyResult<Option<Bound<'py, PyAny>>> {
         let me = slf.get();
         let (s, v) = me.at(scene, view)?;
-        let (Some(bits), Some((gh, gw, c))) = (me.0.features(s, v).map_err(to_py)?, me.0.features_shape()) else {
+        let (Some(bits), Some((gh, gw, c))) =
+            (me.0.features(s, v).map_err(to_py)?, me.0.features_shape())
+        else {
             return Ok(None);
         };
         let raw = self::view(slf, bits, [gh, gw, c])?;
@@ -221,14 +248,24 @@ impl PyDataset {
     }
 
     /// Camera-to-world pose `(4, 4)` float32 (a copy).
-    fn cam_to_world<'py>(&self, py: Python<'py>, scene: i64, view: i64) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    fn cam_to_world<'py>(
+        &self,
+        py: Python<'py>,
+        scene: i64,
+        view: i64,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let (s, v) = self.at(scene, view)?;
         let m = self.0.cam_to_world(s, v).map_err(to_py)?;
         rows(py, m.concat(), 4)
     }
 
     /// Intrinsics `(3, 3)` float32 in pixels (a copy).
-    fn intrinsics<'py>(&self, py: Python<'py>, scene: i64, view: i64) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    fn intrinsics<'py>(
+        &self,
+        py: Python<'py>,
+        scene: i64,
+        view: i64,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let (s, v) = self.at(scene, view)?;
         let m = self.0.intrinsics(s, v).map_err(to_py)?;
         rows(py, m.concat(), 3)
@@ -236,7 +273,12 @@ impl PyDataset {
 
     /// All `H * W` rays of a view: `(origins, directions)`, each `(H*W, 3)` float32, row-major
     /// (pixel `(u, v)` at index `v * W + u`), directions unit length.
-    fn view_rays<'py>(&self, py: Python<'py>, scene: i64, view: i64) -> PyResult<Pair<'py, PyArray2<f32>>> {
+    fn view_rays<'py>(
+        &self,
+        py: Python<'py>,
+        scene: i64,
+        view: i64,
+    ) -> PyResult<Pair<'py, PyArray2<f32>>> {
         let (s, v) = self.at(scene, view)?;
         let r = py.detach(|| self.0.view_rays(s, v)).map_err(to_py)?;
         Ok((rows(py, r.origins, 3)?, rows(py, r.directions, 3)?))
@@ -244,21 +286,42 @@ impl PyDataset {
 
     /// The ray through the centre of pixel (column `u`, row `v`): `(origin, direction)`,
     /// each `(3,)` float32.
-    fn ray<'py>(&self, py: Python<'py>, scene: i64, view: i64, u: i64, v: i64) -> PyResult<Pair<'py, PyArray1<f32>>> {
+    fn ray<'py>(
+        &self,
+        py: Python<'py>,
+        scene: i64,
+        view: i64,
+        u: i64,
+        v: i64,
+    ) -> PyResult<Pair<'py, PyArray1<f32>>> {
         let (s, vi) = self.at(scene, view)?;
         let (h, w) = self.0.image_size();
         let (u, v) = (index(u, w, "pixel column u")?, index(v, h, "pixel row v")?);
         let r = self.0.ray(s, vi, u, v).map_err(to_py)?;
-        Ok((r.origin.to_vec().into_pyarray(py), r.direction.to_vec().into_pyarray(py)))
+        Ok((
+            r.origin.to_vec().into_pyarray(py),
+            r.direction.to_vec().into_pyarray(py),
+        ))
     }
 
     /// Images of `views` of a scene as float32 in [0, 1], `(K, H, W, 3)` (a new array).
-    fn images<'py>(&self, py: Python<'py>, scene: i64, views: Vec<i64>) -> PyResult<Bound<'py, PyAny>> {
+    fn images<'py>(
+        &self,
+        py: Python<'py>,
+        scene: i64,
+        views: Vec<i64>,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let s = self.scene_index(scene)?;
-        let vs = views.iter().map(|&v| index(v, self.0.num_views(), "view")).collect::<PyResult<Vec<_>>>()?;
+        let vs = views
+            .iter()
+            .map(|&v| index(v, self.0.num_views(), "view"))
+            .collect::<PyResult<Vec<_>>>()?;
         let (h, w) = self.0.image_size();
         let data = py.detach(|| self.0.images_f32(s, &vs)).map_err(to_py)?;
-        Ok(data.into_pyarray(py).reshape([vs.len(), h, w, 3])?.into_any())
+        Ok(data
+            .into_pyarray(py)
+            .reshape([vs.len(), h, w, 3])?
+            .into_any())
     }
 
     /// State vector `(S,)` float32 of a scene (read-only view).
@@ -278,21 +341,33 @@ impl PyDataset {
     }
 
     fn reward(&self, scene: i64) -> PyResult<f32> {
-        self.0.scene(self.scene_index(scene)?).and_then(|s| s.reward()).map_err(to_py)
+        self.0
+            .scene(self.scene_index(scene)?)
+            .and_then(|s| s.reward())
+            .map_err(to_py)
     }
 
     fn success(&self, scene: i64) -> PyResult<bool> {
-        self.0.scene(self.scene_index(scene)?).and_then(|s| s.success()).map_err(to_py)
+        self.0
+            .scene(self.scene_index(scene)?)
+            .and_then(|s| s.success())
+            .map_err(to_py)
     }
 
     /// Episode index stored with a scene.
     fn episode(&self, scene: i64) -> PyResult<i32> {
-        self.0.scene(self.scene_index(scene)?).and_then(|s| s.episode()).map_err(to_py)
+        self.0
+            .scene(self.scene_index(scene)?)
+            .and_then(|s| s.episode())
+            .map_err(to_py)
     }
 
     /// Step index within its episode.
     fn step(&self, scene: i64) -> PyResult<i32> {
-        self.0.scene(self.scene_index(scene)?).and_then(|s| s.step()).map_err(to_py)
+        self.0
+            .scene(self.scene_index(scene)?)
+            .and_then(|s| s.step())
+            .map_err(to_py)
     }
 
     /// Full content check (checksums, poses, intrinsics, labels, indices): a list of problem
@@ -300,7 +375,11 @@ impl PyDataset {
     /// text (the one-line form); empty when the dataset is good.
     fn validate<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
         let report = py.detach(|| self.0.validate());
-        let items = report.problems.iter().map(|p| problem_dict(py, p)).collect::<PyResult<Vec<_>>>()?;
+        let items = report
+            .problems
+            .iter()
+            .map(|p| problem_dict(py, p))
+            .collect::<PyResult<Vec<_>>>()?;
         PyList::new(py, items)
     }
 
@@ -379,7 +458,14 @@ fn batch_dict<'py>(py: Python<'py>, b: RayBatch) -> PyResult<Bound<'py, PyDict>>
     d.set_item("pixels", rows(py, b.pixels, 2)?)?;
     d.set_item("pixel_index", b.pixel_index.into_pyarray(py))?;
     d.set_item("scene", b.scene)?;
-    d.set_item("input_views", b.input_views.into_iter().map(|v| v as i64).collect::<Vec<_>>().into_pyarray(py))?;
+    d.set_item(
+        "input_views",
+        b.input_views
+            .into_iter()
+            .map(|v| v as i64)
+            .collect::<Vec<_>>()
+            .into_pyarray(py),
+    )?;
     d.set_item("target_view", b.target_view)?;
     d.set_item("near", b.near)?;
     d.set_item("far", b.far)?;
@@ -390,14 +476,31 @@ fn batch_dict<'py>(py: Python<'py>, b: RayBatch) -> PyResult<Bound<'py, PyDict>>
 impl PySampler {
     #[new]
     #[pyo3(signature = (rays, input_views=None, target="any", centre_crop=None, with_replacement=false, scenes=None))]
-    fn new(rays: usize, input_views: Option<usize>, target: &str, centre_crop: Option<f32>, with_replacement: bool, scenes: Option<Vec<usize>>) -> PyResult<Self> {
+    fn new(
+        rays: usize,
+        input_views: Option<usize>,
+        target: &str,
+        centre_crop: Option<f32>,
+        with_replacement: bool,
+        scenes: Option<Vec<usize>>,
+    ) -> PyResult<Self> {
         let target = match target {
             "any" => TargetView::Any,
             "input" => TargetView::Input,
             "held-out" | "held_out" => TargetView::HeldOut,
-            other => return Err(PyValueError::new_err(format!("target: expected 'any', 'input' or 'held-out', got {other:?}"))),
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "target: expected 'any', 'input' or 'held-out', got {other:?}"
+                )))
+            }
         };
-        let s = RaySampler::new(SamplerConfig { rays, input_views, target, centre_crop, with_replacement });
+        let s = RaySampler::new(SamplerConfig {
+            rays,
+            input_views,
+            target,
+            centre_crop,
+            with_replacement,
+        });
         Ok(PySampler(match scenes {
             Some(sc) => s.with_scenes(sc),
             None => s,
@@ -444,7 +547,12 @@ impl PySampler {
     /// `(N, 3)`; semantic `(N,)` uint32 or None; pixels `(N, 2)` float32 pixel centres
     /// `(u + 0.5, v + 0.5)`; pixel_index `(N,)` uint32 `v * W + u`; input_views `(K,)` int64
     /// sorted; scene and target_view ints; near and far floats.
-    fn sample<'py>(&self, py: Python<'py>, ds: &Bound<'py, PyDataset>, mut rng: PyRefMut<'py, PyRng>) -> PyResult<Bound<'py, PyDict>> {
+    fn sample<'py>(
+        &self,
+        py: Python<'py>,
+        ds: &Bound<'py, PyDataset>,
+        mut rng: PyRefMut<'py, PyRng>,
+    ) -> PyResult<Bound<'py, PyDict>> {
         let dataset = &ds.get().0;
         let rng = &mut rng.0;
         let batch = py.detach(|| self.0.sample(dataset, rng)).map_err(to_py)?;

@@ -3,12 +3,12 @@
 
 use pyo3::prelude::*;
 
+mod agents;
 mod bench;
 mod data;
-mod teacher;
 mod plugins;
 mod pretrain;
-mod agents;
+mod teacher;
 
 /// Version of the Rust core linked into this extension.
 #[pyfunction]

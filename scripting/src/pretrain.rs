@@ -32,7 +32,10 @@ fn registry(py: Python<'_>, plugin_dirs: Vec<PathBuf>) -> PyResult<Registry> {
     crate::plugins::registry_with(py, plugin_dirs)
 }
 
-fn maps_to_dict<'py>(py: Python<'py>, maps: BTreeMap<String, Tensor>) -> PyResult<Bound<'py, PyDict>> {
+fn maps_to_dict<'py>(
+    py: Python<'py>,
+    maps: BTreeMap<String, Tensor>,
+) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     for (k, v) in maps {
         let shape = v.shape().to_vec();
@@ -55,12 +58,23 @@ impl PyTrainer {
     /// strings (missing keys take their defaults).
     #[new]
     #[pyo3(signature = (dataset, model_config="{}", train_config="{}", plugin_dirs=vec![]))]
-    fn new(py: Python<'_>, dataset: PathBuf, model_config: &str, train_config: &str, plugin_dirs: Vec<PathBuf>) -> PyResult<Self> {
-        let (model, config) = train::parse_configs(model_config, train_config).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    fn new(
+        py: Python<'_>,
+        dataset: PathBuf,
+        model_config: &str,
+        train_config: &str,
+        plugin_dirs: Vec<PathBuf>,
+    ) -> PyResult<Self> {
+        let (model, config) = train::parse_configs(model_config, train_config)
+            .map_err(|e| PyValueError::new_err(e.to_string()))?;
         let ds = Dataset::open(&dataset).map_err(to_py)?;
         let reg = registry(py, plugin_dirs)?;
-        let trainer = Trainer::with_factory(model, config, ds, &RegistryComponents(&reg)).map_err(to_py)?;
-        Ok(PyTrainer { trainer, _registry: reg })
+        let trainer =
+            Trainer::with_factory(model, config, ds, &RegistryComponents(&reg)).map_err(to_py)?;
+        Ok(PyTrainer {
+            trainer,
+            _registry: reg,
+        })
     }
 
     /// Where the model's components come from: one dict per head and auxiliary loss of the
@@ -71,7 +85,12 @@ impl PyTrainer {
     fn components(&self) -> Vec<BTreeMap<String, Option<String>>> {
         use snerl_core::registry::{Kind, Origin};
         let cfg = &self.trainer.model.config;
-        let named = |c: &snerl_core::components::ComponentConfig| c.get("name").and_then(|n| n.as_str()).unwrap_or("").to_string();
+        let named = |c: &snerl_core::components::ComponentConfig| {
+            c.get("name")
+                .and_then(|n| n.as_str())
+                .unwrap_or("")
+                .to_string()
+        };
         let mut out = Vec::new();
         for (kind, configs) in [(Kind::FieldHead, &cfg.heads), (Kind::AuxLoss, &cfg.aux)] {
             for c in configs {
@@ -82,7 +101,9 @@ impl PyTrainer {
                     Some(e) => match &e.origin {
                         Origin::BuiltIn => ("built-in".to_string(), None),
                         Origin::Declarative => ("declarative".to_string(), None),
-                        Origin::Plugin { path, .. } => ("plugin".to_string(), Some(path.display().to_string())),
+                        Origin::Plugin { path, .. } => {
+                            ("plugin".to_string(), Some(path.display().to_string()))
+                        }
                     },
                 };
                 out.push(BTreeMap::from([
@@ -99,18 +120,35 @@ impl PyTrainer {
     /// Resumes the run saved in `checkpoint` on `dataset`.
     #[staticmethod]
     #[pyo3(signature = (checkpoint, dataset, plugin_dirs=vec![]))]
-    fn resume(py: Python<'_>, checkpoint: PathBuf, dataset: PathBuf, plugin_dirs: Vec<PathBuf>) -> PyResult<Self> {
+    fn resume(
+        py: Python<'_>,
+        checkpoint: PathBuf,
+        dataset: PathBuf,
+        plugin_dirs: Vec<PathBuf>,
+    ) -> PyResult<Self> {
         let ds = Dataset::open(&dataset).map_err(to_py)?;
         let reg = registry(py, plugin_dirs)?;
-        let trainer = Trainer::resume_with_factory(&checkpoint, ds, &RegistryComponents(&reg)).map_err(to_py)?;
-        Ok(PyTrainer { trainer, _registry: reg })
+        let trainer = Trainer::resume_with_factory(&checkpoint, ds, &RegistryComponents(&reg))
+            .map_err(to_py)?;
+        Ok(PyTrainer {
+            trainer,
+            _registry: reg,
+        })
     }
 
     /// Runs `steps` steps; appends a JSON line per step to `log`; progress on stderr every
     /// `progress_every` steps. Returns the last step's losses.
     #[pyo3(signature = (steps, log=None, progress_every=10))]
-    fn train(&mut self, steps: u64, log: Option<PathBuf>, progress_every: u64) -> PyResult<BTreeMap<String, f32>> {
-        let stats = self.trainer.train(steps, log.as_deref(), progress_every).map_err(to_py)?;
+    fn train(
+        &mut self,
+        steps: u64,
+        log: Option<PathBuf>,
+        progress_every: u64,
+    ) -> PyResult<BTreeMap<String, f32>> {
+        let stats = self
+            .trainer
+            .train(steps, log.as_deref(), progress_every)
+            .map_err(to_py)?;
         Ok(stats.last().map(|s| s.losses.clone()).unwrap_or_default())
     }
 
@@ -157,31 +195,63 @@ impl PyTrainer {
     /// Number of trainable scalars.
     #[getter]
     fn num_parameters(&self) -> usize {
-        self.trainer.model.params().iter().map(|p| p.value().numel()).sum()
+        self.trainer
+            .model
+            .params()
+            .iter()
+            .map(|p| p.value().numel())
+            .sum()
     }
 
     /// Parameter names in order.
     fn parameter_names(&self) -> Vec<String> {
-        self.trainer.model.params().iter().map(|p| p.name().to_string()).collect()
+        self.trainer
+            .model
+            .params()
+            .iter()
+            .map(|p| p.name().to_string())
+            .collect()
     }
 
     /// Renders view `view` of scene `scene`: `{head: [H*W, C], "depth": [H*W], "acc": [H*W]}`.
     #[pyo3(signature = (scene, view, chunk=4096))]
-    fn render_view<'py>(&self, py: Python<'py>, scene: usize, view: usize, chunk: usize) -> PyResult<Bound<'py, PyDict>> {
-        maps_to_dict(py, self.trainer.render_view(scene, view, chunk).map_err(to_py)?)
+    fn render_view<'py>(
+        &self,
+        py: Python<'py>,
+        scene: usize,
+        view: usize,
+        chunk: usize,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        maps_to_dict(
+            py,
+            self.trainer
+                .render_view(scene, view, chunk)
+                .map_err(to_py)?,
+        )
     }
 }
 
 /// Renders a view from a checkpoint's weights: `{head: [H*W, C], "depth", "acc"}`.
 #[pyfunction]
 #[pyo3(signature = (checkpoint, dataset, scene, view, chunk=4096, plugin_dirs=vec![]))]
-fn render_checkpoint<'py>(py: Python<'py>, checkpoint: PathBuf, dataset: PathBuf, scene: usize, view: usize, chunk: usize, plugin_dirs: Vec<PathBuf>) -> PyResult<Bound<'py, PyDict>> {
+fn render_checkpoint<'py>(
+    py: Python<'py>,
+    checkpoint: PathBuf,
+    dataset: PathBuf,
+    scene: usize,
+    view: usize,
+    chunk: usize,
+    plugin_dirs: Vec<PathBuf>,
+) -> PyResult<Bound<'py, PyDict>> {
     let ds = Dataset::open(&dataset).map_err(to_py)?;
     let reg = registry(py, plugin_dirs)?;
     let ck = snerl_core::checkpoint::Checkpoint::load(&checkpoint).map_err(to_py)?;
     let (_, tc) = train::checkpoint_configs(&ck).map_err(to_py)?;
     let model = train::load_model(&checkpoint, &RegistryComponents(&reg)).map_err(to_py)?;
-    maps_to_dict(py, train::render_view(&model, &ds, scene, view, tc.input_views, chunk).map_err(to_py)?)
+    maps_to_dict(
+        py,
+        train::render_view(&model, &ds, scene, view, tc.input_views, chunk).map_err(to_py)?,
+    )
 }
 
 /// The metadata of a pretraining checkpoint (`step`, `model_config`, `train_config`, ...).

@@ -43,7 +43,11 @@ impl PyDinoTeacher {
         let pos_interp = match pos_interp {
             "extractor" => PosInterp::Extractor,
             "size" => PosInterp::Size,
-            other => return Err(PyValueError::new_err(format!("pos_interp {other:?}: expected \"extractor\" or \"size\""))),
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "pos_interp {other:?}: expected \"extractor\" or \"size\""
+                )))
+            }
         };
         let config = DinoConfig {
             stride,
@@ -56,7 +60,9 @@ impl PyDinoTeacher {
             arch: base.arch,
         };
         let teacher = py.detach(|| match random_seed {
-            Some(seed) => DinoTeacher::with_vit(config.clone(), Vit::random(config.arch.clone(), seed)),
+            Some(seed) => {
+                DinoTeacher::with_vit(config.clone(), Vit::random(config.arch.clone(), seed))
+            }
             None => DinoTeacher::load(config),
         });
         teacher.map(PyDinoTeacher).map_err(to_py)
@@ -90,28 +96,48 @@ impl PyDinoTeacher {
         d.set_item("layer", c.layer())?;
         d.set_item("mean", c.mean.to_vec())?;
         d.set_item("std", c.std.to_vec())?;
-        d.set_item("pos_interp", if c.pos_interp == PosInterp::Extractor { "extractor" } else { "size" })?;
+        d.set_item(
+            "pos_interp",
+            if c.pos_interp == PosInterp::Extractor {
+                "extractor"
+            } else {
+                "size"
+            },
+        )?;
         Ok(d)
     }
 
     /// images float32 `[B, 3, H, W]` in [0, 1] -> features float32 `[B, Gh, Gw, C]`.
-    fn features<'py>(&self, py: Python<'py>, images: PyReadonlyArray4<'py, f32>) -> PyResult<Bound<'py, PyArray4<f32>>> {
+    fn features<'py>(
+        &self,
+        py: Python<'py>,
+        images: PyReadonlyArray4<'py, f32>,
+    ) -> PyResult<Bound<'py, PyArray4<f32>>> {
         let shape = images.shape().to_vec();
         let x = Tensor::from_vec(images.as_array().iter().copied().collect(), &shape);
         self.run(py, x)
     }
 
     /// rgb uint8 `[B, H, W, 3]` (the dataset's layout) -> features float32 `[B, Gh, Gw, C]`.
-    fn features_rgb<'py>(&self, py: Python<'py>, rgb: PyReadonlyArray4<'py, u8>) -> PyResult<Bound<'py, PyArray4<f32>>> {
+    fn features_rgb<'py>(
+        &self,
+        py: Python<'py>,
+        rgb: PyReadonlyArray4<'py, u8>,
+    ) -> PyResult<Bound<'py, PyArray4<f32>>> {
         let s = rgb.shape().to_vec();
         if s[3] != 3 {
-            return Err(PyValueError::new_err(format!("rgb must be [B, H, W, 3] uint8, got shape {s:?}")));
+            return Err(PyValueError::new_err(format!(
+                "rgb must be [B, H, W, 3] uint8, got shape {s:?}"
+            )));
         }
         let (b, h, w) = (s[0], s[1], s[2]);
         let src = rgb.as_array();
         let mut data = vec![0.0f32; b * 3 * h * w];
         // HWC bytes -> CHW floats in [0, 1].
-        for ((n, y, x, c), v) in src.indexed_iter().map(|((n, y, x, c), v)| ((n, y, x, c), *v)) {
+        for ((n, y, x, c), v) in src
+            .indexed_iter()
+            .map(|((n, y, x, c), v)| ((n, y, x, c), *v))
+        {
             data[((n * 3 + c) * h + y) * w + x] = v as f32 / 255.0;
         }
         self.run(py, Tensor::from_vec(data, &[b, 3, h, w]))

@@ -25,10 +25,20 @@ impl Graph {
         // Check the caller's gradients here: a wrong shape would otherwise surface far away.
         self.record(value, parents, move |g, needs| {
             let grads = backward(g, needs);
-            assert_eq!(grads.len(), parent_shapes.len(), "custom op backward returned {} gradients for {} parents", grads.len(), parent_shapes.len());
+            assert_eq!(
+                grads.len(),
+                parent_shapes.len(),
+                "custom op backward returned {} gradients for {} parents",
+                grads.len(),
+                parent_shapes.len()
+            );
             for (i, (gr, shape)) in grads.iter().zip(&parent_shapes).enumerate() {
                 if let Some(gr) = gr {
-                    assert_eq!(gr.shape(), shape.as_slice(), "custom op backward: gradient of parent {i} has the wrong shape");
+                    assert_eq!(
+                        gr.shape(),
+                        shape.as_slice(),
+                        "custom op backward: gradient of parent {i} has the wrong shape"
+                    );
                 }
             }
             grads
@@ -43,7 +53,9 @@ impl Var {
         value: Tensor,
         backward: impl FnOnce(&Tensor, &[bool]) -> Vec<Option<Tensor>> + 'static,
     ) -> Var {
-        let first = parents.first().expect("Var::custom needs at least one parent");
+        let first = parents
+            .first()
+            .expect("Var::custom needs at least one parent");
         first.graph().clone().custom(parents, value, backward)
     }
 }
@@ -58,7 +70,9 @@ mod tests {
         let x = g.input(Tensor::from_vec(vec![1.0, 2.0], &[2]));
         let xv = x.value().clone();
         // y = 3x, written as a custom op.
-        let y = Var::custom(&[&x], xv.mul_scalar(3.0), |gr, _| vec![Some(gr.mul_scalar(3.0))]);
+        let y = Var::custom(&[&x], xv.mul_scalar(3.0), |gr, _| {
+            vec![Some(gr.mul_scalar(3.0))]
+        });
         let grads = g.backward(&y.sum());
         assert_eq!(grads.get(&x).unwrap().data(), &[3.0, 3.0]);
     }

@@ -15,26 +15,48 @@ pub struct GradCheck {
 /// Compares the gradients of `f(inputs)` (any shape) with central differences of step
 /// `eps`. The output is reduced as `sum(out * w)` with fixed pseudo-random weights `w`, so every
 /// output element is checked, not just their sum. Loss evaluations are accumulated in f64.
-pub fn check_gradients(f: impl Fn(&Graph, &[Var]) -> Var, inputs: &[Tensor], eps: f32, atol: f64, rtol: f64) -> GradCheck {
+pub fn check_gradients(
+    f: impl Fn(&Graph, &[Var]) -> Var,
+    inputs: &[Tensor],
+    eps: f32,
+    atol: f64,
+    rtol: f64,
+) -> GradCheck {
     let weights_for = |shape: &[usize]| {
         let n: usize = shape.iter().product();
-        Tensor::from_vec((0..n).map(|i| 0.5 + ((i * 7919 + 13) % 101) as f32 / 101.0).collect(), shape)
+        Tensor::from_vec(
+            (0..n)
+                .map(|i| 0.5 + ((i * 7919 + 13) % 101) as f32 / 101.0)
+                .collect(),
+            shape,
+        )
     };
     let eval = |values: &[Tensor]| -> f64 {
         let g = Graph::no_grad();
         let vars: Vec<Var> = values.iter().map(|t| g.constant(t.clone())).collect();
         let out = f(&g, &vars);
         let w = weights_for(out.shape());
-        out.value().data().iter().zip(w.data()).map(|(&o, &w)| o as f64 * w as f64).sum()
+        out.value()
+            .data()
+            .iter()
+            .zip(w.data())
+            .map(|(&o, &w)| o as f64 * w as f64)
+            .sum()
     };
     let g = Graph::new();
     let vars: Vec<Var> = inputs.iter().map(|t| g.input(t.clone())).collect();
     let out = f(&g, &vars);
     let w = weights_for(out.shape());
     let grads = g.backward_with(&out, w);
-    let mut result = GradCheck { worst_ratio: 0.0, worst_at: (0, 0, 0.0, 0.0) };
+    let mut result = GradCheck {
+        worst_ratio: 0.0,
+        worst_at: (0, 0, 0.0, 0.0),
+    };
     for (i, input) in inputs.iter().enumerate() {
-        let analytic = grads.get(&vars[i]).map(|t| t.to_vec()).unwrap_or_else(|| vec![0.0; input.numel()]);
+        let analytic = grads
+            .get(&vars[i])
+            .map(|t| t.to_vec())
+            .unwrap_or_else(|| vec![0.0; input.numel()]);
         for e in 0..input.numel() {
             let shifted = |delta: f32| {
                 let mut values = inputs.to_vec();
@@ -47,7 +69,10 @@ pub fn check_gradients(f: impl Fn(&Graph, &[Var]) -> Var, inputs: &[Tensor], eps
             let a = analytic[e] as f64;
             let ratio = (a - numeric).abs() / (atol + rtol * numeric.abs());
             if ratio > result.worst_ratio {
-                result = GradCheck { worst_ratio: ratio, worst_at: (i, e, a, numeric) };
+                result = GradCheck {
+                    worst_ratio: ratio,
+                    worst_at: (i, e, a, numeric),
+                };
             }
         }
     }

@@ -38,7 +38,13 @@ struct Profile {
 
 impl Profile {
     fn entry(&mut self, op: &'static str, shape: &[usize]) -> &mut OpTime {
-        self.ops.entry((op, shape.to_vec())).or_insert_with(|| OpTime { op: op.to_string(), shape: shape.to_vec(), ..OpTime::default() })
+        self.ops
+            .entry((op, shape.to_vec()))
+            .or_insert_with(|| OpTime {
+                op: op.to_string(),
+                shape: shape.to_vec(),
+                ..OpTime::default()
+            })
     }
 }
 
@@ -74,7 +80,10 @@ impl Default for Graph {
 impl Graph {
     /// A graph that records ops for backward.
     pub fn new() -> Self {
-        Graph { tape: Rc::default(), recording: true }
+        Graph {
+            tape: Rc::default(),
+            recording: true,
+        }
     }
 
     /// A recording graph that also times each op, forward and backward; read with
@@ -82,7 +91,10 @@ impl Graph {
     /// clock is read once per recorded op).
     pub fn profiled() -> Self {
         let g = Self::new();
-        g.tape.borrow_mut().profile = Some(Profile { last: Instant::now(), ops: HashMap::new() });
+        g.tape.borrow_mut().profile = Some(Profile {
+            last: Instant::now(),
+            ops: HashMap::new(),
+        });
         g
     }
 
@@ -90,14 +102,21 @@ impl Graph {
     /// [`Graph::profiled`].
     pub fn profile(&self) -> Vec<OpTime> {
         let tape = self.tape.borrow();
-        let mut ops: Vec<OpTime> = tape.profile.iter().flat_map(|p| p.ops.values().cloned()).collect();
+        let mut ops: Vec<OpTime> = tape
+            .profile
+            .iter()
+            .flat_map(|p| p.ops.values().cloned())
+            .collect();
         ops.sort_by(|a, b| (b.forward + b.backward).cmp(&(a.forward + a.backward)));
         ops
     }
 
     /// A graph that records nothing (inference): every variable is a constant.
     pub fn no_grad() -> Self {
-        Graph { tape: Rc::default(), recording: false }
+        Graph {
+            tape: Rc::default(),
+            recording: false,
+        }
     }
 
     /// Whether ops are recorded.
@@ -117,13 +136,27 @@ impl Graph {
 
     /// A constant: no gradient flows into it.
     pub fn constant(&self, value: Tensor) -> Var {
-        Var { value, node: None, graph: self.clone() }
+        Var {
+            value,
+            node: None,
+            graph: self.clone(),
+        }
     }
 
     /// A leaf whose gradient [`Graph::backward`] reports in its [`Gradients`].
     pub fn input(&self, value: Tensor) -> Var {
-        let node = self.push(Node { parents: vec![], backward: None, param: None, op: "input", shape: vec![] });
-        Var { value, node, graph: self.clone() }
+        let node = self.push(Node {
+            parents: vec![],
+            backward: None,
+            param: None,
+            op: "input",
+            shape: vec![],
+        });
+        Var {
+            value,
+            node,
+            graph: self.clone(),
+        }
     }
 
     /// A parameter's current value as a leaf; backward accumulates into the parameter's
@@ -133,8 +166,18 @@ impl Graph {
         if !param.requires_grad() {
             return self.constant(value);
         }
-        let node = self.push(Node { parents: vec![], backward: None, param: Some(param.clone()), op: "param", shape: vec![] });
-        Var { value, node, graph: self.clone() }
+        let node = self.push(Node {
+            parents: vec![],
+            backward: None,
+            param: Some(param.clone()),
+            op: "param",
+            shape: vec![],
+        });
+        Var {
+            value,
+            node,
+            graph: self.clone(),
+        }
     }
 
     fn push(&self, node: Node) -> Option<usize> {
@@ -142,7 +185,10 @@ impl Graph {
             return None;
         }
         let mut tape = self.tape.borrow_mut();
-        assert!(!tape.consumed, "ops recorded on a graph after its backward pass: use a new Graph per step");
+        assert!(
+            !tape.consumed,
+            "ops recorded on a graph after its backward pass: use a new Graph per step"
+        );
         tape.nodes.push(node);
         Some(tape.nodes.len() - 1)
     }
@@ -153,7 +199,10 @@ impl Graph {
         F: FnOnce(&Tensor, &[bool]) -> Vec<Option<Tensor>> + 'static,
     {
         for p in parents {
-            assert!(Rc::ptr_eq(&p.graph.tape, &self.tape), "an op mixes variables of different graphs");
+            assert!(
+                Rc::ptr_eq(&p.graph.tape, &self.tape),
+                "an op mixes variables of different graphs"
+            );
         }
         let op = std::any::type_name::<F>();
         let mut shape = vec![];
@@ -167,25 +216,46 @@ impl Graph {
         }
         let ids: Vec<Option<usize>> = parents.iter().map(|p| p.node).collect();
         let node = if ids.iter().any(Option::is_some) {
-            self.push(Node { parents: ids, backward: Some(Box::new(backward)), param: None, op, shape })
+            self.push(Node {
+                parents: ids,
+                backward: Some(Box::new(backward)),
+                param: None,
+                op,
+                shape,
+            })
         } else {
             None
         };
-        Var { value, node, graph: self.clone() }
+        Var {
+            value,
+            node,
+            graph: self.clone(),
+        }
     }
 
     /// Backpropagates from the scalar `loss`: parameters get their gradients added, and the
     /// gradients of [`Graph::input`] leaves are returned. A tape supports one backward pass.
     pub fn backward(&self, loss: &Var) -> Gradients {
-        assert_eq!(loss.value.numel(), 1, "backward from a non-scalar of shape {:?}", loss.value.shape());
+        assert_eq!(
+            loss.value.numel(),
+            1,
+            "backward from a non-scalar of shape {:?}",
+            loss.value.shape()
+        );
         self.backward_with(loss, loss.value.ones_like())
     }
 
     /// Backpropagates from `output` with an explicit output gradient (same shape).
     pub fn backward_with(&self, output: &Var, grad: Tensor) -> Gradients {
-        assert_eq!(grad.shape(), output.value.shape(), "backward_with gradient shape");
+        assert_eq!(
+            grad.shape(),
+            output.value.shape(),
+            "backward_with gradient shape"
+        );
         let mut result = Gradients::default();
-        let Some(root) = output.node else { return result };
+        let Some(root) = output.node else {
+            return result;
+        };
         let mut tape = self.tape.borrow_mut();
         assert!(!tape.consumed, "backward called twice on one graph");
         tape.consumed = true;
@@ -207,7 +277,11 @@ impl Graph {
                     if let (Some(start), Some(profile)) = (start, tape.profile.as_mut()) {
                         profile.entry(op, &shape).backward += start.elapsed();
                     }
-                    assert_eq!(parent_grads.len(), parents.len(), "backward rule returned the wrong number of gradients");
+                    assert_eq!(
+                        parent_grads.len(),
+                        parents.len(),
+                        "backward rule returned the wrong number of gradients"
+                    );
                     for (p, pg) in parents.into_iter().zip(parent_grads) {
                         if let (Some(p), Some(pg)) = (p, pg) {
                             accumulate(&mut grads[p], pg);
@@ -311,10 +385,20 @@ mod tests {
         let g = Graph::profiled();
         run(&g);
         let ops = g.profile();
-        let calls: BTreeMap<&str, usize> = ops.iter().map(|o| (o.op.rsplit("::").nth(1).unwrap_or(&o.op), o.calls)).collect();
+        let calls: BTreeMap<&str, usize> = ops
+            .iter()
+            .map(|o| (o.op.rsplit("::").nth(1).unwrap_or(&o.op), o.calls))
+            .collect();
         // Both products go through the elementwise ops' shared binary rule.
-        assert_eq!(calls, BTreeMap::from([("binary", 2), ("sum", 1)]), "{ops:?}");
-        assert!(ops.iter().all(|o| o.backward > Duration::ZERO), "every recorded op ran its backward: {ops:?}");
+        assert_eq!(
+            calls,
+            BTreeMap::from([("binary", 2), ("sum", 1)]),
+            "{ops:?}"
+        );
+        assert!(
+            ops.iter().all(|o| o.backward > Duration::ZERO),
+            "every recorded op ran its backward: {ops:?}"
+        );
         let plain = Graph::new();
         run(&plain);
         assert!(plain.profile().is_empty());

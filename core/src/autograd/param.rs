@@ -49,7 +49,12 @@ impl Param {
     /// Replaces the value; the shape must stay the same.
     pub fn set_value(&self, value: Tensor) {
         let mut v = self.0.value.borrow_mut();
-        assert_eq!(v.shape(), value.shape(), "set_value of parameter {} with another shape", self.0.name);
+        assert_eq!(
+            v.shape(),
+            value.shape(),
+            "set_value of parameter {} with another shape",
+            self.0.name
+        );
         *v = value;
     }
 
@@ -67,7 +72,12 @@ impl Param {
     /// Adds `g` to the gradient.
     pub fn accumulate_grad(&self, g: &Tensor) {
         let mut slot = self.0.grad.borrow_mut();
-        assert_eq!(g.shape(), self.0.value.borrow().shape(), "gradient shape of parameter {}", self.0.name);
+        assert_eq!(
+            g.shape(),
+            self.0.value.borrow().shape(),
+            "gradient shape of parameter {}",
+            self.0.name
+        );
         *slot = Some(match slot.take() {
             None => g.clone(),
             Some(prev) => prev.add(g),

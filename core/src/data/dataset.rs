@@ -44,7 +44,11 @@ impl Dataset {
         let dir = dir.as_ref().to_path_buf();
         let meta_path = dir.join("meta.json");
         if !meta_path.is_file() && dir.is_dir() {
-            return Err(Error::invalid(&meta_path, "meta.json", "missing: not a snerl dataset directory (or its collection never finished a shard)"));
+            return Err(Error::invalid(
+                &meta_path,
+                "meta.json",
+                "missing: not a snerl dataset directory (or its collection never finished a shard)",
+            ));
         }
         let meta = Meta::read(&meta_path)?;
         let mut shards = Vec::with_capacity(meta.shards.len());
@@ -59,7 +63,12 @@ impl Dataset {
             shards.push(shard);
         }
         starts.push(total);
-        Ok(Dataset { dir, meta, shards, starts })
+        Ok(Dataset {
+            dir,
+            meta,
+            shards,
+            starts,
+        })
     }
 
     /// The dataset directory.
@@ -127,7 +136,10 @@ impl Dataset {
 
     /// `(Gh, Gw, C)` of the teacher features, if present.
     pub fn features_shape(&self) -> Option<(usize, usize, usize)> {
-        self.meta.features.as_ref().map(|f| (f.grid[0], f.grid[1], f.dim))
+        self.meta
+            .features
+            .as_ref()
+            .map(|f| (f.grid[0], f.grid[1], f.dim))
     }
 
     pub fn near(&self) -> f32 {
@@ -159,13 +171,21 @@ impl Dataset {
         }
         // Last shard whose start is <= scene (skips empty shards).
         let shard = self.starts.partition_point(|&s| s <= scene) - 1;
-        Ok(SceneLocation { shard, local: scene - self.starts[shard] })
+        Ok(SceneLocation {
+            shard,
+            local: scene - self.starts[shard],
+        })
     }
 
     /// A view of global scene `scene`.
     pub fn scene(&self, scene: usize) -> Result<Scene<'_>> {
         let loc = self.locate(scene)?;
-        Ok(Scene { ds: self, index: scene, loc, shard: &self.shards[loc.shard] })
+        Ok(Scene {
+            ds: self,
+            index: scene,
+            loc,
+            shard: &self.shards[loc.shard],
+        })
     }
 
     /// Scene `scene`, view `view`: RGB `[H, W, 3]` u8, row 0 at the top.
@@ -214,7 +234,10 @@ impl Dataset {
     pub fn ray(&self, scene: usize, view: usize, u: usize, v: usize) -> Result<Ray> {
         let cam = self.camera(scene, view)?;
         if u >= cam.width || v >= cam.height {
-            return Err(Error::Unsupported(format!("pixel (u={u}, v={v}) outside a {}x{} (W x H) image", cam.width, cam.height)));
+            return Err(Error::Unsupported(format!(
+                "pixel (u={u}, v={v}) outside a {}x{} (W x H) image",
+                cam.width, cam.height
+            )));
         }
         Ok(cam.pixel_ray(u, v))
     }
@@ -251,7 +274,10 @@ impl<'a> Scene<'a> {
 
     fn check_view(&self, view: usize) -> Result<()> {
         if view >= self.ds.meta.num_views {
-            return Err(Error::Unsupported(format!("view index {view} out of range: dataset has {} views", self.ds.meta.num_views)));
+            return Err(Error::Unsupported(format!(
+                "view index {view} out of range: dataset has {} views",
+                self.ds.meta.num_views
+            )));
         }
         Ok(())
     }
@@ -281,19 +307,24 @@ impl<'a> Scene<'a> {
             return Ok(None);
         }
         let (h, w) = self.ds.image_size();
-        self.per_view(self.shard.u8("semantic")?, view, h * w).map(Some)
+        self.per_view(self.shard.u8("semantic")?, view, h * w)
+            .map(Some)
     }
 
     /// Camera-to-world `[4, 4]`.
     pub fn cam_to_world(&self, view: usize) -> Result<Mat4> {
         let m = self.per_view(self.shard.f32("cam_to_world")?, view, 16)?;
-        Ok(std::array::from_fn(|r| std::array::from_fn(|c| m[r * 4 + c])))
+        Ok(std::array::from_fn(|r| {
+            std::array::from_fn(|c| m[r * 4 + c])
+        }))
     }
 
     /// Intrinsics `[3, 3]`.
     pub fn intrinsics(&self, view: usize) -> Result<Mat3> {
         let m = self.per_view(self.shard.f32("intrinsics")?, view, 9)?;
-        Ok(std::array::from_fn(|r| std::array::from_fn(|c| m[r * 3 + c])))
+        Ok(std::array::from_fn(|r| {
+            std::array::from_fn(|c| m[r * 3 + c])
+        }))
     }
 
     /// Teacher features `[Gh, Gw, C]` as f16 bits, `None` when the dataset has none.
@@ -302,18 +333,26 @@ impl<'a> Scene<'a> {
             self.check_view(view)?;
             return Ok(None);
         };
-        self.per_view(self.shard.f16_bits("features")?, view, gh * gw * c).map(Some)
+        self.per_view(self.shard.f16_bits("features")?, view, gh * gw * c)
+            .map(Some)
     }
 
     /// Teacher features `[Gh, Gw, C]` converted to f32, `None` when absent.
     pub fn features_f32(&self, view: usize) -> Result<Option<Vec<f32>>> {
-        Ok(self.features(view)?.map(|f| f.iter().map(|&h| super::shard::f16_to_f32(h)).collect()))
+        Ok(self
+            .features(view)?
+            .map(|f| f.iter().map(|&h| super::shard::f16_to_f32(h)).collect()))
     }
 
     /// Pose, intrinsics and image size of a view.
     pub fn camera(&self, view: usize) -> Result<Camera> {
         let (height, width) = self.ds.image_size();
-        Ok(Camera { cam_to_world: self.cam_to_world(view)?, intrinsics: self.intrinsics(view)?, height, width })
+        Ok(Camera {
+            cam_to_world: self.cam_to_world(view)?,
+            intrinsics: self.intrinsics(view)?,
+            height,
+            width,
+        })
     }
 
     /// State vector `[S]`.
@@ -344,15 +383,28 @@ impl<'a> Scene<'a> {
 }
 
 /// The tensors every shard holds: name, dtype and shape (as a function of meta and `n`).
-pub(crate) fn expected_tensors(meta: &Meta, n: usize) -> Vec<(&'static str, Dtype, Vec<usize>, &'static str)> {
+pub(crate) fn expected_tensors(
+    meta: &Meta,
+    n: usize,
+) -> Vec<(&'static str, Dtype, Vec<usize>, &'static str)> {
     let v = meta.num_views;
     let [h, w] = meta.image_size;
     let mut out = vec![
         ("rgb", Dtype::U8, vec![n, v, h, w, 3], "[n, V, H, W, 3]"),
         ("cam_to_world", Dtype::F32, vec![n, v, 4, 4], "[n, V, 4, 4]"),
         ("intrinsics", Dtype::F32, vec![n, v, 3, 3], "[n, V, 3, 3]"),
-        ("state", Dtype::F32, vec![n, meta.state_dim], "[n, S] (S = state_dim)"),
-        ("action", Dtype::F32, vec![n, meta.action_dim], "[n, A] (A = action_dim)"),
+        (
+            "state",
+            Dtype::F32,
+            vec![n, meta.state_dim],
+            "[n, S] (S = state_dim)",
+        ),
+        (
+            "action",
+            Dtype::F32,
+            vec![n, meta.action_dim],
+            "[n, A] (A = action_dim)",
+        ),
         ("reward", Dtype::F32, vec![n], "[n]"),
         ("success", Dtype::U8, vec![n], "[n]"),
         ("episode", Dtype::I32, vec![n], "[n]"),
@@ -362,7 +414,12 @@ pub(crate) fn expected_tensors(meta: &Meta, n: usize) -> Vec<(&'static str, Dtyp
         out.insert(1, ("semantic", Dtype::U8, vec![n, v, h, w], "[n, V, H, W]"));
     }
     if let Some(f) = &meta.features {
-        out.push(("features", Dtype::F16, vec![n, v, f.grid[0], f.grid[1], f.dim], "[n, V, Gh, Gw, C] (grid, dim from meta features)"));
+        out.push((
+            "features",
+            Dtype::F16,
+            vec![n, v, f.grid[0], f.grid[1], f.dim],
+            "[n, V, Gh, Gw, C] (grid, dim from meta features)",
+        ));
     }
     out
 }
@@ -372,10 +429,18 @@ fn check_structure(meta: &Meta, index: usize, shard: &Shard) -> Result<()> {
     let n = meta.shards[index].scenes;
     for (name, dtype, shape, formula) in expected_tensors(meta, n) {
         let Some(info) = shard.info(name) else {
-            return Err(Error::invalid(path, name, format!("tensor is missing: expected {dtype:?} {shape:?} {formula}")));
+            return Err(Error::invalid(
+                path,
+                name,
+                format!("tensor is missing: expected {dtype:?} {shape:?} {formula}"),
+            ));
         };
         if info.dtype != dtype {
-            return Err(Error::invalid(path, name, format!("expected dtype {dtype:?}, found {:?}", info.dtype)));
+            return Err(Error::invalid(
+                path,
+                name,
+                format!("expected dtype {dtype:?}, found {:?}", info.dtype),
+            ));
         }
         if info.shape != shape {
             return Err(Error::invalid(
@@ -390,14 +455,29 @@ fn check_structure(meta: &Meta, index: usize, shard: &Shard) -> Result<()> {
             _ => 1,
         };
         if info.start % align != 0 {
-            return Err(Error::invalid(path, name, format!("data at byte offset {} is not aligned to {align} bytes", info.start)));
+            return Err(Error::invalid(
+                path,
+                name,
+                format!(
+                    "data at byte offset {} is not aligned to {align} bytes",
+                    info.start
+                ),
+            ));
         }
     }
     if !meta.has_semantic && shard.info("semantic").is_some() {
-        return Err(Error::invalid(path, "semantic", "tensor is present but meta.json has_semantic is false"));
+        return Err(Error::invalid(
+            path,
+            "semantic",
+            "tensor is present but meta.json has_semantic is false",
+        ));
     }
     if meta.features.is_none() && shard.info("features").is_some() {
-        return Err(Error::invalid(path, "features", "tensor is present but meta.json features is null"));
+        return Err(Error::invalid(
+            path,
+            "features",
+            "tensor is present but meta.json features is null",
+        ));
     }
     Ok(())
 }

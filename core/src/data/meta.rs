@@ -109,18 +109,33 @@ impl Meta {
 
     /// Checks an already parsed document; `path` only names the file in errors.
     pub fn from_value(path: &Path, value: Value) -> Result<Meta> {
-        let obj = value
-            .as_object()
-            .ok_or_else(|| Error::invalid(path, "meta.json", format!("expected a JSON object, found {}", kind(&value))))?;
-        let f = Fields { path, obj, prefix: String::new() };
+        let obj = value.as_object().ok_or_else(|| {
+            Error::invalid(
+                path,
+                "meta.json",
+                format!("expected a JSON object, found {}", kind(&value)),
+            )
+        })?;
+        let f = Fields {
+            path,
+            obj,
+            prefix: String::new(),
+        };
 
         let format = f.req_str("format")?;
         if format != FORMAT {
-            return Err(f.err("format", format!("expected \"{FORMAT}\", found \"{format}\"")));
+            return Err(f.err(
+                "format",
+                format!("expected \"{FORMAT}\", found \"{format}\""),
+            ));
         }
         let format_version = f.req_u64("format_version")?;
         if format_version != FORMAT_VERSION {
-            let why = if format_version > FORMAT_VERSION { "written by a newer snerl; " } else { "" };
+            let why = if format_version > FORMAT_VERSION {
+                "written by a newer snerl; "
+            } else {
+                ""
+            };
             return Err(f.err(
                 "format_version",
                 format!("expected {FORMAT_VERSION}, found {format_version} ({why}this reader supports format_version {FORMAT_VERSION})"),
@@ -129,7 +144,10 @@ impl Meta {
 
         let image_size = f.req_usize_pair("image_size")?;
         if image_size[0] == 0 || image_size[1] == 0 {
-            return Err(f.err("image_size", format!("expected [H, W] with H, W >= 1, found {image_size:?}")));
+            return Err(f.err(
+                "image_size",
+                format!("expected [H, W] with H, W >= 1, found {image_size:?}"),
+            ));
         }
         let num_views = f.req_u64("num_views")? as usize;
         if num_views == 0 {
@@ -141,18 +159,33 @@ impl Meta {
             _ => f.req_str_list("classes")?,
         };
         if has_semantic && classes.is_empty() {
-            return Err(f.err("classes", "has_semantic is true: expected at least one class name, found none"));
+            return Err(f.err(
+                "classes",
+                "has_semantic is true: expected at least one class name, found none",
+            ));
         }
         if classes.len() > 256 {
-            return Err(f.err("classes", format!("semantic ids are u8: expected at most 256 classes, found {}", classes.len())));
+            return Err(f.err(
+                "classes",
+                format!(
+                    "semantic ids are u8: expected at most 256 classes, found {}",
+                    classes.len()
+                ),
+            ));
         }
         let near = f.req_f32("near")?;
         let far = f.req_f32("far")?;
         if near.is_nan() || near < 0.0 {
-            return Err(f.err("near", format!("expected a finite number >= 0, found {near}")));
+            return Err(f.err(
+                "near",
+                format!("expected a finite number >= 0, found {near}"),
+            ));
         }
         if far.is_nan() || far <= near {
-            return Err(f.err("far", format!("expected a finite number > near ({near}), found {far}")));
+            return Err(f.err(
+                "far",
+                format!("expected a finite number > near ({near}), found {far}"),
+            ));
         }
         let state_dim = f.req_u64("state_dim")? as usize;
         let action_dim = f.req_u64("action_dim")? as usize;
@@ -166,12 +199,22 @@ impl Meta {
                         Value::String(s) => {
                             out.insert(k.clone(), s.clone());
                         }
-                        other => return Err(f.err(&format!("versions.{k}"), format!("expected a string, found {}", kind(other)))),
+                        other => {
+                            return Err(f.err(
+                                &format!("versions.{k}"),
+                                format!("expected a string, found {}", kind(other)),
+                            ))
+                        }
                     }
                 }
                 out
             }
-            Some(other) => return Err(f.err("versions", format!("expected an object, found {}", kind(other)))),
+            Some(other) => {
+                return Err(f.err(
+                    "versions",
+                    format!("expected an object, found {}", kind(other)),
+                ))
+            }
         };
 
         let cameras = match f.get("cameras") {
@@ -183,11 +226,26 @@ impl Meta {
                     _ => c.req_str_list("names")?,
                 };
                 if !names.is_empty() && names.len() != num_views {
-                    return Err(c.err("names", format!("expected num_views = {num_views} names, found {}", names.len())));
+                    return Err(c.err(
+                        "names",
+                        format!(
+                            "expected num_views = {num_views} names, found {}",
+                            names.len()
+                        ),
+                    ));
                 }
-                Some(Cameras { layout: c.opt_str("layout")?, names, spec: c.get("spec").cloned().unwrap_or(Value::Null) })
+                Some(Cameras {
+                    layout: c.opt_str("layout")?,
+                    names,
+                    spec: c.get("spec").cloned().unwrap_or(Value::Null),
+                })
             }
-            Some(other) => return Err(f.err("cameras", format!("expected an object, found {}", kind(other)))),
+            Some(other) => {
+                return Err(f.err(
+                    "cameras",
+                    format!("expected an object, found {}", kind(other)),
+                ))
+            }
         };
 
         let scene_bounds = match f.get("scene_bounds") {
@@ -219,36 +277,59 @@ impl Meta {
         let task = f.opt_str("task")?;
         let env_id = f.opt_str("env_id")?;
         let policy = f.opt_str("policy")?;
-        let seed = match f.get("seed") {
-            None | Some(Value::Null) => None,
-            Some(v) => Some(v.as_i64().ok_or_else(|| f.err("seed", format!("expected an integer, found {}", kind(v))))?),
-        };
+        let seed =
+            match f.get("seed") {
+                None | Some(Value::Null) => None,
+                Some(v) => Some(v.as_i64().ok_or_else(|| {
+                    f.err("seed", format!("expected an integer, found {}", kind(v)))
+                })?),
+            };
         let episodes = f.opt_u64("episodes")?;
         let steps_per_episode = f.opt_u64("steps_per_episode")?;
         let action_repeat = f.opt_u64("action_repeat")?;
 
         let shards_v = f.req("shards")?;
-        let shard_list = shards_v
-            .as_array()
-            .ok_or_else(|| f.err("shards", format!("expected a list of {{file, scenes, sha256}}, found {}", kind(shards_v))))?;
+        let shard_list = shards_v.as_array().ok_or_else(|| {
+            f.err(
+                "shards",
+                format!(
+                    "expected a list of {{file, scenes, sha256}}, found {}",
+                    kind(shards_v)
+                ),
+            )
+        })?;
         let mut shards = Vec::with_capacity(shard_list.len());
         for (i, s) in shard_list.iter().enumerate() {
             let name = format!("shards[{i}]");
-            let m = s
-                .as_object()
-                .ok_or_else(|| f.err(&name, format!("expected an object {{file, scenes, sha256}}, found {}", kind(s))))?;
+            let m = s.as_object().ok_or_else(|| {
+                f.err(
+                    &name,
+                    format!(
+                        "expected an object {{file, scenes, sha256}}, found {}",
+                        kind(s)
+                    ),
+                )
+            })?;
             let e = f.sub(&name, m);
             let file = e.req_str("file")?;
-            check_relative(&file).map_err(|why| e.err("file", format!("{why}, found \"{file}\"")))?;
+            check_relative(&file)
+                .map_err(|why| e.err("file", format!("{why}, found \"{file}\"")))?;
             if shards.iter().any(|s: &ShardEntry| s.file == file) {
                 return Err(e.err("file", format!("\"{file}\" is listed twice")));
             }
             let scenes = e.req_u64("scenes")? as usize;
             let sha256 = e.req_str("sha256")?.to_ascii_lowercase();
             if sha256.len() != 64 || !sha256.bytes().all(|b| b.is_ascii_hexdigit()) {
-                return Err(e.err("sha256", format!("expected 64 hex digits, found \"{sha256}\"")));
+                return Err(e.err(
+                    "sha256",
+                    format!("expected 64 hex digits, found \"{sha256}\""),
+                ));
             }
-            shards.push(ShardEntry { file, scenes, sha256 });
+            shards.push(ShardEntry {
+                file,
+                scenes,
+                sha256,
+            });
         }
 
         let features = match f.get("features") {
@@ -262,7 +343,10 @@ impl Meta {
                 }
                 let grid = e.req_usize_pair("grid")?;
                 if grid[0] == 0 || grid[1] == 0 {
-                    return Err(e.err("grid", format!("expected [Gh, Gw] with Gh, Gw >= 1, found {grid:?}")));
+                    return Err(e.err(
+                        "grid",
+                        format!("expected [Gh, Gw] with Gh, Gw >= 1, found {grid:?}"),
+                    ));
                 }
                 let dtype = e.req_str("dtype")?;
                 if dtype != "f16" {
@@ -274,22 +358,50 @@ impl Meta {
                         let p = e.sub("pca", p);
                         let mean = p.req_f32_list("mean")?;
                         let basis_v = p.req("basis")?;
-                        let rows = basis_v
-                            .as_array()
-                            .ok_or_else(|| p.err("basis", format!("expected a list of lists of numbers, found {}", kind(basis_v))))?;
+                        let rows = basis_v.as_array().ok_or_else(|| {
+                            p.err(
+                                "basis",
+                                format!(
+                                    "expected a list of lists of numbers, found {}",
+                                    kind(basis_v)
+                                ),
+                            )
+                        })?;
                         let mut basis = Vec::with_capacity(rows.len());
                         for (r, row) in rows.iter().enumerate() {
-                            basis.push(
-                                f32_list(row).ok_or_else(|| p.err(&format!("basis[{r}]"), format!("expected a list of numbers, found {}", kind(row))))?,
-                            );
+                            basis.push(f32_list(row).ok_or_else(|| {
+                                p.err(
+                                    &format!("basis[{r}]"),
+                                    format!("expected a list of numbers, found {}", kind(row)),
+                                )
+                            })?);
                         }
                         Some(Pca { mean, basis })
                     }
-                    Some(other) => return Err(e.err("pca", format!("expected null or an object {{mean, basis}}, found {}", kind(other)))),
+                    Some(other) => {
+                        return Err(e.err(
+                            "pca",
+                            format!(
+                                "expected null or an object {{mean, basis}}, found {}",
+                                kind(other)
+                            ),
+                        ))
+                    }
                 };
-                Some(FeaturesMeta { teacher, dim, grid, dtype, pca })
+                Some(FeaturesMeta {
+                    teacher,
+                    dim,
+                    grid,
+                    dtype,
+                    pca,
+                })
             }
-            Some(other) => return Err(f.err("features", format!("expected null or an object, found {}", kind(other)))),
+            Some(other) => {
+                return Err(f.err(
+                    "features",
+                    format!("expected null or an object, found {}", kind(other)),
+                ))
+            }
         };
 
         Ok(Meta {
@@ -343,7 +455,14 @@ fn check_relative(file: &str) -> std::result::Result<(), &'static str> {
 /// A JSON value's kind and a short rendering, for messages.
 fn kind(v: &Value) -> String {
     let s = v.to_string();
-    let short = if s.len() > 40 { format!("{}...", &s[..s.char_indices().nth(37).map_or(s.len(), |(i, _)| i)]) } else { s };
+    let short = if s.len() > 40 {
+        format!(
+            "{}...",
+            &s[..s.char_indices().nth(37).map_or(s.len(), |(i, _)| i)]
+        )
+    } else {
+        s
+    };
     match v {
         Value::Null => "null".into(),
         Value::Bool(_) => format!("a boolean ({short})"),
@@ -355,7 +474,10 @@ fn kind(v: &Value) -> String {
 }
 
 fn f32_list(v: &Value) -> Option<Vec<f32>> {
-    v.as_array()?.iter().map(|x| x.as_f64().map(|x| x as f32)).collect()
+    v.as_array()?
+        .iter()
+        .map(|x| x.as_f64().map(|x| x as f32))
+        .collect()
 }
 
 /// Field access on one JSON object, with the dotted path of that object for messages.
@@ -367,7 +489,11 @@ struct Fields<'a> {
 
 impl<'a> Fields<'a> {
     fn sub(&self, name: &str, obj: &'a Map<String, Value>) -> Fields<'a> {
-        Fields { path: self.path, obj, prefix: format!("{}{name}.", self.prefix) }
+        Fields {
+            path: self.path,
+            obj,
+            prefix: format!("{}{name}.", self.prefix),
+        }
     }
 
     fn err(&self, key: &str, message: impl Into<String>) -> Error {
@@ -379,12 +505,16 @@ impl<'a> Fields<'a> {
     }
 
     fn req(&self, key: &str) -> Result<&'a Value> {
-        self.obj.get(key).ok_or_else(|| self.err(key, "required field is missing"))
+        self.obj
+            .get(key)
+            .ok_or_else(|| self.err(key, "required field is missing"))
     }
 
     fn req_str(&self, key: &str) -> Result<String> {
         let v = self.req(key)?;
-        v.as_str().map(str::to_owned).ok_or_else(|| self.err(key, format!("expected a string, found {}", kind(v))))
+        v.as_str()
+            .map(str::to_owned)
+            .ok_or_else(|| self.err(key, format!("expected a string, found {}", kind(v))))
     }
 
     fn opt_str(&self, key: &str) -> Result<Option<String>> {
@@ -396,7 +526,12 @@ impl<'a> Fields<'a> {
 
     fn req_u64(&self, key: &str) -> Result<u64> {
         let v = self.req(key)?;
-        v.as_u64().ok_or_else(|| self.err(key, format!("expected a non-negative integer, found {}", kind(v))))
+        v.as_u64().ok_or_else(|| {
+            self.err(
+                key,
+                format!("expected a non-negative integer, found {}", kind(v)),
+            )
+        })
     }
 
     fn opt_u64(&self, key: &str) -> Result<Option<u64>> {
@@ -416,7 +551,8 @@ impl<'a> Fields<'a> {
 
     fn req_bool(&self, key: &str) -> Result<bool> {
         let v = self.req(key)?;
-        v.as_bool().ok_or_else(|| self.err(key, format!("expected true or false, found {}", kind(v))))
+        v.as_bool()
+            .ok_or_else(|| self.err(key, format!("expected true or false, found {}", kind(v))))
     }
 
     fn opt_bool(&self, key: &str) -> Result<Option<bool>> {
@@ -428,23 +564,44 @@ impl<'a> Fields<'a> {
 
     fn req_usize_pair(&self, key: &str) -> Result<[usize; 2]> {
         let v = self.req(key)?;
-        match v.as_array().map(|a| a.iter().map(Value::as_u64).collect::<Option<Vec<_>>>()) {
+        match v
+            .as_array()
+            .map(|a| a.iter().map(Value::as_u64).collect::<Option<Vec<_>>>())
+        {
             Some(Some(a)) if a.len() == 2 => Ok([a[0] as usize, a[1] as usize]),
-            _ => Err(self.err(key, format!("expected a list of two non-negative integers, found {}", kind(v)))),
+            _ => Err(self.err(
+                key,
+                format!(
+                    "expected a list of two non-negative integers, found {}",
+                    kind(v)
+                ),
+            )),
         }
     }
 
     fn req_str_list(&self, key: &str) -> Result<Vec<String>> {
         let v = self.req(key)?;
-        match v.as_array().map(|a| a.iter().map(|x| x.as_str().map(str::to_owned)).collect::<Option<Vec<_>>>()) {
+        match v.as_array().map(|a| {
+            a.iter()
+                .map(|x| x.as_str().map(str::to_owned))
+                .collect::<Option<Vec<_>>>()
+        }) {
             Some(Some(a)) => Ok(a),
-            _ => Err(self.err(key, format!("expected a list of strings, found {}", kind(v)))),
+            _ => Err(self.err(
+                key,
+                format!("expected a list of strings, found {}", kind(v)),
+            )),
         }
     }
 
     fn req_f32_list(&self, key: &str) -> Result<Vec<f32>> {
         let v = self.req(key)?;
-        f32_list(v).ok_or_else(|| self.err(key, format!("expected a list of numbers, found {}", kind(v))))
+        f32_list(v).ok_or_else(|| {
+            self.err(
+                key,
+                format!("expected a list of numbers, found {}", kind(v)),
+            )
+        })
     }
 }
 
@@ -493,12 +650,18 @@ mod tests {
         let mut v = doc();
         v.as_object_mut().unwrap().remove("near");
         let e = err_of(v);
-        assert!(e.contains("d/meta.json: near: required field is missing"), "{e}");
+        assert!(
+            e.contains("d/meta.json: near: required field is missing"),
+            "{e}"
+        );
 
         let mut v = doc();
         v["num_views"] = json!("3");
         let e = err_of(v);
-        assert!(e.contains("num_views: expected a non-negative integer, found a string"), "{e}");
+        assert!(
+            e.contains("num_views: expected a non-negative integer, found a string"),
+            "{e}"
+        );
 
         let mut v = doc();
         v["shards"][0]["sha256"] = json!(12);
@@ -510,7 +673,8 @@ mod tests {
         assert!(err_of(v).contains("shards[0].file"));
 
         let mut v = doc();
-        v["features"] = json!({"teacher": "t", "dim": 4, "grid": [2, 2], "dtype": "f32", "pca": null});
+        v["features"] =
+            json!({"teacher": "t", "dim": 4, "grid": [2, 2], "dtype": "f32", "pca": null});
         assert!(err_of(v).contains("features.dtype: expected \"f16\""));
     }
 

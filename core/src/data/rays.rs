@@ -78,7 +78,10 @@ impl Camera {
     /// All `H * W` rays, row-major: pixel `(u, v)` at index `v * W + u`.
     pub fn rays(&self) -> Rays {
         let n = self.height * self.width;
-        let mut out = Rays { origins: Vec::with_capacity(n * 3), directions: Vec::with_capacity(n * 3) };
+        let mut out = Rays {
+            origins: Vec::with_capacity(n * 3),
+            directions: Vec::with_capacity(n * 3),
+        };
         let o = self.origin();
         for v in 0..self.height {
             for u in 0..self.width {
@@ -94,7 +97,12 @@ impl Camera {
 /// The world-space ray through image coordinates `(x, y)` of a camera with pose
 /// `cam_to_world` `[4, 4]` and intrinsics `k` `[3, 3]` (see the module docs).
 pub fn camera_ray(cam_to_world: &Mat4, k: &Mat3, x: f32, y: f32) -> Ray {
-    let (fx, fy, cx, cy) = (k[0][0] as f64, k[1][1] as f64, k[0][2] as f64, k[1][2] as f64);
+    let (fx, fy, cx, cy) = (
+        k[0][0] as f64,
+        k[1][1] as f64,
+        k[0][2] as f64,
+        k[1][2] as f64,
+    );
     let d_cam = [(x as f64 - cx) / fx, -(y as f64 - cy) / fy, -1.0];
     let m = cam_to_world;
     let mut d = [0f64; 3];
@@ -102,7 +110,14 @@ pub fn camera_ray(cam_to_world: &Mat4, k: &Mat3, x: f32, y: f32) -> Ray {
         *dr = (0..3).map(|c| m[r][c] as f64 * d_cam[c]).sum();
     }
     let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-    Ray { origin: [m[0][3], m[1][3], m[2][3]], direction: [(d[0] / norm) as f32, (d[1] / norm) as f32, (d[2] / norm) as f32] }
+    Ray {
+        origin: [m[0][3], m[1][3], m[2][3]],
+        direction: [
+            (d[0] / norm) as f32,
+            (d[1] / norm) as f32,
+            (d[2] / norm) as f32,
+        ],
+    }
 }
 
 /// Image coordinates `(x, y)` of world point `p` seen by camera (`cam_to_world`, `k`), or
@@ -112,13 +127,22 @@ pub fn camera_ray(cam_to_world: &Mat4, k: &Mat3, x: f32, y: f32) -> Ray {
 pub fn project(cam_to_world: &Mat4, k: &Mat3, p: [f32; 3]) -> Option<[f32; 2]> {
     let m = cam_to_world;
     let r: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| m[i][j] as f64));
-    let q = [p[0] as f64 - m[0][3] as f64, p[1] as f64 - m[1][3] as f64, p[2] as f64 - m[2][3] as f64];
+    let q = [
+        p[0] as f64 - m[0][3] as f64,
+        p[1] as f64 - m[1][3] as f64,
+        p[2] as f64 - m[2][3] as f64,
+    ];
     let inv = inverse3(&r)?;
     let c: [f64; 3] = std::array::from_fn(|i| (0..3).map(|j| inv[i][j] * q[j]).sum());
     if c[2].is_nan() || c[2] >= 0.0 {
         return None;
     }
-    let (fx, fy, cx, cy) = (k[0][0] as f64, k[1][1] as f64, k[0][2] as f64, k[1][2] as f64);
+    let (fx, fy, cx, cy) = (
+        k[0][0] as f64,
+        k[1][1] as f64,
+        k[0][2] as f64,
+        k[1][2] as f64,
+    );
     let s = -c[2];
     Some([(cx + fx * c[0] / s) as f32, (cy - fy * c[1] / s) as f32])
 }
@@ -134,7 +158,9 @@ fn inverse3(a: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
         return None;
     }
     // inverse = adjugate / det; adjugate[i][j] = cofactor[j][i].
-    Some(std::array::from_fn(|i| std::array::from_fn(|j| cof(j, i) / det)))
+    Some(std::array::from_fn(|i| {
+        std::array::from_fn(|j| cof(j, i) / det)
+    }))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -244,7 +270,13 @@ pub struct SamplerConfig {
 
 impl Default for SamplerConfig {
     fn default() -> Self {
-        SamplerConfig { rays: 1024, input_views: None, target: TargetView::Any, centre_crop: None, with_replacement: false }
+        SamplerConfig {
+            rays: 1024,
+            input_views: None,
+            target: TargetView::Any,
+            centre_crop: None,
+            with_replacement: false,
+        }
     }
 }
 
@@ -288,7 +320,11 @@ impl RayBatch {
 /// for centre crop fraction `f`. `None` or `f >= 1`: the whole image. Otherwise, as NeRF's
 /// precrop: `dh = max(1, floor(H/2 * f))`, rows `H/2 - dh .. H/2 + dh` (integer `H/2`),
 /// likewise for columns.
-pub fn crop_window(height: usize, width: usize, fraction: Option<f32>) -> (usize, usize, usize, usize) {
+pub fn crop_window(
+    height: usize,
+    width: usize,
+    fraction: Option<f32>,
+) -> (usize, usize, usize, usize) {
     match fraction {
         Some(f) if f < 1.0 => {
             let half = |n: usize| {
@@ -315,7 +351,10 @@ pub struct RaySampler {
 
 impl RaySampler {
     pub fn new(config: SamplerConfig) -> Self {
-        RaySampler { config, scenes: None }
+        RaySampler {
+            config,
+            scenes: None,
+        }
     }
 
     /// Restricts scene draws to `scenes` (global indices, e.g. a training split).
@@ -335,7 +374,9 @@ impl RaySampler {
         let bad = |m: String| Err(Error::Unsupported(format!("ray sampler: {m}")));
         let k = self.config.input_views.unwrap_or(v);
         if k == 0 || k > v {
-            return bad(format!("input_views = {k}, expected 1..={v} (views in the dataset)"));
+            return bad(format!(
+                "input_views = {k}, expected 1..={v} (views in the dataset)"
+            ));
         }
         if self.config.target == TargetView::HeldOut && k == v {
             return bad(format!("target HeldOut needs input_views < {v}, found {k}"));
@@ -349,7 +390,10 @@ impl RaySampler {
             Some(s) if s.is_empty() => return bad("the scene subset is empty".into()),
             Some(s) => {
                 if let Some(&bad_scene) = s.iter().find(|&&i| i >= ds.num_scenes()) {
-                    return bad(format!("scene {bad_scene} in the subset, dataset has {}", ds.num_scenes()));
+                    return bad(format!(
+                        "scene {bad_scene} in the subset, dataset has {}",
+                        ds.num_scenes()
+                    ));
                 }
             }
             None if ds.num_scenes() == 0 => return bad("the dataset has no scenes".into()),
@@ -359,7 +403,10 @@ impl RaySampler {
         let (v0, v1, u0, u1) = crop_window(h, w, self.config.centre_crop);
         let area = (v1 - v0) * (u1 - u0);
         if !self.config.with_replacement && self.config.rays > area {
-            return bad(format!("{} rays without replacement from a window of {area} pixels", self.config.rays));
+            return bad(format!(
+                "{} rays without replacement from a window of {area} pixels",
+                self.config.rays
+            ));
         }
         Ok(())
     }
@@ -387,7 +434,15 @@ impl RaySampler {
         };
         let mut inputs = inputs.to_vec();
         inputs.sort_unstable();
-        let mut batch = sample_pixels(ds, scene, target, self.config.rays, self.config.centre_crop, self.config.with_replacement, rng)?;
+        let mut batch = sample_pixels(
+            ds,
+            scene,
+            target,
+            self.config.rays,
+            self.config.centre_crop,
+            self.config.with_replacement,
+            rng,
+        )?;
         batch.input_views = inputs;
         Ok(batch)
     }
@@ -416,7 +471,9 @@ pub fn sample_pixels(
     let picks: Vec<usize> = if with_replacement {
         (0..n).map(|_| rng.below(area as u64) as usize).collect()
     } else if n > area {
-        return Err(Error::Unsupported(format!("{n} pixels without replacement from a window of {area}")));
+        return Err(Error::Unsupported(format!(
+            "{n} pixels without replacement from a window of {area}"
+        )));
     } else if n * 2 <= area {
         // Rejection with a bitmap: cheap when n is small relative to the window.
         let mut taken = vec![0u64; area.div_ceil(64)];
@@ -459,7 +516,11 @@ pub fn sample_pixels(
         let r = cam.pixel_ray(u, v);
         b.origins.extend_from_slice(&o);
         b.directions.extend_from_slice(&r.direction);
-        b.rgb.extend(rgb[flat * 3..flat * 3 + 3].iter().map(|&c| c as f32 / 255.0));
+        b.rgb.extend(
+            rgb[flat * 3..flat * 3 + 3]
+                .iter()
+                .map(|&c| c as f32 / 255.0),
+        );
         if let (Some(out), Some(s)) = (b.semantic.as_mut(), sem) {
             out.push(s[flat] as u32);
         }
@@ -474,7 +535,12 @@ pub fn sample_pixels(
 mod tests {
     use super::*;
 
-    const IDENTITY: Mat4 = [[1., 0., 0., 0.], [0., 1., 0., 0.], [0., 0., 1., 0.], [0., 0., 0., 1.]];
+    const IDENTITY: Mat4 = [
+        [1., 0., 0., 0.],
+        [0., 1., 0., 0.],
+        [0., 0., 1., 0.],
+        [0., 0., 0., 1.],
+    ];
     const K: Mat3 = [[100., 0., 50.], [0., 100., 50.], [0., 0., 1.]];
 
     fn norm(d: [f32; 3]) -> f32 {
@@ -493,19 +559,33 @@ mod tests {
         assert!((norm(r.direction) - 1.0).abs() < 1e-6);
         // A point up and right of the axis lands in column >= 50, row < 50.
         let [x, y] = project(&IDENTITY, &K, [0.005, 0.005, -1.0]).unwrap();
-        assert!((x - 50.5).abs() < 1e-5 && (y - 49.5).abs() < 1e-5, "{x} {y}");
-        assert!(project(&IDENTITY, &K, [0.0, 0.0, 1.0]).is_none(), "behind the camera");
+        assert!(
+            (x - 50.5).abs() < 1e-5 && (y - 49.5).abs() < 1e-5,
+            "{x} {y}"
+        );
+        assert!(
+            project(&IDENTITY, &K, [0.0, 0.0, 1.0]).is_none(),
+            "behind the camera"
+        );
     }
 
     #[test]
     fn project_inverts_camera_ray() {
         // Camera at (1, 2, 3) rotated 90 degrees about z: camera x -> world y.
-        let m: Mat4 = [[0., -1., 0., 1.], [1., 0., 0., 2.], [0., 0., 1., 3.], [0., 0., 0., 1.]];
+        let m: Mat4 = [
+            [0., -1., 0., 1.],
+            [1., 0., 0., 2.],
+            [0., 0., 1., 3.],
+            [0., 0., 0., 1.],
+        ];
         for &(x, y) in &[(10.5f32, 20.5f32), (99.5, 0.5), (50.0, 50.0)] {
             let r = camera_ray(&m, &K, x, y);
             let p: [f32; 3] = std::array::from_fn(|i| r.origin[i] + 2.5 * r.direction[i]);
             let [px, py] = project(&m, &K, p).unwrap();
-            assert!((px - x).abs() < 1e-3 && (py - y).abs() < 1e-3, "{x},{y} -> {px},{py}");
+            assert!(
+                (px - x).abs() < 1e-3 && (py - y).abs() < 1e-3,
+                "{x},{y} -> {px},{py}"
+            );
         }
     }
 
@@ -559,18 +639,32 @@ mod tests {
         use super::super::synth::{SynthDataset, SynthSpec};
         let dir = std::env::temp_dir().join(format!("snerl-rays-rng-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let spec = SynthSpec { height: 8, width: 6, views: 3, ..SynthSpec::default() };
+        let spec = SynthSpec {
+            height: 8,
+            width: 6,
+            views: 3,
+            ..SynthSpec::default()
+        };
         SynthDataset::new(&spec).write(&dir).unwrap();
         let ds = Dataset::open(&dir).unwrap();
-        let s = RaySampler::new(SamplerConfig { rays: 20, input_views: Some(2), target: TargetView::HeldOut, ..SamplerConfig::default() });
+        let s = RaySampler::new(SamplerConfig {
+            rays: 20,
+            input_views: Some(2),
+            target: TargetView::HeldOut,
+            ..SamplerConfig::default()
+        });
         let run = |seed| {
             let mut rng = Rng::new(seed);
-            (0..4).map(|_| s.sample(&ds, &mut rng).unwrap()).collect::<Vec<_>>()
+            (0..4)
+                .map(|_| s.sample(&ds, &mut rng).unwrap())
+                .collect::<Vec<_>>()
         };
         let a = run(11);
         assert_eq!(a, run(11));
         assert_ne!(a, run(12));
-        assert!(a.iter().all(|b| b.len() == 20 && !b.input_views.contains(&b.target_view)));
+        assert!(a
+            .iter()
+            .all(|b| b.len() == 20 && !b.input_views.contains(&b.target_view)));
         drop(ds);
         let _ = std::fs::remove_dir_all(&dir);
     }

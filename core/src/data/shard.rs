@@ -47,19 +47,34 @@ impl Shard {
     pub fn open(path: impl AsRef<Path>) -> Result<Shard> {
         let path = path.as_ref().to_path_buf();
         if cfg!(target_endian = "big") {
-            return Err(Error::Unsupported("safetensors data is little-endian; big-endian hosts are not supported".into()));
+            return Err(Error::Unsupported(
+                "safetensors data is little-endian; big-endian hosts are not supported".into(),
+            ));
         }
         let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
         // SAFETY: see the type's note; the mapping is read-only.
         let map = unsafe { Mmap::map(&file) }.map_err(|e| Error::io(&path, e))?;
         let base = map.as_ptr() as usize;
-        let st = SafeTensors::deserialize(&map)
-            .map_err(|e| Error::invalid(&path, "safetensors header", format!("not a valid safetensors file: {e}")))?;
+        let st = SafeTensors::deserialize(&map).map_err(|e| {
+            Error::invalid(
+                &path,
+                "safetensors header",
+                format!("not a valid safetensors file: {e}"),
+            )
+        })?;
         let mut tensors = BTreeMap::new();
         for (name, view) in st.iter() {
             let start = view.data().as_ptr() as usize - base;
             let end = start + view.data().len();
-            tensors.insert(name.to_owned(), TensorInfo { dtype: view.dtype(), shape: view.shape().to_vec(), start, end });
+            tensors.insert(
+                name.to_owned(),
+                TensorInfo {
+                    dtype: view.dtype(),
+                    shape: view.shape().to_vec(),
+                    start,
+                    end,
+                },
+            );
         }
         drop(st);
         // The header's free-form `__metadata__` (already validated above; parsing it again is
@@ -68,7 +83,12 @@ impl Shard {
             .ok()
             .and_then(|(_, m)| m.metadata().clone())
             .unwrap_or_default();
-        Ok(Shard { path, map, tensors, metadata })
+        Ok(Shard {
+            path,
+            map,
+            tensors,
+            metadata,
+        })
     }
 
     /// The file's path.
@@ -109,7 +129,11 @@ impl Shard {
             .get(name)
             .ok_or_else(|| Error::invalid(&self.path, name, "tensor is missing"))?;
         if info.dtype != dtype {
-            return Err(Error::invalid(&self.path, name, format!("expected dtype {dtype:?}, found {:?}", info.dtype)));
+            return Err(Error::invalid(
+                &self.path,
+                name,
+                format!("expected dtype {dtype:?}, found {:?}", info.dtype),
+            ));
         }
         Ok((info, &self.map[info.start..info.end]))
     }
@@ -233,10 +257,15 @@ mod tests {
 
     #[test]
     fn f16_round_trip() {
-        for &x in &[0.0f32, -0.0, 1.0, -2.5, 0.333, 65504.0, 6.1e-5, 1e-7, -3.0e-6] {
+        for &x in &[
+            0.0f32, -0.0, 1.0, -2.5, 0.333, 65504.0, 6.1e-5, 1e-7, -3.0e-6,
+        ] {
             let h = f32_to_f16(x);
             let y = f16_to_f32(h);
-            assert!((x - y).abs() <= x.abs() * 1e-3 + 6e-8, "{x} -> {h:#x} -> {y}");
+            assert!(
+                (x - y).abs() <= x.abs() * 1e-3 + 6e-8,
+                "{x} -> {h:#x} -> {y}"
+            );
         }
         assert_eq!(f32_to_f16(1.0), 0x3c00);
         assert_eq!(f16_to_f32(0x3c00), 1.0);
@@ -259,8 +288,13 @@ mod tests {
         let p = dir.join("bad.safetensors");
         std::fs::write(&p, b"not a safetensors file at all").unwrap();
         let e = Shard::open(&p).unwrap_err().to_string();
-        assert!(e.contains("bad.safetensors") && e.contains("not a valid safetensors file"), "{e}");
-        let e = Shard::open(dir.join("absent.safetensors")).unwrap_err().to_string();
+        assert!(
+            e.contains("bad.safetensors") && e.contains("not a valid safetensors file"),
+            "{e}"
+        );
+        let e = Shard::open(dir.join("absent.safetensors"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("absent.safetensors"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }

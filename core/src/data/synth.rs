@@ -35,7 +35,17 @@ pub struct SynthSpec {
 
 impl Default for SynthSpec {
     fn default() -> Self {
-        SynthSpec { episodes: 2, scenes_per_episode: 3, views: 3, height: 8, width: 10, classes: 4, state_dim: 5, action_dim: 4, features: None }
+        SynthSpec {
+            episodes: 2,
+            scenes_per_episode: 3,
+            views: 3,
+            height: 8,
+            width: 10,
+            classes: 4,
+            state_dim: 5,
+            action_dim: 4,
+            features: None,
+        }
     }
 }
 
@@ -49,20 +59,36 @@ pub struct RawTensor {
 
 impl RawTensor {
     pub fn u8(shape: Vec<usize>, data: Vec<u8>) -> Self {
-        RawTensor { dtype: Dtype::U8, shape, data }
+        RawTensor {
+            dtype: Dtype::U8,
+            shape,
+            data,
+        }
     }
 
     pub fn f32(shape: Vec<usize>, data: &[f32]) -> Self {
-        RawTensor { dtype: Dtype::F32, shape, data: data.iter().flat_map(|x| x.to_le_bytes()).collect() }
+        RawTensor {
+            dtype: Dtype::F32,
+            shape,
+            data: data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        }
     }
 
     pub fn i32(shape: Vec<usize>, data: &[i32]) -> Self {
-        RawTensor { dtype: Dtype::I32, shape, data: data.iter().flat_map(|x| x.to_le_bytes()).collect() }
+        RawTensor {
+            dtype: Dtype::I32,
+            shape,
+            data: data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        }
     }
 
     /// From f16 bits.
     pub fn f16(shape: Vec<usize>, data: &[u16]) -> Self {
-        RawTensor { dtype: Dtype::F16, shape, data: data.iter().flat_map(|x| x.to_le_bytes()).collect() }
+        RawTensor {
+            dtype: Dtype::F16,
+            shape,
+            data: data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        }
     }
 
     /// Sets f32 element `index` (flat, C order).
@@ -81,8 +107,16 @@ impl RawTensor {
     pub fn to_f32_values(&self) -> Vec<f32> {
         match self.dtype {
             Dtype::U8 => self.data.iter().map(|&b| b as f32).collect(),
-            Dtype::F32 => self.data.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect(),
-            Dtype::I32 => self.data.chunks_exact(4).map(|c| i32::from_le_bytes(c.try_into().unwrap()) as f32).collect(),
+            Dtype::F32 => self
+                .data
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect(),
+            Dtype::I32 => self
+                .data
+                .chunks_exact(4)
+                .map(|c| i32::from_le_bytes(c.try_into().unwrap()) as f32)
+                .collect(),
             _ => unimplemented!("to_f32_values of {:?}", self.dtype),
         }
     }
@@ -135,7 +169,13 @@ pub fn synth_camera(spec: &SynthSpec, scene: usize, view: usize) -> (Mat4, Mat3)
 /// intrinsics with horizontal field of view `fov_x` for a `w x h` image.
 pub fn look_at(eye: [f64; 3], target: [f64; 3], w: usize, h: usize, fov_x: f64) -> (Mat4, Mat3) {
     let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
-    let cross = |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
     let unit = |a: [f64; 3]| {
         let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
         [a[0] / n, a[1] / n, a[2] / n]
@@ -149,13 +189,21 @@ pub fn look_at(eye: [f64; 3], target: [f64; 3], w: usize, h: usize, fov_x: f64) 
     }
     m[3] = [0.0, 0.0, 0.0, 1.0];
     let f = (w as f64 / 2.0 / (fov_x / 2.0).tan()) as f32;
-    let k = [[f, 0.0, w as f32 / 2.0], [0.0, f, h as f32 / 2.0], [0.0, 0.0, 1.0]];
+    let k = [
+        [f, 0.0, w as f32 / 2.0],
+        [0.0, f, h as f32 / 2.0],
+        [0.0, 0.0, 1.0],
+    ];
     (m, k)
 }
 
 /// Colour of pixel (u, v) of (scene, view) in a synthetic dataset.
 pub fn synth_rgb(spec: &SynthSpec, scene: usize, view: usize, u: usize, v: usize) -> [u8; 3] {
-    [(u * 255 / spec.width.max(1)) as u8, (v * 255 / spec.height.max(1)) as u8, ((scene * 37 + view * 91) % 256) as u8]
+    [
+        (u * 255 / spec.width.max(1)) as u8,
+        (v * 255 / spec.height.max(1)) as u8,
+        ((scene * 37 + view * 91) % 256) as u8,
+    ]
 }
 
 /// Class id of pixel (u, v) of (scene, view): vertical stripes shifted per scene and view.
@@ -193,30 +241,73 @@ impl SynthDataset {
             if spec.classes > 0 {
                 t.insert("semantic".into(), RawTensor::u8(vec![n, v, h, w], sem));
             }
-            t.insert("cam_to_world".into(), RawTensor::f32(vec![n, v, 4, 4], &poses));
+            t.insert(
+                "cam_to_world".into(),
+                RawTensor::f32(vec![n, v, 4, 4], &poses),
+            );
             t.insert("intrinsics".into(), RawTensor::f32(vec![n, v, 3, 3], &ks));
-            let state: Vec<f32> = (0..n * spec.state_dim).map(|i| (g0 * 1000 + i) as f32 * 0.01).collect();
-            t.insert("state".into(), RawTensor::f32(vec![n, spec.state_dim], &state));
-            let action: Vec<f32> = (0..n * spec.action_dim).map(|i| ((i % 7) as f32 - 3.0) / 3.0).collect();
-            t.insert("action".into(), RawTensor::f32(vec![n, spec.action_dim], &action));
+            let state: Vec<f32> = (0..n * spec.state_dim)
+                .map(|i| (g0 * 1000 + i) as f32 * 0.01)
+                .collect();
+            t.insert(
+                "state".into(),
+                RawTensor::f32(vec![n, spec.state_dim], &state),
+            );
+            let action: Vec<f32> = (0..n * spec.action_dim)
+                .map(|i| ((i % 7) as f32 - 3.0) / 3.0)
+                .collect();
+            t.insert(
+                "action".into(),
+                RawTensor::f32(vec![n, spec.action_dim], &action),
+            );
             let reward: Vec<f32> = (0..n).map(|s| s as f32 * 0.5).collect();
             t.insert("reward".into(), RawTensor::f32(vec![n], &reward));
-            t.insert("success".into(), RawTensor::u8(vec![n], (0..n).map(|s| (s + 1 == n) as u8).collect()));
-            t.insert("episode".into(), RawTensor::i32(vec![n], &vec![ep as i32; n]));
-            t.insert("step".into(), RawTensor::i32(vec![n], &(0..n as i32).collect::<Vec<_>>()));
+            t.insert(
+                "success".into(),
+                RawTensor::u8(vec![n], (0..n).map(|s| (s + 1 == n) as u8).collect()),
+            );
+            t.insert(
+                "episode".into(),
+                RawTensor::i32(vec![n], &vec![ep as i32; n]),
+            );
+            t.insert(
+                "step".into(),
+                RawTensor::i32(vec![n], &(0..n as i32).collect::<Vec<_>>()),
+            );
             if let Some((gh, gw, c)) = spec.features {
-                let f: Vec<u16> = (0..n * v * gh * gw * c).map(|i| f32_to_f16(((i % 97) as f32 * 0.1).sin())).collect();
+                let f: Vec<u16> = (0..n * v * gh * gw * c)
+                    .map(|i| f32_to_f16(((i % 97) as f32 * 0.1).sin()))
+                    .collect();
                 t.insert("features".into(), RawTensor::f16(vec![n, v, gh, gw, c], &f));
             }
-            let metadata = HashMap::from([("format".to_string(), super::meta::FORMAT.to_string()), ("episode".to_string(), ep.to_string())]);
-            shards.push(SynthShard { file: format!("shards/episode-{ep:05}.safetensors"), tensors: t, metadata: Some(metadata) });
+            let metadata = HashMap::from([
+                ("format".to_string(), super::meta::FORMAT.to_string()),
+                ("episode".to_string(), ep.to_string()),
+            ]);
+            shards.push(SynthShard {
+                file: format!("shards/episode-{ep:05}.safetensors"),
+                tensors: t,
+                metadata: Some(metadata),
+            });
         }
 
-        let shard_list: Vec<Value> =
-            shards.iter().map(|s| json!({"file": s.file, "scenes": n, "sha256": "0".repeat(64)})).collect();
-        let classes: Vec<String> = (0..spec.classes).map(|i| if i == 0 { "background".to_string() } else { format!("class-{i}") }).collect();
+        let shard_list: Vec<Value> = shards
+            .iter()
+            .map(|s| json!({"file": s.file, "scenes": n, "sha256": "0".repeat(64)}))
+            .collect();
+        let classes: Vec<String> = (0..spec.classes)
+            .map(|i| {
+                if i == 0 {
+                    "background".to_string()
+                } else {
+                    format!("class-{i}")
+                }
+            })
+            .collect();
         let features = match spec.features {
-            Some((gh, gw, c)) => json!({"teacher": "synthetic", "dim": c, "grid": [gh, gw], "dtype": "f16", "pca": null}),
+            Some((gh, gw, c)) => {
+                json!({"teacher": "synthetic", "dim": c, "grid": [gh, gw], "dtype": "f16", "pca": null})
+            }
             None => Value::Null,
         };
         let meta = json!({
@@ -244,12 +335,19 @@ impl SynthDataset {
             "shards": shard_list,
             "features": features,
         });
-        SynthDataset { spec: spec.clone(), meta, shards }
+        SynthDataset {
+            spec: spec.clone(),
+            meta,
+            shards,
+        }
     }
 
     /// A shard's tensor, for editing. Panics if absent.
     pub fn tensor_mut(&mut self, shard: usize, name: &str) -> &mut RawTensor {
-        self.shards[shard].tensors.get_mut(name).unwrap_or_else(|| panic!("no tensor {name} in shard {shard}"))
+        self.shards[shard]
+            .tensors
+            .get_mut(name)
+            .unwrap_or_else(|| panic!("no tensor {name} in shard {shard}"))
     }
 
     /// Writes `dir/shards/*.safetensors` and `dir/meta.json` (creating directories). Each
@@ -262,11 +360,17 @@ impl SynthDataset {
             if let Some(parent) = path.parent() {
                 std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
             }
-            let bytes = safetensors::tensor::serialize(shard.tensors.iter().map(|(k, v)| (k.as_str(), v)), shard.metadata.clone())
-                .map_err(|e| Error::invalid(&path, "safetensors", format!("cannot serialize: {e}")))?;
+            let bytes = safetensors::tensor::serialize(
+                shard.tensors.iter().map(|(k, v)| (k.as_str(), v)),
+                shard.metadata.clone(),
+            )
+            .map_err(|e| Error::invalid(&path, "safetensors", format!("cannot serialize: {e}")))?;
             std::fs::write(&path, &bytes).map_err(|e| Error::io(&path, e))?;
             if let Some(list) = meta.get_mut("shards").and_then(Value::as_array_mut) {
-                for entry in list.iter_mut().filter(|e| e.get("file").and_then(Value::as_str) == Some(shard.file.as_str())) {
+                for entry in list
+                    .iter_mut()
+                    .filter(|e| e.get("file").and_then(Value::as_str) == Some(shard.file.as_str()))
+                {
                     entry["sha256"] = Value::String(sha256_hex(&bytes));
                 }
             }

@@ -38,7 +38,14 @@ pub struct Problem {
 impl Problem {
     /// A problem of a whole tensor or file (no scene or view).
     fn whole(path: PathBuf, tensor: impl Into<String>, message: String) -> Problem {
-        Problem { path, tensor: tensor.into(), scene: None, global_scene: None, view: None, message }
+        Problem {
+            path,
+            tensor: tensor.into(),
+            scene: None,
+            global_scene: None,
+            view: None,
+            message,
+        }
     }
 
     /// `tensor[scene 3 (dataset scene 123), view 1]`, or just the tensor.
@@ -68,7 +75,13 @@ impl Problem {
 
 impl fmt::Display for Problem {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}: {}: {}", self.path.display(), self.what(), self.message)
+        write!(
+            f,
+            "{}: {}: {}",
+            self.path.display(),
+            self.what(),
+            self.message
+        )
     }
 }
 
@@ -95,7 +108,11 @@ impl Report {
             1 => Err(self.problems[0].to_error()),
             n => {
                 let list: Vec<String> = self.problems.iter().map(|p| format!("  {p}")).collect();
-                Err(Error::invalid(&self.dir, "dataset", format!("{n} problems:\n{}", list.join("\n"))))
+                Err(Error::invalid(
+                    &self.dir,
+                    "dataset",
+                    format!("{n} problems:\n{}", list.join("\n")),
+                ))
             }
         }
     }
@@ -104,9 +121,22 @@ impl Report {
 impl fmt::Display for Report {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         if self.is_ok() {
-            return write!(f, "{}: ok ({} shards, {} scenes)", self.dir.display(), self.shards_checked, self.scenes_checked);
+            return write!(
+                f,
+                "{}: ok ({} shards, {} scenes)",
+                self.dir.display(),
+                self.shards_checked,
+                self.scenes_checked
+            );
         }
-        writeln!(f, "{}: {} problems ({} shards, {} scenes):", self.dir.display(), self.problems.len(), self.shards_checked, self.scenes_checked)?;
+        writeln!(
+            f,
+            "{}: {} problems ({} shards, {} scenes):",
+            self.dir.display(),
+            self.problems.len(),
+            self.shards_checked,
+            self.scenes_checked
+        )?;
         for p in &self.problems {
             writeln!(f, "  {p}")?;
         }
@@ -147,8 +177,12 @@ impl<'a> Collector<'a> {
     fn finish(mut self) -> Vec<Problem> {
         for (tensor, count) in std::mem::take(&mut self.counts) {
             if count > MAX_PROBLEMS_PER_TENSOR {
-                let message = format!("... and {} more problems in this tensor", count - MAX_PROBLEMS_PER_TENSOR);
-                self.out.push(Problem::whole(self.path.to_path_buf(), tensor, message));
+                let message = format!(
+                    "... and {} more problems in this tensor",
+                    count - MAX_PROBLEMS_PER_TENSOR
+                );
+                self.out
+                    .push(Problem::whole(self.path.to_path_buf(), tensor, message));
             }
         }
         self.out
@@ -190,16 +224,25 @@ impl Dataset {
     /// - no tensor other than those of docs/datasets.md (as announced by meta);
     /// - meta: no more shards listed than `episodes`.
     pub fn validate(&self) -> Report {
-        let per_shard: Vec<(Vec<Problem>, Option<i32>)> =
-            (0..self.shards().len()).into_par_iter().map(|i| self.validate_shard(i)).collect();
+        let per_shard: Vec<(Vec<Problem>, Option<i32>)> = (0..self.shards().len())
+            .into_par_iter()
+            .map(|i| self.validate_shard(i))
+            .collect();
         let mut problems = Vec::new();
         let mut episodes: Vec<(i32, usize)> = Vec::new();
         for (i, (p, ep)) in per_shard.into_iter().enumerate() {
             problems.extend(p);
             if let Some(ep) = ep {
                 if let Some(&(_, first)) = episodes.iter().find(|(e, _)| *e == ep) {
-                    let message = format!("episode {ep} is also the episode of {}", self.meta().shards[first].file);
-                    problems.push(Problem::whole(self.shards()[i].path().to_path_buf(), "episode", message));
+                    let message = format!(
+                        "episode {ep} is also the episode of {}",
+                        self.meta().shards[first].file
+                    );
+                    problems.push(Problem::whole(
+                        self.shards()[i].path().to_path_buf(),
+                        "episode",
+                        message,
+                    ));
                 } else {
                     if let Some(&(prev, j)) = episodes.last() {
                         if ep < prev {
@@ -207,7 +250,11 @@ impl Dataset {
                                 "episode {ep} is listed after episode {prev} ({}); meta.json lists shards in episode order",
                                 self.meta().shards[j].file
                             );
-                            problems.push(Problem::whole(self.shards()[i].path().to_path_buf(), "episode", message));
+                            problems.push(Problem::whole(
+                                self.shards()[i].path().to_path_buf(),
+                                "episode",
+                                message,
+                            ));
                         }
                     }
                     episodes.push((ep, i));
@@ -216,18 +263,35 @@ impl Dataset {
         }
         if let Some(episodes) = self.meta().episodes {
             if self.shards().len() as u64 > episodes {
-                let message = format!("{} shards listed, expected at most episodes = {episodes}", self.shards().len());
-                problems.push(Problem::whole(self.dir().join("meta.json"), "shards", message));
+                let message = format!(
+                    "{} shards listed, expected at most episodes = {episodes}",
+                    self.shards().len()
+                );
+                problems.push(Problem::whole(
+                    self.dir().join("meta.json"),
+                    "shards",
+                    message,
+                ));
             }
         }
-        Report { problems, shards_checked: self.shards().len(), scenes_checked: self.num_scenes(), dir: self.dir().to_path_buf() }
+        Report {
+            problems,
+            shards_checked: self.shards().len(),
+            scenes_checked: self.num_scenes(),
+            dir: self.dir().to_path_buf(),
+        }
     }
 
     /// Problems of shard `i`, and its episode index when it has a single one.
     fn validate_shard(&self, i: usize) -> (Vec<Problem>, Option<i32>) {
         let shard = &self.shards()[i];
         let entry = &self.meta().shards[i];
-        let mut c = Collector { path: shard.path(), start: self.shard_starts()[i], out: Vec::new(), counts: Vec::new() };
+        let mut c = Collector {
+            path: shard.path(),
+            start: self.shard_starts()[i],
+            out: Vec::new(),
+            counts: Vec::new(),
+        };
         let n = entry.scenes;
         let v = self.num_views();
         let (h, w) = self.image_size();
@@ -235,7 +299,15 @@ impl Dataset {
         shard.advise_sequential();
         let sha = sha256_hex(shard.bytes());
         if sha != entry.sha256 {
-            c.push("file", None, None, format!("sha256 is {sha}, meta.json shards[{i}].sha256 expects {}", entry.sha256));
+            c.push(
+                "file",
+                None,
+                None,
+                format!(
+                    "sha256 is {sha}, meta.json shards[{i}].sha256 expects {}",
+                    entry.sha256
+                ),
+            );
         }
 
         // Shapes were checked at open, so the typed views below cannot fail.
@@ -265,7 +337,10 @@ impl Dataset {
                 for s in 0..n {
                     for view in 0..v {
                         let img = &sem[(s * v + view) * h * w..][..h * w];
-                        let mut bad = img.iter().enumerate().filter(|(_, &id)| id as usize >= classes);
+                        let mut bad = img
+                            .iter()
+                            .enumerate()
+                            .filter(|(_, &id)| id as usize >= classes);
                         if let Some((first, &id)) = bad.next() {
                             let more = bad.count();
                             c.push(
@@ -284,13 +359,26 @@ impl Dataset {
                 }
             }
         }
-        for (name, per) in [("state", self.state_dim()), ("action", self.action_dim()), ("reward", 1)] {
+        for (name, per) in [
+            ("state", self.state_dim()),
+            ("action", self.action_dim()),
+            ("reward", 1),
+        ] {
             if let Ok(x) = shard.f32(name) {
                 for s in 0..n {
                     let row = &x[s * per..][..per];
                     if let Some(j) = row.iter().position(|x| !x.is_finite()) {
-                        let at = if per > 1 { format!(" at element {j}") } else { String::new() };
-                        c.push(name, Some(s), None, format!("expected finite values, found {}{at}", row[j]));
+                        let at = if per > 1 {
+                            format!(" at element {j}")
+                        } else {
+                            String::new()
+                        };
+                        c.push(
+                            name,
+                            Some(s),
+                            None,
+                            format!("expected finite values, found {}{at}", row[j]),
+                        );
                     }
                 }
             }
@@ -298,7 +386,12 @@ impl Dataset {
         if let Ok(x) = shard.u8("success") {
             for (s, &b) in x.iter().enumerate() {
                 if b > 1 {
-                    c.push("success", Some(s), None, format!("expected 0 or 1, found {b}"));
+                    c.push(
+                        "success",
+                        Some(s),
+                        None,
+                        format!("expected 0 or 1, found {b}"),
+                    );
                 }
             }
         }
@@ -309,7 +402,15 @@ impl Dataset {
                     for view in 0..v {
                         let f = &x[(s * v + view) * per..][..per];
                         if let Some(j) = f.iter().position(|&h| !f16_is_finite(h)) {
-                            c.push("features", Some(s), Some(view), format!("expected finite values, found {} at element {j}", super::shard::f16_to_f32(f[j])));
+                            c.push(
+                                "features",
+                                Some(s),
+                                Some(view),
+                                format!(
+                                    "expected finite values, found {} at element {j}",
+                                    super::shard::f16_to_f32(f[j])
+                                ),
+                            );
                         }
                     }
                 }
@@ -318,13 +419,29 @@ impl Dataset {
 
         if let Some(f) = shard.metadata().get("format") {
             if f != super::meta::FORMAT {
-                c.push("__metadata__", None, None, format!("header metadata format is \"{f}\", expected \"{}\"", super::meta::FORMAT));
+                c.push(
+                    "__metadata__",
+                    None,
+                    None,
+                    format!(
+                        "header metadata format is \"{f}\", expected \"{}\"",
+                        super::meta::FORMAT
+                    ),
+                );
             }
         }
-        let expected: Vec<&str> = super::dataset::expected_tensors(self.meta(), n).iter().map(|t| t.0).collect();
+        let expected: Vec<&str> = super::dataset::expected_tensors(self.meta(), n)
+            .iter()
+            .map(|t| t.0)
+            .collect();
         for name in shard.tensors().keys() {
             if !expected.contains(&name.as_str()) {
-                c.push(name, None, None, "unexpected tensor (not in format v1, or not announced by meta.json)".into());
+                c.push(
+                    name,
+                    None,
+                    None,
+                    "unexpected tensor (not in format v1, or not announced by meta.json)".into(),
+                );
             }
         }
 
@@ -345,11 +462,21 @@ impl Dataset {
                 }
                 if let Some(named) = episode_from_name(file) {
                     if named != first as i64 {
-                        c.push("episode", Some(0), None, format!("expected {named} (from the file name {file}), found {first}"));
+                        c.push(
+                            "episode",
+                            Some(0),
+                            None,
+                            format!("expected {named} (from the file name {file}), found {first}"),
+                        );
                     }
                 }
                 if first < 0 {
-                    c.push("episode", Some(0), None, format!("expected a non-negative episode index, found {first}"));
+                    c.push(
+                        "episode",
+                        Some(0),
+                        None,
+                        format!("expected a non-negative episode index, found {first}"),
+                    );
                 }
                 if let Some(m) = shard.metadata().get("episode") {
                     if m.parse::<i64>().ok() != Some(first as i64) {
@@ -361,7 +488,12 @@ impl Dataset {
         if let Ok(st) = shard.i32("step") {
             for (s, &x) in st.iter().enumerate() {
                 if x as i64 != s as i64 {
-                    c.push("step", Some(s), None, format!("expected {s} (the scene's index within its episode), found {x}"));
+                    c.push(
+                        "step",
+                        Some(s),
+                        None,
+                        format!("expected {s} (the scene's index within its episode), found {x}"),
+                    );
                 }
             }
         }
@@ -372,11 +504,20 @@ impl Dataset {
 /// Why a row-major 4x4 pose is not a rigid transform, if it is not.
 fn pose_problem(m: &[f32]) -> Option<String> {
     if let Some(j) = m.iter().position(|x| !x.is_finite()) {
-        return Some(format!("expected finite values, found {} at [{}][{}]", m[j], j / 4, j % 4));
+        return Some(format!(
+            "expected finite values, found {} at [{}][{}]",
+            m[j],
+            j / 4,
+            j % 4
+        ));
     }
     let m: Vec<f64> = m.iter().map(|&x| x as f64).collect();
     let last = [m[12], m[13], m[14], m[15]];
-    if last.iter().zip([0.0, 0.0, 0.0, 1.0]).any(|(a, b)| (a - b).abs() > FIXED_ENTRY_TOLERANCE) {
+    if last
+        .iter()
+        .zip([0.0, 0.0, 0.0, 1.0])
+        .any(|(a, b)| (a - b).abs() > FIXED_ENTRY_TOLERANCE)
+    {
         return Some(format!("expected last row [0, 0, 0, 1], found {last:?}"));
     }
     let r = |i: usize, j: usize| m[i * 4 + j];
@@ -390,11 +531,14 @@ fn pose_problem(m: &[f32]) -> Option<String> {
     if worst > ROTATION_TOLERANCE {
         return Some(format!("rotation part is not orthonormal: max |R^T R - I| = {worst:.3e}, expected <= {ROTATION_TOLERANCE:e}"));
     }
-    let det = r(0, 0) * (r(1, 1) * r(2, 2) - r(1, 2) * r(2, 1)) - r(0, 1) * (r(1, 0) * r(2, 2) - r(1, 2) * r(2, 0))
+    let det = r(0, 0) * (r(1, 1) * r(2, 2) - r(1, 2) * r(2, 1))
+        - r(0, 1) * (r(1, 0) * r(2, 2) - r(1, 2) * r(2, 0))
         + r(0, 2) * (r(1, 0) * r(2, 1) - r(1, 1) * r(2, 0));
     // Orthonormal already, so det is +-1 up to the tolerance: only the sign is left to check.
     if det < 0.0 {
-        return Some(format!("rotation determinant is {det:.6}, expected +1 (a reflection, not a rotation)"));
+        return Some(format!(
+            "rotation determinant is {det:.6}, expected +1 (a reflection, not a rotation)"
+        ));
     }
     None
 }
@@ -402,18 +546,31 @@ fn pose_problem(m: &[f32]) -> Option<String> {
 /// Why a row-major 3x3 intrinsics matrix for an `h x w` image is not sane, if it is not.
 fn intrinsics_problem(k: &[f32], h: usize, w: usize) -> Option<String> {
     if let Some(j) = k.iter().position(|x| !x.is_finite()) {
-        return Some(format!("expected finite values, found {} at [{}][{}]", k[j], j / 3, j % 3));
+        return Some(format!(
+            "expected finite values, found {} at [{}][{}]",
+            k[j],
+            j / 3,
+            j % 3
+        ));
     }
     let (fx, fy, cx, cy) = (k[0], k[4], k[2], k[5]);
     if !(fx > 0.0 && fy > 0.0) {
-        return Some(format!("expected fx > 0 and fy > 0, found fx = {fx}, fy = {fy}"));
+        return Some(format!(
+            "expected fx > 0 and fy > 0, found fx = {fx}, fy = {fy}"
+        ));
     }
     let tol = FIXED_ENTRY_TOLERANCE as f32;
     if k[1].abs() > tol || k[3].abs() > tol {
-        return Some(format!("expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], found [0][1] = {}, [1][0] = {}", k[1], k[3]));
+        return Some(format!(
+            "expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], found [0][1] = {}, [1][0] = {}",
+            k[1], k[3]
+        ));
     }
     if k[6].abs() > tol || k[7].abs() > tol || (k[8] - 1.0).abs() > tol {
-        return Some(format!("expected last row [0, 0, 1], found [{}, {}, {}]", k[6], k[7], k[8]));
+        return Some(format!(
+            "expected last row [0, 0, 1], found [{}, {}, {}]",
+            k[6], k[7], k[8]
+        ));
     }
     if !(0.0..=w as f32).contains(&cx) || !(0.0..=h as f32).contains(&cy) {
         return Some(format!("expected the principal point inside the {w}x{h} (W x H) image, found cx = {cx}, cy = {cy}"));
@@ -427,14 +584,19 @@ mod tests {
 
     #[test]
     fn episode_names() {
-        assert_eq!(episode_from_name("shards/episode-00042.safetensors"), Some(42));
+        assert_eq!(
+            episode_from_name("shards/episode-00042.safetensors"),
+            Some(42)
+        );
         assert_eq!(episode_from_name("shards/other.safetensors"), None);
         assert_eq!(episode_from_name("episode-.safetensors"), None);
     }
 
     #[test]
     fn pose_checks() {
-        let id = [1., 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0., 0., 0., 0., 1.];
+        let id = [
+            1., 0., 0., 0., 0., 1., 0., 0., 0., 0., 1., 0., 0., 0., 0., 1.,
+        ];
         assert_eq!(pose_problem(&id), None);
         let mut m = id;
         m[0] = 1.01;
@@ -460,12 +622,20 @@ mod tests {
         let mut b = k;
         b[8] = 2.0;
         assert!(intrinsics_problem(&b, 64, 64).unwrap().contains("last row"));
-        assert!(intrinsics_problem(&k, 16, 16).unwrap().contains("principal point"));
+        assert!(intrinsics_problem(&k, 16, 16)
+            .unwrap()
+            .contains("principal point"));
     }
 
     #[test]
     fn sha256_of_empty_and_abc() {
-        assert_eq!(sha256_hex(b""), "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855");
-        assert_eq!(sha256_hex(b"abc"), "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+        assert_eq!(
+            sha256_hex(b""),
+            "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855"
+        );
+        assert_eq!(
+            sha256_hex(b"abc"),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
     }
 }

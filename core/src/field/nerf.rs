@@ -36,7 +36,14 @@ pub struct FieldConfig {
 
 impl Default for FieldConfig {
     fn default() -> Self {
-        FieldConfig { pos_frequencies: 10, latent_dim: 63, width: 256, depth: 8, skips: vec![5], density_bias: 0.5 }
+        FieldConfig {
+            pos_frequencies: 10,
+            latent_dim: 63,
+            width: 256,
+            depth: 8,
+            skips: vec![5],
+            density_bias: 0.5,
+        }
     }
 }
 
@@ -57,9 +64,17 @@ impl FieldConfig {
         .init(&join(name, "trunk"), rng);
         let density = LinearConfig::new(self.width, 1).init(&join(name, "density"), rng);
         if self.density_bias != 0.0 {
-            density.bias.as_ref().expect("density has a bias").set_value(Tensor::full(&[1], self.density_bias));
+            density
+                .bias
+                .as_ref()
+                .expect("density has a bias")
+                .set_value(Tensor::full(&[1], self.density_bias));
         }
-        NerfField { config: self.clone(), trunk, density }
+        NerfField {
+            config: self.clone(),
+            trunk,
+            density,
+        }
     }
 }
 

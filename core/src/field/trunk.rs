@@ -8,8 +8,8 @@
 //! parameters keep PyTorch's layout (`[out, in]`, input columns ordered `[PE(x), z, h]` at the
 //! skip as in the NeRF code) so checkpoints and comparisons line up.
 
-use crate::nn::{join, Linear, LinearConfig, Module};
 use crate::autograd::{Graph, Param, Var};
+use crate::nn::{join, Linear, LinearConfig, Module};
 use crate::rng::Rng;
 use crate::tensor::Activation;
 
@@ -32,7 +32,14 @@ pub struct TrunkConfig {
 
 impl Default for TrunkConfig {
     fn default() -> Self {
-        TrunkConfig { pe_dim: 63, latent_dim: 63, width: 256, depth: 8, skips: vec![4], output_dim: None }
+        TrunkConfig {
+            pe_dim: 63,
+            latent_dim: 63,
+            width: 256,
+            depth: 8,
+            skips: vec![4],
+            output_dim: None,
+        }
     }
 }
 
@@ -50,8 +57,14 @@ impl TrunkConfig {
                 LinearConfig::new(d_in, self.width).init(&join(name, &format!("layers.{i}")), rng)
             })
             .collect();
-        let output = self.output_dim.map(|d| LinearConfig::new(self.width, d).init(&join(name, "output"), rng));
-        Trunk { config: self.clone(), layers, output }
+        let output = self
+            .output_dim
+            .map(|d| LinearConfig::new(self.width, d).init(&join(name, "output"), rng));
+        Trunk {
+            config: self.clone(),
+            layers,
+            output,
+        }
     }
 
     /// Multiply-accumulates per point of the plain dense computation (what a framework that
@@ -60,7 +73,13 @@ impl TrunkConfig {
         let d_input = self.pe_dim + self.latent_dim;
         let hidden: usize = (0..self.depth)
             .map(|i| {
-                let d_in = if i == 0 { d_input } else if self.skips.contains(&i) { d_input + self.width } else { self.width };
+                let d_in = if i == 0 {
+                    d_input
+                } else if self.skips.contains(&i) {
+                    d_input + self.width
+                } else {
+                    self.width
+                };
                 d_in * self.width
             })
             .sum();
@@ -81,8 +100,20 @@ impl Trunk {
     /// Forward over the points of one scene.
     pub fn forward(&self, g: &Graph, pe: &Var, z: &Var) -> Var {
         let c = &self.config;
-        assert_eq!(pe.shape()[1], c.pe_dim, "trunk: PE width {} but configured for {}", pe.shape()[1], c.pe_dim);
-        assert_eq!(z.shape(), &[c.latent_dim], "trunk: latent of shape {:?}, expected [{}]", z.shape(), c.latent_dim);
+        assert_eq!(
+            pe.shape()[1],
+            c.pe_dim,
+            "trunk: PE width {} but configured for {}",
+            pe.shape()[1],
+            c.pe_dim
+        );
+        assert_eq!(
+            z.shape(),
+            &[c.latent_dim],
+            "trunk: latent of shape {:?}, expected [{}]",
+            z.shape(),
+            c.latent_dim
+        );
         let z_row = z.reshape(&[1, c.latent_dim]);
         let mut h: Option<Var> = None;
         for (i, layer) in self.layers.iter().enumerate() {
@@ -94,11 +125,18 @@ impl Trunk {
                 let w_pe = w.slice(1, 0, c.pe_dim);
                 let w_z = w.slice(1, c.pe_dim, c.pe_dim + c.latent_dim);
                 // The latent's contribution, once per scene: z W_z^T + b.
-                let bias = z_row.matmul(&w_z.transpose(0, 1)).reshape(&[c.width]).add(&b);
+                let bias = z_row
+                    .matmul(&w_z.transpose(0, 1))
+                    .reshape(&[c.width])
+                    .add(&b);
                 match &h {
                     None => Var::linear(&[pe], &[&w_pe], Some(&bias), Activation::Relu),
                     Some(h) => {
-                        let w_h = w.slice(1, c.pe_dim + c.latent_dim, c.pe_dim + c.latent_dim + c.width);
+                        let w_h = w.slice(
+                            1,
+                            c.pe_dim + c.latent_dim,
+                            c.pe_dim + c.latent_dim + c.width,
+                        );
                         Var::linear(&[pe, h], &[&w_pe, &w_h], Some(&bias), Activation::Relu)
                     }
                 }
@@ -116,7 +154,11 @@ impl Trunk {
 
 impl Module for Trunk {
     fn params(&self) -> Vec<Param> {
-        self.layers.iter().chain(&self.output).flat_map(Module::params).collect()
+        self.layers
+            .iter()
+            .chain(&self.output)
+            .flat_map(Module::params)
+            .collect()
     }
 }
 
@@ -128,7 +170,14 @@ mod tests {
     /// The trunk equals the plain computation on concatenated inputs, values and gradients.
     #[test]
     fn latent_as_bias_equals_dense_concatenation() {
-        let cfg = TrunkConfig { pe_dim: 5, latent_dim: 3, width: 8, depth: 4, skips: vec![2], output_dim: Some(2) };
+        let cfg = TrunkConfig {
+            pe_dim: 5,
+            latent_dim: 3,
+            width: 8,
+            depth: 4,
+            skips: vec![2],
+            output_dim: Some(2),
+        };
         let mut rng = Rng::new(0);
         let trunk = cfg.init("t", &mut rng);
         let pe = rng.normal_tensor(&[7, 5], 0.0, 1.0);
@@ -144,7 +193,10 @@ mod tests {
 
         let g2 = Graph::new();
         let z2 = g2.input(z.clone());
-        let input = Var::concat(&[&g2.constant(pe), &z2.reshape(&[1, 3]).broadcast_to(&[7, 3])], 1);
+        let input = Var::concat(
+            &[&g2.constant(pe), &z2.reshape(&[1, 3]).broadcast_to(&[7, 3])],
+            1,
+        );
         let mut h = input.clone();
         for (i, layer) in trunk.layers.iter().enumerate() {
             if cfg.skips.contains(&i) {

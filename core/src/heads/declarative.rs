@@ -123,18 +123,39 @@ impl DeclarativeHeadSpec {
 
     /// Checks sizes and names.
     pub fn validate(&self) -> Result<()> {
-        let bad = |field: &str, message: String| Err(Error::invalid(format!("<declarative head {}>", self.name), field.to_string(), message));
+        let bad = |field: &str, message: String| {
+            Err(Error::invalid(
+                format!("<declarative head {}>", self.name),
+                field.to_string(),
+                message,
+            ))
+        };
         if self.name.is_empty() {
             return bad("name", "expected a non-empty name".into());
         }
         if self.output_dim == 0 || self.input_dim == 0 || self.hidden.contains(&0) {
-            return bad("output_dim/input_dim/hidden", format!("expected positive widths, got input {} hidden {:?} output {}", self.input_dim, self.hidden, self.output_dim));
+            return bad(
+                "output_dim/input_dim/hidden",
+                format!(
+                    "expected positive widths, got input {} hidden {:?} output {}",
+                    self.input_dim, self.hidden, self.output_dim
+                ),
+            );
         }
         if self.loss == HeadLossKind::CrossEntropy && self.output_dim < 2 {
-            return bad("output_dim", format!("cross-entropy needs at least 2 classes, got {}", self.output_dim));
+            return bad(
+                "output_dim",
+                format!(
+                    "cross-entropy needs at least 2 classes, got {}",
+                    self.output_dim
+                ),
+            );
         }
         if !self.weight.is_finite() || self.weight < 0.0 {
-            return bad("weight", format!("expected a finite weight >= 0, got {}", self.weight));
+            return bad(
+                "weight",
+                format!("expected a finite weight >= 0, got {}", self.weight),
+            );
         }
         Ok(())
     }
@@ -145,7 +166,14 @@ impl DeclarativeHeadSpec {
         sizes.extend(&self.hidden);
         sizes.push(self.output_dim);
         let sizes: Vec<String> = sizes.iter().map(|s| s.to_string()).collect();
-        format!("declarative head {} ({:?}), loss {:?} x {} on {:?}", sizes.join(" -> "), self.activation, self.loss, self.weight, self.target_key())
+        format!(
+            "declarative head {} ({:?}), loss {:?} x {} on {:?}",
+            sizes.join(" -> "),
+            self.activation,
+            self.loss,
+            self.weight,
+            self.target_key()
+        )
     }
 
     /// The target key (the name unless set).
@@ -162,9 +190,15 @@ impl DeclarativeHeadSpec {
         let layers = sizes
             .windows(2)
             .enumerate()
-            .map(|(i, w)| LinearConfig::new(w[0], w[1]).init(&format!("heads.{}.layers.{i}", self.name), rng))
+            .map(|(i, w)| {
+                LinearConfig::new(w[0], w[1]).init(&format!("heads.{}.layers.{i}", self.name), rng)
+            })
             .collect();
-        Ok(DeclarativeHead { spec: self.clone(), target_key: self.target_key().to_string(), layers })
+        Ok(DeclarativeHead {
+            spec: self.clone(),
+            target_key: self.target_key().to_string(),
+            layers,
+        })
     }
 }
 
@@ -186,7 +220,10 @@ impl DeclarativeHead {
     fn input(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
         match (self.spec.view_dependent, directions) {
             (true, Some(d)) => Var::concat(&[feature, &g.constant(d.clone())], -1),
-            (true, None) => panic!("head {} is view-dependent but was given no directions", self.spec.name),
+            (true, None) => panic!(
+                "head {} is view-dependent but was given no directions",
+                self.spec.name
+            ),
             (false, _) => feature.clone(),
         }
     }
@@ -210,7 +247,10 @@ pub fn class_ids(target: &Tensor, classes: usize) -> Vec<usize> {
         .iter()
         .enumerate()
         .map(|(i, &c)| {
-            assert!(c >= 0.0 && c.fract() == 0.0 && (c as usize) < classes, "target class id {c} at ray {i} is not an integer in 0..{classes}");
+            assert!(
+                c >= 0.0 && c.fract() == 0.0 && (c as usize) < classes,
+                "target class id {c} at ray {i} is not an integer in 0..{classes}"
+            );
             c as usize
         })
         .collect()
@@ -222,7 +262,11 @@ pub fn head_loss(g: &Graph, kind: HeadLossKind, rendered: &Var, target: &Tensor)
     if kind == HeadLossKind::CrossEntropy {
         return rendered.cross_entropy(&class_ids(target, out));
     }
-    let target = if target.shape() == rendered.shape() { target.clone() } else { target.reshape(rendered.shape()) };
+    let target = if target.shape() == rendered.shape() {
+        target.clone()
+    } else {
+        target.reshape(rendered.shape())
+    };
     let t = g.constant(target);
     match kind {
         HeadLossKind::Mse => rendered.mse(&t),
@@ -255,7 +299,11 @@ impl FieldHead for DeclarativeHead {
         let x = self.input(g, feature, directions);
         let last = self.layers.len() - 1;
         self.layers.iter().enumerate().fold(x, |h, (i, l)| {
-            let act = if i == last { self.spec.output_activation } else { self.spec.activation };
+            let act = if i == last {
+                self.spec.output_activation
+            } else {
+                self.spec.activation
+            };
             layer(g, l, &h, act)
         })
     }
@@ -265,14 +313,21 @@ impl FieldHead for DeclarativeHead {
     }
 
     fn linear_tail(&self) -> Option<usize> {
-        (self.spec.output_activation == HeadActivation::None && self.layers.len() >= 2).then(|| self.spec.hidden[self.spec.hidden.len() - 1])
+        (self.spec.output_activation == HeadActivation::None && self.layers.len() >= 2)
+            .then(|| self.spec.hidden[self.spec.hidden.len() - 1])
     }
 
     fn forward_hidden(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
-        assert!(self.linear_tail().is_some(), "head {} has no linear tail", self.spec.name);
+        assert!(
+            self.linear_tail().is_some(),
+            "head {} has no linear tail",
+            self.spec.name
+        );
         let x = self.input(g, feature, directions);
         let last = self.layers.len() - 1;
-        self.layers[..last].iter().fold(x, |h, l| layer(g, l, &h, self.spec.activation))
+        self.layers[..last]
+            .iter()
+            .fold(x, |h, l| layer(g, l, &h, self.spec.activation))
     }
 
     fn project(&self, g: &Graph, hidden: &Var, acc: &Tensor) -> Var {
@@ -291,21 +346,40 @@ mod tests {
 
     #[test]
     fn spec_from_json_with_defaults_and_errors() {
-        let spec = DeclarativeHeadSpec::from_config(&json!({"name": "depth", "output_dim": 1, "hidden": [64], "loss": "l1"}), "t").unwrap();
+        let spec = DeclarativeHeadSpec::from_config(
+            &json!({"name": "depth", "output_dim": 1, "hidden": [64], "loss": "l1"}),
+            "t",
+        )
+        .unwrap();
         assert_eq!(spec.input_dim, 256);
         assert_eq!(spec.target_key(), "depth");
         let head = spec.build(&mut Rng::new(0)).unwrap();
         assert_eq!(head.params().len(), 4);
         assert_eq!(head.params()[0].name(), "heads.depth.layers.0.weight");
-        let err = DeclarativeHeadSpec::from_config(&json!({"name": "x", "output_dim": 1, "los": "l1"}), "t").unwrap_err().to_string();
+        let err = DeclarativeHeadSpec::from_config(
+            &json!({"name": "x", "output_dim": 1, "los": "l1"}),
+            "t",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(err.contains("los"), "{err}");
-        let err = DeclarativeHeadSpec::from_config(&json!({"name": "x", "output_dim": 1, "loss": "cross-entropy"}), "t").unwrap_err().to_string();
+        let err = DeclarativeHeadSpec::from_config(
+            &json!({"name": "x", "output_dim": 1, "loss": "cross-entropy"}),
+            "t",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(err.contains("at least 2 classes"), "{err}");
     }
 
     #[test]
     fn forward_and_loss_shapes() {
-        let spec = DeclarativeHeadSpec { view_dependent: true, input_dim: 8, hidden: vec![4], ..DeclarativeHeadSpec::new("d", 1) };
+        let spec = DeclarativeHeadSpec {
+            view_dependent: true,
+            input_dim: 8,
+            hidden: vec![4],
+            ..DeclarativeHeadSpec::new("d", 1)
+        };
         let head = spec.build(&mut Rng::new(1)).unwrap();
         let g = Graph::new();
         let f = g.input(Tensor::ones(&[5, 8]));

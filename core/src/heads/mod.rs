@@ -11,7 +11,12 @@ use crate::tensor::{Activation, Tensor};
 /// hidden activations `h` [R, H] and summed weights `acc` [R, 1] (see
 /// [`crate::components::FieldHead::linear_tail`]).
 pub fn project(g: &Graph, out: &Linear, hidden: &Var, acc: &Tensor) -> Var {
-    let y = Var::linear(&[hidden], &[&g.param(&out.weight)], None, Activation::Identity);
+    let y = Var::linear(
+        &[hidden],
+        &[&g.param(&out.weight)],
+        None,
+        Activation::Identity,
+    );
     match &out.bias {
         Some(b) => y.add(&g.constant(acc.clone()).mul(&g.param(b))),
         None => y,
@@ -35,7 +40,9 @@ mod tests {
         let w = rng.uniform_tensor(&[r, s], 0.0, 0.3);
         let composite = |x: &crate::autograd::Var, g: &Graph| {
             let c = x.shape()[1];
-            x.reshape(&[r, s, c]).mul(&g.constant(w.reshape(&[r, s, 1]))).sum_axis(1, false)
+            x.reshape(&[r, s, c])
+                .mul(&g.constant(w.reshape(&[r, s, 1])))
+                .sum_axis(1, false)
         };
         let run = |tail: bool| {
             head.params().iter().for_each(|p| p.zero_grad());
@@ -49,10 +56,20 @@ mod tests {
             };
             let loss = out.mul(&out).sum();
             g.backward(&loss);
-            (out.value().to_vec(), head.params().iter().map(|p| p.grad().unwrap().to_vec()).collect::<Vec<_>>())
+            (
+                out.value().to_vec(),
+                head.params()
+                    .iter()
+                    .map(|p| p.grad().unwrap().to_vec())
+                    .collect::<Vec<_>>(),
+            )
         };
         let ((a, ga), (b, gb)) = (run(false), run(true));
-        let close = |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(x, y)| (x - y).abs() <= 1e-5 * (1.0 + x.abs()));
+        let close = |x: &[f32], y: &[f32]| {
+            x.iter()
+                .zip(y)
+                .all(|(x, y)| (x - y).abs() <= 1e-5 * (1.0 + x.abs()))
+        };
         assert!(close(&a, &b), "{a:?} vs {b:?}");
         for (x, y) in ga.iter().zip(&gb) {
             assert!(close(x, y), "{x:?} vs {y:?}");
@@ -62,15 +79,34 @@ mod tests {
     #[test]
     fn linear_tails_are_exact() {
         let mut rng = Rng::new(1);
-        let spec = DeclarativeHeadSpec { hidden: vec![6], input_dim: 8, ..DeclarativeHeadSpec::new("t", 4) };
+        let spec = DeclarativeHeadSpec {
+            hidden: vec![6],
+            input_dim: 8,
+            ..DeclarativeHeadSpec::new("t", 4)
+        };
         let decl = spec.build(&mut rng).unwrap();
         assert_eq!(decl.linear_tail(), Some(6));
         tail_matches_per_sample_output(&decl);
-        let builtin = LinearHead::new("semantic", "heads", "semantic", 8, 5, HeadLoss::CrossEntropy, 0.004, true, &mut rng);
+        let builtin = LinearHead::new(
+            "semantic",
+            "heads",
+            "semantic",
+            8,
+            5,
+            HeadLoss::CrossEntropy,
+            0.004,
+            true,
+            &mut rng,
+        );
         assert_eq!(builtin.linear_tail(), Some(8));
         tail_matches_per_sample_output(&builtin);
         // An output activation is not linear: no tail.
-        let sig = DeclarativeHeadSpec { hidden: vec![6], input_dim: 8, output_activation: super::declarative::HeadActivation::Sigmoid, ..DeclarativeHeadSpec::new("s", 3) };
+        let sig = DeclarativeHeadSpec {
+            hidden: vec![6],
+            input_dim: 8,
+            output_activation: super::declarative::HeadActivation::Sigmoid,
+            ..DeclarativeHeadSpec::new("s", 3)
+        };
         assert_eq!(sig.build(&mut rng).unwrap().linear_tail(), None);
     }
 }

@@ -8,7 +8,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::autograd::{Graph, Param, Var};
 use crate::components::Encoder;
-use crate::nn::{join, Conv2d, Conv2dConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig, Module};
+use crate::nn::{
+    join, Conv2d, Conv2dConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig, Module,
+};
 use crate::rng::Rng;
 use crate::tensor::Activation;
 
@@ -34,7 +36,15 @@ pub struct EncoderConfig {
 
 impl Default for EncoderConfig {
     fn default() -> Self {
-        EncoderConfig { image_size: [128, 128], conv_layers: 4, filters: 32, feature_dim: 63, mid_dim: 63, latent_dim: 63, tanh: true }
+        EncoderConfig {
+            image_size: [128, 128],
+            conv_layers: 4,
+            filters: 32,
+            feature_dim: 63,
+            mid_dim: 63,
+            latent_dim: 63,
+            tanh: true,
+        }
     }
 }
 
@@ -54,15 +64,19 @@ impl EncoderConfig {
         let convs = (0..self.conv_layers)
             .map(|i| {
                 let c_in = if i == 0 { 3 } else { self.filters };
-                Conv2dConfig::new(c_in, self.filters, 3).with_stride(if i == 0 { 2 } else { 1 }).init(&join(name, &format!("convs.{i}")), rng)
+                Conv2dConfig::new(c_in, self.filters, 3)
+                    .with_stride(if i == 0 { 2 } else { 1 })
+                    .init(&join(name, &format!("convs.{i}")), rng)
             })
             .collect();
         let (h, w) = self.conv_output_size();
         ConvEncoder {
             config: self.clone(),
             convs,
-            fc: LinearConfig::new(self.filters * h * w, self.feature_dim).init(&join(name, "fc"), rng),
-            mlp1: LinearConfig::new(self.feature_dim + 16, self.mid_dim).init(&join(name, "mlp1"), rng),
+            fc: LinearConfig::new(self.filters * h * w, self.feature_dim)
+                .init(&join(name, "fc"), rng),
+            mlp1: LinearConfig::new(self.feature_dim + 16, self.mid_dim)
+                .init(&join(name, "mlp1"), rng),
             mlp2: LinearConfig::new(self.mid_dim, self.latent_dim).init(&join(name, "mlp2"), rng),
             ln: LayerNormConfig::new(self.latent_dim).init(&join(name, "ln")),
         }
@@ -85,7 +99,10 @@ impl ConvEncoder {
     /// [N, filters * h * w]. Their weights enter `g` as parameters.
     pub fn conv_features(&self, g: &Graph, images: &Var) -> Var {
         let n = images.shape()[0];
-        let h = self.convs.iter().fold(images.clone(), |h, conv| conv.forward(g, &h).relu());
+        let h = self
+            .convs
+            .iter()
+            .fold(images.clone(), |h, conv| conv.forward(g, &h).relu());
         let width = h.value().numel() / n.max(1);
         h.reshape(&[n, width])
     }
@@ -93,14 +110,26 @@ impl ConvEncoder {
     /// Flattened convolution features [B * V, F] of `b` scenes of `v` views and their
     /// `cam_to_world` [B * V, 16] -> per-view encodings [B, V, M] (`fc`, then `mlp1` over
     /// `[fc, pose]`).
-    pub fn encode_conv_features(&self, g: &Graph, conv: &Var, pose: &Var, b: usize, v: usize) -> Var {
+    pub fn encode_conv_features(
+        &self,
+        g: &Graph,
+        conv: &Var,
+        pose: &Var,
+        b: usize,
+        v: usize,
+    ) -> Var {
         let f = self.fc.forward(g, conv);
         // mlp1 over [f, pose] through split weight blocks (no concatenation).
         let w = g.param(&self.mlp1.weight);
         let bias = self.mlp1.bias.as_ref().map(|p| g.param(p));
         let fd = self.config.feature_dim;
         let (w_f, w_p) = (w.slice(1, 0, fd), w.slice(1, fd, fd + 16));
-        let mid = Var::linear(&[&f, pose], &[&w_f, &w_p], bias.as_ref(), Activation::Identity);
+        let mid = Var::linear(
+            &[&f, pose],
+            &[&w_f, &w_p],
+            bias.as_ref(),
+            Activation::Identity,
+        );
         mid.reshape(&[b, v, self.config.mid_dim])
     }
 
@@ -138,7 +167,11 @@ impl ConvEncoder {
         e.fc = linear(&self.fc, "fc");
         e.mlp1 = linear(&self.mlp1, "mlp1");
         e.mlp2 = linear(&self.mlp2, "mlp2");
-        e.ln = LayerNorm { weight: fresh(&self.ln.weight, "ln.weight"), bias: fresh(&self.ln.bias, "ln.bias"), eps: self.ln.eps };
+        e.ln = LayerNorm {
+            weight: fresh(&self.ln.weight, "ln.weight"),
+            bias: fresh(&self.ln.bias, "ln.bias"),
+            eps: self.ln.eps,
+        };
         e
     }
 }
@@ -150,9 +183,23 @@ impl Encoder for ConvEncoder {
 
     fn encode_views(&self, g: &Graph, images: &Var, cam_to_world: &Var) -> Var {
         let sh = images.shape().to_vec();
-        assert!(sh.len() == 5 && sh[2] == 3, "encoder: images of shape {sh:?}, expected [B, V, 3, H, W]");
-        assert_eq!([sh[3], sh[4]], self.config.image_size, "encoder: images {}x{}, configured for {:?}", sh[3], sh[4], self.config.image_size);
-        assert_eq!(cam_to_world.shape(), &[sh[0], sh[1], 4, 4], "encoder: cam_to_world shape");
+        assert!(
+            sh.len() == 5 && sh[2] == 3,
+            "encoder: images of shape {sh:?}, expected [B, V, 3, H, W]"
+        );
+        assert_eq!(
+            [sh[3], sh[4]],
+            self.config.image_size,
+            "encoder: images {}x{}, configured for {:?}",
+            sh[3],
+            sh[4],
+            self.config.image_size
+        );
+        assert_eq!(
+            cam_to_world.shape(),
+            &[sh[0], sh[1], 4, 4],
+            "encoder: cam_to_world shape"
+        );
         let (b, v) = (sh[0], sh[1]);
         let conv = self.conv_features(g, &images.reshape(&[b * v, 3, sh[3], sh[4]]));
         self.encode_conv_features(g, &conv, &cam_to_world.reshape(&[b * v, 16]), b, v)

@@ -20,7 +20,9 @@ use crate::rng::Rng;
 use crate::tensor::{Activation, Tensor};
 
 fn get_f32(c: &ComponentConfig, key: &str, default: f32) -> f32 {
-    c.get(key).and_then(|v| v.as_f64()).map_or(default, |v| v as f32)
+    c.get(key)
+        .and_then(|v| v.as_f64())
+        .map_or(default, |v| v as f32)
 }
 
 fn get_usize(c: &ComponentConfig, key: &str) -> Option<usize> {
@@ -41,12 +43,20 @@ pub struct RgbHead {
 }
 
 impl RgbHead {
-    pub fn new(name: &str, width: usize, dir_frequencies: usize, weight: f32, rng: &mut Rng) -> Self {
+    pub fn new(
+        name: &str,
+        width: usize,
+        dir_frequencies: usize,
+        weight: f32,
+        rng: &mut Rng,
+    ) -> Self {
         let dir_pe = PositionalEncoding::new(dir_frequencies);
         let d = dir_pe.output_dim(3);
         RgbHead {
-            feature_linear: LinearConfig::new(width, width).init(&join(name, "feature_linear"), rng),
-            views_linear: LinearConfig::new(width + d, width / 2).init(&join(name, "views_linear"), rng),
+            feature_linear: LinearConfig::new(width, width)
+                .init(&join(name, "feature_linear"), rng),
+            views_linear: LinearConfig::new(width + d, width / 2)
+                .init(&join(name, "views_linear"), rng),
             rgb_linear: LinearConfig::new(width / 2, 3).init(&join(name, "rgb_linear"), rng),
             dir_pe,
             weight,
@@ -82,14 +92,22 @@ impl FieldHead for RgbHead {
         let width = f.shape()[1];
         let d = pe.shape()[1];
         // views_linear over [feature, PE(d)] through split weight blocks.
-        let h = Var::linear(&[&f, &pe], &[&w.slice(1, 0, width), &w.slice(1, width, width + d)], b.as_ref(), Activation::Relu);
+        let h = Var::linear(
+            &[&f, &pe],
+            &[&w.slice(1, 0, width), &w.slice(1, width, width + d)],
+            b.as_ref(),
+            Activation::Relu,
+        );
         self.rgb_linear.forward(g, &h).sigmoid()
     }
     fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Var {
         rendered.mse(&g.constant(target.clone()))
     }
     fn params(&self) -> Vec<Param> {
-        [&self.feature_linear, &self.views_linear, &self.rgb_linear].iter().flat_map(|l| l.params()).collect()
+        [&self.feature_linear, &self.views_linear, &self.rgb_linear]
+            .iter()
+            .flat_map(|l| l.params())
+            .collect()
     }
 }
 
@@ -114,7 +132,17 @@ pub struct LinearHead {
 
 impl LinearHead {
     #[allow(clippy::too_many_arguments)]
-    pub fn new(name: &str, prefix: &str, target_key: &str, width: usize, out: usize, loss: HeadLoss, weight: f32, detach: bool, rng: &mut Rng) -> Self {
+    pub fn new(
+        name: &str,
+        prefix: &str,
+        target_key: &str,
+        width: usize,
+        out: usize,
+        loss: HeadLoss,
+        weight: f32,
+        detach: bool,
+        rng: &mut Rng,
+    ) -> Self {
         LinearHead {
             name: name.into(),
             target_key: target_key.into(),
@@ -178,20 +206,56 @@ impl FieldHead for LinearHead {
 /// reading the trunk feature of width `width`. `prefix` names its parameters.
 /// Settings: `weight`; `rgb`: `dir_frequencies` (4); `semantic`: `classes` (required),
 /// `detach_weights` (true); `feature`: `dim` (required), `detach_weights` (true).
-pub fn build_head(config: &ComponentConfig, prefix: &str, width: usize, rng: &mut Rng) -> Result<Box<dyn FieldHead>> {
+pub fn build_head(
+    config: &ComponentConfig,
+    prefix: &str,
+    width: usize,
+    rng: &mut Rng,
+) -> Result<Box<dyn FieldHead>> {
     let name = config.get("name").and_then(|v| v.as_str()).unwrap_or("");
     let bad = |m: String| Error::Unsupported(format!("head {name:?}: {m}"));
     Ok(match name {
-        "rgb" => Box::new(RgbHead::new(prefix, width, get_usize(config, "dir_frequencies").unwrap_or(4), get_f32(config, "weight", 1.0), rng)),
+        "rgb" => Box::new(RgbHead::new(
+            prefix,
+            width,
+            get_usize(config, "dir_frequencies").unwrap_or(4),
+            get_f32(config, "weight", 1.0),
+            rng,
+        )),
         "semantic" => {
-            let classes = get_usize(config, "classes").ok_or_else(|| bad("needs \"classes\"".into()))?;
-            Box::new(LinearHead::new("semantic", prefix, "semantic", width, classes, HeadLoss::CrossEntropy, get_f32(config, "weight", 0.004), get_bool(config, "detach_weights", true), rng))
+            let classes =
+                get_usize(config, "classes").ok_or_else(|| bad("needs \"classes\"".into()))?;
+            Box::new(LinearHead::new(
+                "semantic",
+                prefix,
+                "semantic",
+                width,
+                classes,
+                HeadLoss::CrossEntropy,
+                get_f32(config, "weight", 0.004),
+                get_bool(config, "detach_weights", true),
+                rng,
+            ))
         }
         "feature" => {
             let dim = get_usize(config, "dim").ok_or_else(|| bad("needs \"dim\"".into()))?;
-            Box::new(LinearHead::new("feature", prefix, "features", width, dim, HeadLoss::Mse, get_f32(config, "weight", 0.04), get_bool(config, "detach_weights", true), rng))
+            Box::new(LinearHead::new(
+                "feature",
+                prefix,
+                "features",
+                width,
+                dim,
+                HeadLoss::Mse,
+                get_f32(config, "weight", 0.04),
+                get_bool(config, "detach_weights", true),
+                rng,
+            ))
         }
-        other => return Err(Error::Unsupported(format!("unknown head {other:?} (built-in: rgb, semantic, feature)"))),
+        other => {
+            return Err(Error::Unsupported(format!(
+                "unknown head {other:?} (built-in: rgb, semantic, feature)"
+            )))
+        }
     })
 }
 

@@ -21,7 +21,9 @@ pub use encoder::{ConvEncoder, EncoderConfig};
 pub use heads::{build_head, HeadLoss, LinearHead, RgbHead};
 
 use crate::autograd::{Graph, Param, Var};
-use crate::components::{AuxInputs, AuxLoss, ComponentConfig, Encoder, Field, FieldHead, RayTargets};
+use crate::components::{
+    AuxInputs, AuxLoss, ComponentConfig, Encoder, Field, FieldHead, RayTargets,
+};
 use crate::error::Result;
 use crate::field::{FieldConfig, NerfField};
 use crate::render::{self, CompositeInput};
@@ -69,7 +71,12 @@ impl ModelConfig {
     /// The config without plugin components: RGB head only, no auxiliary loss (NeRF-RL).
     pub fn without_plugins(&self) -> ModelConfig {
         ModelConfig {
-            heads: self.heads.iter().filter(|h| h.get("name").and_then(|n| n.as_str()) == Some("rgb")).cloned().collect(),
+            heads: self
+                .heads
+                .iter()
+                .filter(|h| h.get("name").and_then(|n| n.as_str()) == Some("rgb"))
+                .cloned()
+                .collect(),
             aux: vec![],
             ..self.clone()
         }
@@ -77,7 +84,15 @@ impl ModelConfig {
 
     /// Names of the heads.
     pub fn head_names(&self) -> Vec<String> {
-        self.heads.iter().map(|h| h.get("name").and_then(|n| n.as_str()).unwrap_or("").to_string()).collect()
+        self.heads
+            .iter()
+            .map(|h| {
+                h.get("name")
+                    .and_then(|n| n.as_str())
+                    .unwrap_or("")
+                    .to_string()
+            })
+            .collect()
     }
 }
 
@@ -85,20 +100,48 @@ impl ModelConfig {
 /// component registry (plugins) plugs in here.
 pub trait ComponentFactory {
     /// A head reading a trunk feature of width `width`; parameters named under `prefix`.
-    fn head(&self, config: &ComponentConfig, prefix: &str, width: usize, rng: &mut Rng) -> Result<Box<dyn FieldHead>>;
+    fn head(
+        &self,
+        config: &ComponentConfig,
+        prefix: &str,
+        width: usize,
+        rng: &mut Rng,
+    ) -> Result<Box<dyn FieldHead>>;
     /// An auxiliary loss on encodings (`mid_dim` per view, `latent_dim` for z).
-    fn aux(&self, config: &ComponentConfig, prefix: &str, mid_dim: usize, latent_dim: usize, rng: &mut Rng) -> Result<Box<dyn AuxLoss>>;
+    fn aux(
+        &self,
+        config: &ComponentConfig,
+        prefix: &str,
+        mid_dim: usize,
+        latent_dim: usize,
+        rng: &mut Rng,
+    ) -> Result<Box<dyn AuxLoss>>;
 }
 
 /// The built-in components: [`build_head`]; no auxiliary loss is built in.
 pub struct BuiltinComponents;
 
 impl ComponentFactory for BuiltinComponents {
-    fn head(&self, config: &ComponentConfig, prefix: &str, width: usize, rng: &mut Rng) -> Result<Box<dyn FieldHead>> {
+    fn head(
+        &self,
+        config: &ComponentConfig,
+        prefix: &str,
+        width: usize,
+        rng: &mut Rng,
+    ) -> Result<Box<dyn FieldHead>> {
         build_head(config, prefix, width, rng)
     }
-    fn aux(&self, config: &ComponentConfig, _prefix: &str, _mid: usize, _latent: usize, _rng: &mut Rng) -> Result<Box<dyn AuxLoss>> {
-        Err(crate::Error::Unsupported(format!("auxiliary loss {config}: no built-in; it comes from the component registry (plugins)")))
+    fn aux(
+        &self,
+        config: &ComponentConfig,
+        _prefix: &str,
+        _mid: usize,
+        _latent: usize,
+        _rng: &mut Rng,
+    ) -> Result<Box<dyn AuxLoss>> {
+        Err(crate::Error::Unsupported(format!(
+            "auxiliary loss {config}: no built-in; it comes from the component registry (plugins)"
+        )))
     }
 }
 
@@ -116,7 +159,12 @@ pub struct Branch {
 
 impl Branch {
     /// A branch, aliasing head parameters outside `prefix.` to `prefix.{name}` when `alias`.
-    pub fn new(field: NerfField, heads: Vec<Box<dyn FieldHead>>, prefix: &str, alias: bool) -> Self {
+    pub fn new(
+        field: NerfField,
+        heads: Vec<Box<dyn FieldHead>>,
+        prefix: &str,
+        alias: bool,
+    ) -> Self {
         let mut aliases = Vec::new();
         if alias {
             for h in &heads {
@@ -128,14 +176,23 @@ impl Branch {
                 }
             }
         }
-        Branch { field, heads, aliases }
+        Branch {
+            field,
+            heads,
+            aliases,
+        }
     }
 
     pub fn params(&self) -> Vec<Param> {
         let mut p = self.field.params();
         for h in &self.heads {
             for q in h.params() {
-                p.push(self.aliases.iter().find(|(_, inner)| inner.name() == q.name()).map_or(q, |(e, _)| e.clone()));
+                p.push(
+                    self.aliases
+                        .iter()
+                        .find(|(_, inner)| inner.name() == q.name())
+                        .map_or(q, |(e, _)| e.clone()),
+                );
             }
         }
         p
@@ -211,8 +268,15 @@ impl SnerlModel {
 
     /// Builds the model, heads and auxiliary losses from `factory`. Parameter creation order
     /// (hence values for a seed) is: encoder, coarse field, coarse heads, fine field, fine heads, aux.
-    pub fn with_factory(config: &ModelConfig, factory: &dyn ComponentFactory, rng: &mut Rng) -> Result<Self> {
-        assert_eq!(config.field.latent_dim, config.encoder.latent_dim, "field latent width must equal the encoder's");
+    pub fn with_factory(
+        config: &ModelConfig,
+        factory: &dyn ComponentFactory,
+        rng: &mut Rng,
+    ) -> Result<Self> {
+        assert_eq!(
+            config.field.latent_dim, config.encoder.latent_dim,
+            "field latent width must equal the encoder's"
+        );
         let encoder = config.encoder.init("encoder", rng);
         let branch = |name: &str, rng: &mut Rng| -> Result<Branch> {
             let field = config.field.init(name, rng);
@@ -227,16 +291,32 @@ impl SnerlModel {
             Ok(Branch::new(field, heads, name, config.fine_samples > 0))
         };
         let coarse = branch("coarse", rng)?;
-        let fine = if config.fine_samples > 0 { Some(branch("fine", rng)?) } else { None };
+        let fine = if config.fine_samples > 0 {
+            Some(branch("fine", rng)?)
+        } else {
+            None
+        };
         let aux = config
             .aux
             .iter()
             .map(|a| {
                 let an = a.get("name").and_then(|n| n.as_str()).unwrap_or("aux");
-                factory.aux(a, &format!("aux.{an}"), config.encoder.mid_dim, config.encoder.latent_dim, rng)
+                factory.aux(
+                    a,
+                    &format!("aux.{an}"),
+                    config.encoder.mid_dim,
+                    config.encoder.latent_dim,
+                    rng,
+                )
             })
             .collect::<Result<_>>()?;
-        Ok(SnerlModel { config: config.clone(), encoder, coarse, fine, aux })
+        Ok(SnerlModel {
+            config: config.clone(),
+            encoder,
+            coarse,
+            fine,
+            aux,
+        })
     }
 
     /// After a backward pass: moves aliased head parameters' gradients onto the exposed
@@ -260,24 +340,40 @@ impl SnerlModel {
     }
 
     /// Renders `rays` with one branch at the given sample depths `[R, S]`.
-    pub fn render_branch(&self, g: &Graph, branch: &Branch, z: &Var, rays: &RaySet<'_>, depths: &Tensor) -> BranchOutput {
+    pub fn render_branch(
+        &self,
+        g: &Graph,
+        branch: &Branch,
+        z: &Var,
+        rays: &RaySet<'_>,
+        depths: &Tensor,
+    ) -> BranchOutput {
         branch.sync_values();
         let (r, s) = (depths.shape()[0], depths.shape()[1]);
         let (points, dirs) = render::sample_points(rays.origins, rays.directions, depths);
         let out = branch.field.forward(g, &points, z);
         let density = out.density.reshape(&[r, s]);
-        let background = |h: &dyn FieldHead| (self.config.white_background && h.target_key() == "rgb").then_some(1.0);
+        let background = |h: &dyn FieldHead| {
+            (self.config.white_background && h.target_key() == "rgb").then_some(1.0)
+        };
         // A head with a linear output layer on detached weights composites its hidden
         // activation and applies the layer per ray (exact, see FieldHead::linear_tail).
-        let tail = |h: &dyn FieldHead| h.linear_tail().filter(|_| h.detach_weights() && background(h).is_none());
+        let tail = |h: &dyn FieldHead| {
+            h.linear_tail()
+                .filter(|_| h.detach_weights() && background(h).is_none())
+        };
         let values: Vec<Var> = branch
             .heads
             .iter()
             .map(|h| {
                 let d = h.view_dependent().then_some(&dirs);
                 match tail(h.as_ref()) {
-                    Some(hidden) => h.forward_hidden(g, &out.feature, d).reshape(&[r, s, hidden]),
-                    None => h.forward(g, &out.feature, d).reshape(&[r, s, h.output_dim()]),
+                    Some(hidden) => h
+                        .forward_hidden(g, &out.feature, d)
+                        .reshape(&[r, s, hidden]),
+                    None => h
+                        .forward(g, &out.feature, d)
+                        .reshape(&[r, s, h.output_dim()]),
                 }
             })
             .collect();
@@ -298,23 +394,52 @@ impl SnerlModel {
             .heads
             .iter()
             .zip(c.maps)
-            .map(|(h, m)| (h.name().to_string(), if tail(h.as_ref()).is_some() { h.project(g, &m, &acc) } else { m }))
+            .map(|(h, m)| {
+                (
+                    h.name().to_string(),
+                    if tail(h.as_ref()).is_some() {
+                        h.project(g, &m, &acc)
+                    } else {
+                        m
+                    },
+                )
+            })
             .collect();
-        BranchOutput { maps, weights: c.weights, depths: depths.clone(), acc: c.acc }
+        BranchOutput {
+            maps,
+            weights: c.weights,
+            depths: depths.clone(),
+            acc: c.acc,
+        }
     }
 
     /// Renders rays: the coarse branch at stratified depths (jittered from `rng` when given and
     /// `perturb` is on) and, with a fine network, the fine branch at the coarse depths merged
     /// with `fine_samples` drawn from the coarse weights. Returns (coarse, fine).
-    pub fn render(&self, g: &Graph, z: &Var, rays: &RaySet<'_>, mut rng: Option<&mut Rng>) -> (BranchOutput, Option<BranchOutput>) {
-        let jitter = if self.config.perturb { rng.as_deref_mut() } else { None };
-        let depths = render::stratified_depths(rays.len(), self.config.samples, rays.near, rays.far, jitter);
+    pub fn render(
+        &self,
+        g: &Graph,
+        z: &Var,
+        rays: &RaySet<'_>,
+        mut rng: Option<&mut Rng>,
+    ) -> (BranchOutput, Option<BranchOutput>) {
+        let jitter = if self.config.perturb {
+            rng.as_deref_mut()
+        } else {
+            None
+        };
+        let depths =
+            render::stratified_depths(rays.len(), self.config.samples, rays.near, rays.far, jitter);
         let coarse = self.render_branch(g, &self.coarse, z, rays, &depths);
         let fine = self.fine.as_ref().map(|fine| {
             let s = depths.shape()[1];
             let bins = render::midpoints(&depths);
             let w = coarse.weights.slice(1, 1, s - 1);
-            let jitter = if self.config.perturb { rng.as_deref_mut() } else { None };
+            let jitter = if self.config.perturb {
+                rng.as_deref_mut()
+            } else {
+                None
+            };
             let extra = render::sample_pdf(&bins, &w, self.config.fine_samples, jitter);
             let all = render::merge_sorted(&depths, &extra);
             self.render_branch(g, fine, z, rays, &all)
@@ -332,8 +457,17 @@ impl SnerlModel {
 
     /// The loss of one step on one scene: its input views -> z, the rays, every head's loss
     /// (coarse and fine) against `targets`, and the auxiliary losses.
-    pub fn loss(&self, g: &Graph, images: &Tensor, poses: &Tensor, rays: &RaySet<'_>, targets: &RayTargets, rng: Option<&mut Rng>) -> Result<StepLoss> {
-        let (zb, per_view) = self.encode(g, &g.constant(images.clone()), &g.constant(poses.clone()));
+    pub fn loss(
+        &self,
+        g: &Graph,
+        images: &Tensor,
+        poses: &Tensor,
+        rays: &RaySet<'_>,
+        targets: &RayTargets,
+        rng: Option<&mut Rng>,
+    ) -> Result<StepLoss> {
+        let (zb, per_view) =
+            self.encode(g, &g.constant(images.clone()), &g.constant(poses.clone()));
         let z = zb.reshape(&[self.config.encoder.latent_dim]);
         let (coarse, fine) = self.render(g, &z, rays, rng);
         let mut parts = BTreeMap::new();
@@ -347,20 +481,33 @@ impl SnerlModel {
             });
         };
         let branches: Vec<(&Branch, &BranchOutput, &str)> = match &fine {
-            Some(f) => vec![(self.fine.as_ref().unwrap(), f, ""), (&self.coarse, &coarse, "_coarse")],
+            Some(f) => vec![
+                (self.fine.as_ref().unwrap(), f, ""),
+                (&self.coarse, &coarse, "_coarse"),
+            ],
             None => vec![(&self.coarse, &coarse, "")],
         };
         for (branch, out, suffix) in branches {
             for h in &branch.heads {
                 let target = targets.get(h.target_key()).ok_or_else(|| {
-                    crate::Error::Unsupported(format!("head {}: no target {:?} in the batch (does the dataset have it?)", h.name(), h.target_key()))
+                    crate::Error::Unsupported(format!(
+                        "head {}: no target {:?} in the batch (does the dataset have it?)",
+                        h.name(),
+                        h.target_key()
+                    ))
                 })?;
                 let l = h.loss(g, &out.maps[h.name()], target);
                 add(format!("{}{suffix}", h.name()), l, h.weight(), &mut total);
             }
         }
         for a in &self.aux {
-            let l = a.loss(g, &AuxInputs { per_view: &per_view, z: &zb });
+            let l = a.loss(
+                g,
+                &AuxInputs {
+                    per_view: &per_view,
+                    z: &zb,
+                },
+            );
             add(a.name().to_string(), l, a.weight(), &mut total);
         }
         let total = total.expect("a model has at least one head");
@@ -386,14 +533,32 @@ fn with_input_dim(config: &ComponentConfig, dim: usize) -> ComponentConfig {
 }
 
 impl ComponentFactory for RegistryComponents<'_> {
-    fn head(&self, config: &ComponentConfig, prefix: &str, width: usize, rng: &mut Rng) -> Result<Box<dyn FieldHead>> {
+    fn head(
+        &self,
+        config: &ComponentConfig,
+        prefix: &str,
+        width: usize,
+        rng: &mut Rng,
+    ) -> Result<Box<dyn FieldHead>> {
         let name = config.get("name").and_then(|n| n.as_str()).unwrap_or("");
-        if name == "rgb" || self.0.entry(name, crate::registry::Kind::FieldHead).is_none() {
+        if name == "rgb"
+            || self
+                .0
+                .entry(name, crate::registry::Kind::FieldHead)
+                .is_none()
+        {
             return build_head(config, prefix, width, rng);
         }
         self.0.field_head(name, &with_input_dim(config, width), rng)
     }
-    fn aux(&self, config: &ComponentConfig, _prefix: &str, mid_dim: usize, _latent: usize, rng: &mut Rng) -> Result<Box<dyn AuxLoss>> {
+    fn aux(
+        &self,
+        config: &ComponentConfig,
+        _prefix: &str,
+        mid_dim: usize,
+        _latent: usize,
+        rng: &mut Rng,
+    ) -> Result<Box<dyn AuxLoss>> {
         let name = config.get("name").and_then(|n| n.as_str()).unwrap_or("");
         self.0.aux_loss(name, &with_input_dim(config, mid_dim), rng)
     }

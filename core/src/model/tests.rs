@@ -3,12 +3,23 @@ use crate::autograd::gradcheck::check_gradients;
 use serde_json::json;
 
 fn small_encoder() -> EncoderConfig {
-    EncoderConfig { image_size: [16, 16], conv_layers: 4, filters: 4, feature_dim: 6, mid_dim: 5, latent_dim: 7, tanh: true }
+    EncoderConfig {
+        image_size: [16, 16],
+        conv_layers: 4,
+        filters: 4,
+        feature_dim: 6,
+        mid_dim: 5,
+        latent_dim: 7,
+        tanh: true,
+    }
 }
 
 #[test]
 fn encoder_shapes_and_shared_views() {
-    let cfg = EncoderConfig { image_size: [32, 32], ..EncoderConfig::default() };
+    let cfg = EncoderConfig {
+        image_size: [32, 32],
+        ..EncoderConfig::default()
+    };
     assert_eq!(cfg.conv_output_size(), (9, 9));
     assert_eq!(EncoderConfig::default().conv_output_size(), (57, 57)); // the reference's OUT_DIM_128[4]
     let enc = cfg.init("encoder", &mut Rng::new(0));
@@ -36,11 +47,21 @@ fn encoder_gradients_match_finite_differences() {
     let mut rng = Rng::new(3);
     let img = rng.uniform_tensor(&[1, 2, 3, 16, 16], 0.0, 1.0);
     let pose = rng.normal_tensor(&[1, 2, 4, 4], 0.0, 1.0);
-    let check = check_gradients(|g, v| enc.encode(g, &v[0], &v[1]), &[img, pose], 1e-2, 2e-3, 2e-2);
+    let check = check_gradients(
+        |g, v| enc.encode(g, &v[0], &v[1]),
+        &[img, pose],
+        1e-2,
+        2e-3,
+        2e-2,
+    );
     assert!(check.worst_ratio <= 1.0, "{check:?}");
     // And every parameter receives a gradient.
     let g = Graph::new();
-    let z = enc.encode(&g, &g.constant(rng.uniform_tensor(&[1, 2, 3, 16, 16], 0.0, 1.0)), &g.constant(rng.normal_tensor(&[1, 2, 4, 4], 0.0, 1.0)));
+    let z = enc.encode(
+        &g,
+        &g.constant(rng.uniform_tensor(&[1, 2, 3, 16, 16], 0.0, 1.0)),
+        &g.constant(rng.normal_tensor(&[1, 2, 4, 4], 0.0, 1.0)),
+    );
     g.backward(&z.pow(2.0).sum());
     for p in enc.params() {
         assert!(p.grad().is_some(), "{} got no gradient", p.name());
@@ -49,8 +70,21 @@ fn encoder_gradients_match_finite_differences() {
 
 pub(crate) fn tiny_config(heads: Vec<ComponentConfig>) -> ModelConfig {
     ModelConfig {
-        encoder: EncoderConfig { image_size: [16, 16], filters: 4, feature_dim: 8, mid_dim: 8, latent_dim: 8, ..EncoderConfig::default() },
-        field: FieldConfig { latent_dim: 8, width: 16, depth: 4, skips: vec![2], ..FieldConfig::default() },
+        encoder: EncoderConfig {
+            image_size: [16, 16],
+            filters: 4,
+            feature_dim: 8,
+            mid_dim: 8,
+            latent_dim: 8,
+            ..EncoderConfig::default()
+        },
+        field: FieldConfig {
+            latent_dim: 8,
+            width: 16,
+            depth: 4,
+            skips: vec![2],
+            ..FieldConfig::default()
+        },
         heads,
         samples: 8,
         ..ModelConfig::default()
@@ -58,7 +92,11 @@ pub(crate) fn tiny_config(heads: Vec<ComponentConfig>) -> ModelConfig {
 }
 
 fn snerl_heads() -> Vec<ComponentConfig> {
-    vec![json!({"name": "rgb"}), json!({"name": "semantic", "classes": 3}), json!({"name": "feature", "dim": 5})]
+    vec![
+        json!({"name": "rgb"}),
+        json!({"name": "semantic", "classes": 3}),
+        json!({"name": "feature", "dim": 5}),
+    ]
 }
 
 fn rays(r: usize, rng: &mut Rng) -> (Vec<f32>, Vec<f32>) {
@@ -82,9 +120,18 @@ fn nerf_rl_is_snerl_minus_plugins() {
     let snerl = SnerlModel::new(&snerl_cfg, &mut Rng::new(5)).unwrap();
     let nerf = SnerlModel::new(&nerf_cfg, &mut Rng::new(5)).unwrap();
     // Same seed: every NeRF-RL parameter is the SNeRL parameter of the same name.
-    let by_name: BTreeMap<String, Param> = snerl.params().into_iter().map(|p| (p.name().to_string(), p)).collect();
+    let by_name: BTreeMap<String, Param> = snerl
+        .params()
+        .into_iter()
+        .map(|p| (p.name().to_string(), p))
+        .collect();
     for p in nerf.params() {
-        assert_eq!(by_name[p.name()].value().data(), p.value().data(), "{}", p.name());
+        assert_eq!(
+            by_name[p.name()].value().data(),
+            p.value().data(),
+            "{}",
+            p.name()
+        );
     }
     assert!(snerl.params().len() > nerf.params().len());
     // The RGB loss is the same computation in both.
@@ -94,11 +141,21 @@ fn nerf_rl_is_snerl_minus_plugins() {
     let poses = rng.normal_tensor(&[1, 2, 4, 4], 0.0, 1.0);
     let mut targets = RayTargets::new();
     targets.insert("rgb".into(), rng.uniform_tensor(&[12, 3], 0.0, 1.0));
-    targets.insert("semantic".into(), Tensor::from_vec((0..12).map(|i| (i % 3) as f32).collect(), &[12]));
+    targets.insert(
+        "semantic".into(),
+        Tensor::from_vec((0..12).map(|i| (i % 3) as f32).collect(), &[12]),
+    );
     targets.insert("features".into(), rng.normal_tensor(&[12, 5], 0.0, 1.0));
-    let rs = RaySet { origins: &o, directions: &d, near: 2.0, far: 4.0 };
+    let rs = RaySet {
+        origins: &o,
+        directions: &d,
+        near: 2.0,
+        far: 4.0,
+    };
     let g = Graph::no_grad();
-    let a = snerl.loss(&g, &images, &poses, &rs, &targets, None).unwrap();
+    let a = snerl
+        .loss(&g, &images, &poses, &rs, &targets, None)
+        .unwrap();
     let b = nerf.loss(&g, &images, &poses, &rs, &targets, None).unwrap();
     assert_eq!(a.parts["rgb"], b.parts["rgb"]);
     assert_eq!(b.parts.keys().collect::<Vec<_>>(), ["rgb", "total"]);
@@ -115,7 +172,12 @@ fn semantic_and_feature_losses_do_not_shape_the_density_and_fine_network_renders
     let (o, d) = rays(6, &mut rng);
     let images = rng.uniform_tensor(&[1, 2, 3, 16, 16], 0.0, 1.0);
     let poses = rng.normal_tensor(&[1, 2, 4, 4], 0.0, 1.0);
-    let rs = RaySet { origins: &o, directions: &d, near: 2.0, far: 4.0 };
+    let rs = RaySet {
+        origins: &o,
+        directions: &d,
+        near: 2.0,
+        far: 4.0,
+    };
     let g = Graph::new();
     let (zb, _) = model.encode(&g, &g.constant(images), &g.constant(poses));
     let z = zb.reshape(&[8]);
@@ -124,26 +186,64 @@ fn semantic_and_feature_losses_do_not_shape_the_density_and_fine_network_renders
     assert_eq!(fine.depths.shape(), &[6, 16]);
     assert_eq!(coarse.maps["semantic"].shape(), &[6, 3]);
     // Only the semantic loss: no gradient reaches the density layer.
-    g.backward(&coarse.maps["semantic"].sum().add(&fine.maps["feature"].sum()));
-    assert!(model.coarse.field.density.weight.grad().map_or(true, |t| t.data().iter().all(|&v| v == 0.0)));
+    g.backward(
+        &coarse.maps["semantic"]
+            .sum()
+            .add(&fine.maps["feature"].sum()),
+    );
+    assert!(model
+        .coarse
+        .field
+        .density
+        .weight
+        .grad()
+        .map_or(true, |t| t.data().iter().all(|&v| v == 0.0)));
     assert!(model.coarse.heads[1].params()[0].grad().is_some());
 }
 
 #[test]
 fn renamed_encoder_copies_values_under_new_names() {
     use crate::components::Encoder;
-    let cfg = EncoderConfig { image_size: [16, 16], filters: 4, feature_dim: 8, mid_dim: 8, latent_dim: 8, ..EncoderConfig::default() };
+    let cfg = EncoderConfig {
+        image_size: [16, 16],
+        filters: 4,
+        feature_dim: 8,
+        mid_dim: 8,
+        latent_dim: 8,
+        ..EncoderConfig::default()
+    };
     let e = cfg.init("encoder", &mut Rng::new(1));
     let copy = e.renamed("critic.encoder", false);
     let tied = copy.renamed("actor.encoder", true);
-    let names = |enc: &ConvEncoder| enc.params().iter().map(|p| p.name().to_string()).collect::<Vec<_>>();
-    let expected: Vec<String> = names(&e).iter().map(|n| n.replacen("encoder.", "critic.encoder.", 1)).collect();
+    let names = |enc: &ConvEncoder| {
+        enc.params()
+            .iter()
+            .map(|p| p.name().to_string())
+            .collect::<Vec<_>>()
+    };
+    let expected: Vec<String> = names(&e)
+        .iter()
+        .map(|n| n.replacen("encoder.", "critic.encoder.", 1))
+        .collect();
     assert_eq!(names(&copy), expected);
-    assert!(names(&tied).iter().all(|n| n.starts_with("critic.encoder.convs.") || n.starts_with("actor.encoder.")), "{:?}", names(&tied));
-    assert!(tied.head_params().iter().all(|p| p.name().starts_with("actor.encoder.") && !p.name().contains("encoder.encoder")));
+    assert!(
+        names(&tied)
+            .iter()
+            .all(|n| n.starts_with("critic.encoder.convs.") || n.starts_with("actor.encoder.")),
+        "{:?}",
+        names(&tied)
+    );
+    assert!(tied
+        .head_params()
+        .iter()
+        .all(|p| p.name().starts_with("actor.encoder.") && !p.name().contains("encoder.encoder")));
     for (a, b) in e.params().iter().zip(copy.params()) {
         assert_eq!(a.value().to_vec(), b.value().to_vec());
         assert!(!a.ptr_eq(&b));
     }
-    assert!(tied.conv_params().iter().zip(copy.conv_params()).all(|(a, b)| a.ptr_eq(&b)));
+    assert!(tied
+        .conv_params()
+        .iter()
+        .zip(copy.conv_params())
+        .all(|(a, b)| a.ptr_eq(&b)));
 }

@@ -25,7 +25,14 @@ pub struct Conv2dConfig {
 
 impl Conv2dConfig {
     pub fn new(c_in: usize, c_out: usize, kernel: usize) -> Self {
-        Conv2dConfig { c_in, c_out, kernel, stride: 1, padding: 0, init: Init::PytorchDefault }
+        Conv2dConfig {
+            c_in,
+            c_out,
+            kernel,
+            stride: 1,
+            padding: 0,
+            init: Init::PytorchDefault,
+        }
     }
 
     pub fn with_stride(mut self, stride: usize) -> Self {
@@ -48,15 +55,22 @@ impl Conv2dConfig {
         let shape = [self.c_out, self.c_in, self.kernel, self.kernel];
         let fan_in = self.c_in * self.kernel * self.kernel;
         let (weight, bias) = match self.init {
-            Init::PytorchDefault => {
-                (init::pytorch_uniform(&shape, fan_in, rng), init::pytorch_uniform(&[self.c_out], fan_in, rng))
-            }
-            Init::Orthogonal { gain } => (init::orthogonal(&shape, gain, rng), Tensor::zeros(&[self.c_out])),
+            Init::PytorchDefault => (
+                init::pytorch_uniform(&shape, fan_in, rng),
+                init::pytorch_uniform(&[self.c_out], fan_in, rng),
+            ),
+            Init::Orthogonal { gain } => (
+                init::orthogonal(&shape, gain, rng),
+                Tensor::zeros(&[self.c_out]),
+            ),
         };
         Conv2d {
             weight: Param::new(join(name, "weight"), weight),
             bias: Param::new(join(name, "bias"), bias),
-            geometry: Conv2dGeometry { stride: self.stride, padding: self.padding },
+            geometry: Conv2dGeometry {
+                stride: self.stride,
+                padding: self.padding,
+            },
         }
     }
 }
@@ -71,14 +85,21 @@ pub struct Conv2d {
 
 impl Conv2d {
     pub fn forward(&self, g: &Graph, x: &Var) -> Var {
-        x.conv2d(&g.param(&self.weight), Some(&g.param(&self.bias)), self.geometry)
+        x.conv2d(
+            &g.param(&self.weight),
+            Some(&g.param(&self.bias)),
+            self.geometry,
+        )
     }
 
     /// Output spatial size for an input of `h` x `w`.
     pub fn output_size(&self, h: usize, w: usize) -> (usize, usize) {
         let k = self.weight.shape()[2];
         let Conv2dGeometry { stride, padding } = self.geometry;
-        ((h + 2 * padding - k) / stride + 1, (w + 2 * padding - k) / stride + 1)
+        (
+            (h + 2 * padding - k) / stride + 1,
+            (w + 2 * padding - k) / stride + 1,
+        )
     }
 }
 

@@ -28,17 +28,27 @@ pub fn pytorch_uniform(shape: &[usize], fan_in: usize, rng: &mut Rng) -> Tensor 
 pub fn orthogonal(shape: &[usize], gain: f32, rng: &mut Rng) -> Tensor {
     let rows = shape[0];
     let cols: usize = shape[1..].iter().product();
-    let (m, n) = if rows < cols { (cols, rows) } else { (rows, cols) };
+    let (m, n) = if rows < cols {
+        (cols, rows)
+    } else {
+        (rows, cols)
+    };
     let a = Mat::<f64>::from_fn(m, n, |_, _| rng.normal() as f64);
     let qr = a.qr();
     let q = qr.compute_thin_Q();
     let r = qr.thin_R();
-    let sign: Vec<f64> = (0..n).map(|j| if r[(j, j)] < 0.0 { -1.0 } else { 1.0 }).collect();
+    let sign: Vec<f64> = (0..n)
+        .map(|j| if r[(j, j)] < 0.0 { -1.0 } else { 1.0 })
+        .collect();
     let mut out = vec![0.0f32; rows * cols];
     for i in 0..rows {
         for j in 0..cols {
             // q is m x n; the weight is q (rows >= cols) or its transpose.
-            let v = if rows < cols { q[(j, i)] * sign[i] } else { q[(i, j)] * sign[j] };
+            let v = if rows < cols {
+                q[(j, i)] * sign[i]
+            } else {
+                q[(i, j)] * sign[j]
+            };
             out[i * cols + j] = (v * gain as f64) as f32;
         }
     }
@@ -76,7 +86,11 @@ mod tests {
             for a in 0..k {
                 for b in 0..k {
                     let expect = if a == b { 1.0 } else { 0.0 };
-                    assert!((g[a * k + b] - expect).abs() < 1e-5, "{rows}x{cols} gram[{a},{b}] = {}", g[a * k + b]);
+                    assert!(
+                        (g[a * k + b] - expect).abs() < 1e-5,
+                        "{rows}x{cols} gram[{a},{b}] = {}",
+                        g[a * k + b]
+                    );
                 }
             }
         }

@@ -21,7 +21,12 @@ pub struct LinearConfig {
 
 impl LinearConfig {
     pub fn new(d_in: usize, d_out: usize) -> Self {
-        LinearConfig { d_in, d_out, bias: true, init: Init::PytorchDefault }
+        LinearConfig {
+            d_in,
+            d_out,
+            bias: true,
+            init: Init::PytorchDefault,
+        }
     }
 
     pub fn with_init(mut self, init: Init) -> Self {
@@ -42,7 +47,10 @@ impl LinearConfig {
                 init::pytorch_uniform(&shape, self.d_in, rng),
                 init::pytorch_uniform(&[self.d_out], self.d_in, rng),
             ),
-            Init::Orthogonal { gain } => (init::orthogonal(&shape, gain, rng), Tensor::zeros(&[self.d_out])),
+            Init::Orthogonal { gain } => (
+                init::orthogonal(&shape, gain, rng),
+                Tensor::zeros(&[self.d_out]),
+            ),
         };
         Linear {
             weight: Param::new(join(name, "weight"), weight),
@@ -82,6 +90,8 @@ impl Linear {
 
 impl Module for Linear {
     fn params(&self) -> Vec<Param> {
-        std::iter::once(self.weight.clone()).chain(self.bias.clone()).collect()
+        std::iter::once(self.weight.clone())
+            .chain(self.bias.clone())
+            .collect()
     }
 }

@@ -31,8 +31,16 @@ pub struct MlpConfig {
 
 impl MlpConfig {
     pub fn new(sizes: &[usize]) -> Self {
-        assert!(sizes.len() >= 2, "an MLP needs an input and an output size, got {sizes:?}");
-        MlpConfig { sizes: sizes.to_vec(), activation: MlpActivation::Relu, init: Init::PytorchDefault, output_init: Init::PytorchDefault }
+        assert!(
+            sizes.len() >= 2,
+            "an MLP needs an input and an output size, got {sizes:?}"
+        );
+        MlpConfig {
+            sizes: sizes.to_vec(),
+            activation: MlpActivation::Relu,
+            init: Init::PytorchDefault,
+            output_init: Init::PytorchDefault,
+        }
     }
 
     pub fn with_activation(mut self, activation: MlpActivation) -> Self {
@@ -51,13 +59,20 @@ impl MlpConfig {
         let n = self.sizes.len() - 1;
         let layers = (0..n)
             .map(|i| {
-                let init = if i + 1 == n { self.output_init } else { self.init };
+                let init = if i + 1 == n {
+                    self.output_init
+                } else {
+                    self.init
+                };
                 LinearConfig::new(self.sizes[i], self.sizes[i + 1])
                     .with_init(init)
                     .init(&join(name, &format!("layers.{i}")), rng)
             })
             .collect();
-        Mlp { layers, activation: self.activation }
+        Mlp {
+            layers,
+            activation: self.activation,
+        }
     }
 }
 
@@ -71,11 +86,16 @@ pub struct Mlp {
 impl Mlp {
     pub fn forward(&self, g: &Graph, x: &Var) -> Var {
         let last = self.layers.len() - 1;
-        self.layers.iter().enumerate().fold(x.clone(), |h, (i, layer)| match (i == last, self.activation) {
-            (true, _) => layer.forward(g, &h),
-            (false, MlpActivation::Relu) => layer.forward_act(g, &h, Activation::Relu),
-            (false, MlpActivation::Tanh) => layer.forward(g, &h).tanh(),
-        })
+        self.layers
+            .iter()
+            .enumerate()
+            .fold(x.clone(), |h, (i, layer)| {
+                match (i == last, self.activation) {
+                    (true, _) => layer.forward(g, &h),
+                    (false, MlpActivation::Relu) => layer.forward_act(g, &h, Activation::Relu),
+                    (false, MlpActivation::Tanh) => layer.forward(g, &h).tanh(),
+                }
+            })
     }
 }
 
@@ -94,7 +114,15 @@ mod tests {
     fn mlp_names_shapes_and_output() {
         let mlp = MlpConfig::new(&[3, 8, 2]).init("actor", &mut Rng::new(0));
         let names: Vec<String> = mlp.params().iter().map(|p| p.name().to_string()).collect();
-        assert_eq!(names, ["actor.layers.0.weight", "actor.layers.0.bias", "actor.layers.1.weight", "actor.layers.1.bias"]);
+        assert_eq!(
+            names,
+            [
+                "actor.layers.0.weight",
+                "actor.layers.0.bias",
+                "actor.layers.1.weight",
+                "actor.layers.1.bias"
+            ]
+        );
         let g = Graph::no_grad();
         let y = mlp.forward(&g, &g.constant(Tensor::ones(&[5, 3])));
         assert_eq!(y.shape(), &[5, 2]);

@@ -14,7 +14,10 @@ pub struct PositionalEncoding {
 
 impl PositionalEncoding {
     pub fn new(frequencies: usize) -> Self {
-        PositionalEncoding { frequencies, include_input: true }
+        PositionalEncoding {
+            frequencies,
+            include_input: true,
+        }
     }
 
     /// Output width for inputs of width `d`.
@@ -24,7 +27,12 @@ impl PositionalEncoding {
 
     /// [N, D] -> [N, output_dim(D)]. Positions are data, not parameters: no gradient is needed.
     pub fn encode(&self, x: &Tensor) -> Tensor {
-        assert_eq!(x.rank(), 2, "positional encoding of shape {:?}: expected [N, D]", x.shape());
+        assert_eq!(
+            x.rank(),
+            2,
+            "positional encoding of shape {:?}: expected [N, D]",
+            x.shape()
+        );
         let (n, d) = (x.shape()[0], x.shape()[1]);
         let width = self.output_dim(d);
         let mut out = Vec::with_capacity(n * width);
@@ -52,7 +60,26 @@ mod tests {
         assert_eq!(pe.output_dim(3), 63);
         assert_eq!(PositionalEncoding::new(4).output_dim(3), 27);
         let y = PositionalEncoding::new(2).encode(&Tensor::from_vec(vec![0.5, 1.0, 2.0], &[1, 3]));
-        let expect = [0.5, 1.0, 2.0, 0.5f32.sin(), 1f32.sin(), 2f32.sin(), 0.5f32.cos(), 1f32.cos(), 2f32.cos(), 1f32.sin(), 2f32.sin(), 4f32.sin(), 1f32.cos(), 2f32.cos(), 4f32.cos()];
-        y.data().iter().zip(expect).for_each(|(a, b)| assert!((a - b).abs() < 1e-6));
+        let expect = [
+            0.5,
+            1.0,
+            2.0,
+            0.5f32.sin(),
+            1f32.sin(),
+            2f32.sin(),
+            0.5f32.cos(),
+            1f32.cos(),
+            2f32.cos(),
+            1f32.sin(),
+            2f32.sin(),
+            4f32.sin(),
+            1f32.cos(),
+            2f32.cos(),
+            4f32.cos(),
+        ];
+        y.data()
+            .iter()
+            .zip(expect)
+            .for_each(|(a, b)| assert!((a - b).abs() < 1e-6));
     }
 }

@@ -27,12 +27,23 @@ pub struct AdamConfig {
 impl AdamConfig {
     /// Adam with PyTorch's defaults and learning rate `lr`.
     pub fn adam(lr: f32) -> Self {
-        AdamConfig { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0, decoupled: false }
+        AdamConfig {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.0,
+            decoupled: false,
+        }
     }
 
     /// AdamW with PyTorch's defaults (weight decay 0.01).
     pub fn adamw(lr: f32) -> Self {
-        AdamConfig { weight_decay: 0.01, decoupled: true, ..Self::adam(lr) }
+        AdamConfig {
+            weight_decay: 0.01,
+            decoupled: true,
+            ..Self::adam(lr)
+        }
     }
 
     pub fn with_betas(mut self, beta1: f32, beta2: f32) -> Self {
@@ -90,10 +101,18 @@ impl Adam {
                     .iter()
                     .map(|p| {
                         let n = p.value().numel();
-                        Moments { exp_avg: vec![0.0; n], exp_avg_sq: vec![0.0; n], step: 0 }
+                        Moments {
+                            exp_avg: vec![0.0; n],
+                            exp_avg_sq: vec![0.0; n],
+                            step: 0,
+                        }
                     })
                     .collect();
-                Group { params: g.params, config: g.config, state }
+                Group {
+                    params: g.params,
+                    config: g.config,
+                    state,
+                }
             })
             .collect();
         Adam { groups }
@@ -146,8 +165,14 @@ impl Adam {
             for (p, s) in g.params.iter().zip(&g.state) {
                 let shape = p.shape();
                 let name = format!("{prefix}{}", p.name());
-                out.push((format!("{name}.exp_avg"), Tensor::from_slice(&s.exp_avg, &shape)));
-                out.push((format!("{name}.exp_avg_sq"), Tensor::from_slice(&s.exp_avg_sq, &shape)));
+                out.push((
+                    format!("{name}.exp_avg"),
+                    Tensor::from_slice(&s.exp_avg, &shape),
+                ));
+                out.push((
+                    format!("{name}.exp_avg_sq"),
+                    Tensor::from_slice(&s.exp_avg_sq, &shape),
+                ));
                 // f32 holds integers exactly up to 2^24 steps; split the count to stay exact beyond.
                 let step = [(s.step >> 24) as f32, (s.step & 0xFF_FFFF) as f32];
                 out.push((format!("{name}.step"), Tensor::from_slice(&step, &[2])));
@@ -158,15 +183,25 @@ impl Adam {
 
     /// Restores the state written by [`Adam::state_tensors`]; `lookup` returns the tensor of
     /// a name, and a missing or mis-shaped entry is an error naming it.
-    pub fn load_state(&mut self, prefix: &str, lookup: impl Fn(&str) -> Option<Tensor>, source: &std::path::Path) -> Result<()> {
+    pub fn load_state(
+        &mut self,
+        prefix: &str,
+        lookup: impl Fn(&str) -> Option<Tensor>,
+        source: &std::path::Path,
+    ) -> Result<()> {
         for g in &mut self.groups {
             for (p, s) in g.params.iter().zip(&mut g.state) {
                 let name = format!("{prefix}{}", p.name());
                 let get = |suffix: &str, shape: &[usize]| -> Result<Tensor> {
                     let key = format!("{name}.{suffix}");
-                    let t = lookup(&key).ok_or_else(|| Error::invalid(source, &key, "missing optimiser state"))?;
+                    let t = lookup(&key)
+                        .ok_or_else(|| Error::invalid(source, &key, "missing optimiser state"))?;
                     if t.shape() != shape {
-                        return Err(Error::invalid(source, &key, format!("shape {:?}, expected {shape:?}", t.shape())));
+                        return Err(Error::invalid(
+                            source,
+                            &key,
+                            format!("shape {:?}, expected {shape:?}", t.shape()),
+                        ));
                     }
                     Ok(t)
                 };
@@ -188,7 +223,11 @@ fn update(w: &mut [f32], g: &[f32], s: &mut Moments, c: &AdamConfig) {
     let bc1 = 1.0 - c.beta1.powi(t);
     let bc2_sqrt = (1.0 - c.beta2.powi(t)).sqrt();
     let step_size = c.lr / bc1;
-    let decay = if c.decoupled { 1.0 - c.lr * c.weight_decay } else { 1.0 };
+    let decay = if c.decoupled {
+        1.0 - c.lr * c.weight_decay
+    } else {
+        1.0
+    };
     let l2 = if c.decoupled { 0.0 } else { c.weight_decay };
     let kernel = |(w, ((m, v), &g)): (&mut f32, ((&mut f32, &mut f32), &f32))| {
         *w *= decay;
@@ -198,9 +237,23 @@ fn update(w: &mut [f32], g: &[f32], s: &mut Moments, c: &AdamConfig) {
         *w -= step_size * *m / (v.sqrt() / bc2_sqrt + c.eps);
     };
     if w.len() >= 1 << 16 {
-        w.par_iter_mut().zip(s.exp_avg.par_iter_mut().zip(s.exp_avg_sq.par_iter_mut()).zip(g.par_iter())).for_each(kernel);
+        w.par_iter_mut()
+            .zip(
+                s.exp_avg
+                    .par_iter_mut()
+                    .zip(s.exp_avg_sq.par_iter_mut())
+                    .zip(g.par_iter()),
+            )
+            .for_each(kernel);
     } else {
-        w.iter_mut().zip(s.exp_avg.iter_mut().zip(s.exp_avg_sq.iter_mut()).zip(g.iter())).for_each(kernel);
+        w.iter_mut()
+            .zip(
+                s.exp_avg
+                    .iter_mut()
+                    .zip(s.exp_avg_sq.iter_mut())
+                    .zip(g.iter()),
+            )
+            .for_each(kernel);
     }
 }
 
@@ -220,7 +273,11 @@ mod tests {
             opt.step();
             opt.zero_grad();
         }
-        assert!(p.value().data().iter().all(|v| v.abs() < 1e-2), "{:?}", p.value().data());
+        assert!(
+            p.value().data().iter().all(|v| v.abs() < 1e-2),
+            "{:?}",
+            p.value().data()
+        );
     }
 
     #[test]
@@ -238,19 +295,31 @@ mod tests {
     fn adamw_decays_weights_without_gradient_signal() {
         let p = Param::new("x", Tensor::from_vec(vec![2.0], &[1]));
         p.accumulate_grad(&Tensor::zeros(&[1]));
-        let mut opt = Adam::new(vec![p.clone()], AdamConfig::adamw(0.1).with_weight_decay(0.5));
+        let mut opt = Adam::new(
+            vec![p.clone()],
+            AdamConfig::adamw(0.1).with_weight_decay(0.5),
+        );
         opt.step();
         assert!((p.value().item() - 2.0 * (1.0 - 0.05)).abs() < 1e-6);
     }
 
     #[test]
     fn groups_have_their_own_learning_rates() {
-        let (a, b) = (Param::new("a", Tensor::ones(&[1])), Param::new("b", Tensor::ones(&[1])));
+        let (a, b) = (
+            Param::new("a", Tensor::ones(&[1])),
+            Param::new("b", Tensor::ones(&[1])),
+        );
         a.accumulate_grad(&Tensor::ones(&[1]));
         b.accumulate_grad(&Tensor::ones(&[1]));
         let mut opt = Adam::with_groups(vec![
-            ParamGroup { params: vec![a.clone()], config: AdamConfig::adam(0.1) },
-            ParamGroup { params: vec![b.clone()], config: AdamConfig::adam(0.01) },
+            ParamGroup {
+                params: vec![a.clone()],
+                config: AdamConfig::adam(0.1),
+            },
+            ParamGroup {
+                params: vec![b.clone()],
+                config: AdamConfig::adam(0.01),
+            },
         ]);
         opt.step();
         assert!((a.value().item() - 0.9).abs() < 1e-6 && (b.value().item() - 0.99).abs() < 1e-6);

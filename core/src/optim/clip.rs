@@ -9,7 +9,12 @@ pub fn clip_grad_norm(params: &[Param], max_norm: f32) -> f32 {
     let total: f64 = params
         .iter()
         .filter_map(Param::grad)
-        .map(|g| g.data().iter().map(|&v| (v as f64) * (v as f64)).sum::<f64>())
+        .map(|g| {
+            g.data()
+                .iter()
+                .map(|&v| (v as f64) * (v as f64))
+                .sum::<f64>()
+        })
         .sum();
     let norm = total.sqrt() as f32;
     let factor = max_norm / (norm + 1e-6);

@@ -23,7 +23,11 @@ mod tests {
 
     #[test]
     fn decays_by_rate_over_steps() {
-        let s = ExponentialDecay { initial: 5e-4, rate: 0.1, steps: 500_000 };
+        let s = ExponentialDecay {
+            initial: 5e-4,
+            rate: 0.1,
+            steps: 500_000,
+        };
         assert_eq!(s.lr(0), 5e-4);
         assert!((s.lr(500_000) - 5e-5).abs() < 1e-9);
         assert!((s.lr(250_000) - 5e-4 * 0.1f32.sqrt()).abs() < 1e-9);

@@ -123,7 +123,14 @@ pub struct PluginVTable {
     /// with `seed`; writes the instance to `*handle` and sends one JSON text describing it
     /// (a head: `name, output_dim, view_dependent, detach_weights, target_key, weight`; an
     /// aux loss: `name, weight`).
-    pub create: unsafe extern "C" fn(kind: u32, name: AbiStr, config_json: AbiStr, seed: u64, handle: *mut *mut c_void, out: *const AbiSink) -> i32,
+    pub create: unsafe extern "C" fn(
+        kind: u32,
+        name: AbiStr,
+        config_json: AbiStr,
+        seed: u64,
+        handle: *mut *mut c_void,
+        out: *const AbiSink,
+    ) -> i32,
     /// Sends each parameter's name (text) and initial value (tensor j), in a fixed order.
     pub params: unsafe extern "C" fn(handle: *mut c_void, out: *const AbiSink) -> i32,
     /// Runs `op` on `inputs` with the host's current parameter values (same order as
@@ -143,20 +150,35 @@ pub struct PluginVTable {
     /// Backward of recorded call `ctx_id` with the output gradient; sends the gradient of
     /// input i as tensor i and of parameter j as tensor `n_inputs + j` (missing: zero / none).
     /// Consumes the record.
-    pub backward: unsafe extern "C" fn(handle: *mut c_void, ctx_id: u64, grad: AbiTensor, out: *const AbiSink) -> i32,
+    pub backward: unsafe extern "C" fn(
+        handle: *mut c_void,
+        ctx_id: u64,
+        grad: AbiTensor,
+        out: *const AbiSink,
+    ) -> i32,
     /// Drops recorded call `ctx_id` without backward (unknown ids are ignored).
     pub release: unsafe extern "C" fn(handle: *mut c_void, ctx_id: u64),
     /// Destroys an instance (and everything it recorded).
     pub destroy: unsafe extern "C" fn(handle: *mut c_void),
     /// Runs agent op `op` (`OP_AGENT_*`) on an agent instance with a text argument and
     /// tensor inputs; outputs go to the sink as each op documents.
-    pub agent: unsafe extern "C" fn(handle: *mut c_void, op: u32, text: AbiStr, inputs: *const AbiTensor, n_inputs: usize, out: *const AbiSink) -> i32,
+    pub agent: unsafe extern "C" fn(
+        handle: *mut c_void,
+        op: u32,
+        text: AbiStr,
+        inputs: *const AbiTensor,
+        n_inputs: usize,
+        out: *const AbiSink,
+    ) -> i32,
 }
 
 impl AbiStr {
     /// Borrows `s` for the duration of a call.
     pub fn from_str(s: &str) -> Self {
-        AbiStr { ptr: s.as_ptr(), len: s.len() }
+        AbiStr {
+            ptr: s.as_ptr(),
+            len: s.len(),
+        }
     }
 
     /// The text, lossily decoded.
@@ -174,12 +196,20 @@ impl AbiStr {
 impl AbiTensor {
     /// The absent tensor.
     pub fn absent() -> Self {
-        AbiTensor { data: std::ptr::null(), shape: std::ptr::null(), rank: 0 }
+        AbiTensor {
+            data: std::ptr::null(),
+            shape: std::ptr::null(),
+            rank: 0,
+        }
     }
 
     /// Borrows `data` with `shape` for the duration of a call.
     pub fn borrow(data: &[f32], shape: &[usize]) -> Self {
-        AbiTensor { data: data.as_ptr(), shape: shape.as_ptr(), rank: shape.len() }
+        AbiTensor {
+            data: data.as_ptr(),
+            shape: shape.as_ptr(),
+            rank: shape.len(),
+        }
     }
 
     /// Whether this is the absent tensor.
@@ -195,9 +225,17 @@ impl AbiTensor {
         if self.is_absent() {
             return None;
         }
-        let shape: &[usize] = if self.rank == 0 { &[] } else { std::slice::from_raw_parts(self.shape, self.rank) };
+        let shape: &[usize] = if self.rank == 0 {
+            &[]
+        } else {
+            std::slice::from_raw_parts(self.shape, self.rank)
+        };
         let numel: usize = shape.iter().product();
-        let data = if numel == 0 { &[][..] } else { std::slice::from_raw_parts(self.data, numel) };
+        let data = if numel == 0 {
+            &[][..]
+        } else {
+            std::slice::from_raw_parts(self.data, numel)
+        };
         Some(crate::tensor::Tensor::from_slice(data, shape))
     }
 }

@@ -13,11 +13,13 @@ use serde::Deserialize;
 
 use super::abi::*;
 use crate::autograd::{Graph, Param, Var};
-use crate::components::{Agent, AuxInputs, AuxLoss, ComponentConfig, FieldHead, Observation, Transition};
+use crate::components::{
+    Agent, AuxInputs, AuxLoss, ComponentConfig, FieldHead, Observation, Transition,
+};
+use crate::device::Device;
 use crate::error::{Error, Result};
 use crate::registry::{AgentFactory, AuxLossFactory, Entry, FieldHeadFactory, Kind, Origin};
 use crate::rng::Rng;
-use crate::device::Device;
 use crate::tensor::Tensor;
 
 /// Environment variable listing plugin directories (or library files), `:`-separated.
@@ -26,7 +28,9 @@ pub const PLUGIN_PATH_ENV: &str = "SNERL_PLUGIN_PATH";
 /// The plugin search path: the entries of `SNERL_PLUGIN_PATH`, then `extra` (the Python
 /// package passes its `snerl/plugins/` directory).
 pub fn plugin_path(extra: &[PathBuf]) -> Vec<PathBuf> {
-    let mut dirs: Vec<PathBuf> = std::env::var_os(PLUGIN_PATH_ENV).map(|v| std::env::split_paths(&v).collect()).unwrap_or_default();
+    let mut dirs: Vec<PathBuf> = std::env::var_os(PLUGIN_PATH_ENV)
+        .map(|v| std::env::split_paths(&v).collect())
+        .unwrap_or_default();
     dirs.extend(extra.iter().cloned());
     dirs.retain(|d| !d.as_os_str().is_empty());
     dirs
@@ -47,8 +51,13 @@ pub fn find_libraries(dirs: &[PathBuf]) -> Vec<PathBuf> {
             libs.push(d.clone());
             continue;
         }
-        let Ok(read) = std::fs::read_dir(d) else { continue };
-        let mut found: Vec<PathBuf> = read.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_file() && is_library(p)).collect();
+        let Ok(read) = std::fs::read_dir(d) else {
+            continue;
+        };
+        let mut found: Vec<PathBuf> = read
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_file() && is_library(p))
+            .collect();
         found.sort();
         libs.extend(found);
     }
@@ -92,9 +101,13 @@ pub struct LoadedPlugin {
 /// Loads `path`, checks its ABI version (first) and table, and reads its description.
 pub fn load(path: &Path) -> Result<Rc<LoadedPlugin>> {
     let who = path.display().to_string();
-    let perr = |message: String| Error::Plugin { plugin: who.clone(), message };
+    let perr = |message: String| Error::Plugin {
+        plugin: who.clone(),
+        message,
+    };
     // SAFETY: loading runs the library's initialisers; plugins are trusted code by design.
-    let library = unsafe { libloading::Library::new(path) }.map_err(|e| perr(format!("cannot load the library: {e}")))?;
+    let library = unsafe { libloading::Library::new(path) }
+        .map_err(|e| perr(format!("cannot load the library: {e}")))?;
     let version = unsafe { library.get::<AbiVersionFn>(VERSION_SYMBOL) }
         .map_err(|_| perr("not a snerl plugin: it exports no `snerl_plugin_abi_version` (build it with snerl_core::export_plugin!)".into()))?;
     let v = unsafe { version() };
@@ -105,7 +118,8 @@ pub fn load(path: &Path) -> Result<Rc<LoadedPlugin>> {
             crate::VERSION
         )));
     }
-    let table_fn = unsafe { library.get::<VTableFn>(VTABLE_SYMBOL) }.map_err(|_| perr("exports no `snerl_plugin_vtable`".into()))?;
+    let table_fn = unsafe { library.get::<VTableFn>(VTABLE_SYMBOL) }
+        .map_err(|_| perr("exports no `snerl_plugin_vtable`".into()))?;
     let vtable = unsafe { table_fn() };
     if vtable.is_null() {
         return Err(perr("snerl_plugin_vtable returned null".into()));
@@ -118,9 +132,18 @@ pub fn load(path: &Path) -> Result<Rc<LoadedPlugin>> {
     let mut sink = Collector::default();
     let status = unsafe { ((*vtable).describe)(&sink.abi()) };
     sink.check(status, "describe").map_err(perr)?;
-    let text = sink.texts.pop().ok_or_else(|| perr("describe sent no description".into()))?;
-    let desc: PluginDesc = serde_json::from_str(&text).map_err(|e| perr(format!("description is not valid JSON ({e}): {text}")))?;
-    Ok(Rc::new(LoadedPlugin { path: path.to_path_buf(), desc, vtable, _library: library }))
+    let text = sink
+        .texts
+        .pop()
+        .ok_or_else(|| perr("describe sent no description".into()))?;
+    let desc: PluginDesc = serde_json::from_str(&text)
+        .map_err(|e| perr(format!("description is not valid JSON ({e}): {text}")))?;
+    Ok(Rc::new(LoadedPlugin {
+        path: path.to_path_buf(),
+        desc,
+        vtable,
+        _library: library,
+    }))
 }
 
 impl LoadedPlugin {
@@ -135,12 +158,18 @@ impl LoadedPlugin {
     }
 
     fn error(&self, message: String) -> Error {
-        Error::Plugin { plugin: format!("{} ({})", self.desc.plugin, self.path.display()), message }
+        Error::Plugin {
+            plugin: format!("{} ({})", self.desc.plugin, self.path.display()),
+            message,
+        }
     }
 
     /// Registry entries of its components (unknown kinds are skipped).
     pub fn entries(&self) -> Vec<Entry> {
-        let origin = Origin::Plugin { path: self.path.clone(), plugin: self.desc.plugin.clone() };
+        let origin = Origin::Plugin {
+            path: self.path.clone(),
+            plugin: self.desc.plugin.clone(),
+        };
         let kind = |k: &str| match k {
             "field_head" => Some(Kind::FieldHead),
             "aux_loss" => Some(Kind::AuxLoss),
@@ -151,22 +180,50 @@ impl LoadedPlugin {
             .components
             .iter()
             .filter_map(|c| {
-                Some(Entry { name: c.name.clone(), kind: kind(&c.kind)?, version: self.desc.version.clone(), origin: origin.clone(), description: c.description.clone() })
+                Some(Entry {
+                    name: c.name.clone(),
+                    kind: kind(&c.kind)?,
+                    version: self.desc.version.clone(),
+                    origin: origin.clone(),
+                    description: c.description.clone(),
+                })
             })
             .collect()
     }
 
     /// Creates component `name`: the instance, its JSON info and its parameters (owned by
     /// the host from now on).
-    fn create(self: &Rc<Self>, kind: u32, name: &str, config: &ComponentConfig, rng: &mut Rng) -> Result<(Rc<Instance>, serde_json::Value, Vec<Param>)> {
+    fn create(
+        self: &Rc<Self>,
+        kind: u32,
+        name: &str,
+        config: &ComponentConfig,
+        rng: &mut Rng,
+    ) -> Result<(Rc<Instance>, serde_json::Value, Vec<Param>)> {
         let config_json = config.to_string();
         let mut sink = Collector::default();
         let mut handle: *mut c_void = std::ptr::null_mut();
-        let status = unsafe { (self.table().create)(kind, AbiStr::from_str(name), AbiStr::from_str(&config_json), rng.next_u64(), &mut handle, &sink.abi()) };
-        sink.check(status, &format!("creating {name}")).map_err(|m| self.error(m))?;
-        let instance = Rc::new(Instance { plugin: self.clone(), handle, name: name.to_string() });
+        let status = unsafe {
+            (self.table().create)(
+                kind,
+                AbiStr::from_str(name),
+                AbiStr::from_str(&config_json),
+                rng.next_u64(),
+                &mut handle,
+                &sink.abi(),
+            )
+        };
+        sink.check(status, &format!("creating {name}"))
+            .map_err(|m| self.error(m))?;
+        let instance = Rc::new(Instance {
+            plugin: self.clone(),
+            handle,
+            name: name.to_string(),
+        });
         let info_text = sink.texts.pop().unwrap_or_default();
-        let info = serde_json::from_str(&info_text).map_err(|e| self.error(format!("{name}: info is not valid JSON ({e}): {info_text}")))?;
+        let info = serde_json::from_str(&info_text).map_err(|e| {
+            self.error(format!("{name}: info is not valid JSON ({e}): {info_text}"))
+        })?;
         let params = instance.params()?;
         Ok((instance, info, params))
     }
@@ -174,19 +231,25 @@ impl LoadedPlugin {
     /// A registry factory for field head `name`.
     pub fn field_head_factory(self: &Rc<Self>, name: &str) -> FieldHeadFactory {
         let (plugin, name) = (self.clone(), name.to_string());
-        Rc::new(move |config, rng| Ok(Box::new(PluginHead::create(&plugin, &name, config, rng)?) as Box<dyn FieldHead>))
+        Rc::new(move |config, rng| {
+            Ok(Box::new(PluginHead::create(&plugin, &name, config, rng)?) as Box<dyn FieldHead>)
+        })
     }
 
     /// A registry factory for agent `name`.
     pub fn agent_factory(self: &Rc<Self>, name: &str) -> AgentFactory {
         let (plugin, name) = (self.clone(), name.to_string());
-        Rc::new(move |config| Ok(Box::new(PluginAgent::create(&plugin, &name, config)?) as Box<dyn Agent>))
+        Rc::new(move |config| {
+            Ok(Box::new(PluginAgent::create(&plugin, &name, config)?) as Box<dyn Agent>)
+        })
     }
 
     /// A registry factory for aux loss `name`.
     pub fn aux_loss_factory(self: &Rc<Self>, name: &str) -> AuxLossFactory {
         let (plugin, name) = (self.clone(), name.to_string());
-        Rc::new(move |config, rng| Ok(Box::new(PluginAuxLoss::create(&plugin, &name, config, rng)?) as Box<dyn AuxLoss>))
+        Rc::new(move |config, rng| {
+            Ok(Box::new(PluginAuxLoss::create(&plugin, &name, config, rng)?) as Box<dyn AuxLoss>)
+        })
     }
 }
 
@@ -200,7 +263,11 @@ struct Collector {
 
 unsafe extern "C" fn sink_text(ctx: *mut c_void, text: AbiStr) {
     // A panic must not unwind into the plugin: catch it (only allocation can fail here).
-    let _ = catch_unwind(AssertUnwindSafe(|| (*(ctx as *mut Collector)).texts.push(text.to_string_lossy())));
+    let _ = catch_unwind(AssertUnwindSafe(|| {
+        (*(ctx as *mut Collector))
+            .texts
+            .push(text.to_string_lossy())
+    }));
 }
 
 unsafe extern "C" fn sink_tensor(ctx: *mut c_void, index: usize, tensor: AbiTensor) {
@@ -212,13 +279,20 @@ unsafe extern "C" fn sink_tensor(ctx: *mut c_void, index: usize, tensor: AbiTens
 }
 
 unsafe extern "C" fn sink_error(ctx: *mut c_void, message: AbiStr) {
-    let _ = catch_unwind(AssertUnwindSafe(|| (*(ctx as *mut Collector)).error = Some(message.to_string_lossy())));
+    let _ = catch_unwind(AssertUnwindSafe(|| {
+        (*(ctx as *mut Collector)).error = Some(message.to_string_lossy())
+    }));
 }
 
 impl Collector {
     /// The sink handed to one call; `self` must outlive the call.
     fn abi(&mut self) -> AbiSink {
-        AbiSink { ctx: self as *mut Collector as *mut c_void, text: sink_text, tensor: sink_tensor, error: sink_error }
+        AbiSink {
+            ctx: self as *mut Collector as *mut c_void,
+            text: sink_text,
+            tensor: sink_tensor,
+            error: sink_error,
+        }
     }
 
     /// `Err(message)` unless `status` is OK.
@@ -264,34 +338,75 @@ impl Instance {
     fn params(&self) -> Result<Vec<Param>> {
         let mut sink = Collector::default();
         let status = unsafe { (self.plugin.table().params)(self.handle, &sink.abi()) };
-        sink.check(status, &format!("{}: params", self.name)).map_err(|m| self.plugin.error(m))?;
+        sink.check(status, &format!("{}: params", self.name))
+            .map_err(|m| self.plugin.error(m))?;
         let names = std::mem::take(&mut sink.texts);
         names
             .into_iter()
             .enumerate()
             .map(|(j, name)| {
-                let value = sink.tensors.remove(&j).ok_or_else(|| self.plugin.error(format!("{}: parameter {name} has no value", self.name)))?;
+                let value = sink.tensors.remove(&j).ok_or_else(|| {
+                    self.plugin
+                        .error(format!("{}: parameter {name} has no value", self.name))
+                })?;
                 Ok(Param::new(name, value))
             })
             .collect()
     }
 
     /// Runs `op`; returns the output and, when `record`, the record for backward.
-    fn call(self: &Rc<Self>, op: u32, inputs: &[Option<Tensor>], params: &[Tensor], record: bool) -> Result<(Tensor, Option<Record>)> {
+    fn call(
+        self: &Rc<Self>,
+        op: u32,
+        inputs: &[Option<Tensor>],
+        params: &[Tensor],
+        record: bool,
+    ) -> Result<(Tensor, Option<Record>)> {
         // Borrowed, not copied: the plugin copies what it keeps (host tensors on another
         // device come to the CPU first).
-        let in_cpu: Vec<Option<Tensor>> = inputs.iter().map(|t| t.as_ref().map(|t| t.to_device(&Device::Cpu))).collect();
+        let in_cpu: Vec<Option<Tensor>> = inputs
+            .iter()
+            .map(|t| t.as_ref().map(|t| t.to_device(&Device::Cpu)))
+            .collect();
         let p_cpu: Vec<Tensor> = params.iter().map(|t| t.to_device(&Device::Cpu)).collect();
-        let abi_in: Vec<AbiTensor> = in_cpu.iter().map(|t| t.as_ref().map_or(AbiTensor::absent(), |t| AbiTensor::borrow(t.data(), t.shape()))).collect();
-        let abi_p: Vec<AbiTensor> = p_cpu.iter().map(|t| AbiTensor::borrow(t.data(), t.shape())).collect();
+        let abi_in: Vec<AbiTensor> = in_cpu
+            .iter()
+            .map(|t| {
+                t.as_ref().map_or(AbiTensor::absent(), |t| {
+                    AbiTensor::borrow(t.data(), t.shape())
+                })
+            })
+            .collect();
+        let abi_p: Vec<AbiTensor> = p_cpu
+            .iter()
+            .map(|t| AbiTensor::borrow(t.data(), t.shape()))
+            .collect();
         let mut sink = Collector::default();
         let mut id = 0u64;
         let status = unsafe {
-            (self.plugin.table().call)(self.handle, op, abi_in.as_ptr(), abi_in.len(), abi_p.as_ptr(), abi_p.len(), record as u8, &mut id, &sink.abi())
+            (self.plugin.table().call)(
+                self.handle,
+                op,
+                abi_in.as_ptr(),
+                abi_in.len(),
+                abi_p.as_ptr(),
+                abi_p.len(),
+                record as u8,
+                &mut id,
+                &sink.abi(),
+            )
         };
-        sink.check(status, &format!("{} {}", self.name, op_name(op))).map_err(|m| self.plugin.error(m))?;
-        let out = sink.tensors.remove(&0).ok_or_else(|| self.plugin.error(format!("{} {}: no output", self.name, op_name(op))))?;
-        let rec = record.then(|| Record { instance: self.clone(), id, consumed: Cell::new(false) });
+        sink.check(status, &format!("{} {}", self.name, op_name(op)))
+            .map_err(|m| self.plugin.error(m))?;
+        let out = sink.tensors.remove(&0).ok_or_else(|| {
+            self.plugin
+                .error(format!("{} {}: no output", self.name, op_name(op)))
+        })?;
+        let rec = record.then(|| Record {
+            instance: self.clone(),
+            id,
+            consumed: Cell::new(false),
+        });
         Ok((out, rec))
     }
 }
@@ -303,8 +418,16 @@ impl Record {
         let grad = grad.to_device(&Device::Cpu);
         let mut sink = Collector::default();
         let inst = &self.instance;
-        let status = unsafe { (inst.plugin.table().backward)(inst.handle, self.id, AbiTensor::borrow(grad.data(), grad.shape()), &sink.abi()) };
-        sink.check(status, &format!("{} backward", inst.name)).map_err(|m| inst.plugin.error(m))?;
+        let status = unsafe {
+            (inst.plugin.table().backward)(
+                inst.handle,
+                self.id,
+                AbiTensor::borrow(grad.data(), grad.shape()),
+                &sink.abi(),
+            )
+        };
+        sink.check(status, &format!("{} backward", inst.name))
+            .map_err(|m| inst.plugin.error(m))?;
         Ok(sink.tensors)
     }
 }
@@ -330,7 +453,14 @@ fn op_name(op: u32) -> &'static str {
 /// Records a plugin op in the host graph. `diff` are the differentiable inputs (plugin input
 /// indices `0..diff.len()`), `n_inputs` the op's input count; parameter j's gradient is the
 /// plugin's tensor `n_inputs + j`.
-fn run_op(instance: &Rc<Instance>, g: &Graph, op: u32, diff: &[&Var], extra: Vec<Option<Tensor>>, params: &[Param]) -> Result<Var> {
+fn run_op(
+    instance: &Rc<Instance>,
+    g: &Graph,
+    op: u32,
+    diff: &[&Var],
+    extra: Vec<Option<Tensor>>,
+    params: &[Param],
+) -> Result<Var> {
     let pvars: Vec<Var> = params.iter().map(|p| g.param(p)).collect();
     let mut parents: Vec<&Var> = diff.to_vec();
     parents.extend(pvars.iter());
@@ -341,15 +471,28 @@ fn run_op(instance: &Rc<Instance>, g: &Graph, op: u32, diff: &[&Var], extra: Vec
     let n_diff = diff.len();
     let values: Vec<Tensor> = pvars.iter().map(|v| v.value().clone()).collect();
     let (out, rec) = instance.call(op, &inputs, &values, record)?;
-    let Some(rec) = rec else { return Ok(g.constant(out)) };
+    let Some(rec) = rec else {
+        return Ok(g.constant(out));
+    };
     let rec = RefCell::new(Some(rec));
     Ok(g.custom(&parents, out, move |grad, needs| {
-        let rec = rec.borrow_mut().take().expect("plugin op backward runs once");
+        let rec = rec
+            .borrow_mut()
+            .take()
+            .expect("plugin op backward runs once");
         let mut grads = rec.backward(grad).unwrap_or_else(|e| panic!("{e}"));
         (0..needs.len())
             .map(|k| {
-                let index = if k < n_diff { k } else { n_inputs + (k - n_diff) };
-                if needs[k] { grads.remove(&index) } else { None }
+                let index = if k < n_diff {
+                    k
+                } else {
+                    n_inputs + (k - n_diff)
+                };
+                if needs[k] {
+                    grads.remove(&index)
+                } else {
+                    None
+                }
             })
             .collect()
     }))
@@ -378,30 +521,78 @@ pub struct PluginHead {
 
 impl PluginHead {
     /// Creates field head `name` of `plugin`.
-    pub fn create(plugin: &Rc<LoadedPlugin>, name: &str, config: &ComponentConfig, rng: &mut Rng) -> Result<Self> {
+    pub fn create(
+        plugin: &Rc<LoadedPlugin>,
+        name: &str,
+        config: &ComponentConfig,
+        rng: &mut Rng,
+    ) -> Result<Self> {
         let (instance, info, params) = plugin.create(KIND_FIELD_HEAD, name, config, rng)?;
-        let info = serde_json::from_value(info).map_err(|e| plugin.error(format!("{name}: head info: {e}")))?;
-        Ok(PluginHead { instance, info, params })
+        let info = serde_json::from_value(info)
+            .map_err(|e| plugin.error(format!("{name}: head info: {e}")))?;
+        Ok(PluginHead {
+            instance,
+            info,
+            params,
+        })
     }
 
     /// [`FieldHead::forward`] that reports plugin failures as errors.
-    pub fn try_forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Result<Var> {
-        run_op(&self.instance, g, OP_HEAD_FORWARD, &[feature], vec![directions.cloned()], &self.params)
+    pub fn try_forward(
+        &self,
+        g: &Graph,
+        feature: &Var,
+        directions: Option<&Tensor>,
+    ) -> Result<Var> {
+        run_op(
+            &self.instance,
+            g,
+            OP_HEAD_FORWARD,
+            &[feature],
+            vec![directions.cloned()],
+            &self.params,
+        )
     }
 
     /// [`FieldHead::forward_hidden`] that reports plugin failures as errors.
-    pub fn try_forward_hidden(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Result<Var> {
-        run_op(&self.instance, g, OP_HEAD_HIDDEN, &[feature], vec![directions.cloned()], &self.params)
+    pub fn try_forward_hidden(
+        &self,
+        g: &Graph,
+        feature: &Var,
+        directions: Option<&Tensor>,
+    ) -> Result<Var> {
+        run_op(
+            &self.instance,
+            g,
+            OP_HEAD_HIDDEN,
+            &[feature],
+            vec![directions.cloned()],
+            &self.params,
+        )
     }
 
     /// [`FieldHead::project`] that reports plugin failures as errors.
     pub fn try_project(&self, g: &Graph, hidden: &Var, acc: &Tensor) -> Result<Var> {
-        run_op(&self.instance, g, OP_HEAD_PROJECT, &[hidden], vec![Some(acc.clone())], &self.params)
+        run_op(
+            &self.instance,
+            g,
+            OP_HEAD_PROJECT,
+            &[hidden],
+            vec![Some(acc.clone())],
+            &self.params,
+        )
     }
 
     /// [`FieldHead::loss`] that reports plugin failures as errors.
     pub fn try_loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Result<Var> {
-        run_op(&self.instance, g, OP_HEAD_LOSS, &[rendered], vec![Some(target.clone())], &self.params)
+        run_op(
+            &self.instance,
+            g,
+            OP_HEAD_LOSS,
+            &[rendered],
+            vec![Some(target.clone())],
+            &self.params,
+        )
     }
 }
 
@@ -427,10 +618,12 @@ impl FieldHead for PluginHead {
     /// Panics (in the host, with the plugin's message) if the plugin fails; use
     /// [`PluginHead::try_forward`] to get an error instead.
     fn forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
-        self.try_forward(g, feature, directions).unwrap_or_else(|e| panic!("{e}"))
+        self.try_forward(g, feature, directions)
+            .unwrap_or_else(|e| panic!("{e}"))
     }
     fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Var {
-        self.try_loss(g, rendered, target).unwrap_or_else(|e| panic!("{e}"))
+        self.try_loss(g, rendered, target)
+            .unwrap_or_else(|e| panic!("{e}"))
     }
     fn params(&self) -> Vec<Param> {
         self.params.clone()
@@ -439,10 +632,12 @@ impl FieldHead for PluginHead {
         self.info.linear_tail
     }
     fn forward_hidden(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
-        self.try_forward_hidden(g, feature, directions).unwrap_or_else(|e| panic!("{e}"))
+        self.try_forward_hidden(g, feature, directions)
+            .unwrap_or_else(|e| panic!("{e}"))
     }
     fn project(&self, g: &Graph, hidden: &Var, acc: &Tensor) -> Var {
-        self.try_project(g, hidden, acc).unwrap_or_else(|e| panic!("{e}"))
+        self.try_project(g, hidden, acc)
+            .unwrap_or_else(|e| panic!("{e}"))
     }
 }
 
@@ -461,15 +656,32 @@ pub struct PluginAuxLoss {
 
 impl PluginAuxLoss {
     /// Creates aux loss `name` of `plugin`.
-    pub fn create(plugin: &Rc<LoadedPlugin>, name: &str, config: &ComponentConfig, rng: &mut Rng) -> Result<Self> {
+    pub fn create(
+        plugin: &Rc<LoadedPlugin>,
+        name: &str,
+        config: &ComponentConfig,
+        rng: &mut Rng,
+    ) -> Result<Self> {
         let (instance, info, params) = plugin.create(KIND_AUX_LOSS, name, config, rng)?;
-        let info = serde_json::from_value(info).map_err(|e| plugin.error(format!("{name}: aux loss info: {e}")))?;
-        Ok(PluginAuxLoss { instance, info, params })
+        let info = serde_json::from_value(info)
+            .map_err(|e| plugin.error(format!("{name}: aux loss info: {e}")))?;
+        Ok(PluginAuxLoss {
+            instance,
+            info,
+            params,
+        })
     }
 
     /// [`AuxLoss::loss`] that reports plugin failures as errors.
     pub fn try_loss(&self, g: &Graph, inputs: &AuxInputs<'_>) -> Result<Var> {
-        run_op(&self.instance, g, OP_AUX_LOSS, &[inputs.per_view, inputs.z], vec![], &self.params)
+        run_op(
+            &self.instance,
+            g,
+            OP_AUX_LOSS,
+            &[inputs.per_view, inputs.z],
+            vec![],
+            &self.params,
+        )
     }
 }
 
@@ -499,24 +711,46 @@ impl PluginAgent {
     pub fn create(plugin: &Rc<LoadedPlugin>, name: &str, config: &ComponentConfig) -> Result<Self> {
         // Agents seed themselves from their config; the create seed is unused.
         let (instance, _, _) = plugin.create(KIND_AGENT, name, config, &mut Rng::new(0))?;
-        Ok(PluginAgent { instance, name: name.to_string() })
+        Ok(PluginAgent {
+            instance,
+            name: name.to_string(),
+        })
     }
 
     /// Runs agent op `op`; returns what the plugin sent.
     fn run(&self, op: u32, text: &str, inputs: &[Tensor]) -> Result<Collector> {
         let cpu: Vec<Tensor> = inputs.iter().map(|t| t.to_device(&Device::Cpu)).collect();
-        let abi: Vec<AbiTensor> = cpu.iter().map(|t| AbiTensor::borrow(t.data(), t.shape())).collect();
+        let abi: Vec<AbiTensor> = cpu
+            .iter()
+            .map(|t| AbiTensor::borrow(t.data(), t.shape()))
+            .collect();
         let mut sink = Collector::default();
         let inst = &self.instance;
-        let status = unsafe { (inst.plugin.table().agent)(inst.handle, op, AbiStr::from_str(text), abi.as_ptr(), abi.len(), &sink.abi()) };
-        sink.check(status, &format!("agent {} {}", self.name, op_name(op))).map_err(|m| inst.plugin.error(m))?;
+        let status = unsafe {
+            (inst.plugin.table().agent)(
+                inst.handle,
+                op,
+                AbiStr::from_str(text),
+                abi.as_ptr(),
+                abi.len(),
+                &sink.abi(),
+            )
+        };
+        sink.check(status, &format!("agent {} {}", self.name, op_name(op)))
+            .map_err(|m| inst.plugin.error(m))?;
         Ok(sink)
     }
 
     fn json(&self, op: u32) -> Result<serde_json::Value> {
         let mut sink = self.run(op, "", &[])?;
         let text = sink.texts.pop().unwrap_or_default();
-        serde_json::from_str(&text).map_err(|e| self.instance.plugin.error(format!("agent {} {}: not JSON ({e}): {text}", self.name, op_name(op))))
+        serde_json::from_str(&text).map_err(|e| {
+            self.instance.plugin.error(format!(
+                "agent {} {}: not JSON ({e}): {text}",
+                self.name,
+                op_name(op)
+            ))
+        })
     }
 }
 
@@ -527,7 +761,10 @@ fn observation_tensors(obs: &Observation<'_>) -> Vec<Tensor> {
         Observation::Frames(f) => {
             let [b, k, v, h, w] = f.shape;
             let images: Vec<f32> = f.images.iter().map(|&x| x as f32).collect();
-            vec![Tensor::from_vec(images, &[b, k, v, h, w, 3]), Tensor::from_slice(f.poses, &[b, k, v, 4, 4])]
+            vec![
+                Tensor::from_vec(images, &[b, k, v, h, w, 3]),
+                Tensor::from_slice(f.poses, &[b, k, v, 4, 4]),
+            ]
         }
     }
 }
@@ -538,8 +775,16 @@ impl Agent for PluginAgent {
     }
 
     fn act(&mut self, observation: &Observation<'_>, deterministic: bool) -> Result<Tensor> {
-        let mut sink = self.run(OP_AGENT_ACT, if deterministic { "deterministic" } else { "" }, &observation_tensors(observation))?;
-        sink.tensors.remove(&0).ok_or_else(|| self.instance.plugin.error(format!("agent {} act: no action", self.name)))
+        let mut sink = self.run(
+            OP_AGENT_ACT,
+            if deterministic { "deterministic" } else { "" },
+            &observation_tensors(observation),
+        )?;
+        sink.tensors.remove(&0).ok_or_else(|| {
+            self.instance
+                .plugin
+                .error(format!("agent {} act: no action", self.name))
+        })
     }
 
     fn observe(&mut self, t: &Transition<'_>) -> Result<()> {
@@ -547,7 +792,12 @@ impl Agent for PluginAgent {
         inputs.push(Tensor::from_slice(t.action, &[t.action.len()]));
         inputs.push(Tensor::from_vec(vec![t.reward], &[1]));
         inputs.extend(observation_tensors(&t.next_observation));
-        self.run(OP_AGENT_OBSERVE, if t.terminal { "terminal" } else { "" }, &inputs).map(|_| ())
+        self.run(
+            OP_AGENT_OBSERVE,
+            if t.terminal { "terminal" } else { "" },
+            &inputs,
+        )
+        .map(|_| ())
     }
 
     fn updates_due(&self) -> usize {
@@ -556,26 +806,37 @@ impl Agent for PluginAgent {
 
     fn update(&mut self) -> Result<BTreeMap<String, f32>> {
         let v = self.json(OP_AGENT_UPDATE)?;
-        serde_json::from_value(v).map_err(|e| self.instance.plugin.error(format!("agent {} update: metrics {e}", self.name)))
+        serde_json::from_value(v).map_err(|e| {
+            self.instance
+                .plugin
+                .error(format!("agent {} update: metrics {e}", self.name))
+        })
     }
 
     /// The plugin's info; a failing call gives `{"error": message}`.
     fn info(&self) -> serde_json::Value {
-        self.json(OP_AGENT_INFO).unwrap_or_else(|e| serde_json::json!({"error": e.to_string()}))
+        self.json(OP_AGENT_INFO)
+            .unwrap_or_else(|e| serde_json::json!({"error": e.to_string()}))
     }
 
     fn state_tensors(&self) -> Vec<(String, Tensor)> {
         match self.run(OP_AGENT_STATE, "", &[]) {
-            Ok(mut sink) => std::mem::take(&mut sink.texts).into_iter().enumerate().filter_map(|(j, n)| Some((n, sink.tensors.remove(&j)?))).collect(),
+            Ok(mut sink) => std::mem::take(&mut sink.texts)
+                .into_iter()
+                .enumerate()
+                .filter_map(|(j, n)| Some((n, sink.tensors.remove(&j)?)))
+                .collect(),
             Err(_) => Vec::new(),
         }
     }
 
     fn save(&self, path: &Path) -> Result<()> {
-        self.run(OP_AGENT_SAVE, &path.to_string_lossy(), &[]).map(|_| ())
+        self.run(OP_AGENT_SAVE, &path.to_string_lossy(), &[])
+            .map(|_| ())
     }
 
     fn load(&mut self, path: &Path) -> Result<()> {
-        self.run(OP_AGENT_LOAD, &path.to_string_lossy(), &[]).map(|_| ())
+        self.run(OP_AGENT_LOAD, &path.to_string_lossy(), &[])
+            .map(|_| ())
     }
 }

@@ -12,4 +12,7 @@ pub mod abi;
 pub mod host;
 pub mod sdk;
 
-pub use host::{find_libraries, load, plugin_path, LoadedPlugin, PluginAuxLoss, PluginHead, PluginLoadReport, PLUGIN_PATH_ENV};
+pub use host::{
+    find_libraries, load, plugin_path, LoadedPlugin, PluginAuxLoss, PluginHead, PluginLoadReport,
+    PLUGIN_PATH_ENV,
+};

@@ -24,7 +24,9 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use super::abi::*;
 use crate::autograd::{Graph, Param, Var};
-use crate::components::{Agent, AuxInputs, AuxLoss, ComponentConfig, FieldHead, Frames, Observation, Transition};
+use crate::components::{
+    Agent, AuxInputs, AuxLoss, ComponentConfig, FieldHead, Frames, Observation, Transition,
+};
 use crate::error::Result;
 use crate::rng::Rng;
 use crate::tensor::Tensor;
@@ -150,7 +152,9 @@ unsafe extern "C" fn describe<P: PluginDef>(out: *const AbiSink) -> i32 {
         let info = P::info();
         let heads = info.field_heads.iter().map(|h| serde_json::json!({"kind": "field_head", "name": h.name, "description": h.description}));
         let aux = info.aux_losses.iter().map(|a| serde_json::json!({"kind": "aux_loss", "name": a.name, "description": a.description}));
-        let agents = info.agents.iter().map(|a| serde_json::json!({"kind": "agent", "name": a.name, "description": a.description}));
+        let agents = info.agents.iter().map(
+            |a| serde_json::json!({"kind": "agent", "name": a.name, "description": a.description}),
+        );
         let desc = serde_json::json!({
             "plugin": info.name, "version": info.version, "core_version": crate::VERSION,
             "components": heads.chain(aux).chain(agents).collect::<Vec<_>>(),
@@ -160,23 +164,44 @@ unsafe extern "C" fn describe<P: PluginDef>(out: *const AbiSink) -> i32 {
     })
 }
 
-unsafe extern "C" fn create<P: PluginDef>(kind: u32, name: AbiStr, config_json: AbiStr, seed: u64, handle: *mut *mut c_void, out: *const AbiSink) -> i32 {
+unsafe extern "C" fn create<P: PluginDef>(
+    kind: u32,
+    name: AbiStr,
+    config_json: AbiStr,
+    seed: u64,
+    handle: *mut *mut c_void,
+    out: *const AbiSink,
+) -> i32 {
     guard(out, || {
         let (name, config_text) = (name.to_string_lossy(), config_json.to_string_lossy());
-        let config: ComponentConfig = serde_json::from_str(&config_text).map_err(|e| plugin_error(format!("config of {name} is not JSON: {e}")))?;
+        let config: ComponentConfig = serde_json::from_str(&config_text)
+            .map_err(|e| plugin_error(format!("config of {name} is not JSON: {e}")))?;
         let mut rng = Rng::new(seed);
         let info = P::info();
         let component = match kind {
             KIND_FIELD_HEAD => {
-                let decl = info.field_heads.iter().find(|h| h.name == name).ok_or_else(|| plugin_error(format!("{} has no field head {name}", info.name)))?;
+                let decl = info
+                    .field_heads
+                    .iter()
+                    .find(|h| h.name == name)
+                    .ok_or_else(|| {
+                        plugin_error(format!("{} has no field head {name}", info.name))
+                    })?;
                 Component::Head((decl.create)(&config, &mut rng)?)
             }
             KIND_AUX_LOSS => {
-                let decl = info.aux_losses.iter().find(|a| a.name == name).ok_or_else(|| plugin_error(format!("{} has no aux loss {name}", info.name)))?;
+                let decl = info
+                    .aux_losses
+                    .iter()
+                    .find(|a| a.name == name)
+                    .ok_or_else(|| plugin_error(format!("{} has no aux loss {name}", info.name)))?;
                 Component::Aux((decl.create)(&config, &mut rng)?)
             }
             KIND_AGENT => {
-                let decl = info.agents.iter().find(|a| a.name == name).ok_or_else(|| plugin_error(format!("{} has no agent {name}", info.name)))?;
+                let decl =
+                    info.agents.iter().find(|a| a.name == name).ok_or_else(|| {
+                        plugin_error(format!("{} has no agent {name}", info.name))
+                    })?;
                 Component::Agent(RefCell::new((decl.create)(&config)?))
             }
             k => return Err(plugin_error(format!("unknown component kind {k}"))),
@@ -188,11 +213,19 @@ unsafe extern "C" fn create<P: PluginDef>(kind: u32, name: AbiStr, config_json: 
                     "linear_tail": h.linear_tail()}),
                 h.params(),
             ),
-            Component::Aux(a) => (serde_json::json!({"name": a.name(), "weight": a.weight()}), a.params()),
+            Component::Aux(a) => (
+                serde_json::json!({"name": a.name(), "weight": a.weight()}),
+                a.params(),
+            ),
             Component::Agent(a) => (a.borrow().info(), vec![]),
         };
         send_text(out, &info_json.to_string());
-        let instance = Box::new(Instance { component, params, saved: RefCell::default(), next_id: Cell::new(1) });
+        let instance = Box::new(Instance {
+            component,
+            params,
+            saved: RefCell::default(),
+            next_id: Cell::new(1),
+        });
         *handle = Box::into_raw(instance) as *mut c_void;
         Ok(())
     })
@@ -215,12 +248,23 @@ unsafe extern "C" fn params_fn(handle: *mut c_void, out: *const AbiSink) -> i32 
 /// Copies the host's parameter values into the plugin's parameters (same order, same shapes).
 fn set_params(inst: &Instance, values: &[Option<Tensor>]) -> Result<()> {
     if values.len() != inst.params.len() {
-        return Err(plugin_error(format!("given {} parameter values, the component has {}", values.len(), inst.params.len())));
+        return Err(plugin_error(format!(
+            "given {} parameter values, the component has {}",
+            values.len(),
+            inst.params.len()
+        )));
     }
     for (p, v) in inst.params.iter().zip(values) {
-        let v = v.as_ref().ok_or_else(|| plugin_error(format!("parameter {} given no value", p.name())))?;
+        let v = v
+            .as_ref()
+            .ok_or_else(|| plugin_error(format!("parameter {} given no value", p.name())))?;
         if v.shape() != p.shape().as_slice() {
-            return Err(plugin_error(format!("parameter {}: given shape {:?}, expected {:?}", p.name(), v.shape(), p.shape())));
+            return Err(plugin_error(format!(
+                "parameter {}: given shape {:?}, expected {:?}",
+                p.name(),
+                v.shape(),
+                p.shape()
+            )));
         }
         p.set_value(v.clone());
     }
@@ -228,16 +272,28 @@ fn set_params(inst: &Instance, values: &[Option<Tensor>]) -> Result<()> {
 }
 
 fn required(inputs: &[Option<Tensor>], i: usize, what: &str) -> Result<Tensor> {
-    inputs.get(i).cloned().flatten().ok_or_else(|| plugin_error(format!("input {i} ({what}) is missing")))
+    inputs
+        .get(i)
+        .cloned()
+        .flatten()
+        .ok_or_else(|| plugin_error(format!("input {i} ({what}) is missing")))
 }
 
 /// Runs `op` on a graph; returns the output and the input variables.
-fn run(inst: &Instance, g: &Graph, op: u32, inputs: &[Option<Tensor>]) -> Result<(Var, Vec<Option<Var>>)> {
+fn run(
+    inst: &Instance,
+    g: &Graph,
+    op: u32,
+    inputs: &[Option<Tensor>],
+) -> Result<(Var, Vec<Option<Var>>)> {
     match (&inst.component, op) {
         (Component::Head(h), OP_HEAD_FORWARD) => {
             let feature = g.input(required(inputs, 0, "feature")?);
             let dirs = inputs.get(1).cloned().flatten();
-            Ok((h.forward(g, &feature, dirs.as_ref()), vec![Some(feature), None]))
+            Ok((
+                h.forward(g, &feature, dirs.as_ref()),
+                vec![Some(feature), None],
+            ))
         }
         (Component::Head(h), OP_HEAD_LOSS) => {
             let rendered = g.input(required(inputs, 0, "rendered")?);
@@ -247,7 +303,10 @@ fn run(inst: &Instance, g: &Graph, op: u32, inputs: &[Option<Tensor>]) -> Result
         (Component::Head(h), OP_HEAD_HIDDEN) if h.linear_tail().is_some() => {
             let feature = g.input(required(inputs, 0, "feature")?);
             let dirs = inputs.get(1).cloned().flatten();
-            Ok((h.forward_hidden(g, &feature, dirs.as_ref()), vec![Some(feature), None]))
+            Ok((
+                h.forward_hidden(g, &feature, dirs.as_ref()),
+                vec![Some(feature), None],
+            ))
         }
         (Component::Head(h), OP_HEAD_PROJECT) if h.linear_tail().is_some() => {
             let hidden = g.input(required(inputs, 0, "hidden")?);
@@ -257,34 +316,71 @@ fn run(inst: &Instance, g: &Graph, op: u32, inputs: &[Option<Tensor>]) -> Result
         (Component::Aux(a), OP_AUX_LOSS) => {
             let per_view = g.input(required(inputs, 0, "per_view")?);
             let z = g.input(required(inputs, 1, "z")?);
-            let loss = a.loss(g, &AuxInputs { per_view: &per_view, z: &z });
+            let loss = a.loss(
+                g,
+                &AuxInputs {
+                    per_view: &per_view,
+                    z: &z,
+                },
+            );
             Ok((loss, vec![Some(per_view), Some(z)]))
         }
-        (_, op) => Err(plugin_error(format!("op {op} does not apply to this component"))),
+        (_, op) => Err(plugin_error(format!(
+            "op {op} does not apply to this component"
+        ))),
     }
 }
 
 /// An observation from agent inputs starting at `at`: one tensor (vectors) or two
 /// (images as f32 byte values, poses) when the agent reads frames. Returns it with the
 /// number of inputs it used; `bytes` holds the images converted back to u8.
-fn observation<'a>(inputs: &'a [Option<Tensor>], at: usize, frames: bool, bytes: &'a mut Vec<u8>) -> Result<(Observation<'a>, usize)> {
-    let first = inputs.get(at).and_then(Option::as_ref).ok_or_else(|| plugin_error(format!("input {at} (observation) is missing")))?;
+fn observation<'a>(
+    inputs: &'a [Option<Tensor>],
+    at: usize,
+    frames: bool,
+    bytes: &'a mut Vec<u8>,
+) -> Result<(Observation<'a>, usize)> {
+    let first = inputs
+        .get(at)
+        .and_then(Option::as_ref)
+        .ok_or_else(|| plugin_error(format!("input {at} (observation) is missing")))?;
     if !frames {
         return Ok((Observation::Vector(first), 1));
     }
-    let poses = inputs.get(at + 1).and_then(Option::as_ref).ok_or_else(|| plugin_error(format!("input {} (poses) is missing", at + 1)))?;
+    let poses = inputs
+        .get(at + 1)
+        .and_then(Option::as_ref)
+        .ok_or_else(|| plugin_error(format!("input {} (poses) is missing", at + 1)))?;
     let sh = first.shape();
     if sh.len() != 6 {
-        return Err(plugin_error(format!("frames of shape {sh:?}, expected [B, K, V, H, W, 3]")));
+        return Err(plugin_error(format!(
+            "frames of shape {sh:?}, expected [B, K, V, H, W, 3]"
+        )));
     }
     *bytes = first.data().iter().map(|&v| v as u8).collect();
-    Ok((Observation::Frames(Frames { images: bytes, poses: poses.data(), shape: [sh[0], sh[1], sh[2], sh[3], sh[4]] }), 2))
+    Ok((
+        Observation::Frames(Frames {
+            images: bytes,
+            poses: poses.data(),
+            shape: [sh[0], sh[1], sh[2], sh[3], sh[4]],
+        }),
+        2,
+    ))
 }
 
-fn run_agent(agent: &RefCell<Box<dyn Agent>>, op: u32, text: &str, inputs: &[Option<Tensor>], out: *const AbiSink) -> Result<()> {
+fn run_agent(
+    agent: &RefCell<Box<dyn Agent>>,
+    op: u32,
+    text: &str,
+    inputs: &[Option<Tensor>],
+    out: *const AbiSink,
+) -> Result<()> {
     let mut agent = agent.borrow_mut();
     // An agent reads frames when its first input is an image batch (rank 6).
-    let frames = inputs.first().and_then(Option::as_ref).is_some_and(|t| t.rank() == 6);
+    let frames = inputs
+        .first()
+        .and_then(Option::as_ref)
+        .is_some_and(|t| t.rank() == 6);
     match op {
         OP_AGENT_ACT => {
             let mut bytes = Vec::new();
@@ -297,12 +393,21 @@ fn run_agent(agent: &RefCell<Box<dyn Agent>>, op: u32, text: &str, inputs: &[Opt
             let action = required(inputs, n, "action")?;
             let reward = required(inputs, n + 1, "reward")?;
             let (next, _) = observation(inputs, n + 2, frames, &mut b2)?;
-            let t = Transition { observation: obs, action: action.data(), reward: reward.data()[0], next_observation: next, terminal: text == "terminal" };
+            let t = Transition {
+                observation: obs,
+                action: action.data(),
+                reward: reward.data()[0],
+                next_observation: next,
+                terminal: text == "terminal",
+            };
             agent.observe(&t)?;
         }
         OP_AGENT_UPDATE => {
             let metrics = agent.update()?;
-            send_text(out, &serde_json::to_string(&metrics).expect("metrics serialise"));
+            send_text(
+                out,
+                &serde_json::to_string(&metrics).expect("metrics serialise"),
+            );
         }
         OP_AGENT_SAVE => agent.save(std::path::Path::new(text))?,
         OP_AGENT_LOAD => agent.load(std::path::Path::new(text))?,
@@ -322,13 +427,28 @@ fn run_agent(agent: &RefCell<Box<dyn Agent>>, op: u32, text: &str, inputs: &[Opt
     Ok(())
 }
 
-unsafe extern "C" fn agent_fn(handle: *mut c_void, op: u32, text: AbiStr, inputs: *const AbiTensor, n_inputs: usize, out: *const AbiSink) -> i32 {
+unsafe extern "C" fn agent_fn(
+    handle: *mut c_void,
+    op: u32,
+    text: AbiStr,
+    inputs: *const AbiTensor,
+    n_inputs: usize,
+    out: *const AbiSink,
+) -> i32 {
     guard(out, || {
         let inst = instance(handle);
         let Component::Agent(agent) = &inst.component else {
-            return Err(plugin_error("agent op on a component that is not an agent".into()));
+            return Err(plugin_error(
+                "agent op on a component that is not an agent".into(),
+            ));
         };
-        run_agent(agent, op, &text.to_string_lossy(), &read_tensors(inputs, n_inputs), out)
+        run_agent(
+            agent,
+            op,
+            &text.to_string_lossy(),
+            &read_tensors(inputs, n_inputs),
+            out,
+        )
     })
 }
 
@@ -336,7 +456,10 @@ unsafe fn read_tensors(ptr: *const AbiTensor, n: usize) -> Vec<Option<Tensor>> {
     if n == 0 {
         return vec![];
     }
-    std::slice::from_raw_parts(ptr, n).iter().map(|t| t.to_tensor()).collect()
+    std::slice::from_raw_parts(ptr, n)
+        .iter()
+        .map(|t| t.to_tensor())
+        .collect()
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -355,24 +478,46 @@ unsafe extern "C" fn call_fn(
         let inst = instance(handle);
         set_params(inst, &read_tensors(params, n_params))?;
         let inputs = read_tensors(inputs, n_inputs);
-        let g = if record != 0 { Graph::new() } else { Graph::no_grad() };
+        let g = if record != 0 {
+            Graph::new()
+        } else {
+            Graph::no_grad()
+        };
         let (output, input_vars) = run(inst, &g, op, &inputs)?;
         send_tensor(out, 0, output.value());
         if record != 0 {
             let id = inst.next_id.get();
             inst.next_id.set(id + 1);
-            inst.saved.borrow_mut().insert(id, Saved { graph: g, output, inputs: input_vars });
+            inst.saved.borrow_mut().insert(
+                id,
+                Saved {
+                    graph: g,
+                    output,
+                    inputs: input_vars,
+                },
+            );
             *ctx_id = id;
         }
         Ok(())
     })
 }
 
-unsafe extern "C" fn backward_fn(handle: *mut c_void, ctx_id: u64, grad: AbiTensor, out: *const AbiSink) -> i32 {
+unsafe extern "C" fn backward_fn(
+    handle: *mut c_void,
+    ctx_id: u64,
+    grad: AbiTensor,
+    out: *const AbiSink,
+) -> i32 {
     guard(out, || {
         let inst = instance(handle);
-        let saved = inst.saved.borrow_mut().remove(&ctx_id).ok_or_else(|| plugin_error(format!("no recorded call {ctx_id} (released, or backward twice)")))?;
-        let grad = grad.to_tensor().ok_or_else(|| plugin_error("backward given no gradient".into()))?;
+        let saved = inst.saved.borrow_mut().remove(&ctx_id).ok_or_else(|| {
+            plugin_error(format!(
+                "no recorded call {ctx_id} (released, or backward twice)"
+            ))
+        })?;
+        let grad = grad
+            .to_tensor()
+            .ok_or_else(|| plugin_error("backward given no gradient".into()))?;
         // Parameters accumulate gradients in backward: start from zero and leave them zeroed,
         // so each record's gradients are its own.
         inst.params.iter().for_each(Param::zero_grad);
@@ -394,11 +539,15 @@ unsafe extern "C" fn backward_fn(handle: *mut c_void, ctx_id: u64, grad: AbiTens
 }
 
 unsafe extern "C" fn release_fn(handle: *mut c_void, ctx_id: u64) {
-    let _ = catch_unwind(AssertUnwindSafe(|| instance(handle).saved.borrow_mut().remove(&ctx_id)));
+    let _ = catch_unwind(AssertUnwindSafe(|| {
+        instance(handle).saved.borrow_mut().remove(&ctx_id)
+    }));
 }
 
 unsafe extern "C" fn destroy_fn(handle: *mut c_void) {
-    let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(handle as *mut Instance))));
+    let _ = catch_unwind(AssertUnwindSafe(|| {
+        drop(Box::from_raw(handle as *mut Instance))
+    }));
 }
 
 /// Exports a plugin: the ABI-version symbol and the function table.
@@ -447,7 +596,20 @@ macro_rules! export_plugin {
 /// Parses a component's JSON config into `T` (a `null` config is `{}`), with an error that
 /// names the component and the problem (use `#[serde(deny_unknown_fields)]` on `T` so that a
 /// misspelt key is reported rather than ignored).
-pub fn parse_config<T: serde::de::DeserializeOwned>(config: &ComponentConfig, component: &str) -> Result<T> {
-    let value = if config.is_null() { serde_json::json!({}) } else { config.clone() };
-    serde_json::from_value(value).map_err(|e| crate::error::Error::invalid(format!("<{component} config>"), component.to_string(), e.to_string()))
+pub fn parse_config<T: serde::de::DeserializeOwned>(
+    config: &ComponentConfig,
+    component: &str,
+) -> Result<T> {
+    let value = if config.is_null() {
+        serde_json::json!({})
+    } else {
+        config.clone()
+    };
+    serde_json::from_value(value).map_err(|e| {
+        crate::error::Error::invalid(
+            format!("<{component} config>"),
+            component.to_string(),
+            e.to_string(),
+        )
+    })
 }

@@ -53,7 +53,17 @@ struct HeadInfo {
 
 /// Per-ray forward: writes weights, transmittance (before each sample) and outputs.
 #[allow(clippy::too_many_arguments)]
-fn forward_ray(sig: &[f32], dist: &[f32], xs: &[&[f32]], heads: &[HeadInfo], r: usize, s: usize, w: &mut [f32], t: &mut [f32], out: &mut [f32]) {
+fn forward_ray(
+    sig: &[f32],
+    dist: &[f32],
+    xs: &[&[f32]],
+    heads: &[HeadInfo],
+    r: usize,
+    s: usize,
+    w: &mut [f32],
+    t: &mut [f32],
+    out: &mut [f32],
+) {
     let mut trans = 1.0f32;
     for i in 0..s {
         let alpha = 1.0 - (-sig[i].max(0.0) * dist[i]).exp();
@@ -85,13 +95,27 @@ fn forward_ray(sig: &[f32], dist: &[f32], xs: &[&[f32]], heads: &[HeadInfo], r: 
 /// last one 1e10 in the NeRF code, already multiplied by the direction's norm).
 pub fn composite(density: &Var, dists: &Tensor, heads: &[CompositeInput<'_>]) -> Composited {
     let (r, s) = (density.shape()[0], density.shape()[1]);
-    assert_eq!(dists.shape(), &[r, s], "composite: dists {:?} vs density {:?}", dists.shape(), density.shape());
+    assert_eq!(
+        dists.shape(),
+        &[r, s],
+        "composite: dists {:?} vs density {:?}",
+        dists.shape(),
+        density.shape()
+    );
     let mut infos = Vec::new();
     let mut offset = 0;
     for h in heads {
         let sh = h.values.shape();
-        assert!(sh.len() == 3 && sh[0] == r && sh[1] == s, "composite: head values {sh:?}, expected [{r}, {s}, C]");
-        infos.push(HeadInfo { width: sh[2], offset, detach: h.detach_weights, background: h.background.unwrap_or(0.0) });
+        assert!(
+            sh.len() == 3 && sh[0] == r && sh[1] == s,
+            "composite: head values {sh:?}, expected [{r}, {s}, C]"
+        );
+        infos.push(HeadInfo {
+            width: sh[2],
+            offset,
+            detach: h.detach_weights,
+            background: h.background.unwrap_or(0.0),
+        });
         offset += sh[2];
     }
     let total = offset;
@@ -107,7 +131,19 @@ pub fn composite(density: &Var, dists: &Tensor, heads: &[CompositeInput<'_>]) ->
             .zip(t.par_chunks_mut(s))
             .zip(out.par_chunks_mut(total.max(1)))
             .enumerate()
-            .for_each(|(ri, ((w, t), o))| forward_ray(&sd[ri * s..(ri + 1) * s], &dd[ri * s..(ri + 1) * s], &xs, &infos, ri, s, w, t, o));
+            .for_each(|(ri, ((w, t), o))| {
+                forward_ray(
+                    &sd[ri * s..(ri + 1) * s],
+                    &dd[ri * s..(ri + 1) * s],
+                    &xs,
+                    &infos,
+                    ri,
+                    s,
+                    w,
+                    t,
+                    o,
+                )
+            });
     }
     let acc: Vec<f32> = w.chunks(s).map(|c| c.iter().sum()).collect();
     let weights = Tensor::from_vec(w, &[r, s]);
@@ -120,7 +156,13 @@ pub fn composite(density: &Var, dists: &Tensor, heads: &[CompositeInput<'_>]) ->
     let w_saved = weights.clone();
     let spans: Vec<(usize, usize)> = infos.iter().map(|h| (h.offset, h.width)).collect();
     let joined = density.graph().record(y, &parents, move |g, needs| {
-        let (gd, wd, td, dd, sd) = (g.data(), w_saved.data(), trans.data(), dists.data(), sig.data());
+        let (gd, wd, td, dd, sd) = (
+            g.data(),
+            w_saved.data(),
+            trans.data(),
+            dists.data(),
+            sig.data(),
+        );
         let xs: Vec<&[f32]> = values.iter().map(|v| v.data()).collect();
         let mut grads: Vec<Option<Tensor>> = Vec::with_capacity(needs.len());
         // Density.
@@ -145,12 +187,20 @@ pub fn composite(density: &Var, dists: &Tensor, heads: &[CompositeInput<'_>]) ->
                         big_g[i] += acc;
                     }
                 }
-                let (t, d, sg) = (&td[ri * s..(ri + 1) * s], &dd[ri * s..(ri + 1) * s], &sd[ri * s..(ri + 1) * s]);
+                let (t, d, sg) = (
+                    &td[ri * s..(ri + 1) * s],
+                    &dd[ri * s..(ri + 1) * s],
+                    &sd[ri * s..(ri + 1) * s],
+                );
                 let mut suffix = 0.0f32; // S_k
                 for k in (0..s).rev() {
                     let alpha = 1.0 - (-sg[k].max(0.0) * d[k]).exp();
                     let dalpha = t[k] * (big_g[k] - suffix);
-                    ds[k] = if sg[k] > 0.0 { dalpha * d[k] * (-sg[k] * d[k]).exp() } else { 0.0 };
+                    ds[k] = if sg[k] > 0.0 {
+                        dalpha * d[k] * (-sg[k] * d[k]).exp()
+                    } else {
+                        0.0
+                    };
                     suffix = big_g[k] * alpha + (1.0 - alpha + TRANSMITTANCE_EPS) * suffix;
                 }
             });
@@ -175,25 +225,57 @@ pub fn composite(density: &Var, dists: &Tensor, heads: &[CompositeInput<'_>]) ->
         }
         grads
     });
-    let maps = spans.iter().map(|&(o, w)| if spans.len() == 1 { joined.clone() } else { joined.slice(1, o, o + w) }).collect();
-    Composited { maps, weights, acc: Tensor::from_vec(acc, &[r]) }
+    let maps = spans
+        .iter()
+        .map(|&(o, w)| {
+            if spans.len() == 1 {
+                joined.clone()
+            } else {
+                joined.slice(1, o, o + w)
+            }
+        })
+        .collect();
+    Composited {
+        maps,
+        weights,
+        acc: Tensor::from_vec(acc, &[r]),
+    }
 }
 
 /// The same computation written with the engine's primitive ops (cumprod, concat, slices):
 /// the specification the fused op is tested against.
-pub fn composite_reference(density: &Var, dists: &Tensor, heads: &[CompositeInput<'_>]) -> Vec<Var> {
+pub fn composite_reference(
+    density: &Var,
+    dists: &Tensor,
+    heads: &[CompositeInput<'_>],
+) -> Vec<Var> {
     let g = density.graph();
     let (r, s) = (density.shape()[0], density.shape()[1]);
-    let alpha = density.relu().mul(&g.constant(dists.clone())).neg().exp().rsub_scalar(1.0);
+    let alpha = density
+        .relu()
+        .mul(&g.constant(dists.clone()))
+        .neg()
+        .exp()
+        .rsub_scalar(1.0);
     let factors = alpha.rsub_scalar(1.0).add_scalar(TRANSMITTANCE_EPS);
-    let shifted = Var::concat(&[&g.constant(Tensor::ones(&[r, 1])), &factors.slice(1, 0, s - 1)], 1);
+    let shifted = Var::concat(
+        &[
+            &g.constant(Tensor::ones(&[r, 1])),
+            &factors.slice(1, 0, s - 1),
+        ],
+        1,
+    );
     let trans = shifted.cumprod(1);
     let weights = alpha.mul(&trans);
     heads
         .iter()
         .map(|h| {
             let c = h.values.shape()[2];
-            let w = if h.detach_weights { weights.detach() } else { weights.clone() };
+            let w = if h.detach_weights {
+                weights.detach()
+            } else {
+                weights.clone()
+            };
             let w3 = w.reshape(&[r, s, 1]);
             let mut out = w3.mul(h.values).sum_axis(1, false);
             if let Some(bg) = h.background {

@@ -9,7 +9,9 @@ pub mod composite;
 #[cfg(test)]
 mod tests;
 
-pub use composite::{composite, composite_reference, CompositeInput, Composited, TRANSMITTANCE_EPS};
+pub use composite::{
+    composite, composite_reference, CompositeInput, Composited, TRANSMITTANCE_EPS,
+};
 
 use crate::rng::Rng;
 use crate::tensor::Tensor;
@@ -19,10 +21,20 @@ pub const FAR_INTERVAL: f32 = 1e10;
 
 /// Sample depths `[R, S]`: `S` evenly spaced from `near` to `far` (`perturb`: stratified jitter
 /// inside each interval between midpoints, drawn from `rng`).
-pub fn stratified_depths(rays: usize, samples: usize, near: f32, far: f32, rng: Option<&mut Rng>) -> Tensor {
+pub fn stratified_depths(
+    rays: usize,
+    samples: usize,
+    near: f32,
+    far: f32,
+    rng: Option<&mut Rng>,
+) -> Tensor {
     let base: Vec<f32> = (0..samples)
         .map(|i| {
-            let t = if samples > 1 { i as f32 / (samples - 1) as f32 } else { 0.0 };
+            let t = if samples > 1 {
+                i as f32 / (samples - 1) as f32
+            } else {
+                0.0
+            };
             near * (1.0 - t) + far * t
         })
         .collect();
@@ -32,8 +44,16 @@ pub fn stratified_depths(rays: usize, samples: usize, near: f32, far: f32, rng: 
         Some(rng) => {
             for _ in 0..rays {
                 for i in 0..samples {
-                    let lower = if i == 0 { base[0] } else { 0.5 * (base[i] + base[i - 1]) };
-                    let upper = if i + 1 == samples { base[i] } else { 0.5 * (base[i] + base[i + 1]) };
+                    let lower = if i == 0 {
+                        base[0]
+                    } else {
+                        0.5 * (base[i] + base[i - 1])
+                    };
+                    let upper = if i + 1 == samples {
+                        base[i]
+                    } else {
+                        0.5 * (base[i] + base[i + 1])
+                    };
                     out.push(lower + (upper - lower) * rng.uniform(0.0, 1.0));
                 }
             }
@@ -52,7 +72,11 @@ pub fn intervals(depths: &Tensor, directions: &[f32]) -> Tensor {
         let d = &directions[ri * 3..ri * 3 + 3];
         let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
         for i in 0..s {
-            let len = if i + 1 < s { z[ri * s + i + 1] - z[ri * s + i] } else { FAR_INTERVAL };
+            let len = if i + 1 < s {
+                z[ri * s + i + 1] - z[ri * s + i]
+            } else {
+                FAR_INTERVAL
+            };
             out[ri * s + i] = len * norm;
         }
     }
@@ -75,7 +99,10 @@ pub fn sample_points(origins: &[f32], directions: &[f32], depths: &Tensor) -> (T
             dirs.extend((0..3).map(|k| d[k] / norm));
         }
     }
-    (Tensor::from_vec(pts, &[r * s, 3]), Tensor::from_vec(dirs, &[r * s, 3]))
+    (
+        Tensor::from_vec(pts, &[r * s, 3]),
+        Tensor::from_vec(dirs, &[r * s, 3]),
+    )
 }
 
 /// Hierarchical sampling (NeRF's `sample_pdf`): `n` depths per ray `[R, n]` drawn by inverting
@@ -83,7 +110,13 @@ pub fn sample_points(origins: &[f32], directions: &[f32], depths: &Tensor) -> (T
 /// (`rng`: uniform draws; `None`: evenly spaced quantiles).
 pub fn sample_pdf(bins: &Tensor, weights: &Tensor, n: usize, mut rng: Option<&mut Rng>) -> Tensor {
     let (r, nb) = (bins.shape()[0], bins.shape()[1]);
-    assert_eq!(weights.shape(), &[r, nb - 1], "sample_pdf: weights {:?} for bins {:?}", weights.shape(), bins.shape());
+    assert_eq!(
+        weights.shape(),
+        &[r, nb - 1],
+        "sample_pdf: weights {:?} for bins {:?}",
+        weights.shape(),
+        bins.shape()
+    );
     let (b, w) = (bins.data(), weights.data());
     let mut out = Vec::with_capacity(r * n);
     let mut cdf = vec![0.0f32; nb];
@@ -98,7 +131,13 @@ pub fn sample_pdf(bins: &Tensor, weights: &Tensor, n: usize, mut rng: Option<&mu
         for j in 0..n {
             let u = match rng.as_deref_mut() {
                 Some(rng) => rng.uniform(0.0, 1.0),
-                None => if n > 1 { j as f32 / (n - 1) as f32 } else { 0.0 },
+                None => {
+                    if n > 1 {
+                        j as f32 / (n - 1) as f32
+                    } else {
+                        0.0
+                    }
+                }
             };
             // First index with cdf > u (searchsorted right).
             let inds = cdf.partition_point(|&c| c <= u);
@@ -118,7 +157,11 @@ pub fn merge_sorted(a: &Tensor, b: &Tensor) -> Tensor {
     let (r, na, nb) = (a.shape()[0], a.shape()[1], b.shape()[1]);
     let mut out = Vec::with_capacity(r * (na + nb));
     for ri in 0..r {
-        let mut row: Vec<f32> = a.data()[ri * na..(ri + 1) * na].iter().chain(&b.data()[ri * nb..(ri + 1) * nb]).copied().collect();
+        let mut row: Vec<f32> = a.data()[ri * na..(ri + 1) * na]
+            .iter()
+            .chain(&b.data()[ri * nb..(ri + 1) * nb])
+            .copied()
+            .collect();
         row.sort_by(f32::total_cmp);
         out.extend(row);
     }

@@ -6,7 +6,9 @@ use crate::rng::Rng;
 fn setup(r: usize, s: usize, seed: u64) -> (Tensor, Tensor, Tensor, Tensor, Tensor) {
     let mut rng = Rng::new(seed);
     // Densities on both sides of zero (relu kinks avoided by keeping |s| >= 0.05).
-    let sig = rng.normal_tensor(&[r, s], 0.5, 1.5).map(|v| if v.abs() < 0.05 { v + 0.1 } else { v });
+    let sig = rng
+        .normal_tensor(&[r, s], 0.5, 1.5)
+        .map(|v| if v.abs() < 0.05 { v + 0.1 } else { v });
     let depths = stratified_depths(r, s, 2.0, 6.0, Some(&mut rng));
     let dirs: Vec<f32> = (0..r * 3).map(|_| rng.uniform(-1.0, 1.0)).collect();
     let mut dists = intervals(&depths, &dirs);
@@ -21,8 +23,16 @@ fn setup(r: usize, s: usize, seed: u64) -> (Tensor, Tensor, Tensor, Tensor, Tens
 
 fn run(fused: bool, _g: &Graph, v: &[Var], dists: &Tensor) -> Vec<Var> {
     let heads = [
-        CompositeInput { values: &v[1], detach_weights: false, background: Some(1.0) },
-        CompositeInput { values: &v[2], detach_weights: true, background: None },
+        CompositeInput {
+            values: &v[1],
+            detach_weights: false,
+            background: Some(1.0),
+        },
+        CompositeInput {
+            values: &v[2],
+            detach_weights: true,
+            background: None,
+        },
     ];
     if fused {
         composite(&v[0], dists, &heads).maps
@@ -37,7 +47,10 @@ fn fused_composite_equals_primitive_ops_values_and_gradients() {
     let mut results = Vec::new();
     for fused in [true, false] {
         let g = Graph::new();
-        let vars: Vec<Var> = [&sig, &rgb, &sem].iter().map(|t| g.input((*t).clone())).collect();
+        let vars: Vec<Var> = [&sig, &rgb, &sem]
+            .iter()
+            .map(|t| g.input((*t).clone()))
+            .collect();
         let maps = run(fused, &g, &vars, &dists);
         let mut rng = Rng::new(9);
         let w0 = g.constant(rng.normal_tensor(maps[0].shape(), 0.0, 1.0));
@@ -50,11 +63,19 @@ fn fused_composite_equals_primitive_ops_values_and_gradients() {
     }
     let ((v1, g1), (v2, g2)) = (&results[0], &results[1]);
     for (a, b) in v1.iter().zip(v2) {
-        assert!(a.max_abs_diff(b) < 1e-5, "values differ by {}", a.max_abs_diff(b));
+        assert!(
+            a.max_abs_diff(b) < 1e-5,
+            "values differ by {}",
+            a.max_abs_diff(b)
+        );
     }
     for (i, (a, b)) in g1.iter().zip(g2).enumerate() {
         let scale = b.data().iter().fold(1.0f32, |m, v| m.max(v.abs()));
-        assert!(a.max_abs_diff(b) < 1e-4 * scale, "gradient {i} differs by {} (scale {scale})", a.max_abs_diff(b));
+        assert!(
+            a.max_abs_diff(b) < 1e-4 * scale,
+            "gradient {i} differs by {} (scale {scale})",
+            a.max_abs_diff(b)
+        );
     }
 }
 
@@ -69,7 +90,11 @@ fn fused_composite_matches_finite_differences() {
     // check it separately with its own function (finite differences see through detach).
     let check = check_gradients(
         |_, v| {
-            let heads = [CompositeInput { values: &v[1], detach_weights: false, background: Some(1.0) }];
+            let heads = [CompositeInput {
+                values: &v[1],
+                detach_weights: false,
+                background: Some(1.0),
+            }];
             composite(&v[0], &dists, &heads).maps[0].clone()
         },
         &[sig.clone(), rgb.clone()],
@@ -79,7 +104,13 @@ fn fused_composite_matches_finite_differences() {
     );
     assert!(check.worst_ratio <= 1.0, "{check:?}");
     // Head values of a detached head still get w * g.
-    let check = check_gradients(|g, v| f(g, &[g.constant(sig.clone()), v[0].clone(), v[1].clone()]), &[rgb, sem], 1e-2, 1e-3, 1e-2);
+    let check = check_gradients(
+        |g, v| f(g, &[g.constant(sig.clone()), v[0].clone(), v[1].clone()]),
+        &[rgb, sem],
+        1e-2,
+        1e-3,
+        1e-2,
+    );
     assert!(check.worst_ratio <= 1.0, "{check:?}");
 }
 
@@ -89,9 +120,19 @@ fn detached_head_sends_no_gradient_to_density() {
     let g = Graph::new();
     let s = g.input(sig);
     let x = g.input(sem);
-    let out = composite(&s, &dists, &[CompositeInput { values: &x, detach_weights: true, background: None }]);
+    let out = composite(
+        &s,
+        &dists,
+        &[CompositeInput {
+            values: &x,
+            detach_weights: true,
+            background: None,
+        }],
+    );
     let grads = g.backward(&out.maps[0].sum());
-    assert!(grads.get(&s).map_or(true, |t| t.data().iter().all(|&v| v == 0.0)));
+    assert!(grads
+        .get(&s)
+        .map_or(true, |t| t.data().iter().all(|&v| v == 0.0)));
     assert!(grads.get(&x).is_some());
 }
 
@@ -102,13 +143,33 @@ fn opaque_samples_keep_finite_gradients_and_white_background() {
     let s = g.input(Tensor::full(&[2, 4], 1e4));
     let x = g.input(Tensor::full(&[2, 4, 3], 0.25));
     let dists = Tensor::full(&[2, 4], 1.0);
-    let out = composite(&s, &dists, &[CompositeInput { values: &x, detach_weights: false, background: Some(1.0) }]);
-    assert!(out.maps[0].value().data().iter().all(|&v| (v - 0.25).abs() < 1e-5));
+    let out = composite(
+        &s,
+        &dists,
+        &[CompositeInput {
+            values: &x,
+            detach_weights: false,
+            background: Some(1.0),
+        }],
+    );
+    assert!(out.maps[0]
+        .value()
+        .data()
+        .iter()
+        .all(|&v| (v - 0.25).abs() < 1e-5));
     let grads = g.backward(&out.maps[0].sum());
     assert!(grads.get(&s).unwrap().data().iter().all(|v| v.is_finite()));
     // Empty space: only the background.
     let g = Graph::no_grad();
-    let out = composite(&g.constant(Tensor::full(&[1, 3], -1.0)), &Tensor::full(&[1, 3], 1.0), &[CompositeInput { values: &g.constant(Tensor::zeros(&[1, 3, 3])), detach_weights: false, background: Some(1.0) }]);
+    let out = composite(
+        &g.constant(Tensor::full(&[1, 3], -1.0)),
+        &Tensor::full(&[1, 3], 1.0),
+        &[CompositeInput {
+            values: &g.constant(Tensor::zeros(&[1, 3, 3])),
+            detach_weights: false,
+            background: Some(1.0),
+        }],
+    );
     assert_eq!(out.maps[0].value().data(), &[1.0, 1.0, 1.0]);
     assert_eq!(out.acc.data(), &[0.0]);
 }
@@ -128,7 +189,11 @@ fn stratified_depths_stay_in_their_intervals_and_pdf_samples_follow_weights() {
     let bins = Tensor::from_vec(vec![0.0, 1.0, 2.0, 3.0], &[1, 4]);
     let weights = Tensor::from_vec(vec![0.0, 10.0, 0.0], &[1, 3]);
     let t = sample_pdf(&bins, &weights, 64, Some(&mut rng));
-    let inside = t.data().iter().filter(|&&v| (1.0..=2.0).contains(&v)).count();
+    let inside = t
+        .data()
+        .iter()
+        .filter(|&&v| (1.0..=2.0).contains(&v))
+        .count();
     assert!(inside >= 60, "{inside} of 64 in the heavy bin");
     let merged = merge_sorted(&z.slice(0, 0, 1), &t);
     assert!(merged.data().windows(2).all(|w| w[0] <= w[1]));

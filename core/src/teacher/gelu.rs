@@ -59,7 +59,10 @@ fn table() -> &'static [(f64, f64)] {
         (0..n)
             .map(|k| {
                 let z = k as f64 / PER_UNIT;
-                (erf_reference(z), TWO_OVER_SQRT_PI * (-z * z).exp() / PER_UNIT)
+                (
+                    erf_reference(z),
+                    TWO_OVER_SQRT_PI * (-z * z).exp() / PER_UNIT,
+                )
             })
             .collect()
     })
@@ -78,7 +81,10 @@ pub fn erf(z: f64) -> f64 {
     let ((v0, d0), (v1, d1)) = (t[k], t[k + 1]);
     // Cubic Hermite basis on [0, 1].
     let (u2, u3) = (u * u, u * u * u);
-    let v = (2.0 * u3 - 3.0 * u2 + 1.0) * v0 + (u3 - 2.0 * u2 + u) * d0 + (-2.0 * u3 + 3.0 * u2) * v1 + (u3 - u2) * d1;
+    let v = (2.0 * u3 - 3.0 * u2 + 1.0) * v0
+        + (u3 - 2.0 * u2 + u) * d0
+        + (-2.0 * u3 + 3.0 * u2) * v1
+        + (u3 - u2) * d1;
     v.copysign(z)
 }
 
@@ -93,7 +99,8 @@ pub fn gelu_scalar(x: f32) -> f32 {
 pub fn gelu(x: &Tensor) -> Tensor {
     let _ = table();
     let mut out = x.data().to_vec();
-    out.par_chunks_mut(1 << 14).for_each(|c| c.iter_mut().for_each(|v| *v = gelu_scalar(*v)));
+    out.par_chunks_mut(1 << 14)
+        .for_each(|c| c.iter_mut().for_each(|v| *v = gelu_scalar(*v)));
     Tensor::from_vec(out, x.shape())
 }
 
@@ -116,7 +123,11 @@ mod tests {
             (4.0, 0.999_999_984_582_742_1),
         ];
         for (z, e) in cases {
-            assert!((erf(z) - e).abs() < 1e-12, "erf({z}) = {}, expected {e}", erf(z));
+            assert!(
+                (erf(z) - e).abs() < 1e-12,
+                "erf({z}) = {}, expected {e}",
+                erf(z)
+            );
             assert!((erf(-z) + e).abs() < 1e-12);
             assert!((erf_reference(z) - e).abs() < 1e-13, "reference erf({z})");
         }
@@ -135,7 +146,13 @@ mod tests {
     fn gelu_values() {
         // torch.nn.functional.gelu(torch.tensor([-3., -1., 0., 0.5, 2.], dtype=torch.float64))
         let xs = [-3.0f32, -1.0, 0.0, 0.5, 2.0];
-        let expect = [-0.004_049_694_094_890_3, -0.158_655_253_931_457, 0.0, 0.345_731_230_637_006_56, 1.954_499_736_103_641_6];
+        let expect = [
+            -0.004_049_694_094_890_3,
+            -0.158_655_253_931_457,
+            0.0,
+            0.345_731_230_637_006_56,
+            1.954_499_736_103_641_6,
+        ];
         let y = gelu(&Tensor::from_slice(&xs, &[5]));
         for (a, b) in y.data().iter().zip(expect) {
             assert!((*a as f64 - b).abs() < 1e-7, "{a} vs {b}");

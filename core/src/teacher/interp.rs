@@ -51,8 +51,19 @@ fn cubic_taps(input: usize, output: usize, ratio: Ratio) -> Vec<([usize; 4], [f3
 /// Bicubic resampling of a grid of vectors `[h, w, C]` (row-major, channels last) to
 /// `[oh, ow, C]`, each axis with its own [`Ratio`]; equals
 /// `F.interpolate(x.permute(2, 0, 1)[None], ..., mode="bicubic", align_corners=False)`.
-pub fn bicubic_grid(x: &[f32], (h, w, c): (usize, usize, usize), (oh, ow): (usize, usize), ry: Ratio, rx: Ratio) -> Vec<f32> {
-    assert_eq!(x.len(), h * w * c, "bicubic_grid: {} values for a {h}x{w}x{c} grid", x.len());
+pub fn bicubic_grid(
+    x: &[f32],
+    (h, w, c): (usize, usize, usize),
+    (oh, ow): (usize, usize),
+    ry: Ratio,
+    rx: Ratio,
+) -> Vec<f32> {
+    assert_eq!(
+        x.len(),
+        h * w * c,
+        "bicubic_grid: {} values for a {h}x{w}x{c} grid",
+        x.len()
+    );
     let ty = cubic_taps(h, oh, ry);
     let tx = cubic_taps(w, ow, rx);
     let mut out = vec![0.0f32; oh * ow * c];
@@ -87,7 +98,12 @@ fn linear_taps(input: usize, output: usize) -> Vec<(usize, usize, f32)> {
 /// Bilinear resize of feature maps `[B, h, w, C]` to `[B, oh, ow, C]` with
 /// `F.interpolate(mode="bilinear", align_corners=False)` semantics (channels last here).
 pub fn resize_bilinear(x: &Tensor, oh: usize, ow: usize) -> Tensor {
-    assert_eq!(x.rank(), 4, "resize_bilinear expects [B, h, w, C], got {:?}", x.shape());
+    assert_eq!(
+        x.rank(),
+        4,
+        "resize_bilinear expects [B, h, w, C], got {:?}",
+        x.shape()
+    );
     let (b, h, w, c) = (x.shape()[0], x.shape()[1], x.shape()[2], x.shape()[3]);
     let (ty, tx) = (linear_taps(h, oh), linear_taps(w, ow));
     let d = x.data();
@@ -118,9 +134,17 @@ mod tests {
     fn bicubic_at_same_size_is_identity_and_constants_stay_constant() {
         let x: Vec<f32> = (0..4 * 5 * 2).map(|i| (i as f32 * 0.3).sin()).collect();
         let y = bicubic_grid(&x, (4, 5, 2), (4, 5), Ratio::Size, Ratio::Size);
-        x.iter().zip(&y).for_each(|(a, b)| assert!((a - b).abs() < 1e-6));
+        x.iter()
+            .zip(&y)
+            .for_each(|(a, b)| assert!((a - b).abs() < 1e-6));
         let ones = vec![1.0f32; 16];
-        let up = bicubic_grid(&ones, (4, 4, 1), (7, 9), Ratio::Scale(7.1 / 4.0), Ratio::Size);
+        let up = bicubic_grid(
+            &ones,
+            (4, 4, 1),
+            (7, 9),
+            Ratio::Scale(7.1 / 4.0),
+            Ratio::Size,
+        );
         up.iter().for_each(|v| assert!((v - 1.0).abs() < 1e-6));
     }
 
@@ -129,7 +153,12 @@ mod tests {
         // F.interpolate(torch.tensor([[[[0., 1.], [2., 3.]]]]), size=(4, 4), mode="bilinear")
         let x = Tensor::from_vec(vec![0., 1., 2., 3.], &[1, 2, 2, 1]);
         let y = resize_bilinear(&x, 4, 4);
-        let expect = [0., 0.25, 0.75, 1., 0.5, 0.75, 1.25, 1.5, 1.5, 1.75, 2.25, 2.5, 2., 2.25, 2.75, 3.];
-        y.data().iter().zip(expect).for_each(|(a, b)| assert!((a - b).abs() < 1e-6, "{a} vs {b}"));
+        let expect = [
+            0., 0.25, 0.75, 1., 0.5, 0.75, 1.25, 1.5, 1.5, 1.75, 2.25, 2.5, 2., 2.25, 2.75, 3.,
+        ];
+        y.data()
+            .iter()
+            .zip(expect)
+            .for_each(|(a, b)| assert!((a - b).abs() < 1e-6, "{a} vs {b}"));
     }
 }

@@ -61,10 +61,18 @@ impl DinoConfig {
     /// "mean": [..3], "std": [..3], "pos_interp": "extractor"|"size", "weights": PATH}`; every
     /// key is optional (SNeRL's values, arch `dino_vits8`).
     pub fn from_json(c: &ComponentConfig) -> Result<DinoConfig> {
-        let bad = |k: &str, want: &str| Error::Unsupported(format!("teacher config: {k} must be {want}, got {}", c[k]));
-        let mut cfg = DinoConfig::snerl(c.get("arch").and_then(|v| v.as_str()).unwrap_or("dino_vits8"))?;
+        let bad = |k: &str, want: &str| {
+            Error::Unsupported(format!("teacher config: {k} must be {want}, got {}", c[k]))
+        };
+        let mut cfg = DinoConfig::snerl(
+            c.get("arch")
+                .and_then(|v| v.as_str())
+                .unwrap_or("dino_vits8"),
+        )?;
         if let Some(v) = c.get("stride") {
-            cfg.stride = v.as_u64().ok_or_else(|| bad("stride", "a positive integer"))? as usize;
+            cfg.stride =
+                v.as_u64()
+                    .ok_or_else(|| bad("stride", "a positive integer"))? as usize;
         }
         if let Some(v) = c.get("facet") {
             cfg.facet = Facet::parse(v.as_str().ok_or_else(|| bad("facet", "a string"))?)?;
@@ -74,7 +82,15 @@ impl DinoConfig {
         }
         for (key, dst) in [("mean", &mut cfg.mean), ("std", &mut cfg.std)] {
             if let Some(v) = c.get(key) {
-                let xs: Vec<f32> = v.as_array().map(|a| a.iter().filter_map(|x| x.as_f64()).map(|x| x as f32).collect()).unwrap_or_default();
+                let xs: Vec<f32> = v
+                    .as_array()
+                    .map(|a| {
+                        a.iter()
+                            .filter_map(|x| x.as_f64())
+                            .map(|x| x as f32)
+                            .collect()
+                    })
+                    .unwrap_or_default();
                 *dst = xs.try_into().map_err(|_| bad(key, "three numbers"))?;
             }
         }
@@ -86,7 +102,9 @@ impl DinoConfig {
             };
         }
         if let Some(v) = c.get("weights").filter(|v| !v.is_null()) {
-            cfg.weights = Some(PathBuf::from(v.as_str().ok_or_else(|| bad("weights", "a path"))?));
+            cfg.weights = Some(PathBuf::from(
+                v.as_str().ok_or_else(|| bad("weights", "a path"))?,
+            ));
         }
         Ok(cfg)
     }
@@ -109,7 +127,11 @@ impl DinoTeacher {
     /// Loads the weights the config names (or finds them: see [`weights::resolve`]).
     pub fn load(config: DinoConfig) -> Result<DinoTeacher> {
         let env = |k: &str| std::env::var_os(k);
-        let path = weights::resolve(config.weights.as_deref(), config.arch.hf_repo.as_deref(), &env)?;
+        let path = weights::resolve(
+            config.weights.as_deref(),
+            config.arch.hf_repo.as_deref(),
+            &env,
+        )?;
         let vit = Vit::load(&path, config.arch.clone())?;
         DinoTeacher::with_vit(config, vit)
     }
@@ -118,10 +140,15 @@ impl DinoTeacher {
     pub fn with_vit(config: DinoConfig, vit: Vit) -> Result<DinoTeacher> {
         let (p, s, layer) = (config.arch.patch, config.stride, config.layer());
         if s == 0 || p % s != 0 {
-            return Err(Error::Unsupported(format!("teacher: stride {s} must divide the patch size {p}")));
+            return Err(Error::Unsupported(format!(
+                "teacher: stride {s} must divide the patch size {p}"
+            )));
         }
         if layer >= config.arch.depth {
-            return Err(Error::Unsupported(format!("teacher: layer {layer} out of range 0..{}", config.arch.depth - 1)));
+            return Err(Error::Unsupported(format!(
+                "teacher: layer {layer} out of range 0..{}",
+                config.arch.depth - 1
+            )));
         }
         let name = format!("{}-s{s}-{}{layer}", config.arch.name, config.facet.name());
         Ok(DinoTeacher { config, vit, name })
@@ -134,7 +161,11 @@ impl DinoTeacher {
     /// Normalised copy of images [B, 3, H, W] in [0, 1].
     fn normalise(&self, images: &Tensor) -> Result<Tensor> {
         if images.rank() != 4 || images.shape()[1] != 3 {
-            return Err(Error::Unsupported(format!("teacher {}: images must be [B, 3, H, W], got {:?}", self.name, images.shape())));
+            return Err(Error::Unsupported(format!(
+                "teacher {}: images must be [B, 3, H, W], got {:?}",
+                self.name,
+                images.shape()
+            )));
         }
         let plane = images.shape()[2] * images.shape()[3];
         let mut data = images.to_vec();
@@ -163,7 +194,8 @@ impl Teacher for DinoTeacher {
     fn features(&self, images: &Tensor) -> Result<Tensor> {
         let x = self.normalise(images)?;
         let c = &self.config;
-        self.vit.features(&x, c.stride, c.facet, c.layer(), c.pos_interp)
+        self.vit
+            .features(&x, c.stride, c.facet, c.layer(), c.pos_interp)
     }
 }
 
@@ -174,23 +206,43 @@ mod tests {
     #[test]
     fn config_from_json_and_defaults() {
         let c = DinoConfig::from_json(&serde_json::json!({})).unwrap();
-        assert_eq!((c.arch.name.as_str(), c.stride, c.facet, c.layer()), ("dino_vits8", 4, Facet::Key, 11));
+        assert_eq!(
+            (c.arch.name.as_str(), c.stride, c.facet, c.layer()),
+            ("dino_vits8", 4, Facet::Key, 11)
+        );
         assert_eq!(c.mean, IMAGENET_MEAN);
         let c = DinoConfig::from_json(&serde_json::json!({"arch": "tiny", "stride": 8, "facet": "token", "layer": 0, "mean": [0.45, 0.45, 0.45]})).unwrap();
-        assert_eq!((c.arch.embed_dim, c.stride, c.facet, c.layer(), c.mean), (32, 8, Facet::Token, 0, [0.45; 3]));
-        let e = DinoConfig::from_json(&serde_json::json!({"mean": [1, 2]})).unwrap_err().to_string();
+        assert_eq!(
+            (c.arch.embed_dim, c.stride, c.facet, c.layer(), c.mean),
+            (32, 8, Facet::Token, 0, [0.45; 3])
+        );
+        let e = DinoConfig::from_json(&serde_json::json!({"mean": [1, 2]}))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("mean must be three numbers"), "{e}");
     }
 
     #[test]
     fn teacher_grid_and_features() {
-        let cfg = DinoConfig { stride: 4, ..DinoConfig::snerl("tiny").unwrap() };
+        let cfg = DinoConfig {
+            stride: 4,
+            ..DinoConfig::snerl("tiny").unwrap()
+        };
         let t = DinoTeacher::with_vit(cfg.clone(), Vit::random(cfg.arch.clone(), 0)).unwrap();
         assert_eq!(t.name(), "tiny-s4-key1");
         assert_eq!(t.grid(32, 32), (7, 7));
         let f = t.features(&Tensor::full(&[1, 3, 32, 32], 0.5)).unwrap();
         assert_eq!(f.shape(), &[1, 7, 7, 32]);
-        let e = DinoTeacher::with_vit(DinoConfig { stride: 3, ..cfg.clone() }, Vit::random(cfg.arch, 0)).unwrap_err();
-        assert!(e.to_string().contains("stride 3 must divide the patch size 8"));
+        let e = DinoTeacher::with_vit(
+            DinoConfig {
+                stride: 3,
+                ..cfg.clone()
+            },
+            Vit::random(cfg.arch, 0),
+        )
+        .unwrap_err();
+        assert!(e
+            .to_string()
+            .contains("stride 3 must divide the patch size 8"));
     }
 }

@@ -41,13 +41,44 @@ impl VitArch {
     /// (embed 32, 2 heads, 2 blocks, patch 8, 4x4 position grid: the test network).
     pub fn preset(name: &str) -> Result<VitArch> {
         let (patch, embed_dim, depth, heads, mlp_hidden, pos_grid, repo) = match name {
-            "dino_vits8" | "vit_small_patch8_224.dino" => (8, 384, 12, 6, 1536, 28, Some("timm/vit_small_patch8_224.dino")),
-            "dino_vits16" | "vit_small_patch16_224.dino" => (16, 384, 12, 6, 1536, 14, Some("timm/vit_small_patch16_224.dino")),
+            "dino_vits8" | "vit_small_patch8_224.dino" => (
+                8,
+                384,
+                12,
+                6,
+                1536,
+                28,
+                Some("timm/vit_small_patch8_224.dino"),
+            ),
+            "dino_vits16" | "vit_small_patch16_224.dino" => (
+                16,
+                384,
+                12,
+                6,
+                1536,
+                14,
+                Some("timm/vit_small_patch16_224.dino"),
+            ),
             "tiny" => (8, 32, 2, 2, 128, 4, None),
-            _ => return Err(Error::Unsupported(format!("unknown ViT arch {name:?}: expected dino_vits8, dino_vits16 or tiny"))),
+            _ => {
+                return Err(Error::Unsupported(format!(
+                    "unknown ViT arch {name:?}: expected dino_vits8, dino_vits16 or tiny"
+                )))
+            }
         };
-        let name = name.replace("vit_small_patch8_224.dino", "dino_vits8").replace("vit_small_patch16_224.dino", "dino_vits16");
-        Ok(VitArch { name, patch, embed_dim, depth, heads, mlp_hidden, pos_grid, hf_repo: repo.map(String::from) })
+        let name = name
+            .replace("vit_small_patch8_224.dino", "dino_vits8")
+            .replace("vit_small_patch16_224.dino", "dino_vits16");
+        Ok(VitArch {
+            name,
+            patch,
+            embed_dim,
+            depth,
+            heads,
+            mlp_hidden,
+            pos_grid,
+            hf_repo: repo.map(String::from),
+        })
     }
 
     /// Width of one head.
@@ -60,7 +91,10 @@ impl VitArch {
         let (d, p, h) = (self.embed_dim, self.patch, self.mlp_hidden);
         let mut v = vec![
             ("cls_token".to_string(), vec![1, 1, d]),
-            ("pos_embed".to_string(), vec![1, 1 + self.pos_grid * self.pos_grid, d]),
+            (
+                "pos_embed".to_string(),
+                vec![1, 1 + self.pos_grid * self.pos_grid, d],
+            ),
             ("patch_embed.proj.weight".to_string(), vec![d, 3, p, p]),
             ("patch_embed.proj.bias".to_string(), vec![d]),
         ];
@@ -105,7 +139,9 @@ impl Facet {
             "key" => Ok(Facet::Key),
             "value" => Ok(Facet::Value),
             "token" => Ok(Facet::Token),
-            _ => Err(Error::Unsupported(format!("unknown facet {s:?}: expected key, query, value or token"))),
+            _ => Err(Error::Unsupported(format!(
+                "unknown facet {s:?}: expected key, query, value or token"
+            ))),
         }
     }
     pub fn name(self) -> &'static str {
@@ -172,17 +208,41 @@ impl Vit {
     }
 
     /// Builds a ViT from named tensors (`path` is named in errors).
-    pub fn from_tensors(tensors: &BTreeMap<String, Tensor>, arch: VitArch, path: &Path) -> Result<Vit> {
+    pub fn from_tensors(
+        tensors: &BTreeMap<String, Tensor>,
+        arch: VitArch,
+        path: &Path,
+    ) -> Result<Vit> {
         for (name, shape) in arch.expected_tensors() {
             let t = tensors.get(&name).ok_or_else(|| {
-                Error::invalid(path, &name, format!("missing tensor (expected shape {shape:?} for arch {})", arch.name))
+                Error::invalid(
+                    path,
+                    &name,
+                    format!(
+                        "missing tensor (expected shape {shape:?} for arch {})",
+                        arch.name
+                    ),
+                )
             })?;
             if t.shape() != shape.as_slice() {
-                return Err(Error::invalid(path, &name, format!("shape {:?}, expected {shape:?} for arch {}", t.shape(), arch.name)));
+                return Err(Error::invalid(
+                    path,
+                    &name,
+                    format!(
+                        "shape {:?}, expected {shape:?} for arch {}",
+                        t.shape(),
+                        arch.name
+                    ),
+                ));
             }
         }
         let get = |n: &str| tensors[n].clone();
-        let pair = |i: usize, n: &str| (get(&format!("blocks.{i}.{n}.weight")), get(&format!("blocks.{i}.{n}.bias")));
+        let pair = |i: usize, n: &str| {
+            (
+                get(&format!("blocks.{i}.{n}.weight")),
+                get(&format!("blocks.{i}.{n}.bias")),
+            )
+        };
         let blocks = (0..arch.depth)
             .map(|i| Block {
                 norm1: pair(i, "norm1"),
@@ -220,7 +280,8 @@ impl Vit {
                 (name, t)
             })
             .collect();
-        Vit::from_tensors(&tensors, arch, Path::new("<random>")).expect("shapes agree by construction")
+        Vit::from_tensors(&tensors, arch, Path::new("<random>"))
+            .expect("shapes agree by construction")
     }
 
     pub fn arch(&self) -> &VitArch {
@@ -230,11 +291,19 @@ impl Vit {
     /// Token grid `(gh, gw)` for an `h x w` image with patch stride `stride`.
     pub fn grid(&self, h: usize, w: usize, stride: usize) -> (usize, usize) {
         let p = self.arch.patch;
-        (1 + (h.saturating_sub(p)) / stride, 1 + (w.saturating_sub(p)) / stride)
+        (
+            1 + (h.saturating_sub(p)) / stride,
+            1 + (w.saturating_sub(p)) / stride,
+        )
     }
 
     /// Position embeddings `[1 + gh*gw, D]` for a `gh x gw` grid of an `h x w` image.
-    pub fn pos_embed_for(&self, (gh, gw): (usize, usize), (h, w): (usize, usize), interp: PosInterp) -> Tensor {
+    pub fn pos_embed_for(
+        &self,
+        (gh, gw): (usize, usize),
+        (h, w): (usize, usize),
+        interp: PosInterp,
+    ) -> Tensor {
         let (m, d) = (self.arch.pos_grid, self.arch.embed_dim);
         let pe = self.pos_embed.reshape(&[1 + m * m, d]);
         let unchanged = match interp {
@@ -245,7 +314,10 @@ impl Vit {
             return pe;
         }
         let (ry, rx) = match interp {
-            PosInterp::Extractor => (Ratio::Scale((gh as f64 + 0.1) / m as f64), Ratio::Scale((gw as f64 + 0.1) / m as f64)),
+            PosInterp::Extractor => (
+                Ratio::Scale((gh as f64 + 0.1) / m as f64),
+                Ratio::Scale((gw as f64 + 0.1) / m as f64),
+            ),
             PosInterp::Size => (Ratio::Size, Ratio::Size),
         };
         let grid = bicubic_grid(&pe.data()[d..], (m, m, d), (gh, gw), ry, rx);
@@ -257,7 +329,14 @@ impl Vit {
     /// Features of normalised images `x` [B, 3, H, W]: `facet` of block `layer` with patch
     /// stride `stride` -> [B, gh, gw, D] (cls token dropped). For key/query/value the channel
     /// order is the extractor's: channel `j * heads + h` holds dimension `j` of head `h`.
-    pub fn features(&self, x: &Tensor, stride: usize, facet: Facet, layer: usize, interp: PosInterp) -> Result<Tensor> {
+    pub fn features(
+        &self,
+        x: &Tensor,
+        stride: usize,
+        facet: Facet,
+        layer: usize,
+        interp: PosInterp,
+    ) -> Result<Tensor> {
         self.check_input(x, stride, layer)?;
         let (b, h, w) = (x.shape()[0], x.shape()[2], x.shape()[3]);
         let (gh, gw) = self.grid(h, w, stride);
@@ -271,7 +350,12 @@ impl Vit {
             None => self.block(last, &tokens, b, t),
             Some(which) => {
                 let (n1, _, _) = tokens.layer_norm(&last.norm1.0, &last.norm1.1, LN_EPS);
-                let qkv = Tensor::linear(&[&n1], &[&last.qkv.0], Some(&last.qkv.1), Activation::Identity);
+                let qkv = Tensor::linear(
+                    &[&n1],
+                    &[&last.qkv.0],
+                    Some(&last.qkv.1),
+                    Activation::Identity,
+                );
                 self.qkv_facet(&qkv, which, b, t)
             }
         };
@@ -295,18 +379,35 @@ impl Vit {
             return bad(format!("stride {stride} must divide the patch size {p}"));
         }
         if x.shape()[2] < p || x.shape()[3] < p {
-            return bad(format!("image {}x{} smaller than a patch ({p})", x.shape()[2], x.shape()[3]));
+            return bad(format!(
+                "image {}x{} smaller than a patch ({p})",
+                x.shape()[2],
+                x.shape()[3]
+            ));
         }
         if layer >= self.arch.depth {
-            return bad(format!("layer {layer} out of range: the network has blocks 0..{}", self.arch.depth - 1));
+            return bad(format!(
+                "layer {layer} out of range: the network has blocks 0..{}",
+                self.arch.depth - 1
+            ));
         }
         Ok(())
     }
 
     /// Patch embedding, cls token and position embeddings -> tokens [B*T, D].
-    fn embed(&self, x: &Tensor, stride: usize, (gh, gw): (usize, usize), interp: PosInterp) -> Tensor {
+    fn embed(
+        &self,
+        x: &Tensor,
+        stride: usize,
+        (gh, gw): (usize, usize),
+        interp: PosInterp,
+    ) -> Tensor {
         let (b, d) = (x.shape()[0], self.arch.embed_dim);
-        let patches = x.conv2d(&self.patch.0, Some(&self.patch.1), Conv2dGeometry { stride, padding: 0 });
+        let patches = x.conv2d(
+            &self.patch.0,
+            Some(&self.patch.1),
+            Conv2dGeometry { stride, padding: 0 },
+        );
         let patches = patches.reshape(&[b, d, gh * gw]).permute(&[0, 2, 1]);
         let cls = self.cls_token.broadcast_to(&[b, 1, d]);
         let tokens = Tensor::concat(&[&cls, &patches], 1);
@@ -317,13 +418,33 @@ impl Vit {
     /// One pre-norm block: `x + attn(norm1 x)`, then `+ mlp(norm2 .)`, on tokens [B*T, D].
     fn block(&self, blk: &Block, x: &Tensor, b: usize, t: usize) -> Tensor {
         let (n1, _, _) = x.layer_norm(&blk.norm1.0, &blk.norm1.1, LN_EPS);
-        let qkv = Tensor::linear(&[&n1], &[&blk.qkv.0], Some(&blk.qkv.1), Activation::Identity);
+        let qkv = Tensor::linear(
+            &[&n1],
+            &[&blk.qkv.0],
+            Some(&blk.qkv.1),
+            Activation::Identity,
+        );
         let att = attention(qkv.data(), b, t, self.arch.heads, self.arch.head_dim());
         let att = Tensor::from_vec(att, &[b * t, self.arch.embed_dim]);
-        let x = x.add(&Tensor::linear(&[&att], &[&blk.proj.0], Some(&blk.proj.1), Activation::Identity));
+        let x = x.add(&Tensor::linear(
+            &[&att],
+            &[&blk.proj.0],
+            Some(&blk.proj.1),
+            Activation::Identity,
+        ));
         let (n2, _, _) = x.layer_norm(&blk.norm2.0, &blk.norm2.1, LN_EPS);
-        let hidden = gelu(&Tensor::linear(&[&n2], &[&blk.fc1.0], Some(&blk.fc1.1), Activation::Identity));
-        x.add(&Tensor::linear(&[&hidden], &[&blk.fc2.0], Some(&blk.fc2.1), Activation::Identity))
+        let hidden = gelu(&Tensor::linear(
+            &[&n2],
+            &[&blk.fc1.0],
+            Some(&blk.fc1.1),
+            Activation::Identity,
+        ));
+        x.add(&Tensor::linear(
+            &[&hidden],
+            &[&blk.fc2.0],
+            Some(&blk.fc2.1),
+            Activation::Identity,
+        ))
     }
 
     /// One third of qkv [B*T, 3D] in the extractor's descriptor order: [B*T, D] with channel
@@ -360,11 +481,25 @@ fn attention(qkv: &[f32], b: usize, t: usize, heads: usize, hd: usize) -> Vec<f3
             };
             let mut scores = vec![0.0f32; t * t];
             let s = MatMut::from_row_major_slice_mut(&mut scores, t, t);
-            faer_matmul(s, Accum::Replace, view(0), view(1).transpose(), scale, Par::Seq);
+            faer_matmul(
+                s,
+                Accum::Replace,
+                view(0),
+                view(1).transpose(),
+                scale,
+                Par::Seq,
+            );
             softmax_rows(&mut scores, t);
             let mut o = vec![0.0f32; t * hd];
             let om = MatMut::from_row_major_slice_mut(&mut o, t, hd);
-            faer_matmul(om, Accum::Replace, MatRef::from_row_major_slice(&scores, t, t), view(2), 1.0f32, Par::Seq);
+            faer_matmul(
+                om,
+                Accum::Replace,
+                MatRef::from_row_major_slice(&scores, t, t),
+                view(2),
+                1.0f32,
+                Par::Seq,
+            );
             o
         })
         .collect();
@@ -384,7 +519,8 @@ fn attention(qkv: &[f32], b: usize, t: usize, heads: usize, hd: usize) -> Vec<f3
 fn softmax_rows(x: &mut [f32], len: usize) {
     for row in x.chunks_exact_mut(len) {
         let m = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        row.iter_mut().for_each(|v| *v = super::fastexp::exp(*v - m));
+        row.iter_mut()
+            .for_each(|v| *v = super::fastexp::exp(*v - m));
         let mut lanes = [0.0f32; 16];
         let mut chunks = row.chunks_exact(16);
         for c in &mut chunks {
@@ -406,7 +542,10 @@ mod tests {
         let p = qkv.reshape(&[b, t, 3, heads, hd]).permute(&[2, 0, 3, 1, 4]);
         let part = |i: usize| p.slice(0, i, i + 1).reshape(&[b, heads, t, hd]);
         let (q, k, v) = (part(0), part(1), part(2));
-        let s = q.matmul(&k.transpose(-1, -2)).mul_scalar(1.0 / (hd as f32).sqrt()).softmax(-1);
+        let s = q
+            .matmul(&k.transpose(-1, -2))
+            .mul_scalar(1.0 / (hd as f32).sqrt())
+            .softmax(-1);
         s.matmul(&v).permute(&[0, 2, 1, 3]).reshape(&[b * t, d])
     }
 
@@ -430,9 +569,15 @@ mod tests {
             assert_eq!(f.shape(), &[2, 7, 9, 32]);
             assert!(f.data().iter().all(|v| v.is_finite()));
         }
-        let e = vit.features(&x, 3, Facet::Key, 1, PosInterp::Extractor).unwrap_err().to_string();
+        let e = vit
+            .features(&x, 3, Facet::Key, 1, PosInterp::Extractor)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("stride 3 must divide the patch size 8"), "{e}");
-        let e = vit.features(&x, 4, Facet::Key, 2, PosInterp::Extractor).unwrap_err().to_string();
+        let e = vit
+            .features(&x, 4, Facet::Key, 2, PosInterp::Extractor)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("layer 2 out of range"), "{e}");
     }
 
@@ -440,8 +585,12 @@ mod tests {
     fn images_are_processed_independently() {
         let vit = Vit::random(VitArch::preset("tiny").unwrap(), 3);
         let x = Rng::new(4).normal_tensor(&[2, 3, 16, 16], 0.0, 1.0);
-        let both = vit.features(&x, 8, Facet::Key, 1, PosInterp::Extractor).unwrap();
-        let second = vit.features(&x.slice(0, 1, 2), 8, Facet::Key, 1, PosInterp::Extractor).unwrap();
+        let both = vit
+            .features(&x, 8, Facet::Key, 1, PosInterp::Extractor)
+            .unwrap();
+        let second = vit
+            .features(&x.slice(0, 1, 2), 8, Facet::Key, 1, PosInterp::Extractor)
+            .unwrap();
         assert!(both.slice(0, 1, 2).max_abs_diff(&second) < 1e-5);
     }
 
@@ -451,10 +600,20 @@ mod tests {
         let vit = Vit::random(arch.clone(), 0);
         let mut tensors = BTreeMap::new();
         tensors.insert("cls_token".to_string(), vit.cls_token.clone());
-        let e = Vit::from_tensors(&tensors, arch.clone(), Path::new("w.safetensors")).unwrap_err().to_string();
-        assert!(e.contains("w.safetensors: pos_embed: missing tensor (expected shape [1, 17, 32]"), "{e}");
+        let e = Vit::from_tensors(&tensors, arch.clone(), Path::new("w.safetensors"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("w.safetensors: pos_embed: missing tensor (expected shape [1, 17, 32]"),
+            "{e}"
+        );
         tensors.insert("pos_embed".to_string(), Tensor::zeros(&[1, 10, 32]));
-        let e = Vit::from_tensors(&tensors, arch, Path::new("w.safetensors")).unwrap_err().to_string();
-        assert!(e.contains("pos_embed: shape [1, 10, 32], expected [1, 17, 32]"), "{e}");
+        let e = Vit::from_tensors(&tensors, arch, Path::new("w.safetensors"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("pos_embed: shape [1, 10, 32], expected [1, 17, 32]"),
+            "{e}"
+        );
     }
 }

@@ -31,7 +31,9 @@ pub fn resolve(
     let mut tried = Vec::new();
     if let Some(repo) = hf_repo {
         let cache = hub_cache(env);
-        let snapshots = cache.join(format!("models--{}", repo.replace('/', "--"))).join("snapshots");
+        let snapshots = cache
+            .join(format!("models--{}", repo.replace('/', "--")))
+            .join("snapshots");
         if let Some(found) = newest_snapshot_file(&snapshots, "model.safetensors") {
             return Ok(found);
         }
@@ -44,7 +46,11 @@ fn existing(p: &Path, source: &str) -> Result<PathBuf> {
     if p.is_file() {
         Ok(p.to_path_buf())
     } else {
-        Err(Error::invalid(p, "weights", format!("no such file (from {source})")))
+        Err(Error::invalid(
+            p,
+            "weights",
+            format!("no such file (from {source})"),
+        ))
     }
 }
 
@@ -95,10 +101,25 @@ pub fn read_f32_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>> {
     for (name, view) in st.tensors() {
         let d = view.data();
         let data: Vec<f32> = match view.dtype() {
-            Dtype::F32 => d.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
-            Dtype::F16 => d.chunks_exact(2).map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
-            Dtype::BF16 => d.chunks_exact(2).map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
-            other => return Err(Error::invalid(path, &name, format!("dtype {other:?}, expected F32, F16 or BF16"))),
+            Dtype::F32 => d
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect(),
+            Dtype::F16 => d
+                .chunks_exact(2)
+                .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
+                .collect(),
+            Dtype::BF16 => d
+                .chunks_exact(2)
+                .map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32())
+                .collect(),
+            other => {
+                return Err(Error::invalid(
+                    path,
+                    &name,
+                    format!("dtype {other:?}, expected F32, F16 or BF16"),
+                ))
+            }
         };
         out.insert(name, Tensor::from_vec(data, view.shape()));
     }
@@ -111,7 +132,12 @@ mod tests {
     use std::ffi::OsString;
 
     fn env_of(pairs: Vec<(&'static str, PathBuf)>) -> impl Fn(&str) -> Option<OsString> {
-        move |k| pairs.iter().find(|(n, _)| *n == k).map(|(_, v)| v.clone().into_os_string())
+        move |k| {
+            pairs
+                .iter()
+                .find(|(n, _)| *n == k)
+                .map(|(_, v)| v.clone().into_os_string())
+        }
     }
 
     #[test]
@@ -125,12 +151,23 @@ mod tests {
         let found = resolve(None, Some("timm/vit_small_patch8_224.dino"), &env).unwrap();
         assert_eq!(found, file);
         let env = env_of(vec![("HF_HUB_CACHE", root.join("elsewhere"))]);
-        let e = resolve(None, Some("timm/vit_small_patch8_224.dino"), &env).unwrap_err().to_string();
-        assert!(e.contains("huggingface-cli download timm/vit_small_patch8_224.dino model.safetensors"), "{e}");
-        assert!(e.contains("elsewhere/models--timm--vit_small_patch8_224.dino/snapshots"), "{e}");
+        let e = resolve(None, Some("timm/vit_small_patch8_224.dino"), &env)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("huggingface-cli download timm/vit_small_patch8_224.dino model.safetensors"),
+            "{e}"
+        );
+        assert!(
+            e.contains("elsewhere/models--timm--vit_small_patch8_224.dino/snapshots"),
+            "{e}"
+        );
         let env = env_of(vec![(WEIGHTS_ENV, root.join("nope.safetensors"))]);
         let e = resolve(None, None, &env).unwrap_err().to_string();
-        assert!(e.contains("nope.safetensors") && e.contains(WEIGHTS_ENV), "{e}");
+        assert!(
+            e.contains("nope.safetensors") && e.contains(WEIGHTS_ENV),
+            "{e}"
+        );
         std::fs::remove_dir_all(root).unwrap();
     }
 }

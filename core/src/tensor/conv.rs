@@ -31,14 +31,35 @@ struct Dims {
 
 impl Dims {
     fn new(x: &[usize], weight: &[usize], g: Conv2dGeometry) -> Self {
-        assert!(x.len() == 4 && weight.len() == 4, "conv2d of input {x:?} with weight {weight:?} (need NCHW and [Cout, Cin, kh, kw])");
-        assert_eq!(x[1], weight[1], "conv2d: input has {} channels, weight expects {}", x[1], weight[1]);
+        assert!(
+            x.len() == 4 && weight.len() == 4,
+            "conv2d of input {x:?} with weight {weight:?} (need NCHW and [Cout, Cin, kh, kw])"
+        );
+        assert_eq!(
+            x[1], weight[1],
+            "conv2d: input has {} channels, weight expects {}",
+            x[1], weight[1]
+        );
         assert!(g.stride > 0, "conv2d stride must be positive");
         let (h, w, kh, kw) = (x[2], x[3], weight[2], weight[3]);
-        assert!(h + 2 * g.padding >= kh && w + 2 * g.padding >= kw, "conv2d kernel {kh}x{kw} larger than padded input {h}x{w}");
+        assert!(
+            h + 2 * g.padding >= kh && w + 2 * g.padding >= kw,
+            "conv2d kernel {kh}x{kw} larger than padded input {h}x{w}"
+        );
         let ho = (h + 2 * g.padding - kh) / g.stride + 1;
         let wo = (w + 2 * g.padding - kw) / g.stride + 1;
-        Dims { batch: x[0], cin: x[1], h, w, cout: weight[0], kh, kw, ho, wo, g }
+        Dims {
+            batch: x[0],
+            cin: x[1],
+            h,
+            w,
+            cout: weight[0],
+            kh,
+            kw,
+            ho,
+            wo,
+            g,
+        }
     }
     fn col_rows(&self) -> usize {
         self.cin * self.kh * self.kw
@@ -91,7 +112,9 @@ fn col2im(col: &[f32], d: &Dims, x: &mut [f32]) {
             for j in 0..d.kw {
                 let row = ((c * d.kh + i) * d.kw + j) * d.col_cols();
                 for oy in 0..d.ho {
-                    let Some(y) = d.source(oy, i, d.h) else { continue };
+                    let Some(y) = d.source(oy, i, d.h) else {
+                        continue;
+                    };
                     for ox in 0..d.wo {
                         if let Some(xx) = d.source(ox, j, d.w) {
                             x[(c * d.h + y) * d.w + xx] += col[row + oy * d.wo + ox];
@@ -114,22 +137,45 @@ impl Tensor {
             b.data()
         });
         let mut out = vec![0.0f32; d.batch * d.out_image()];
-        out.par_chunks_mut(d.out_image()).enumerate().for_each(|(n, y)| {
-            let mut col = vec![0.0f32; d.col_rows() * d.col_cols()];
-            im2col(&x[n * d.image()..(n + 1) * d.image()], &d, &mut col);
-            gemm(y, false, w, (d.cout, d.col_rows()), Transpose::No, &col, (d.col_rows(), d.col_cols()), Transpose::No, Par::Seq);
-            if let Some(b) = b {
-                y.chunks_mut(d.col_cols()).zip(b).for_each(|(row, &bc)| row.iter_mut().for_each(|v| *v += bc));
-            }
-        });
+        out.par_chunks_mut(d.out_image())
+            .enumerate()
+            .for_each(|(n, y)| {
+                let mut col = vec![0.0f32; d.col_rows() * d.col_cols()];
+                im2col(&x[n * d.image()..(n + 1) * d.image()], &d, &mut col);
+                gemm(
+                    y,
+                    false,
+                    w,
+                    (d.cout, d.col_rows()),
+                    Transpose::No,
+                    &col,
+                    (d.col_rows(), d.col_cols()),
+                    Transpose::No,
+                    Par::Seq,
+                );
+                if let Some(b) = b {
+                    y.chunks_mut(d.col_cols())
+                        .zip(b)
+                        .for_each(|(row, &bc)| row.iter_mut().for_each(|v| *v += bc));
+                }
+            });
         Tensor::from_vec(out, &[d.batch, d.cout, d.ho, d.wo])
     }
 
     /// Gradients of [`Tensor::conv2d`] given the output gradient `grad` [N, Cout, Ho, Wo]:
     /// returns (d input, d weight, d bias). `self` is the forward input.
-    pub fn conv2d_backward(&self, weight: &Tensor, grad: &Tensor, g: Conv2dGeometry) -> (Tensor, Tensor, Tensor) {
+    pub fn conv2d_backward(
+        &self,
+        weight: &Tensor,
+        grad: &Tensor,
+        g: Conv2dGeometry,
+    ) -> (Tensor, Tensor, Tensor) {
         let d = Dims::new(self.shape(), weight.shape(), g);
-        assert_eq!(grad.shape(), &[d.batch, d.cout, d.ho, d.wo], "conv2d_backward gradient shape");
+        assert_eq!(
+            grad.shape(),
+            &[d.batch, d.cout, d.ho, d.wo],
+            "conv2d_backward gradient shape"
+        );
         let (x, w, gy) = (self.data(), weight.data(), grad.data());
         let wsize = weight.numel();
         let mut dx = vec![0.0f32; self.numel()];
@@ -143,8 +189,28 @@ impl Tensor {
                 let mut col = vec![0.0f32; d.col_rows() * d.col_cols()];
                 im2col(&x[n * d.image()..(n + 1) * d.image()], &d, &mut col);
                 let mut dw = vec![0.0f32; wsize];
-                gemm(&mut dw, false, gyi, (d.cout, d.col_cols()), Transpose::No, &col, (d.col_rows(), d.col_cols()), Transpose::Yes, Par::Seq);
-                gemm(&mut col, false, w, (d.cout, d.col_rows()), Transpose::Yes, gyi, (d.cout, d.col_cols()), Transpose::No, Par::Seq);
+                gemm(
+                    &mut dw,
+                    false,
+                    gyi,
+                    (d.cout, d.col_cols()),
+                    Transpose::No,
+                    &col,
+                    (d.col_rows(), d.col_cols()),
+                    Transpose::Yes,
+                    Par::Seq,
+                );
+                gemm(
+                    &mut col,
+                    false,
+                    w,
+                    (d.cout, d.col_rows()),
+                    Transpose::Yes,
+                    gyi,
+                    (d.cout, d.col_cols()),
+                    Transpose::No,
+                    Par::Seq,
+                );
                 col2im(&col, &d, dxi);
                 let db: Vec<f32> = gyi.chunks(d.col_cols()).map(|r| r.iter().sum()).collect();
                 (dw, db)
@@ -169,9 +235,18 @@ mod tests {
 
     #[test]
     fn conv2d_matches_direct_sum() {
-        let x = Tensor::from_vec((0..2 * 2 * 5 * 5).map(|i| (i as f32 * 0.3).sin()).collect(), &[2, 2, 5, 5]);
-        let w = Tensor::from_vec((0..3 * 2 * 3 * 3).map(|i| (i as f32 * 0.7).cos()).collect(), &[3, 2, 3, 3]);
-        let g = Conv2dGeometry { stride: 2, padding: 1 };
+        let x = Tensor::from_vec(
+            (0..2 * 2 * 5 * 5).map(|i| (i as f32 * 0.3).sin()).collect(),
+            &[2, 2, 5, 5],
+        );
+        let w = Tensor::from_vec(
+            (0..3 * 2 * 3 * 3).map(|i| (i as f32 * 0.7).cos()).collect(),
+            &[3, 2, 3, 3],
+        );
+        let g = Conv2dGeometry {
+            stride: 2,
+            padding: 1,
+        };
         let y = x.conv2d(&w, None, g);
         assert_eq!(y.shape(), &[2, 3, 3, 3]);
         let (xd, wd) = (x.data(), w.data());
@@ -182,7 +257,8 @@ mod tests {
                 for j in 0..3 {
                     let (yy, xx) = (1 * 2 + i, 2 * 2 + j);
                     if (1..=5).contains(&yy) && (1..=5).contains(&xx) {
-                        expect += xd[((1 * 2 + c) * 5 + yy - 1) * 5 + xx - 1] * wd[((2 * 2 + c) * 3 + i) * 3 + j];
+                        expect += xd[((1 * 2 + c) * 5 + yy - 1) * 5 + xx - 1]
+                            * wd[((2 * 2 + c) * 3 + i) * 3 + j];
                     }
                 }
             }

@@ -121,9 +121,11 @@ impl BinaryOp {
 pub(crate) fn map_slice(x: &[f32], f: impl Fn(f32) -> f32 + Sync) -> Vec<f32> {
     if x.len() >= PARALLEL_THRESHOLD {
         let mut out = vec![0.0; x.len()];
-        out.par_chunks_mut(PARALLEL_CHUNK).zip(x.par_chunks(PARALLEL_CHUNK)).for_each(|(o, x)| {
-            o.iter_mut().zip(x).for_each(|(o, &x)| *o = f(x));
-        });
+        out.par_chunks_mut(PARALLEL_CHUNK)
+            .zip(x.par_chunks(PARALLEL_CHUNK))
+            .for_each(|(o, x)| {
+                o.iter_mut().zip(x).for_each(|(o, &x)| *o = f(x));
+            });
         out
     } else {
         x.iter().map(|&x| f(x)).collect()
@@ -136,8 +138,15 @@ pub(crate) fn zip_slices(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32 + Syn
     if a.len() >= PARALLEL_THRESHOLD {
         let mut out = vec![0.0; a.len()];
         out.par_chunks_mut(PARALLEL_CHUNK)
-            .zip(a.par_chunks(PARALLEL_CHUNK).zip(b.par_chunks(PARALLEL_CHUNK)))
-            .for_each(|(o, (a, b))| o.iter_mut().zip(a.iter().zip(b)).for_each(|(o, (&a, &b))| *o = f(a, b)));
+            .zip(
+                a.par_chunks(PARALLEL_CHUNK)
+                    .zip(b.par_chunks(PARALLEL_CHUNK)),
+            )
+            .for_each(|(o, (a, b))| {
+                o.iter_mut()
+                    .zip(a.iter().zip(b))
+                    .for_each(|(o, (&a, &b))| *o = f(a, b))
+            });
         out
     } else {
         a.iter().zip(b).map(|(&a, &b)| f(a, b)).collect()
@@ -145,7 +154,12 @@ pub(crate) fn zip_slices(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32 + Syn
 }
 
 /// `f(a, b)` with `a` and `b` broadcast to `out_shape` (strided gather for the general case).
-fn broadcast_zip(a: &Tensor, b: &Tensor, out_shape: &[usize], f: impl Fn(f32, f32) -> f32 + Sync) -> Vec<f32> {
+fn broadcast_zip(
+    a: &Tensor,
+    b: &Tensor,
+    out_shape: &[usize],
+    f: impl Fn(f32, f32) -> f32 + Sync,
+) -> Vec<f32> {
     let (ad, bd) = (a.data(), b.data());
     if a.shape() == b.shape() {
         return zip_slices(ad, bd, f);
@@ -162,7 +176,10 @@ fn broadcast_zip(a: &Tensor, b: &Tensor, out_shape: &[usize], f: impl Fn(f32, f3
     let sa = broadcast_strides(a.shape(), out_shape);
     let sb = broadcast_strides(b.shape(), out_shape);
     let last = *out_shape.last().unwrap_or(&1);
-    let (la, lb) = (sa.last().copied().unwrap_or(0), sb.last().copied().unwrap_or(0));
+    let (la, lb) = (
+        sa.last().copied().unwrap_or(0),
+        sb.last().copied().unwrap_or(0),
+    );
     let mut out = vec![0.0; n];
     let fill_row = |r: usize, o: &mut [f32]| {
         // Offsets of this row's first element in a and b.
@@ -178,9 +195,13 @@ fn broadcast_zip(a: &Tensor, b: &Tensor, out_shape: &[usize], f: impl Fn(f32, f3
         }
     };
     if n >= PARALLEL_THRESHOLD {
-        out.par_chunks_mut(last).enumerate().for_each(|(r, o)| fill_row(r, o));
+        out.par_chunks_mut(last)
+            .enumerate()
+            .for_each(|(r, o)| fill_row(r, o));
     } else {
-        out.chunks_mut(last).enumerate().for_each(|(r, o)| fill_row(r, o));
+        out.chunks_mut(last)
+            .enumerate()
+            .for_each(|(r, o)| fill_row(r, o));
     }
     out
 }
@@ -200,13 +221,15 @@ impl Tensor {
         self.assert_same_device(other, "binary op");
         let shape = broadcast_shape(self.shape(), other.shape());
         match (self.storage(), other.storage()) {
-            (Storage::Cpu(_), Storage::Cpu(_)) => {
-                Tensor::from_vec(broadcast_zip(self, other, &shape, |a, b| op.apply(a, b)), &shape)
-            }
+            (Storage::Cpu(_), Storage::Cpu(_)) => Tensor::from_vec(
+                broadcast_zip(self, other, &shape, |a, b| op.apply(a, b)),
+                &shape,
+            ),
             #[cfg(feature = "wgpu")]
-            (Storage::Wgpu(a), Storage::Wgpu(b)) => {
-                Tensor::from_storage(Storage::Wgpu(a.binary(op, self.shape(), b, other.shape(), &shape)), &shape)
-            }
+            (Storage::Wgpu(a), Storage::Wgpu(b)) => Tensor::from_storage(
+                Storage::Wgpu(a.binary(op, self.shape(), b, other.shape(), &shape)),
+                &shape,
+            ),
             #[cfg(feature = "wgpu")]
             _ => unreachable!("checked by assert_same_device"),
         }
@@ -274,7 +297,10 @@ mod tests {
         let b = Tensor::from_vec(vec![10.0, 20.0], &[2, 1]);
         let c = a.add(&b);
         assert_eq!(c.shape(), &[2, 2, 3]);
-        assert_eq!(c.data(), &[10., 11., 12., 20., 21., 22., 13., 14., 15., 23., 24., 25.]);
+        assert_eq!(
+            c.data(),
+            &[10., 11., 12., 20., 21., 22., 13., 14., 15., 23., 24., 25.]
+        );
     }
 
     #[test]

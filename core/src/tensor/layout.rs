@@ -7,7 +7,12 @@ use super::Tensor;
 impl Tensor {
     /// The same data with another shape of equal size (no copy).
     pub fn reshape(&self, shape: &[usize]) -> Tensor {
-        assert_eq!(numel(shape), self.numel(), "reshape of {:?} to {shape:?}", self.shape());
+        assert_eq!(
+            numel(shape),
+            self.numel(),
+            "reshape of {:?} to {shape:?}",
+            self.shape()
+        );
         Tensor::from_storage(self.storage().clone(), shape)
     }
 
@@ -17,7 +22,10 @@ impl Tensor {
         assert_eq!(perm.len(), rank, "permute {perm:?} of a rank-{rank} tensor");
         let mut seen = vec![false; rank];
         perm.iter().for_each(|&p| seen[p] = true);
-        assert!(seen.iter().all(|&s| s), "permute {perm:?} is not a permutation");
+        assert!(
+            seen.iter().all(|&s| s),
+            "permute {perm:?} is not a permutation"
+        );
         let out_shape: Vec<usize> = perm.iter().map(|&p| self.shape()[p]).collect();
         let in_strides = strides(self.shape());
         let src_strides: Vec<usize> = perm.iter().map(|&p| in_strides[p]).collect();
@@ -58,7 +66,11 @@ impl Tensor {
         for t in tensors {
             assert!(
                 t.rank() == first.rank()
-                    && t.shape().iter().zip(first.shape()).enumerate().all(|(i, (a, b))| i == ax || a == b),
+                    && t.shape()
+                        .iter()
+                        .zip(first.shape())
+                        .enumerate()
+                        .all(|(i, (a, b))| i == ax || a == b),
                 "concat along axis {ax} of shapes {:?} and {:?}",
                 first.shape(),
                 t.shape()
@@ -82,7 +94,10 @@ impl Tensor {
     pub fn slice(&self, axis: isize, start: usize, end: usize) -> Tensor {
         let ax = shape::axis(axis, self.rank());
         let (outer, len, inner) = split_at_axis(self.shape(), ax);
-        assert!(start <= end && end <= len, "slice {start}..{end} of axis {ax} with size {len}");
+        assert!(
+            start <= end && end <= len,
+            "slice {start}..{end} of axis {ax} with size {len}"
+        );
         let x = self.data();
         let mut out = Vec::with_capacity(outer * (end - start) * inner);
         for o in 0..outer {
@@ -102,7 +117,8 @@ impl Tensor {
         let g = self.data();
         for o in 0..outer {
             let dst = (o * len + start) * inner;
-            out[dst..dst + part * inner].copy_from_slice(&g[o * part * inner..(o + 1) * part * inner]);
+            out[dst..dst + part * inner]
+                .copy_from_slice(&g[o * part * inner..(o + 1) * part * inner]);
         }
         Tensor::from_vec(out, full_shape)
     }
@@ -115,7 +131,10 @@ impl Tensor {
         let mut out = Vec::with_capacity(outer * indices.len() * inner);
         for o in 0..outer {
             for &i in indices {
-                assert!(i < len, "index_select index {i} out of range for axis {ax} of size {len}");
+                assert!(
+                    i < len,
+                    "index_select index {i} out of range for axis {ax} of size {len}"
+                );
                 out.extend_from_slice(&x[(o * len + i) * inner..(o * len + i + 1) * inner]);
             }
         }
@@ -155,7 +174,10 @@ impl Tensor {
                 for i in 0..inner {
                     let p = (o * k + j) * inner + i;
                     let src = index[p];
-                    assert!(src < len, "gather index {src} out of range for axis {ax} of size {len}");
+                    assert!(
+                        src < len,
+                        "gather index {src} out of range for axis {ax} of size {len}"
+                    );
                     out[p] = x[(o * len + src) * inner + i];
                 }
             }
@@ -188,10 +210,19 @@ impl Tensor {
 }
 
 fn check_gather_shapes(shape: &[usize], index: &[usize], index_shape: &[usize], ax: usize) {
-    assert_eq!(index.len(), numel(index_shape), "gather: {} indices for index shape {index_shape:?}", index.len());
+    assert_eq!(
+        index.len(),
+        numel(index_shape),
+        "gather: {} indices for index shape {index_shape:?}",
+        index.len()
+    );
     assert!(
         index_shape.len() == shape.len()
-            && index_shape.iter().zip(shape).enumerate().all(|(i, (a, b))| i == ax || a == b),
+            && index_shape
+                .iter()
+                .zip(shape)
+                .enumerate()
+                .all(|(i, (a, b))| i == ax || a == b),
         "gather along axis {ax}: index shape {index_shape:?} does not fit input shape {shape:?}"
     );
 }
@@ -227,8 +258,14 @@ mod tests {
     #[test]
     fn gather_and_index_select() {
         let x = t(&[2, 3]);
-        assert_eq!(x.gather(1, &[2, 0, 1, 1], &[2, 2]).data(), &[2., 0., 4., 4.]);
-        assert_eq!(x.index_select(0, &[1, 1, 0]).data(), &[3., 4., 5., 3., 4., 5., 0., 1., 2.]);
+        assert_eq!(
+            x.gather(1, &[2, 0, 1, 1], &[2, 2]).data(),
+            &[2., 0., 4., 4.]
+        );
+        assert_eq!(
+            x.index_select(0, &[1, 1, 0]).data(),
+            &[3., 4., 5., 3., 4., 5., 0., 1., 2.]
+        );
         let g = Tensor::ones(&[3, 3]).index_add(&[2, 3], 0, &[1, 1, 0]);
         assert_eq!(g.data(), &[1., 1., 1., 2., 2., 2.]);
     }

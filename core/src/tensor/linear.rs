@@ -39,14 +39,34 @@ struct LinearDims {
 }
 
 fn dims(xs: &[&Tensor], ws: &[&Tensor], b: Option<&Tensor>) -> LinearDims {
-    assert!(!xs.is_empty() && xs.len() == ws.len(), "linear: {} inputs for {} weights", xs.len(), ws.len());
+    assert!(
+        !xs.is_empty() && xs.len() == ws.len(),
+        "linear: {} inputs for {} weights",
+        xs.len(),
+        ws.len()
+    );
     let rows = xs[0].shape()[0];
     let out = ws[0].shape()[0];
     let mut ins = Vec::with_capacity(xs.len());
     for (i, (x, w)) in xs.iter().zip(ws).enumerate() {
-        assert!(x.rank() == 2 && w.rank() == 2, "linear input {i}: x {:?}, w {:?} must be matrices", x.shape(), w.shape());
-        assert_eq!(x.shape()[0], rows, "linear input {i} has {} rows, input 0 has {rows}", x.shape()[0]);
-        assert_eq!(w.shape(), &[out, x.shape()[1]], "linear input {i}: weight must be [out, in] = [{out}, {}]", x.shape()[1]);
+        assert!(
+            x.rank() == 2 && w.rank() == 2,
+            "linear input {i}: x {:?}, w {:?} must be matrices",
+            x.shape(),
+            w.shape()
+        );
+        assert_eq!(
+            x.shape()[0],
+            rows,
+            "linear input {i} has {} rows, input 0 has {rows}",
+            x.shape()[0]
+        );
+        assert_eq!(
+            w.shape(),
+            &[out, x.shape()[1]],
+            "linear input {i}: weight must be [out, in] = [{out}, {}]",
+            x.shape()[1]
+        );
         ins.push(x.shape()[1]);
     }
     if let Some(b) = b {
@@ -93,25 +113,82 @@ const TRANSPOSE_MIN_ROWS: usize = 1024;
 impl<'a> ForwardWeights<'a> {
     fn new(ws: &[&'a Tensor], d: &LinearDims) -> Self {
         if d.rows >= TRANSPOSE_MIN_ROWS {
-            ForwardWeights::Transposed(ws.iter().zip(&d.ins).map(|(w, &k)| transposed(w.data(), d.out, k)).collect())
+            ForwardWeights::Transposed(
+                ws.iter()
+                    .zip(&d.ins)
+                    .map(|(w, &k)| transposed(w.data(), d.out, k))
+                    .collect(),
+            )
         } else {
             ForwardWeights::AsStored(ws.iter().map(|w| w.data()).collect())
         }
     }
 
     /// `y (r x out) += x (r x k) W_i^T`.
-    fn accumulate(&self, i: usize, y: &mut [f32], x: &[f32], (r, k, out): (usize, usize, usize), par: Par) {
+    fn accumulate(
+        &self,
+        i: usize,
+        y: &mut [f32],
+        x: &[f32],
+        (r, k, out): (usize, usize, usize),
+        par: Par,
+    ) {
         match self {
-            ForwardWeights::Transposed(wts) => gemm(y, true, x, (r, k), Transpose::No, &wts[i], (k, out), Transpose::No, par),
-            ForwardWeights::AsStored(ws) => gemm(y, true, x, (r, k), Transpose::No, ws[i], (out, k), Transpose::Yes, par),
+            ForwardWeights::Transposed(wts) => gemm(
+                y,
+                true,
+                x,
+                (r, k),
+                Transpose::No,
+                &wts[i],
+                (k, out),
+                Transpose::No,
+                par,
+            ),
+            ForwardWeights::AsStored(ws) => gemm(
+                y,
+                true,
+                x,
+                (r, k),
+                Transpose::No,
+                ws[i],
+                (out, k),
+                Transpose::Yes,
+                par,
+            ),
         }
     }
 
     /// `y (r x out) = x (r x k) W_i^T` into a block with no values yet.
-    fn write<'y>(&self, i: usize, y: &'y mut [MaybeUninit<f32>], x: &[f32], (r, k, out): (usize, usize, usize), par: Par) -> &'y mut [f32] {
+    fn write<'y>(
+        &self,
+        i: usize,
+        y: &'y mut [MaybeUninit<f32>],
+        x: &[f32],
+        (r, k, out): (usize, usize, usize),
+        par: Par,
+    ) -> &'y mut [f32] {
         match self {
-            ForwardWeights::Transposed(wts) => gemm_init(y, x, (r, k), Transpose::No, &wts[i], (k, out), Transpose::No, par),
-            ForwardWeights::AsStored(ws) => gemm_init(y, x, (r, k), Transpose::No, ws[i], (out, k), Transpose::Yes, par),
+            ForwardWeights::Transposed(wts) => gemm_init(
+                y,
+                x,
+                (r, k),
+                Transpose::No,
+                &wts[i],
+                (k, out),
+                Transpose::No,
+                par,
+            ),
+            ForwardWeights::AsStored(ws) => gemm_init(
+                y,
+                x,
+                (r, k),
+                Transpose::No,
+                ws[i],
+                (out, k),
+                Transpose::Yes,
+                par,
+            ),
         }
     }
 }
@@ -119,7 +196,16 @@ impl<'a> ForwardWeights<'a> {
 #[allow(clippy::too_many_arguments)]
 /// Forward of the block of rows starting at `row0` into `y` (r x out, no values yet), then
 /// bias and activation while the block is in cache.
-fn forward_block(y: &mut [MaybeUninit<f32>], row0: usize, xs: &[&[f32]], weights: &ForwardWeights<'_>, d: &LinearDims, b: Option<&[f32]>, act: Activation, par: Par) {
+fn forward_block(
+    y: &mut [MaybeUninit<f32>],
+    row0: usize,
+    xs: &[&[f32]],
+    weights: &ForwardWeights<'_>,
+    d: &LinearDims,
+    b: Option<&[f32]>,
+    act: Activation,
+    par: Par,
+) {
     let r = y.len() / d.out;
     let rows = |i: usize| &xs[i][row0 * d.ins[i]..(row0 + r) * d.ins[i]];
     let y = weights.write(0, y, rows(0), (r, d.ins[0], d.out), par);
@@ -144,14 +230,20 @@ struct Partial {
 
 impl Partial {
     fn zeros(d: &LinearDims) -> Self {
-        Partial { weights: d.ins.iter().map(|k| vec![0.0; k * d.out]).collect(), bias: vec![0.0; d.out] }
+        Partial {
+            weights: d.ins.iter().map(|k| vec![0.0; k * d.out]).collect(),
+            bias: vec![0.0; d.out],
+        }
     }
 
     fn add(&mut self, other: &Partial) {
         for (a, b) in self.weights.iter_mut().zip(&other.weights) {
             a.iter_mut().zip(b).for_each(|(a, b)| *a += b);
         }
-        self.bias.iter_mut().zip(&other.bias).for_each(|(a, b)| *a += b);
+        self.bias
+            .iter_mut()
+            .zip(&other.bias)
+            .for_each(|(a, b)| *a += b);
     }
 }
 
@@ -170,15 +262,32 @@ impl Backward<'_> {
     /// Backward of rows `row0..row0 + r`: accumulates into `acc`, writes the block's rows of
     /// each needed input gradient into `dxs[i]` (which holds exactly those rows); `dz` (r x out)
     /// is scratch for the masked gradient, fully overwritten.
-    fn block(&self, row0: usize, r: usize, dz: &mut [f32], acc: &mut Partial, dxs: &mut [&mut [MaybeUninit<f32>]], par: Par) {
+    fn block(
+        &self,
+        row0: usize,
+        r: usize,
+        dz: &mut [f32],
+        acc: &mut Partial,
+        dxs: &mut [&mut [MaybeUninit<f32>]],
+        par: Par,
+    ) {
         let d = &self.d;
         let rows = row0 * d.out..(row0 + r) * d.out;
         let (dy, y) = (&self.dy[rows.clone()], &self.y[rows]);
         // One pass: mask the gradient by the ReLU and add it into the bias gradient
         // (branch-free, so it vectorises).
         let relu = self.act == Activation::Relu;
-        for ((dz_row, dy_row), y_row) in dz.chunks_mut(d.out).zip(dy.chunks(d.out)).zip(y.chunks(d.out)) {
-            for (((z, &g), &y), b) in dz_row.iter_mut().zip(dy_row).zip(y_row).zip(acc.bias.iter_mut()) {
+        for ((dz_row, dy_row), y_row) in dz
+            .chunks_mut(d.out)
+            .zip(dy.chunks(d.out))
+            .zip(y.chunks(d.out))
+        {
+            for (((z, &g), &y), b) in dz_row
+                .iter_mut()
+                .zip(dy_row)
+                .zip(y_row)
+                .zip(acc.bias.iter_mut())
+            {
                 let g = if relu && y <= 0.0 { 0.0 } else { g };
                 *z = g;
                 *b += g;
@@ -187,15 +296,40 @@ impl Backward<'_> {
         for i in 0..self.xs.len() {
             let k = d.ins[i];
             let xb = &self.xs[i][row0 * k..(row0 + r) * k];
-            gemm(&mut acc.weights[i], true, dz, (r, d.out), Transpose::Yes, xb, (r, k), Transpose::No, par);
+            gemm(
+                &mut acc.weights[i],
+                true,
+                dz,
+                (r, d.out),
+                Transpose::Yes,
+                xb,
+                (r, k),
+                Transpose::No,
+                par,
+            );
             if self.need_input[i] {
-                gemm_init(dxs[i], dz, (r, d.out), Transpose::No, self.ws[i], (d.out, k), Transpose::No, par);
+                gemm_init(
+                    dxs[i],
+                    dz,
+                    (r, d.out),
+                    Transpose::No,
+                    self.ws[i],
+                    (d.out, k),
+                    Transpose::No,
+                    par,
+                );
             }
         }
     }
 
     /// Backward of a chunk of rows, block by block, into a fresh partial.
-    fn chunk(&self, row0: usize, rows: usize, dxs: &mut [&mut [MaybeUninit<f32>]], par: Par) -> Partial {
+    fn chunk(
+        &self,
+        row0: usize,
+        rows: usize,
+        dxs: &mut [&mut [MaybeUninit<f32>]],
+        par: Par,
+    ) -> Partial {
         let mut acc = Partial::zeros(&self.d);
         // One scratch block for the whole chunk, not a fresh allocation per block.
         let mut dz = vec![0.0f32; BACKWARD_BLOCK_ROWS.min(rows) * self.d.out];
@@ -205,9 +339,22 @@ impl Backward<'_> {
             let mut block_dxs: Vec<&mut [MaybeUninit<f32>]> = dxs
                 .iter_mut()
                 .zip(&self.d.ins)
-                .map(|(dx, &k)| if dx.is_empty() { &mut [][..] } else { &mut dx[start * k..(start + r) * k] })
+                .map(|(dx, &k)| {
+                    if dx.is_empty() {
+                        &mut [][..]
+                    } else {
+                        &mut dx[start * k..(start + r) * k]
+                    }
+                })
                 .collect();
-            self.block(row0 + start, r, &mut dz[..r * self.d.out], &mut acc, &mut block_dxs, par);
+            self.block(
+                row0 + start,
+                r,
+                &mut dz[..r * self.d.out],
+                &mut acc,
+                &mut block_dxs,
+                par,
+            );
             start += r;
         }
         acc
@@ -225,9 +372,20 @@ impl Tensor {
         // No zero-fill: every block's first GEMM writes all of it.
         let mut y = uninit_buffer(d.rows * d.out);
         if d.rows >= 2 * FORWARD_BLOCK_ROWS {
-            y.par_chunks_mut(FORWARD_BLOCK_ROWS * d.out).enumerate().for_each(|(blk, yb)| {
-                forward_block(yb, blk * FORWARD_BLOCK_ROWS, &xd, &weights, &d, bd, act, Par::Seq);
-            });
+            y.par_chunks_mut(FORWARD_BLOCK_ROWS * d.out)
+                .enumerate()
+                .for_each(|(blk, yb)| {
+                    forward_block(
+                        yb,
+                        blk * FORWARD_BLOCK_ROWS,
+                        &xd,
+                        &weights,
+                        &d,
+                        bd,
+                        act,
+                        Par::Seq,
+                    );
+                });
         } else if d.rows > 0 && d.out > 0 {
             let par = par_for(d.rows, d.ins.iter().sum(), d.out);
             forward_block(&mut y, 0, &xd, &weights, &d, bd, act, par);
@@ -248,11 +406,24 @@ impl Tensor {
         need_input: &[bool],
     ) -> LinearGrads {
         let d = dims(xs, ws, None);
-        assert_eq!(dy.shape(), &[d.rows, d.out], "linear backward gradient shape");
+        assert_eq!(
+            dy.shape(),
+            &[d.rows, d.out],
+            "linear backward gradient shape"
+        );
         let (rows, ins) = (d.rows, d.ins.clone());
         // No zero-fill: every block's input-gradient GEMM writes all of its rows.
-        let mut dxs: Vec<Vec<MaybeUninit<f32>>> =
-            ins.iter().zip(need_input).map(|(&k, &need)| if need { uninit_buffer(rows * k) } else { Vec::new() }).collect();
+        let mut dxs: Vec<Vec<MaybeUninit<f32>>> = ins
+            .iter()
+            .zip(need_input)
+            .map(|(&k, &need)| {
+                if need {
+                    uninit_buffer(rows * k)
+                } else {
+                    Vec::new()
+                }
+            })
+            .collect();
         let bw = Backward {
             d,
             xs: xs.iter().map(|x| x.data()).collect(),
@@ -264,17 +435,31 @@ impl Tensor {
         };
         let total = if rows < 2 * BACKWARD_CHUNK_ROWS {
             let par = par_for(rows, bw.d.out, ins.iter().sum());
-            let mut all: Vec<&mut [MaybeUninit<f32>]> = dxs.iter_mut().map(|v| v.as_mut_slice()).collect();
-            bw.chunk(0, rows, &mut all, if rows > BACKWARD_BLOCK_ROWS { Par::Seq } else { par })
+            let mut all: Vec<&mut [MaybeUninit<f32>]> =
+                dxs.iter_mut().map(|v| v.as_mut_slice()).collect();
+            bw.chunk(
+                0,
+                rows,
+                &mut all,
+                if rows > BACKWARD_BLOCK_ROWS {
+                    Par::Seq
+                } else {
+                    par
+                },
+            )
         } else {
             // Split every input gradient into the chunks' row ranges, then run chunks in parallel.
             let nchunks = rows.div_ceil(BACKWARD_CHUNK_ROWS);
-            let mut per_chunk: Vec<Vec<&mut [MaybeUninit<f32>]>> = (0..nchunks).map(|_| Vec::new()).collect();
+            let mut per_chunk: Vec<Vec<&mut [MaybeUninit<f32>]>> =
+                (0..nchunks).map(|_| Vec::new()).collect();
             for (dx, &k) in dxs.iter_mut().zip(&ins) {
                 if dx.is_empty() {
                     per_chunk.iter_mut().for_each(|c| c.push(&mut [][..]));
                 } else {
-                    for (c, part) in per_chunk.iter_mut().zip(dx.chunks_mut(BACKWARD_CHUNK_ROWS * k)) {
+                    for (c, part) in per_chunk
+                        .iter_mut()
+                        .zip(dx.chunks_mut(BACKWARD_CHUNK_ROWS * k))
+                    {
                         c.push(part);
                     }
                 }
@@ -284,7 +469,12 @@ impl Tensor {
                 .enumerate()
                 .map(|(c, mut parts)| {
                     let row0 = c * BACKWARD_CHUNK_ROWS;
-                    bw.chunk(row0, BACKWARD_CHUNK_ROWS.min(rows - row0), &mut parts, Par::Seq)
+                    bw.chunk(
+                        row0,
+                        BACKWARD_CHUNK_ROWS.min(rows - row0),
+                        &mut parts,
+                        Par::Seq,
+                    )
                 })
                 .collect();
             let mut total = Partial::zeros(&bw.d);
@@ -298,9 +488,16 @@ impl Tensor {
                 .zip(&ins)
                 .zip(need_input)
                 // SAFETY: the blocks covered every row of each needed gradient.
-                .map(|((v, &k), &need)| need.then(|| Tensor::from_vec(unsafe { assume_init(v) }, &[rows, k])))
+                .map(|((v, &k), &need)| {
+                    need.then(|| Tensor::from_vec(unsafe { assume_init(v) }, &[rows, k]))
+                })
                 .collect(),
-            weights: total.weights.into_iter().zip(&ins).map(|(v, &k)| Tensor::from_vec(v, &[out, k])).collect(),
+            weights: total
+                .weights
+                .into_iter()
+                .zip(&ins)
+                .map(|(v, &k)| Tensor::from_vec(v, &[out, k]))
+                .collect(),
             bias: Tensor::from_vec(total.bias, &[out]),
         }
     }
@@ -312,7 +509,12 @@ mod tests {
 
     fn rand(shape: &[usize], seed: u32) -> Tensor {
         let n: usize = shape.iter().product();
-        Tensor::from_vec((0..n).map(|i| (((i as u32).wrapping_mul(2654435761) ^ seed) % 1000) as f32 / 500.0 - 1.0).collect(), shape)
+        Tensor::from_vec(
+            (0..n)
+                .map(|i| (((i as u32).wrapping_mul(2654435761) ^ seed) % 1000) as f32 / 500.0 - 1.0)
+                .collect(),
+            shape,
+        )
     }
 
     #[test]
@@ -338,17 +540,37 @@ mod tests {
         let (w1, w2, b) = (rand(&[5, 6], 8), rand(&[5, 3], 9), rand(&[5], 10));
         let y = Tensor::linear(&[&x1, &x2], &[&w1, &w2], Some(&b), Activation::Relu);
         let dy = rand(&[rows, 5], 11);
-        let g = Tensor::linear_backward(&[&x1, &x2], &[&w1, &w2], &y, &dy, Activation::Relu, &[true, false]);
+        let g = Tensor::linear_backward(
+            &[&x1, &x2],
+            &[&w1, &w2],
+            &y,
+            &dy,
+            Activation::Relu,
+            &[true, false],
+        );
         let dz = dy.zip_with(&y, |g, y| if y > 0.0 { g } else { 0.0 });
         let dw1 = dz.matmul_t(Transpose::Yes, &x1, Transpose::No);
         let dw2 = dz.matmul_t(Transpose::Yes, &x2, Transpose::No);
         let dx1 = dz.matmul(&w1);
-        let rel = |a: &Tensor, b: &Tensor| a.max_abs_diff(b) / b.data().iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        let rel = |a: &Tensor, b: &Tensor| {
+            a.max_abs_diff(b) / b.data().iter().fold(1.0f32, |m, v| m.max(v.abs()))
+        };
         assert!(rel(&g.weights[0], &dw1) < 1e-5 && rel(&g.weights[1], &dw2) < 1e-5);
         assert!(rel(g.inputs[0].as_ref().unwrap(), &dx1) < 1e-5);
         assert!(g.inputs[1].is_none());
         assert!(rel(&g.bias, &dz.sum_axis(0, false)) < 1e-5);
-        let again = Tensor::linear_backward(&[&x1, &x2], &[&w1, &w2], &y, &dy, Activation::Relu, &[true, false]);
-        assert_eq!(again.weights[0].data(), g.weights[0].data(), "bitwise reproducible");
+        let again = Tensor::linear_backward(
+            &[&x1, &x2],
+            &[&w1, &w2],
+            &y,
+            &dy,
+            Activation::Relu,
+            &[true, false],
+        );
+        assert_eq!(
+            again.weights[0].data(),
+            g.weights[0].data(),
+            "bitwise reproducible"
+        );
     }
 }

@@ -26,9 +26,24 @@ fn view(data: &[f32], rows: usize, cols: usize, t: Transpose) -> MatRef<'_, f32>
 }
 
 /// The views `op(a)`, `op(b)` of a product, checked to conform.
-fn operands<'a>(a: &'a [f32], (a_rows, a_cols): (usize, usize), ta: Transpose, b: &'a [f32], (b_rows, b_cols): (usize, usize), tb: Transpose) -> (MatRef<'a, f32>, MatRef<'a, f32>) {
+fn operands<'a>(
+    a: &'a [f32],
+    (a_rows, a_cols): (usize, usize),
+    ta: Transpose,
+    b: &'a [f32],
+    (b_rows, b_cols): (usize, usize),
+    tb: Transpose,
+) -> (MatRef<'a, f32>, MatRef<'a, f32>) {
     let (av, bv) = (view(a, a_rows, a_cols, ta), view(b, b_rows, b_cols, tb));
-    assert_eq!(av.ncols(), bv.nrows(), "matmul of {}x{} by {}x{}", av.nrows(), av.ncols(), bv.nrows(), bv.ncols());
+    assert_eq!(
+        av.ncols(),
+        bv.nrows(),
+        "matmul of {}x{} by {}x{}",
+        av.nrows(),
+        av.ncols(),
+        bv.nrows(),
+        bv.ncols()
+    );
     (av, bv)
 }
 
@@ -48,7 +63,11 @@ pub(crate) fn gemm(
 ) {
     let (av, bv) = operands(a, (a_rows, a_cols), ta, b, (b_rows, b_cols), tb);
     let d = MatMut::from_row_major_slice_mut(dst, av.nrows(), bv.ncols());
-    let beta = if accumulate { Accum::Add } else { Accum::Replace };
+    let beta = if accumulate {
+        Accum::Add
+    } else {
+        Accum::Replace
+    };
     faer_matmul(d, beta, av, bv, 1.0f32, par);
 }
 
@@ -67,7 +86,12 @@ pub(crate) fn gemm_init<'d>(
 ) -> &'d mut [f32] {
     let (av, bv) = operands(a, (a_rows, a_cols), ta, b, (b_rows, b_cols), tb);
     let (m, n) = (av.nrows(), bv.ncols());
-    assert_eq!(dst.len(), m * n, "matmul output of {} values for {m}x{n}", dst.len());
+    assert_eq!(
+        dst.len(),
+        m * n,
+        "matmul output of {} values for {m}x{n}",
+        dst.len()
+    );
     // SAFETY: `dst` holds m * n elements, a row-major m x n matrix; with `Accum::Replace`
     // faer writes every element and reads none ("the preexisting values in acc are not
     // read", faer's matmul docs; k = 0 fills zeros), so all are initialised afterwards.
@@ -114,12 +138,31 @@ impl Tensor {
     /// `op(self) op(other)` over the last two axes, where `op` transposes when asked.
     pub fn matmul_t(&self, ta: Transpose, other: &Tensor, tb: Transpose) -> Tensor {
         self.assert_same_device(other, "matmul");
-        assert!(self.rank() >= 2 && other.rank() >= 2, "matmul of shapes {:?} and {:?}", self.shape(), other.shape());
+        assert!(
+            self.rank() >= 2 && other.rank() >= 2,
+            "matmul of shapes {:?} and {:?}",
+            self.shape(),
+            other.shape()
+        );
         let (ar, ac) = last_two(self.shape());
         let (br, bc) = last_two(other.shape());
-        let (m, k) = if ta == Transpose::No { (ar, ac) } else { (ac, ar) };
-        let (k2, n) = if tb == Transpose::No { (br, bc) } else { (bc, br) };
-        assert_eq!(k, k2, "matmul of shapes {:?} and {:?} (transposes {ta:?}, {tb:?})", self.shape(), other.shape());
+        let (m, k) = if ta == Transpose::No {
+            (ar, ac)
+        } else {
+            (ac, ar)
+        };
+        let (k2, n) = if tb == Transpose::No {
+            (br, bc)
+        } else {
+            (bc, br)
+        };
+        assert_eq!(
+            k,
+            k2,
+            "matmul of shapes {:?} and {:?} (transposes {ta:?}, {tb:?})",
+            self.shape(),
+            other.shape()
+        );
         let batch_a = &self.shape()[..self.rank() - 2];
         let batch_b = &other.shape()[..other.rank() - 2];
         assert!(
@@ -186,7 +229,10 @@ mod tests {
         let ta = Tensor::from_slice(&a, &[m, k]);
         let tb = Tensor::from_slice(&b, &[k, n]);
         let c = ta.matmul(&tb);
-        c.data().iter().zip(&expect).for_each(|(x, y)| assert!((x - y).abs() < 1e-5));
+        c.data()
+            .iter()
+            .zip(&expect)
+            .for_each(|(x, y)| assert!((x - y).abs() < 1e-5));
         let at = ta.transpose(0, 1);
         let bt = tb.transpose(0, 1);
         let c2 = at.matmul_t(Transpose::Yes, &bt, Transpose::Yes);

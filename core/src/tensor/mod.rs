@@ -42,8 +42,16 @@ pub struct Tensor {
 impl Tensor {
     /// A CPU tensor from row-major `data`; panics if `data.len()` differs from the shape's size.
     pub fn from_vec(data: Vec<f32>, shape: &[usize]) -> Self {
-        assert_eq!(data.len(), shape::numel(shape), "data of length {} for shape {shape:?}", data.len());
-        Tensor { shape: shape.to_vec(), storage: Storage::Cpu(Arc::new(data)) }
+        assert_eq!(
+            data.len(),
+            shape::numel(shape),
+            "data of length {} for shape {shape:?}",
+            data.len()
+        );
+        Tensor {
+            shape: shape.to_vec(),
+            storage: Storage::Cpu(Arc::new(data)),
+        }
     }
 
     /// A CPU tensor copied from a slice.
@@ -53,7 +61,10 @@ impl Tensor {
 
     /// A tensor built from existing storage (used by backends).
     pub fn from_storage(storage: Storage, shape: &[usize]) -> Self {
-        Tensor { shape: shape.to_vec(), storage }
+        Tensor {
+            shape: shape.to_vec(),
+            storage,
+        }
     }
 
     /// A scalar (shape `[]`).
@@ -131,7 +142,10 @@ impl Tensor {
         match &self.storage {
             Storage::Cpu(d) => d,
             #[cfg(feature = "wgpu")]
-            Storage::Wgpu(_) => panic!("data() of a tensor on {}: move it to the cpu first", self.device()),
+            Storage::Wgpu(_) => panic!(
+                "data() of a tensor on {}: move it to the cpu first",
+                self.device()
+            ),
         }
     }
 
@@ -142,7 +156,12 @@ impl Tensor {
 
     /// The value of a one-element tensor.
     pub fn item(&self) -> f32 {
-        assert_eq!(self.numel(), 1, "item() of a tensor of shape {:?}", self.shape);
+        assert_eq!(
+            self.numel(),
+            1,
+            "item() of a tensor of shape {:?}",
+            self.shape
+        );
         self.to_vec()[0]
     }
 
@@ -181,7 +200,11 @@ impl Tensor {
     /// The largest absolute elementwise difference to `other` (same shape); for tests.
     pub fn max_abs_diff(&self, other: &Tensor) -> f32 {
         assert_eq!(self.shape, other.shape, "max_abs_diff of different shapes");
-        self.to_vec().iter().zip(other.to_vec()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max)
+        self.to_vec()
+            .iter()
+            .zip(other.to_vec())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max)
     }
 }
 

@@ -62,9 +62,19 @@ impl Tensor {
 
     /// Layer normalisation over the last axis with affine `weight`, `bias` (both [D]):
     /// returns (output, mean [rows], reciprocal std [rows]); the last two feed backward.
-    pub fn layer_norm(&self, weight: &Tensor, bias: &Tensor, eps: f32) -> (Tensor, Vec<f32>, Vec<f32>) {
+    pub fn layer_norm(
+        &self,
+        weight: &Tensor,
+        bias: &Tensor,
+        eps: f32,
+    ) -> (Tensor, Vec<f32>, Vec<f32>) {
         let d = self.dim(-1);
-        assert!(weight.shape() == [d] && bias.shape() == [d], "layer_norm over {d} features with weight {:?}, bias {:?}", weight.shape(), bias.shape());
+        assert!(
+            weight.shape() == [d] && bias.shape() == [d],
+            "layer_norm over {d} features with weight {:?}, bias {:?}",
+            weight.shape(),
+            bias.shape()
+        );
         let (x, w, b) = (self.data(), weight.data(), bias.data());
         let rows = self.numel() / d;
         let mut out = vec![0.0; x.len()];
@@ -77,20 +87,32 @@ impl Tensor {
                 let mu = x.iter().sum::<f32>() / d as f32;
                 let var = x.iter().map(|v| (v - mu) * (v - mu)).sum::<f32>() / d as f32;
                 let rs = 1.0 / (var + eps).sqrt();
-                o.iter_mut().enumerate().for_each(|(i, o)| *o = (x[i] - mu) * rs * w[i] + b[i]);
+                o.iter_mut()
+                    .enumerate()
+                    .for_each(|(i, o)| *o = (x[i] - mu) * rs * w[i] + b[i]);
                 (*m, *r) = (mu, rs);
             });
         (Tensor::from_vec(out, self.shape()), mean, rstd)
     }
 
     /// Gradients of [`Tensor::layer_norm`] (self is the forward input): (dx, dweight, dbias).
-    pub fn layer_norm_backward(&self, weight: &Tensor, mean: &[f32], rstd: &[f32], grad: &Tensor) -> (Tensor, Tensor, Tensor) {
+    pub fn layer_norm_backward(
+        &self,
+        weight: &Tensor,
+        mean: &[f32],
+        rstd: &[f32],
+        grad: &Tensor,
+    ) -> (Tensor, Tensor, Tensor) {
         let d = self.dim(-1);
         let (x, w, g) = (self.data(), weight.data(), grad.data());
         let mut dx = vec![0.0; x.len()];
         let mut dw = vec![0.0; d];
         let mut db = vec![0.0; d];
-        for (r, (dxr, (xr, gr))) in dx.chunks_mut(d).zip(x.chunks(d).zip(g.chunks(d))).enumerate() {
+        for (r, (dxr, (xr, gr))) in dx
+            .chunks_mut(d)
+            .zip(x.chunks(d).zip(g.chunks(d)))
+            .enumerate()
+        {
             let (mu, rs) = (mean[r], rstd[r]);
             let mut sum_gw = 0.0;
             let mut sum_gw_xhat = 0.0;
@@ -107,22 +129,39 @@ impl Tensor {
                 dxr[i] = rs * (gr[i] * w[i] - (sum_gw + xhat * sum_gw_xhat) / d as f32);
             }
         }
-        (Tensor::from_vec(dx, self.shape()), Tensor::from_vec(dw, &[d]), Tensor::from_vec(db, &[d]))
+        (
+            Tensor::from_vec(dx, self.shape()),
+            Tensor::from_vec(dw, &[d]),
+            Tensor::from_vec(db, &[d]),
+        )
     }
 
     /// Mean cross-entropy of `self` (logits [N, C]) against class ids `targets` [N]; also
     /// returns the log-softmax, which backward needs.
     pub fn cross_entropy(&self, targets: &[usize]) -> (Tensor, Tensor) {
-        assert_eq!(self.rank(), 2, "cross_entropy logits must be [N, C], got {:?}", self.shape());
+        assert_eq!(
+            self.rank(),
+            2,
+            "cross_entropy logits must be [N, C], got {:?}",
+            self.shape()
+        );
         let (n, c) = (self.shape()[0], self.shape()[1]);
-        assert_eq!(targets.len(), n, "cross_entropy: {} targets for {n} rows", targets.len());
+        assert_eq!(
+            targets.len(),
+            n,
+            "cross_entropy: {} targets for {n} rows",
+            targets.len()
+        );
         let logp = self.log_softmax(1);
         let lp = logp.data();
         let loss: f64 = targets
             .iter()
             .enumerate()
             .map(|(i, &t)| {
-                assert!(t < c, "cross_entropy target {t} at row {i} is not below the class count {c}");
+                assert!(
+                    t < c,
+                    "cross_entropy target {t} at row {i} is not below the class count {c}"
+                );
                 -(lp[i * c + t] as f64)
             })
             .sum();
@@ -135,7 +174,10 @@ impl Tensor {
         let (n, c) = (self.shape()[0], self.shape()[1]);
         let scale = g / n as f32;
         let mut out: Vec<f32> = self.data().iter().map(|&l| l.exp() * scale).collect();
-        targets.iter().enumerate().for_each(|(i, &t)| out[i * c + t] -= scale);
+        targets
+            .iter()
+            .enumerate()
+            .for_each(|(i, &t)| out[i * c + t] -= scale);
         Tensor::from_vec(out, &[n, c])
     }
 }

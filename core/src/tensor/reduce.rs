@@ -20,9 +20,13 @@ impl Tensor {
             }
         };
         if self.numel() >= PARALLEL_THRESHOLD && outer > 1 {
-            out.par_chunks_mut(inner).enumerate().for_each(|(o, d)| reduce_block(o, d));
+            out.par_chunks_mut(inner)
+                .enumerate()
+                .for_each(|(o, d)| reduce_block(o, d));
         } else {
-            out.chunks_mut(inner).enumerate().for_each(|(o, d)| reduce_block(o, d));
+            out.chunks_mut(inner)
+                .enumerate()
+                .for_each(|(o, d)| reduce_block(o, d));
         }
         Tensor::from_vec(out, &reduced_shape(self.shape(), ax, keepdim))
     }
@@ -52,7 +56,10 @@ impl Tensor {
                 }
             }
         }
-        (Tensor::from_vec(out, &reduced_shape(self.shape(), ax, keepdim)), arg)
+        (
+            Tensor::from_vec(out, &reduced_shape(self.shape(), ax, keepdim)),
+            arg,
+        )
     }
 
     /// Sum of all elements, as a scalar (accumulated in f64 so large sums stay accurate).
@@ -60,7 +67,10 @@ impl Tensor {
         let x = self.data();
         let s: f64 = if x.len() >= PARALLEL_THRESHOLD {
             // Partial sums in chunk order: the same result whatever the thread scheduling.
-            let partials: Vec<f64> = x.par_chunks(1 << 14).map(|c| c.iter().map(|&v| v as f64).sum::<f64>()).collect();
+            let partials: Vec<f64> = x
+                .par_chunks(1 << 14)
+                .map(|c| c.iter().map(|&v| v as f64).sum::<f64>())
+                .collect();
             partials.iter().sum()
         } else {
             x.iter().map(|&v| v as f64).sum()
@@ -89,7 +99,12 @@ impl Tensor {
                 t = t.sum_axis(ax as isize, true);
             }
         }
-        assert_eq!(t.shape(), target, "cannot sum shape {:?} to {target:?}", self.shape());
+        assert_eq!(
+            t.shape(),
+            target,
+            "cannot sum shape {:?} to {target:?}",
+            self.shape()
+        );
         t
     }
 }

@@ -18,7 +18,9 @@ use crate::checkpoint::{self, Checkpoint};
 use crate::components::{Encoder, RayTargets};
 use crate::data::{Dataset, RayBatch, RaySampler, SamplerConfig, TargetView};
 use crate::error::{Error, Result};
-use crate::model::{BuiltinComponents, ComponentFactory, ConvEncoder, ModelConfig, RaySet, SnerlModel};
+use crate::model::{
+    BuiltinComponents, ComponentFactory, ConvEncoder, ModelConfig, RaySet, SnerlModel,
+};
 use crate::optim::{Adam, AdamConfig, ExponentialDecay};
 use crate::rng::Rng;
 use crate::tensor::Tensor;
@@ -48,13 +50,26 @@ pub struct TrainConfig {
 
 impl Default for TrainConfig {
     fn default() -> Self {
-        TrainConfig { seed: 0, rays: 1024, input_views: None, target: "any".into(), lr: 5e-4, lr_decay_rate: 0.1, lr_decay_steps: 500_000, scenes: None }
+        TrainConfig {
+            seed: 0,
+            rays: 1024,
+            input_views: None,
+            target: "any".into(),
+            lr: 5e-4,
+            lr_decay_rate: 0.1,
+            lr_decay_steps: 500_000,
+            scenes: None,
+        }
     }
 }
 
 impl TrainConfig {
     pub fn schedule(&self) -> ExponentialDecay {
-        ExponentialDecay { initial: self.lr, rate: self.lr_decay_rate, steps: self.lr_decay_steps }
+        ExponentialDecay {
+            initial: self.lr,
+            rate: self.lr_decay_rate,
+            steps: self.lr_decay_steps,
+        }
     }
 
     fn target_view(&self) -> Result<TargetView> {
@@ -62,7 +77,11 @@ impl TrainConfig {
             "any" => TargetView::Any,
             "input" => TargetView::Input,
             "held-out" | "held_out" => TargetView::HeldOut,
-            t => return Err(Error::Unsupported(format!("target view {t:?}: expected any, input or held-out"))),
+            t => {
+                return Err(Error::Unsupported(format!(
+                    "target view {t:?}: expected any, input or held-out"
+                )))
+            }
         })
     }
 }
@@ -112,10 +131,16 @@ pub fn batch_targets(ds: &Dataset, batch: &RayBatch) -> Result<RayTargets> {
     let mut t = RayTargets::new();
     t.insert("rgb".into(), Tensor::from_vec(batch.rgb.clone(), &[n, 3]));
     if let Some(sem) = &batch.semantic {
-        t.insert("semantic".into(), Tensor::from_vec(sem.iter().map(|&c| c as f32).collect(), &[n]));
+        t.insert(
+            "semantic".into(),
+            Tensor::from_vec(sem.iter().map(|&c| c as f32).collect(), &[n]),
+        );
     }
     if let Some((gh, gw, c)) = ds.features_shape() {
-        let feats = ds.scene(batch.scene)?.features_f32(batch.target_view)?.expect("features_shape implies features");
+        let feats = ds
+            .scene(batch.scene)?
+            .features_f32(batch.target_view)?
+            .expect("features_shape implies features");
         let (h, w) = ds.image_size();
         let mut out = Vec::with_capacity(n * c);
         for &p in &batch.pixel_index {
@@ -131,7 +156,13 @@ pub fn batch_targets(ds: &Dataset, batch: &RayBatch) -> Result<RayTargets> {
 /// `[gh, gw, c]` grid `feats` as the reference does (the grid resized to the image size,
 /// `F.interpolate(mode="bilinear", align_corners=False)`): grid coordinate
 /// `gx = (u + 0.5) * gw / w - 0.5` clamped to `[0, gw - 1]`, the same for `gy`.
-pub fn bilinear_feature(feats: &[f32], (gh, gw, c): (usize, usize, usize), (h, w): (usize, usize), (u, v): (usize, usize), out: &mut Vec<f32>) {
+pub fn bilinear_feature(
+    feats: &[f32],
+    (gh, gw, c): (usize, usize, usize),
+    (h, w): (usize, usize),
+    (u, v): (usize, usize),
+    out: &mut Vec<f32>,
+) {
     let coord = |p: usize, g: usize, n: usize| -> (usize, usize, f32) {
         let x = ((p as f64 + 0.5) * g as f64 / n as f64 - 0.5).clamp(0.0, (g - 1) as f64);
         let i0 = (x.floor() as usize).min(g - 1);
@@ -156,7 +187,12 @@ impl Trainer {
     }
 
     /// A fresh run whose heads and auxiliary losses come from `factory` (e.g. the registry).
-    pub fn with_factory(mut model: ModelConfig, config: TrainConfig, dataset: Dataset, factory: &dyn ComponentFactory) -> Result<Self> {
+    pub fn with_factory(
+        mut model: ModelConfig,
+        config: TrainConfig,
+        dataset: Dataset,
+        factory: &dyn ComponentFactory,
+    ) -> Result<Self> {
         let (h, w) = dataset.image_size();
         model.encoder.image_size = [h, w];
         let mut rng = Rng::new(config.seed);
@@ -173,7 +209,15 @@ impl Trainer {
             sampler = sampler.with_scenes(s.clone());
         }
         sampler.check(&dataset)?;
-        Ok(Trainer { model, config, dataset, optimizer, sampler, step: 0, run_until: None })
+        Ok(Trainer {
+            model,
+            config,
+            dataset,
+            optimizer,
+            sampler,
+            step: 0,
+            run_until: None,
+        })
     }
 
     /// Steps done so far.
@@ -206,30 +250,56 @@ impl Trainer {
         let batch = self.sampler.sample(&self.dataset, &mut rng)?;
         let (images, poses) = encoder_inputs(&self.dataset, batch.scene, &batch.input_views)?;
         let targets = batch_targets(&self.dataset, &batch)?;
-        let rays = RaySet { origins: &batch.origins, directions: &batch.directions, near: batch.near, far: batch.far };
+        let rays = RaySet {
+            origins: &batch.origins,
+            directions: &batch.directions,
+            near: batch.near,
+            far: batch.far,
+        };
         let lr = self.lr();
         self.optimizer.set_lr(0, lr);
-        let loss = self.model.loss(g, &images, &poses, &rays, &targets, Some(&mut rng))?;
+        let loss = self
+            .model
+            .loss(g, &images, &poses, &rays, &targets, Some(&mut rng))?;
         if !loss.parts["total"].is_finite() {
-            return Err(Error::Unsupported(format!("step {}: loss is {} ({:?})", self.step, loss.parts["total"], loss.parts)));
+            return Err(Error::Unsupported(format!(
+                "step {}: loss is {} ({:?})",
+                self.step, loss.parts["total"], loss.parts
+            )));
         }
         self.optimizer.zero_grad();
         g.backward(&loss.total);
         self.model.sync_grads();
         self.optimizer.step();
         self.step += 1;
-        Ok(StepStats { step: self.step, lr, losses: loss.parts, seconds: t0.elapsed().as_secs_f64() })
+        Ok(StepStats {
+            step: self.step,
+            lr,
+            losses: loss.parts,
+            seconds: t0.elapsed().as_secs_f64(),
+        })
     }
 
     /// Runs `steps` steps, appending one JSON line per step to `log` (when given) and printing
     /// progress (loss, rays/s, ETA) to stderr every `progress_every` steps (0: never).
-    pub fn train(&mut self, steps: u64, log: Option<&Path>, progress_every: u64) -> Result<Vec<StepStats>> {
+    pub fn train(
+        &mut self,
+        steps: u64,
+        log: Option<&Path>,
+        progress_every: u64,
+    ) -> Result<Vec<StepStats>> {
         let mut file = match log {
             Some(p) => {
                 if let Some(dir) = p.parent() {
                     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
                 }
-                Some(std::fs::OpenOptions::new().create(true).append(true).open(p).map_err(|e| Error::io(p, e))?)
+                Some(
+                    std::fs::OpenOptions::new()
+                        .create(true)
+                        .append(true)
+                        .open(p)
+                        .map_err(|e| Error::io(p, e))?,
+                )
             }
             None => None,
         };
@@ -247,14 +317,20 @@ impl Trainer {
                     line.insert(format!("loss/{k}"), serde_json::json!(v));
                 }
                 if let Some(&mse) = s.losses.get("rgb") {
-                    line.insert("psnr".into(), serde_json::json!(-10.0 * (mse.max(1e-10) as f64).log10()));
+                    line.insert(
+                        "psnr".into(),
+                        serde_json::json!(-10.0 * (mse.max(1e-10) as f64).log10()),
+                    );
                 }
                 line.insert("step_s".into(), serde_json::json!(s.seconds));
                 line.insert("rays_per_s".into(), serde_json::json!(rays_per_s));
                 writeln!(f, "{}", serde_json::Value::Object(line)).map_err(|e| Error::io(p, e))?;
             }
             if progress_every > 0 && ((i + 1) % progress_every == 0 || i + 1 == steps) {
-                let end = self.run_until.unwrap_or(self.step + steps - i - 1).max(s.step);
+                let end = self
+                    .run_until
+                    .unwrap_or(self.step + steps - i - 1)
+                    .max(s.step);
                 let eta = elapsed / (i + 1) as f64 * (end - s.step) as f64;
                 eprintln!(
                     "step {:>7}/{end} | loss {:.5} | rgb {:.5} | lr {:.2e} | {:.0} rays/s | ETA {:.0}s",
@@ -276,14 +352,28 @@ impl Trainer {
         let meta = HashMap::from([
             ("format".to_string(), CHECKPOINT_FORMAT.to_string()),
             ("step".to_string(), self.step.to_string()),
-            ("model_config".to_string(), serde_json::to_string(&self.model.config).expect("config serialises")),
-            ("train_config".to_string(), serde_json::to_string(&self.config).expect("config serialises")),
-            ("dataset".to_string(), self.dataset.dir().display().to_string()),
+            (
+                "model_config".to_string(),
+                serde_json::to_string(&self.model.config).expect("config serialises"),
+            ),
+            (
+                "train_config".to_string(),
+                serde_json::to_string(&self.config).expect("config serialises"),
+            ),
+            (
+                "dataset".to_string(),
+                self.dataset.dir().display().to_string(),
+            ),
         ]);
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         }
-        checkpoint::save_params(path, &self.model.params(), self.optimizer.state_tensors("optim."), &meta)
+        checkpoint::save_params(
+            path,
+            &self.model.params(),
+            self.optimizer.state_tensors("optim."),
+            &meta,
+        )
     }
 
     /// Resumes the run saved at `path` on `dataset` (its configs come from the checkpoint).
@@ -291,30 +381,58 @@ impl Trainer {
         Self::resume_with_factory(path, dataset, &BuiltinComponents)
     }
 
-    pub fn resume_with_factory(path: &Path, dataset: Dataset, factory: &dyn ComponentFactory) -> Result<Self> {
+    pub fn resume_with_factory(
+        path: &Path,
+        dataset: Dataset,
+        factory: &dyn ComponentFactory,
+    ) -> Result<Self> {
         let ck = Checkpoint::load(path)?;
         let (model, config) = checkpoint_configs(&ck)?;
         let mut t = Self::with_factory(model, config, dataset, factory)?;
         ck.load_params(&t.model.params())?;
         t.optimizer.load_state("optim.", |n| ck.get(n), path)?;
-        t.step = ck.metadata()["step"].parse().map_err(|_| Error::invalid(path, "step", "not an integer"))?;
+        t.step = ck.metadata()["step"]
+            .parse()
+            .map_err(|_| Error::invalid(path, "step", "not an integer"))?;
         Ok(t)
     }
 
     /// Renders a whole view of a scene (no gradient), `chunk` rays at a time, z from the
     /// scene's input views (all views unless the run uses fewer: the first `input_views`).
     /// Returns each head's `[H * W, C]` map (fine network when present) and `depth` `[H * W]`.
-    pub fn render_view(&self, scene: usize, view: usize, chunk: usize) -> Result<BTreeMap<String, Tensor>> {
-        render_view(&self.model, &self.dataset, scene, view, self.config.input_views, chunk)
+    pub fn render_view(
+        &self,
+        scene: usize,
+        view: usize,
+        chunk: usize,
+    ) -> Result<BTreeMap<String, Tensor>> {
+        render_view(
+            &self.model,
+            &self.dataset,
+            scene,
+            view,
+            self.config.input_views,
+            chunk,
+        )
     }
 }
 
 /// The configs stored in a pretraining checkpoint.
 pub fn checkpoint_configs(ck: &Checkpoint) -> Result<(ModelConfig, TrainConfig)> {
     let meta = ck.metadata();
-    let get = |k: &str| meta.get(k).ok_or_else(|| Error::invalid(ck.path(), k, "missing from the checkpoint's metadata (not a pretraining checkpoint?)"));
-    let model: ModelConfig = serde_json::from_str(get("model_config")?).map_err(|e| Error::invalid(ck.path(), "model_config", e.to_string()))?;
-    let config: TrainConfig = serde_json::from_str(get("train_config")?).map_err(|e| Error::invalid(ck.path(), "train_config", e.to_string()))?;
+    let get = |k: &str| {
+        meta.get(k).ok_or_else(|| {
+            Error::invalid(
+                ck.path(),
+                k,
+                "missing from the checkpoint's metadata (not a pretraining checkpoint?)",
+            )
+        })
+    };
+    let model: ModelConfig = serde_json::from_str(get("model_config")?)
+        .map_err(|e| Error::invalid(ck.path(), "model_config", e.to_string()))?;
+    let config: TrainConfig = serde_json::from_str(get("train_config")?)
+        .map_err(|e| Error::invalid(ck.path(), "train_config", e.to_string()))?;
     Ok((model, config))
 }
 
@@ -338,17 +456,33 @@ pub fn load_encoder(path: &Path) -> Result<ConvEncoder> {
 }
 
 /// See [`Trainer::render_view`].
-pub fn render_view(model: &SnerlModel, ds: &Dataset, scene: usize, view: usize, input_views: Option<usize>, chunk: usize) -> Result<BTreeMap<String, Tensor>> {
-    let views: Vec<usize> = (0..input_views.unwrap_or(ds.num_views()).min(ds.num_views())).collect();
+pub fn render_view(
+    model: &SnerlModel,
+    ds: &Dataset,
+    scene: usize,
+    view: usize,
+    input_views: Option<usize>,
+    chunk: usize,
+) -> Result<BTreeMap<String, Tensor>> {
+    let views: Vec<usize> =
+        (0..input_views.unwrap_or(ds.num_views()).min(ds.num_views())).collect();
     let (images, poses) = encoder_inputs(ds, scene, &views)?;
     let g = Graph::no_grad();
-    let z = model.encoder.encode(&g, &g.constant(images), &g.constant(poses)).reshape(&[model.config.encoder.latent_dim]);
+    let z = model
+        .encoder
+        .encode(&g, &g.constant(images), &g.constant(poses))
+        .reshape(&[model.config.encoder.latent_dim]);
     let rays = ds.view_rays(scene, view)?;
     let n = rays.len();
     let mut parts: BTreeMap<String, Vec<Tensor>> = BTreeMap::new();
     for start in (0..n).step_by(chunk.max(1)) {
         let end = (start + chunk.max(1)).min(n);
-        let rs = RaySet { origins: &rays.origins[start * 3..end * 3], directions: &rays.directions[start * 3..end * 3], near: ds.near(), far: ds.far() };
+        let rs = RaySet {
+            origins: &rays.origins[start * 3..end * 3],
+            directions: &rays.directions[start * 3..end * 3],
+            near: ds.near(),
+            far: ds.far(),
+        };
         let g = Graph::no_grad();
         let (coarse, fine) = model.render(&g, &g.constant(z.value().clone()), &rs, None);
         let out = fine.unwrap_or(coarse);
@@ -359,7 +493,10 @@ pub fn render_view(model: &SnerlModel, ds: &Dataset, scene: usize, view: usize, 
         parts.entry("depth".into()).or_default().push(depth);
         parts.entry("acc".into()).or_default().push(out.acc.clone());
     }
-    Ok(parts.into_iter().map(|(k, v)| (k, Tensor::concat(&v.iter().collect::<Vec<_>>(), 0))).collect())
+    Ok(parts
+        .into_iter()
+        .map(|(k, v)| (k, Tensor::concat(&v.iter().collect::<Vec<_>>(), 0)))
+        .collect())
 }
 
 /// Where a run keeps things: `{dir}/checkpoint.safetensors`, `{dir}/log.jsonl`.
@@ -372,12 +509,17 @@ mod tests;
 
 /// Parses model and training configs from JSON text (missing keys take their defaults).
 pub fn parse_configs(model_json: &str, train_json: &str) -> Result<(ModelConfig, TrainConfig)> {
-    let model = serde_json::from_str(model_json).map_err(|e| Error::Unsupported(format!("model config: {e}")))?;
-    let train = serde_json::from_str(train_json).map_err(|e| Error::Unsupported(format!("train config: {e}")))?;
+    let model = serde_json::from_str(model_json)
+        .map_err(|e| Error::Unsupported(format!("model config: {e}")))?;
+    let train = serde_json::from_str(train_json)
+        .map_err(|e| Error::Unsupported(format!("train config: {e}")))?;
     Ok((model, train))
 }
 
 /// The configs as JSON text: (model, train).
 pub fn configs_json(model: &ModelConfig, train: &TrainConfig) -> (String, String) {
-    (serde_json::to_string(model).expect("serialises"), serde_json::to_string(train).expect("serialises"))
+    (
+        serde_json::to_string(model).expect("serialises"),
+        serde_json::to_string(train).expect("serialises"),
+    )
 }

@@ -7,7 +7,13 @@ use serde_json::json;
 fn dataset(name: &str, features: bool) -> (PathBuf, Dataset) {
     let dir = std::env::temp_dir().join(format!("snerl-train-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let spec = SynthSpec { height: 16, width: 16, features: features.then_some((4, 4, 5)), classes: 3, ..SynthSpec::default() };
+    let spec = SynthSpec {
+        height: 16,
+        width: 16,
+        features: features.then_some((4, 4, 5)),
+        classes: 3,
+        ..SynthSpec::default()
+    };
     SynthDataset::new(&spec).write(&dir).unwrap();
     let ds = Dataset::open(&dir).unwrap();
     (dir, ds)
@@ -15,8 +21,20 @@ fn dataset(name: &str, features: bool) -> (PathBuf, Dataset) {
 
 fn model(heads: Vec<serde_json::Value>) -> ModelConfig {
     ModelConfig {
-        encoder: EncoderConfig { filters: 4, feature_dim: 8, mid_dim: 8, latent_dim: 8, ..EncoderConfig::default() },
-        field: FieldConfig { latent_dim: 8, width: 32, depth: 4, skips: vec![2], ..FieldConfig::default() },
+        encoder: EncoderConfig {
+            filters: 4,
+            feature_dim: 8,
+            mid_dim: 8,
+            latent_dim: 8,
+            ..EncoderConfig::default()
+        },
+        field: FieldConfig {
+            latent_dim: 8,
+            width: 32,
+            depth: 4,
+            skips: vec![2],
+            ..FieldConfig::default()
+        },
         heads,
         samples: 8,
         ..ModelConfig::default()
@@ -24,13 +42,22 @@ fn model(heads: Vec<serde_json::Value>) -> ModelConfig {
 }
 
 fn train_cfg() -> TrainConfig {
-    TrainConfig { seed: 3, rays: 64, lr: 5e-3, ..TrainConfig::default() }
+    TrainConfig {
+        seed: 3,
+        rays: 64,
+        lr: 5e-3,
+        ..TrainConfig::default()
+    }
 }
 
 #[test]
 fn resume_reproduces_an_uninterrupted_run_bit_for_bit() {
     let (dir, _) = dataset("resume", true);
-    let heads = vec![json!({"name": "rgb"}), json!({"name": "semantic", "classes": 3}), json!({"name": "feature", "dim": 5})];
+    let heads = vec![
+        json!({"name": "rgb"}),
+        json!({"name": "semantic", "classes": 3}),
+        json!({"name": "feature", "dim": 5}),
+    ];
     let mut cfg = model(heads);
     cfg.fine_samples = 4;
     let mut full = Trainer::new(cfg.clone(), train_cfg(), Dataset::open(&dir).unwrap()).unwrap();
@@ -50,7 +77,15 @@ fn resume_reproduces_an_uninterrupted_run_bit_for_bit() {
     }
     for (p, q) in full.model.params().iter().zip(resumed.model.params()) {
         assert_eq!(p.name(), q.name());
-        assert!(p.value().data().iter().zip(q.value().data()).all(|(a, b)| a.to_bits() == b.to_bits()), "{}", p.name());
+        assert!(
+            p.value()
+                .data()
+                .iter()
+                .zip(q.value().data())
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{}",
+            p.name()
+        );
     }
     std::fs::remove_dir_all(dir).unwrap();
 }
@@ -58,7 +93,15 @@ fn resume_reproduces_an_uninterrupted_run_bit_for_bit() {
 #[test]
 fn a_short_run_lowers_the_loss_and_logs_every_step() {
     let (dir, _) = dataset("short", false);
-    let mut t = Trainer::new(model(vec![json!({"name": "rgb"})]), TrainConfig { rays: 128, ..train_cfg() }, Dataset::open(&dir).unwrap()).unwrap();
+    let mut t = Trainer::new(
+        model(vec![json!({"name": "rgb"})]),
+        TrainConfig {
+            rays: 128,
+            ..train_cfg()
+        },
+        Dataset::open(&dir).unwrap(),
+    )
+    .unwrap();
     let log = dir.join("run/log.jsonl");
     let stats = t.train(60, Some(&log), 0).unwrap();
     let mean = |s: &[StepStats]| s.iter().map(|s| s.losses["rgb"]).sum::<f32>() / s.len() as f32;
@@ -68,7 +111,9 @@ fn a_short_run_lowers_the_loss_and_logs_every_step() {
     assert_eq!(text.lines().count(), 60);
     let last: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
     assert_eq!(last["step"], 60);
-    assert!(last["loss/rgb"].is_number() && last["rays_per_s"].is_number() && last["psnr"].is_number());
+    assert!(
+        last["loss/rgb"].is_number() && last["rays_per_s"].is_number() && last["psnr"].is_number()
+    );
     // A whole-view render has every head and the depth.
     let maps = t.render_view(0, 1, 100).unwrap();
     assert_eq!(maps["rgb"].shape(), &[256, 3]);
@@ -80,12 +125,28 @@ fn a_short_run_lowers_the_loss_and_logs_every_step() {
 fn same_seed_same_run_and_missing_targets_are_clear_errors() {
     let (dir, _) = dataset("seed", false);
     let run = |seed| {
-        let mut t = Trainer::new(model(vec![json!({"name": "rgb"})]), TrainConfig { seed, ..train_cfg() }, Dataset::open(&dir).unwrap()).unwrap();
+        let mut t = Trainer::new(
+            model(vec![json!({"name": "rgb"})]),
+            TrainConfig {
+                seed,
+                ..train_cfg()
+            },
+            Dataset::open(&dir).unwrap(),
+        )
+        .unwrap();
         t.train(2, None, 0).unwrap().last().unwrap().losses["total"]
     };
     assert_eq!(run(1), run(1));
     assert_ne!(run(1), run(2));
-    let mut t = Trainer::new(model(vec![json!({"name": "rgb"}), json!({"name": "feature", "dim": 5})]), train_cfg(), Dataset::open(&dir).unwrap()).unwrap();
+    let mut t = Trainer::new(
+        model(vec![
+            json!({"name": "rgb"}),
+            json!({"name": "feature", "dim": 5}),
+        ]),
+        train_cfg(),
+        Dataset::open(&dir).unwrap(),
+    )
+    .unwrap();
     let e = t.step().err().unwrap().to_string();
     assert!(e.contains("feature") && e.contains("features"), "{e}");
     std::fs::remove_dir_all(dir).unwrap();
@@ -112,7 +173,7 @@ fn teacher_features_are_read_bilinearly_at_the_pixel() {
     assert_eq!(at(2, 1), vec![0.75 + 2.5, -0.75]); // gx 0.75, gy 0.25
     assert_eq!(at(5, 3), vec![12.0, -2.0]); // clamped far corner
     assert_eq!(at(3, 2), vec![1.25 + 7.5, -1.25]); // gx 1.25, gy 0.75
-    // Same grid as the image size: the cells themselves.
+                                                   // Same grid as the image size: the cells themselves.
     let mut out = Vec::new();
     bilinear_feature(&grid, (gh, gw, c), (2, 3), (2, 1), &mut out);
     assert_eq!(out, vec![12.0, -2.0]);
@@ -122,22 +183,41 @@ fn teacher_features_are_read_bilinearly_at_the_pixel() {
 fn batch_targets_interpolate_the_datasets_feature_grid() {
     let (dir, ds) = dataset("bilinear", true); // 16 x 16 image, 4 x 4 x 5 grid
     let mut rng = Rng::new(1);
-    let sampler = RaySampler::new(SamplerConfig { rays: 32, input_views: None, target: TargetView::Any, centre_crop: None, with_replacement: false });
+    let sampler = RaySampler::new(SamplerConfig {
+        rays: 32,
+        input_views: None,
+        target: TargetView::Any,
+        centre_crop: None,
+        with_replacement: false,
+    });
     sampler.check(&ds).unwrap();
     let batch = sampler.sample(&ds, &mut rng).unwrap();
     let t = batch_targets(&ds, &batch).unwrap();
-    let feats = ds.scene(batch.scene).unwrap().features_f32(batch.target_view).unwrap().unwrap();
+    let feats = ds
+        .scene(batch.scene)
+        .unwrap()
+        .features_f32(batch.target_view)
+        .unwrap()
+        .unwrap();
     let got = t["features"].data();
     for (i, &p) in batch.pixel_index.iter().enumerate() {
         let (v, u) = (p as usize / 16, p as usize % 16);
-        let (gx, gy) = (((u as f32 + 0.5) / 4.0 - 0.5).clamp(0.0, 3.0), ((v as f32 + 0.5) / 4.0 - 0.5).clamp(0.0, 3.0));
+        let (gx, gy) = (
+            ((u as f32 + 0.5) / 4.0 - 0.5).clamp(0.0, 3.0),
+            ((v as f32 + 0.5) / 4.0 - 0.5).clamp(0.0, 3.0),
+        );
         let (x0, y0) = (gx.floor() as usize, gy.floor() as usize);
         let (x1, y1) = ((x0 + 1).min(3), (y0 + 1).min(3));
         let (fx, fy) = (gx - x0 as f32, gy - y0 as f32);
         for k in 0..5 {
             let f = |y: usize, x: usize| feats[(y * 4 + x) * 5 + k];
-            let want = (f(y0, x0) * (1.0 - fx) + f(y0, x1) * fx) * (1.0 - fy) + (f(y1, x0) * (1.0 - fx) + f(y1, x1) * fx) * fy;
-            assert!((got[i * 5 + k] - want).abs() < 1e-5, "pixel ({u}, {v}) channel {k}: {} vs {want}", got[i * 5 + k]);
+            let want = (f(y0, x0) * (1.0 - fx) + f(y0, x1) * fx) * (1.0 - fy)
+                + (f(y1, x0) * (1.0 - fx) + f(y1, x1) * fx) * fy;
+            assert!(
+                (got[i * 5 + k] - want).abs() < 1e-5,
+                "pixel ({u}, {v}) channel {k}: {} vs {want}",
+                got[i * 5 + k]
+            );
         }
     }
     std::fs::remove_dir_all(dir).unwrap();
@@ -150,14 +230,30 @@ fn a_fine_network_with_registry_heads_prefixes_their_parameters_and_trains_them(
     let (dir, _) = dataset("fine-plugins", false);
     let mut reg = Registry::with_builtins();
     let spec = json!({"name": "sem2", "input_dim": 32, "hidden": [8], "output_dim": 3, "loss": "cross-entropy", "target_key": "semantic"});
-    reg.register_declarative_head(DeclarativeHeadSpec::from_config(&spec, "test").unwrap()).unwrap();
+    reg.register_declarative_head(DeclarativeHeadSpec::from_config(&spec, "test").unwrap())
+        .unwrap();
     let mut cfg = model(vec![json!({"name": "rgb"}), json!({"name": "sem2"})]);
     cfg.fine_samples = 4;
-    let mut t = Trainer::with_factory(cfg.clone(), train_cfg(), Dataset::open(&dir).unwrap(), &RegistryComponents(&reg)).unwrap();
-    let names: Vec<String> = t.model.params().iter().map(|p| p.name().to_string()).collect();
+    let mut t = Trainer::with_factory(
+        cfg.clone(),
+        train_cfg(),
+        Dataset::open(&dir).unwrap(),
+        &RegistryComponents(&reg),
+    )
+    .unwrap();
+    let names: Vec<String> = t
+        .model
+        .params()
+        .iter()
+        .map(|p| p.name().to_string())
+        .collect();
     let unique: std::collections::BTreeSet<&String> = names.iter().collect();
     assert_eq!(unique.len(), names.len(), "{names:?}");
-    assert!(names.contains(&"coarse.heads.sem2.layers.0.weight".to_string()) && names.contains(&"fine.heads.sem2.layers.0.weight".to_string()), "{names:?}");
+    assert!(
+        names.contains(&"coarse.heads.sem2.layers.0.weight".to_string())
+            && names.contains(&"fine.heads.sem2.layers.0.weight".to_string()),
+        "{names:?}"
+    );
     let before: Vec<Tensor> = t.model.params().iter().map(|p| p.value()).collect();
     let stats = t.train(2, None, 0).unwrap();
     assert!(stats[1].losses["sem2"].is_finite() && stats[1].losses["sem2_coarse"].is_finite());
@@ -169,14 +265,26 @@ fn a_fine_network_with_registry_heads_prefixes_their_parameters_and_trains_them(
     // Saved under the prefixed names, and a resumed run loads them back.
     let ck = dir.join("ck.safetensors");
     t.save(&ck).unwrap();
-    let r = Trainer::resume_with_factory(&ck, Dataset::open(&dir).unwrap(), &RegistryComponents(&reg)).unwrap();
+    let r =
+        Trainer::resume_with_factory(&ck, Dataset::open(&dir).unwrap(), &RegistryComponents(&reg))
+            .unwrap();
     for (p, q) in t.model.params().iter().zip(r.model.params()) {
         assert_eq!(p.name(), q.name());
         assert_eq!(p.value().data(), q.value().data(), "{}", p.name());
     }
     // Without a fine network the names stay as the head gives them.
     cfg.fine_samples = 0;
-    let t0 = Trainer::with_factory(cfg, train_cfg(), Dataset::open(&dir).unwrap(), &RegistryComponents(&reg)).unwrap();
-    assert!(t0.model.params().iter().any(|p| p.name() == "heads.sem2.layers.0.weight"));
+    let t0 = Trainer::with_factory(
+        cfg,
+        train_cfg(),
+        Dataset::open(&dir).unwrap(),
+        &RegistryComponents(&reg),
+    )
+    .unwrap();
+    assert!(t0
+        .model
+        .params()
+        .iter()
+        .any(|p| p.name() == "heads.sem2.layers.0.weight"));
     std::fs::remove_dir_all(dir).unwrap();
 }

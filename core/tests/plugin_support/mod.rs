@@ -11,7 +11,12 @@ use std::path::{Path, PathBuf};
 fn search_dirs() -> Vec<PathBuf> {
     // The workspace root: the nearest ancestor of the testing crate with a Cargo.lock.
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let root = manifest.ancestors().skip(1).find(|d| d.join("Cargo.lock").is_file()).unwrap_or(manifest).to_path_buf();
+    let root = manifest
+        .ancestors()
+        .skip(1)
+        .find(|d| d.join("Cargo.lock").is_file())
+        .unwrap_or(manifest)
+        .to_path_buf();
     let mut targets = vec![];
     if let Some(d) = std::env::var_os("SNERL_TEST_PLUGIN_DIR") {
         targets.push(PathBuf::from(d));
@@ -31,7 +36,11 @@ fn search_dirs() -> Vec<PathBuf> {
 
 /// The newest `lib{name}.so` (or platform equivalent) found; panics with build instructions.
 pub fn plugin_library(name: &str) -> PathBuf {
-    let file = format!("{}{name}{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX);
+    let file = format!(
+        "{}{name}{}",
+        std::env::consts::DLL_PREFIX,
+        std::env::consts::DLL_SUFFIX
+    );
     let dirs = search_dirs();
     dirs.iter()
         .map(|d| d.join(&file))

@@ -32,7 +32,16 @@ pub struct FeatureConfig {
 
 impl Default for FeatureConfig {
     fn default() -> Self {
-        FeatureConfig { dim: 384, input_dim: 256, hidden: 256, hidden_activation: HeadActivation::Relu, loss: "l1".into(), weight: 0.04, detach_weights: true, target_key: "features".into() }
+        FeatureConfig {
+            dim: 384,
+            input_dim: 256,
+            hidden: 256,
+            hidden_activation: HeadActivation::Relu,
+            loss: "l1".into(),
+            weight: 0.04,
+            detach_weights: true,
+            target_key: "features".into(),
+        }
     }
 }
 
@@ -42,7 +51,13 @@ impl FeatureConfig {
         let loss = match self.loss.as_str() {
             "l1" => HeadLossKind::L1,
             "mse" => HeadLossKind::Mse,
-            other => return Err(Error::invalid("<feature config>", "loss", format!("expected \"l1\" or \"mse\", got {other:?}"))),
+            other => {
+                return Err(Error::invalid(
+                    "<feature config>",
+                    "loss",
+                    format!("expected \"l1\" or \"mse\", got {other:?}"),
+                ))
+            }
         };
         Ok(DeclarativeHeadSpec {
             input_dim: self.input_dim,
@@ -77,9 +92,19 @@ mod tests {
     #[test]
     fn defaults_and_loss_setting() {
         let head = make_feature(&serde_json::json!({}), &mut Rng::new(0)).unwrap();
-        assert_eq!((head.output_dim(), head.weight(), head.target_key()), (384, 0.04, "features"));
-        assert!(make_feature(&serde_json::json!({"loss": "mse", "dim": 8}), &mut Rng::new(0)).is_ok());
-        let err = make_feature(&serde_json::json!({"loss": "huber"}), &mut Rng::new(0)).err().unwrap().to_string();
+        assert_eq!(
+            (head.output_dim(), head.weight(), head.target_key()),
+            (384, 0.04, "features")
+        );
+        assert!(make_feature(
+            &serde_json::json!({"loss": "mse", "dim": 8}),
+            &mut Rng::new(0)
+        )
+        .is_ok());
+        let err = make_feature(&serde_json::json!({"loss": "huber"}), &mut Rng::new(0))
+            .err()
+            .unwrap()
+            .to_string();
         assert!(err.contains("expected \"l1\" or \"mse\""), "{err}");
     }
 }

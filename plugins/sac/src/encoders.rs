@@ -54,7 +54,12 @@ impl Encoders {
         let critic = pretrained.renamed("critic.encoder", false);
         let critic_target = pretrained.renamed("critic_target.encoder", false);
         let actor = critic.renamed("actor.encoder", true);
-        Encoders { mode, critic, critic_target, actor }
+        Encoders {
+            mode,
+            critic,
+            critic_target,
+            actor,
+        }
     }
 
     /// Parameters the critic optimiser trains.
@@ -98,7 +103,10 @@ pub fn conv_features(encoder: &ConvEncoder, images: &Tensor) -> Tensor {
         .map(|start| {
             let g = Graph::no_grad();
             let chunk = images.slice(0, start, (start + CONV_CHUNK).min(n));
-            encoder.conv_features(&g, &g.constant(chunk)).value().clone()
+            encoder
+                .conv_features(&g, &g.constant(chunk))
+                .value()
+                .clone()
         })
         .collect();
     Tensor::concat(&parts.iter().collect::<Vec<_>>(), 0)
@@ -107,7 +115,14 @@ pub fn conv_features(encoder: &ConvEncoder, images: &Tensor) -> Tensor {
 /// Latents of `frames` frames of `views` views from their convolution features `conv`
 /// [frames * V, F] and poses [frames * V, 16]: [frames, D]. The layers after the
 /// convolutions enter `g` as parameters (a no-grad graph holds them fixed).
-pub fn latents(g: &Graph, encoder: &ConvEncoder, conv: &Var, poses: &Tensor, frames: usize, views: usize) -> Var {
+pub fn latents(
+    g: &Graph,
+    encoder: &ConvEncoder,
+    conv: &Var,
+    poses: &Tensor,
+    frames: usize,
+    views: usize,
+) -> Var {
     let per_view = encoder.encode_conv_features(g, conv, &g.constant(poses.clone()), frames, views);
     encoder.pool(g, &per_view)
 }
@@ -119,8 +134,16 @@ pub fn stack(z: &Var, batch: usize) -> Var {
 }
 
 /// Latents without any gradient, from images [frames * V, 3, H, W]: [frames, D].
-pub fn latents_no_grad(encoder: &ConvEncoder, images: &Tensor, poses: &Tensor, frames: usize, views: usize) -> Tensor {
+pub fn latents_no_grad(
+    encoder: &ConvEncoder,
+    images: &Tensor,
+    poses: &Tensor,
+    frames: usize,
+    views: usize,
+) -> Tensor {
     let conv = conv_features(encoder, images);
     let g = Graph::no_grad();
-    latents(&g, encoder, &g.constant(conv), poses, frames, views).value().clone()
+    latents(&g, encoder, &g.constant(conv), poses, frames, views)
+        .value()
+        .clone()
 }

@@ -8,8 +8,8 @@
 //! ABI in `snerl_core::plugin` exists).
 
 pub mod encoders;
-pub mod plugin;
 pub mod pixel_replay;
+pub mod plugin;
 pub mod replay;
 pub mod sac;
 

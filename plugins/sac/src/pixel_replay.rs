@@ -86,7 +86,10 @@ pub struct PixelReplay {
 
 impl PixelReplay {
     pub fn new(capacity: usize, frame_stack: usize, action_dim: usize, shape: FrameShape) -> Self {
-        assert!(capacity > 0 && frame_stack > 0, "pixel replay of capacity {capacity}, frame stack {frame_stack}");
+        assert!(
+            capacity > 0 && frame_stack > 0,
+            "pixel replay of capacity {capacity}, frame stack {frame_stack}"
+        );
         PixelReplay {
             capacity,
             frame_stack,
@@ -127,7 +130,10 @@ impl PixelReplay {
         let slot = (id % self.slots as u64) as usize;
         let (fb, pf) = (self.shape.image_bytes(), self.shape.pose_floats());
         let (c, i) = (slot / FRAMES_PER_CHUNK, slot % FRAMES_PER_CHUNK);
-        (&self.chunks[c][i * fb..(i + 1) * fb], &self.poses[slot * pf..(slot + 1) * pf])
+        (
+            &self.chunks[c][i * fb..(i + 1) * fb],
+            &self.poses[slot * pf..(slot + 1) * pf],
+        )
     }
 
     fn store_frame(&mut self, image: &[u8], pose: &[f32]) -> u64 {
@@ -153,8 +159,21 @@ impl PixelReplay {
     /// whether the state is terminal. The observation must be an episode's first (every
     /// frame the same) or the previous transition's next observation.
     #[allow(clippy::too_many_arguments)]
-    pub fn add(&mut self, obs_images: &[u8], obs_poses: &[f32], action: &[f32], reward: f32, next_images: &[u8], next_poses: &[f32], terminal: bool) -> Result<()> {
-        let (k, fb, pf) = (self.frame_stack, self.shape.image_bytes(), self.shape.pose_floats());
+    pub fn add(
+        &mut self,
+        obs_images: &[u8],
+        obs_poses: &[f32],
+        action: &[f32],
+        reward: f32,
+        next_images: &[u8],
+        next_poses: &[f32],
+        terminal: bool,
+    ) -> Result<()> {
+        let (k, fb, pf) = (
+            self.frame_stack,
+            self.shape.image_bytes(),
+            self.shape.pose_floats(),
+        );
         let sizes = [
             ("observation images", obs_images.len(), k * fb),
             ("observation poses", obs_poses.len(), k * pf),
@@ -164,22 +183,41 @@ impl PixelReplay {
         ];
         for (what, got, want) in sizes {
             if got != want {
-                return Err(Error::invalid("pixel replay", what, format!("{got} values, expected {want}")));
+                return Err(Error::invalid(
+                    "pixel replay",
+                    what,
+                    format!("{got} values, expected {want}"),
+                ));
             }
         }
         // Frame j of a stack, borrowed (compared in place, never copied).
-        fn frame<'a>(images: &'a [u8], poses: &'a [f32], j: usize, (fb, pf): (usize, usize)) -> (&'a [u8], &'a [f32]) {
+        fn frame<'a>(
+            images: &'a [u8],
+            poses: &'a [f32],
+            j: usize,
+            (fb, pf): (usize, usize),
+        ) -> (&'a [u8], &'a [f32]) {
             (&images[j * fb..(j + 1) * fb], &poses[j * pf..(j + 1) * pf])
         }
         let dims = (fb, pf);
-        let shifted = (0..k - 1).all(|j| frame(obs_images, obs_poses, j + 1, dims) == frame(next_images, next_poses, j, dims));
+        let shifted = (0..k - 1).all(|j| {
+            frame(obs_images, obs_poses, j + 1, dims) == frame(next_images, next_poses, j, dims)
+        });
         if !shifted {
-            return Err(Error::invalid("pixel replay", "next observation", "not the observation shifted by one frame (stack frames with FrameStack)"));
+            return Err(Error::invalid(
+                "pixel replay",
+                "next observation",
+                "not the observation shifted by one frame (stack frames with FrameStack)",
+            ));
         }
-        let continues = !self.last_next.is_empty() && (0..k).all(|j| self.frame(self.last_next[j]) == frame(obs_images, obs_poses, j, dims));
+        let continues = !self.last_next.is_empty()
+            && (0..k)
+                .all(|j| self.frame(self.last_next[j]) == frame(obs_images, obs_poses, j, dims));
         let obs_ids: Vec<u64> = if continues {
             self.last_next.clone()
-        } else if (1..k).all(|j| frame(obs_images, obs_poses, j, dims) == frame(obs_images, obs_poses, 0, dims)) {
+        } else if (1..k)
+            .all(|j| frame(obs_images, obs_poses, j, dims) == frame(obs_images, obs_poses, 0, dims))
+        {
             vec![self.store_frame(&obs_images[..fb], &obs_poses[..pf]); k]
         } else {
             return Err(Error::invalid(
@@ -189,7 +227,11 @@ impl PixelReplay {
             ));
         };
         let new_id = self.store_frame(&next_images[(k - 1) * fb..], &next_poses[(k - 1) * pf..]);
-        let ids: Vec<u64> = obs_ids.iter().copied().chain(std::iter::once(new_id)).collect();
+        let ids: Vec<u64> = obs_ids
+            .iter()
+            .copied()
+            .chain(std::iter::once(new_id))
+            .collect();
         let not_done = if terminal { 0.0 } else { 1.0 };
         if self.len < self.capacity {
             self.frame_ids.extend_from_slice(&ids);
@@ -219,7 +261,11 @@ impl PixelReplay {
     /// The transitions at `indices`, images converted to [3, H, W] floats in [0, 1].
     pub fn gather(&self, indices: &[usize]) -> PixelBatch {
         let (k1, a) = (self.frame_stack + 1, self.action_dim);
-        let FrameShape { views, height: h, width: w } = self.shape;
+        let FrameShape {
+            views,
+            height: h,
+            width: w,
+        } = self.shape;
         let n = indices.len() * k1 * views;
         let mut images = Vec::with_capacity(n * 3 * h * w);
         let mut poses = Vec::with_capacity(n * 16);
@@ -236,30 +282,83 @@ impl PixelReplay {
             images: Tensor::from_vec(images, &[n, 3, h, w]),
             poses: Tensor::from_vec(poses, &[n, 16]),
             action: Tensor::from_vec(action, &[indices.len(), a]),
-            reward: Tensor::from_vec(indices.iter().map(|&i| self.reward[i]).collect(), &[indices.len(), 1]),
-            not_done: Tensor::from_vec(indices.iter().map(|&i| self.not_done[i]).collect(), &[indices.len(), 1]),
+            reward: Tensor::from_vec(
+                indices.iter().map(|&i| self.reward[i]).collect(),
+                &[indices.len(), 1],
+            ),
+            not_done: Tensor::from_vec(
+                indices.iter().map(|&i| self.not_done[i]).collect(),
+                &[indices.len(), 1],
+            ),
         }
     }
 
     /// The buffer's tensors (f32 and u8) and metadata under `prefix`, for a checkpoint.
-    pub fn state(&self, prefix: &str) -> (Vec<(String, Tensor)>, Vec<ByteTensor<'_>>, HashMap<String, String>) {
+    pub fn state(
+        &self,
+        prefix: &str,
+    ) -> (
+        Vec<(String, Tensor)>,
+        Vec<ByteTensor<'_>>,
+        HashMap<String, String>,
+    ) {
         let (n, k1) = (self.len, self.frame_stack + 1);
         let floats = vec![
-            (format!("{prefix}action"), Tensor::from_slice(&self.action, &[n, self.action_dim])),
-            (format!("{prefix}reward"), Tensor::from_slice(&self.reward, &[n])),
-            (format!("{prefix}not_done"), Tensor::from_slice(&self.not_done, &[n])),
-            (format!("{prefix}poses"), Tensor::from_slice(&self.poses, &[self.poses.len() / self.shape.pose_floats(), self.shape.pose_floats()])),
+            (
+                format!("{prefix}action"),
+                Tensor::from_slice(&self.action, &[n, self.action_dim]),
+            ),
+            (
+                format!("{prefix}reward"),
+                Tensor::from_slice(&self.reward, &[n]),
+            ),
+            (
+                format!("{prefix}not_done"),
+                Tensor::from_slice(&self.not_done, &[n]),
+            ),
+            (
+                format!("{prefix}poses"),
+                Tensor::from_slice(
+                    &self.poses,
+                    &[
+                        self.poses.len() / self.shape.pose_floats(),
+                        self.shape.pose_floats(),
+                    ],
+                ),
+            ),
         ];
         let fb = self.shape.image_bytes();
-        let mut bytes: Vec<ByteTensor<'_>> = self.chunks.iter().enumerate().map(|(c, chunk)| (format!("{prefix}frames.{c}"), vec![chunk.len() / fb, fb], chunk.as_slice())).collect();
+        let mut bytes: Vec<ByteTensor<'_>> = self
+            .chunks
+            .iter()
+            .enumerate()
+            .map(|(c, chunk)| {
+                (
+                    format!("{prefix}frames.{c}"),
+                    vec![chunk.len() / fb, fb],
+                    chunk.as_slice(),
+                )
+            })
+            .collect();
         // Frame ids as little-endian u64 bytes (exact, unlike f32).
-        bytes.push((format!("{prefix}frame_ids"), vec![n, k1 * 8], bytemuck::cast_slice(&self.frame_ids)));
-        bytes.push((format!("{prefix}last_next"), vec![self.last_next.len() * 8], bytemuck::cast_slice(&self.last_next)));
+        bytes.push((
+            format!("{prefix}frame_ids"),
+            vec![n, k1 * 8],
+            bytemuck::cast_slice(&self.frame_ids),
+        ));
+        bytes.push((
+            format!("{prefix}last_next"),
+            vec![self.last_next.len() * 8],
+            bytemuck::cast_slice(&self.last_next),
+        ));
         let meta = HashMap::from([
             (format!("{prefix}position"), self.position.to_string()),
             (format!("{prefix}len"), self.len.to_string()),
             (format!("{prefix}capacity"), self.capacity.to_string()),
-            (format!("{prefix}frames_written"), self.frames_written.to_string()),
+            (
+                format!("{prefix}frames_written"),
+                self.frames_written.to_string(),
+            ),
             (format!("{prefix}chunks"), self.chunks.len().to_string()),
         ]);
         (floats, bytes, meta)
@@ -270,33 +369,85 @@ impl PixelReplay {
         let path = ck.path();
         let meta = |key: &str| -> Result<u64> {
             let k = format!("{prefix}{key}");
-            let v = ck.metadata().get(&k).ok_or_else(|| Error::invalid(path, &k, "missing pixel-replay metadata"))?;
-            v.parse().map_err(|_| Error::invalid(path, format!("{prefix}{key}"), format!("{v:?} is not a non-negative integer")))
+            let v = ck
+                .metadata()
+                .get(&k)
+                .ok_or_else(|| Error::invalid(path, &k, "missing pixel-replay metadata"))?;
+            v.parse().map_err(|_| {
+                Error::invalid(
+                    path,
+                    format!("{prefix}{key}"),
+                    format!("{v:?} is not a non-negative integer"),
+                )
+            })
         };
         let capacity = meta("capacity")? as usize;
         if capacity != self.capacity {
-            return Err(Error::invalid(path, format!("{prefix}capacity"), format!("{capacity}, expected {} (the configured replay_capacity)", self.capacity)));
+            return Err(Error::invalid(
+                path,
+                format!("{prefix}capacity"),
+                format!(
+                    "{capacity}, expected {} (the configured replay_capacity)",
+                    self.capacity
+                ),
+            ));
         }
-        let (len, position, written, chunks) = (meta("len")? as usize, meta("position")? as usize, meta("frames_written")?, meta("chunks")? as usize);
+        let (len, position, written, chunks) = (
+            meta("len")? as usize,
+            meta("position")? as usize,
+            meta("frames_written")?,
+            meta("chunks")? as usize,
+        );
         if len > capacity || position >= capacity || (len < capacity && position != len) {
-            return Err(Error::invalid(path, format!("{prefix}position"), format!("position {position} with len {len} in a buffer of capacity {capacity}")));
+            return Err(Error::invalid(
+                path,
+                format!("{prefix}position"),
+                format!("position {position} with len {len} in a buffer of capacity {capacity}"),
+            ));
         }
-        let (k1, fb, pf) = (self.frame_stack + 1, self.shape.image_bytes(), self.shape.pose_floats());
+        let (k1, fb, pf) = (
+            self.frame_stack + 1,
+            self.shape.image_bytes(),
+            self.shape.pose_floats(),
+        );
         let ids = |key: &str, count: usize| -> Result<Vec<u64>> {
             let k = format!("{prefix}{key}");
-            let (_, data) = ck.get_u8(&k).ok_or_else(|| Error::invalid(path, &k, "missing frame ids"))?;
+            let (_, data) = ck
+                .get_u8(&k)
+                .ok_or_else(|| Error::invalid(path, &k, "missing frame ids"))?;
             if data.len() != count * 8 {
-                return Err(Error::invalid(path, &k, format!("{} bytes, expected {} ({count} u64 ids)", data.len(), count * 8)));
+                return Err(Error::invalid(
+                    path,
+                    &k,
+                    format!(
+                        "{} bytes, expected {} ({count} u64 ids)",
+                        data.len(),
+                        count * 8
+                    ),
+                ));
             }
-            Ok(data.chunks_exact(8).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes"))).collect())
+            Ok(data
+                .chunks_exact(8)
+                .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
+                .collect())
         };
         let frame_ids = ids("frame_ids", len * k1)?;
         let last_next = ids("last_next", if len > 0 { k1 - 1 } else { 0 })?;
         let get = |key: &str, shape: &[usize]| -> Result<Vec<f32>> {
             let k = format!("{prefix}{key}");
-            let t = ck.get(&k).ok_or_else(|| Error::invalid(path, &k, format!("missing pixel-replay tensor (expected shape {shape:?})")))?;
+            let t = ck.get(&k).ok_or_else(|| {
+                Error::invalid(
+                    path,
+                    &k,
+                    format!("missing pixel-replay tensor (expected shape {shape:?})"),
+                )
+            })?;
             if t.shape() != shape {
-                return Err(Error::invalid(path, &k, format!("shape {:?}, expected {shape:?}", t.shape())));
+                return Err(Error::invalid(
+                    path,
+                    &k,
+                    format!("shape {:?}, expected {shape:?}", t.shape()),
+                ));
             }
             Ok(t.into_vec())
         };
@@ -307,7 +458,16 @@ impl PixelReplay {
             let want = FRAMES_PER_CHUNK.min(self.slots - c * FRAMES_PER_CHUNK);
             match ck.get_u8(&k) {
                 Some((shape, data)) if shape == [want, fb] => frames.push(data.to_vec()),
-                Some((shape, _)) => return Err(Error::invalid(path, &k, format!("shape {shape:?}, expected [{want}, {fb}] (frames of {:?})", self.shape))),
+                Some((shape, _)) => {
+                    return Err(Error::invalid(
+                        path,
+                        &k,
+                        format!(
+                            "shape {shape:?}, expected [{want}, {fb}] (frames of {:?})",
+                            self.shape
+                        ),
+                    ))
+                }
                 None => return Err(Error::invalid(path, &k, "missing frame chunk")),
             }
         }
@@ -321,4 +481,3 @@ impl PixelReplay {
         Ok(())
     }
 }
-

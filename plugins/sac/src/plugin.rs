@@ -17,7 +17,8 @@ pub fn encoder_from_config(spec: &serde_json::Value) -> Result<ConvEncoder> {
         return snerl_core::train::load_encoder(std::path::Path::new(path));
     }
     if let Some(cfg) = spec.get("random") {
-        let cfg: EncoderConfig = serde_json::from_value(cfg.clone()).map_err(|e| Error::invalid("sac config", "encoder.random", e.to_string()))?;
+        let cfg: EncoderConfig = serde_json::from_value(cfg.clone())
+            .map_err(|e| Error::invalid("sac config", "encoder.random", e.to_string()))?;
         let seed = spec.get("seed").and_then(|s| s.as_u64()).unwrap_or(0);
         return Ok(cfg.init("encoder", &mut Rng::new(seed)));
     }

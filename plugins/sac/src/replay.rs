@@ -26,8 +26,15 @@ pub struct FrameStack {
 
 impl FrameStack {
     pub fn new(k: usize, frame_dim: usize) -> Self {
-        assert!(k >= 1 && frame_dim >= 1, "frame stack of {k} frames of width {frame_dim}");
-        FrameStack { k, frame_dim, stacked: vec![0.0; k * frame_dim] }
+        assert!(
+            k >= 1 && frame_dim >= 1,
+            "frame stack of {k} frames of width {frame_dim}"
+        );
+        FrameStack {
+            k,
+            frame_dim,
+            stacked: vec![0.0; k * frame_dim],
+        }
     }
 
     /// Starts an episode: every slot holds the first frame (as the reference's `FrameStack`
@@ -55,7 +62,13 @@ impl FrameStack {
     }
 
     fn check(&self, frame: &[f32]) {
-        assert_eq!(frame.len(), self.frame_dim, "frame of width {}, expected frame_dim = {}", frame.len(), self.frame_dim);
+        assert_eq!(
+            frame.len(),
+            self.frame_dim,
+            "frame of width {}, expected frame_dim = {}",
+            frame.len(),
+            self.frame_dim
+        );
     }
 }
 
@@ -131,11 +144,33 @@ impl ReplayBuffer {
 
     /// Adds a transition, overwriting the oldest once full. `next_obs` must be `obs` shifted
     /// by one frame plus a new frame (what [`FrameStack::push`] produces).
-    pub fn add(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminal: bool) {
+    pub fn add(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        reward: f32,
+        next_obs: &[f32],
+        terminal: bool,
+    ) {
         let (o, d, a) = (self.obs_dim(), self.frame_dim, self.action_dim);
-        assert_eq!(obs.len(), o, "replay buffer: observation of width {}, expected {o} (frame_stack x frame_dim)", obs.len());
-        assert_eq!(next_obs.len(), o, "replay buffer: next observation of width {}, expected {o}", next_obs.len());
-        assert_eq!(action.len(), a, "replay buffer: action of width {}, expected {a}", action.len());
+        assert_eq!(
+            obs.len(),
+            o,
+            "replay buffer: observation of width {}, expected {o} (frame_stack x frame_dim)",
+            obs.len()
+        );
+        assert_eq!(
+            next_obs.len(),
+            o,
+            "replay buffer: next observation of width {}, expected {o}",
+            next_obs.len()
+        );
+        assert_eq!(
+            action.len(),
+            a,
+            "replay buffer: action of width {}, expected {a}",
+            action.len()
+        );
         assert!(
             obs[d..] == next_obs[..o - d],
             "replay buffer: the next observation is not the observation shifted by one frame (stack frames with FrameStack)"
@@ -168,7 +203,12 @@ impl ReplayBuffer {
 
     /// The transitions at `indices`, as tensors.
     pub fn gather(&self, indices: &[usize]) -> Batch {
-        let (o, d, a, b) = (self.obs_dim(), self.frame_dim, self.action_dim, indices.len());
+        let (o, d, a, b) = (
+            self.obs_dim(),
+            self.frame_dim,
+            self.action_dim,
+            indices.len(),
+        );
         let mut obs = Vec::with_capacity(b * o);
         let mut next_obs = Vec::with_capacity(b * o);
         let mut action = Vec::with_capacity(b * a);
@@ -184,7 +224,10 @@ impl ReplayBuffer {
             action: Tensor::from_vec(action, &[b, a]),
             reward: Tensor::from_vec(indices.iter().map(|&i| self.reward[i]).collect(), &[b, 1]),
             next_obs: Tensor::from_vec(next_obs, &[b, o]),
-            not_done: Tensor::from_vec(indices.iter().map(|&i| self.not_done[i]).collect(), &[b, 1]),
+            not_done: Tensor::from_vec(
+                indices.iter().map(|&i| self.not_done[i]).collect(),
+                &[b, 1],
+            ),
         }
     }
 
@@ -199,11 +242,26 @@ impl ReplayBuffer {
     pub fn state(&self, prefix: &str) -> (Vec<(String, Tensor)>, HashMap<String, String>) {
         let n = self.len;
         let tensors = vec![
-            (format!("{prefix}obs"), Tensor::from_slice(&self.obs, &[n, self.obs_dim()])),
-            (format!("{prefix}next_frame"), Tensor::from_slice(&self.next_frame, &[n, self.frame_dim])),
-            (format!("{prefix}action"), Tensor::from_slice(&self.action, &[n, self.action_dim])),
-            (format!("{prefix}reward"), Tensor::from_slice(&self.reward, &[n])),
-            (format!("{prefix}not_done"), Tensor::from_slice(&self.not_done, &[n])),
+            (
+                format!("{prefix}obs"),
+                Tensor::from_slice(&self.obs, &[n, self.obs_dim()]),
+            ),
+            (
+                format!("{prefix}next_frame"),
+                Tensor::from_slice(&self.next_frame, &[n, self.frame_dim]),
+            ),
+            (
+                format!("{prefix}action"),
+                Tensor::from_slice(&self.action, &[n, self.action_dim]),
+            ),
+            (
+                format!("{prefix}reward"),
+                Tensor::from_slice(&self.reward, &[n]),
+            ),
+            (
+                format!("{prefix}not_done"),
+                Tensor::from_slice(&self.not_done, &[n]),
+            ),
         ];
         let meta = HashMap::from([
             (format!("{prefix}position"), self.position.to_string()),
@@ -218,22 +276,48 @@ impl ReplayBuffer {
         let path = ck.path();
         let meta = |key: &str| -> Result<usize> {
             let k = format!("{prefix}{key}");
-            let v = ck.metadata().get(&k).ok_or_else(|| Error::invalid(path, &k, "missing replay-buffer metadata"))?;
-            v.parse().map_err(|_| Error::invalid(path, &k, format!("{v:?} is not a non-negative integer")))
+            let v = ck
+                .metadata()
+                .get(&k)
+                .ok_or_else(|| Error::invalid(path, &k, "missing replay-buffer metadata"))?;
+            v.parse().map_err(|_| {
+                Error::invalid(path, &k, format!("{v:?} is not a non-negative integer"))
+            })
         };
         let capacity = meta("capacity")?;
         if capacity != self.capacity {
-            return Err(Error::invalid(path, format!("{prefix}capacity"), format!("{capacity}, expected {} (the configured replay_capacity)", self.capacity)));
+            return Err(Error::invalid(
+                path,
+                format!("{prefix}capacity"),
+                format!(
+                    "{capacity}, expected {} (the configured replay_capacity)",
+                    self.capacity
+                ),
+            ));
         }
         let (len, position) = (meta("len")?, meta("position")?);
         if len > capacity || position >= capacity || (len < capacity && position != len) {
-            return Err(Error::invalid(path, format!("{prefix}position"), format!("position {position} with len {len} in a buffer of capacity {capacity}")));
+            return Err(Error::invalid(
+                path,
+                format!("{prefix}position"),
+                format!("position {position} with len {len} in a buffer of capacity {capacity}"),
+            ));
         }
         let get = |key: &str, shape: &[usize]| -> Result<Vec<f32>> {
             let k = format!("{prefix}{key}");
-            let t = ck.get(&k).ok_or_else(|| Error::invalid(path, &k, format!("missing replay-buffer tensor (expected shape {shape:?})")))?;
+            let t = ck.get(&k).ok_or_else(|| {
+                Error::invalid(
+                    path,
+                    &k,
+                    format!("missing replay-buffer tensor (expected shape {shape:?})"),
+                )
+            })?;
             if t.shape() != shape {
-                return Err(Error::invalid(path, &k, format!("shape {:?}, expected {shape:?}", t.shape())));
+                return Err(Error::invalid(
+                    path,
+                    &k,
+                    format!("shape {:?}, expected {shape:?}", t.shape()),
+                ));
             }
             Ok(t.into_vec())
         };
@@ -300,31 +384,50 @@ mod tests {
         assert_eq!(rb.len(), 10);
         // Slot i holds transition 21 + i... wrapped: positions 0..5 hold 21..25, 5..10 hold 16..20.
         let rewards = rb.gather(&(0..10).collect::<Vec<_>>()).reward.to_vec();
-        assert_eq!(rewards, [21.0, 22.0, 23.0, 24.0, 25.0, 16.0, 17.0, 18.0, 19.0, 20.0]);
+        assert_eq!(
+            rewards,
+            [21.0, 22.0, 23.0, 24.0, 25.0, 16.0, 17.0, 18.0, 19.0, 20.0]
+        );
         let mut rng = Rng::new(3);
         let mut counts = [0usize; 10];
         for i in rb.sample_indices(20_000, &mut rng) {
             counts[i] += 1;
         }
         // Each slot expects 2000 draws; 5 sigma is about 212.
-        assert!(counts.iter().all(|&c| (1788..=2212).contains(&c)), "{counts:?}");
+        assert!(
+            counts.iter().all(|&c| (1788..=2212).contains(&c)),
+            "{counts:?}"
+        );
         // Same generator state, same batch.
         let (mut a, mut b) = (Rng::new(9), Rng::new(9));
-        assert_eq!(rb.sample(8, &mut a).obs.to_vec(), rb.sample(8, &mut b).obs.to_vec());
+        assert_eq!(
+            rb.sample(8, &mut a).obs.to_vec(),
+            rb.sample(8, &mut b).obs.to_vec()
+        );
     }
 
     #[test]
     fn save_and_load_restore_contents_and_position() {
         let rb = filled(10, 13);
-        let path = std::env::temp_dir().join(format!("snerl-sac-replay-{}.safetensors", std::process::id()));
+        let path = std::env::temp_dir().join(format!(
+            "snerl-sac-replay-{}.safetensors",
+            std::process::id()
+        ));
         rb.save(&path).unwrap();
         let mut back = ReplayBuffer::new(10, 2, 1, 1);
-        back.load_state("", &Checkpoint::load(&path).unwrap()).unwrap();
+        back.load_state("", &Checkpoint::load(&path).unwrap())
+            .unwrap();
         let all: Vec<usize> = (0..10).collect();
-        assert_eq!(back.gather(&all).next_obs.to_vec(), rb.gather(&all).next_obs.to_vec());
+        assert_eq!(
+            back.gather(&all).next_obs.to_vec(),
+            rb.gather(&all).next_obs.to_vec()
+        );
         assert_eq!((back.len, back.position), (rb.len, rb.position));
         let mut wrong = ReplayBuffer::new(20, 2, 1, 1);
-        let e = wrong.load_state("", &Checkpoint::load(&path).unwrap()).unwrap_err().to_string();
+        let e = wrong
+            .load_state("", &Checkpoint::load(&path).unwrap())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("capacity: 10, expected 20"), "{e}");
         std::fs::remove_file(path).unwrap();
     }

@@ -147,7 +147,8 @@ impl SacConfig {
     /// Parses a JSON object (unknown fields are an error naming them); `source` names where
     /// it came from in errors.
     pub fn from_json(json: &str, source: &str) -> Result<SacConfig> {
-        let c: SacConfig = serde_json::from_str(json).map_err(|e| Error::invalid(source, "sac config", e.to_string()))?;
+        let c: SacConfig = serde_json::from_str(json)
+            .map_err(|e| Error::invalid(source, "sac config", e.to_string()))?;
         c.validate(source)?;
         Ok(c)
     }
@@ -163,7 +164,10 @@ impl SacConfig {
             ("action_dim", self.action_dim),
             ("replay_capacity", self.replay_capacity),
             ("batch_size", self.batch_size),
-            ("critic_target_update_every", self.critic_target_update_every),
+            (
+                "critic_target_update_every",
+                self.critic_target_update_every,
+            ),
             ("actor_update_every", self.actor_update_every),
             ("action_repeat", self.action_repeat),
             ("views", self.views),
@@ -174,22 +178,40 @@ impl SacConfig {
             }
         }
         if self.hidden.contains(&0) {
-            return bad("hidden", format!("expected widths >= 1, got {:?}", self.hidden));
+            return bad(
+                "hidden",
+                format!("expected widths >= 1, got {:?}", self.hidden),
+            );
         }
         if !(self.log_std_min < self.log_std_max) {
-            return bad("log_std_min", format!("expected log_std_min < log_std_max, got {} and {}", self.log_std_min, self.log_std_max));
+            return bad(
+                "log_std_min",
+                format!(
+                    "expected log_std_min < log_std_max, got {} and {}",
+                    self.log_std_min, self.log_std_max
+                ),
+            );
         }
         if !(0.0..=1.0).contains(&self.tau) {
             return bad("tau", format!("expected 0 <= tau <= 1, got {}", self.tau));
         }
         if !(0.0..=1.0).contains(&self.encoder_tau) {
-            return bad("encoder_tau", format!("expected 0 <= encoder_tau <= 1, got {}", self.encoder_tau));
+            return bad(
+                "encoder_tau",
+                format!("expected 0 <= encoder_tau <= 1, got {}", self.encoder_tau),
+            );
         }
         if !(0.0..=1.0).contains(&self.discount) {
-            return bad("discount", format!("expected 0 <= discount <= 1, got {}", self.discount));
+            return bad(
+                "discount",
+                format!("expected 0 <= discount <= 1, got {}", self.discount),
+            );
         }
         if !(self.init_temperature > 0.0) {
-            return bad("init_temperature", format!("expected > 0, got {}", self.init_temperature));
+            return bad(
+                "init_temperature",
+                format!("expected > 0, got {}", self.init_temperature),
+            );
         }
         Ok(())
     }
@@ -224,7 +246,11 @@ pub struct Critic {
 
 impl Module for Critic {
     fn params(&self) -> Vec<Param> {
-        self.q1.params().into_iter().chain(self.q2.params()).collect()
+        self.q1
+            .params()
+            .into_iter()
+            .chain(self.q2.params())
+            .collect()
     }
 }
 
@@ -328,14 +354,27 @@ pub struct SacAgent {
 /// An MLP forward whose weights are either parameters (gradients flow into them) or
 /// constants (held fixed: the critics inside the actor loss, the target critics).
 fn mlp_forward(g: &Graph, mlp: &Mlp, x: &Var, trainable: bool) -> Var {
-    let enter = |p: &Param| if trainable { g.param(p) } else { g.constant(p.value()) };
+    let enter = |p: &Param| {
+        if trainable {
+            g.param(p)
+        } else {
+            g.constant(p.value())
+        }
+    };
     let last = mlp.layers.len() - 1;
-    mlp.layers.iter().enumerate().fold(x.clone(), |h, (i, layer)| {
-        let w = enter(&layer.weight);
-        let b = layer.bias.as_ref().map(enter);
-        let act = if i == last { Activation::Identity } else { Activation::Relu };
-        Var::linear(&[&h], &[&w], b.as_ref(), act)
-    })
+    mlp.layers
+        .iter()
+        .enumerate()
+        .fold(x.clone(), |h, (i, layer)| {
+            let w = enter(&layer.weight);
+            let b = layer.bias.as_ref().map(enter);
+            let act = if i == last {
+                Activation::Identity
+            } else {
+                Activation::Relu
+            };
+            Var::linear(&[&h], &[&w], b.as_ref(), act)
+        })
 }
 
 /// `target <- tau source + (1 - tau) target`, parameter by parameter.
@@ -350,7 +389,9 @@ pub(crate) fn polyak(source: &[Param], target: &[Param], tau: f32) {
 /// selection mask is a constant, so the value is exactly the smaller one.
 fn minimum(a: &Var, b: &Var) -> Var {
     let g = a.graph();
-    let take_a = a.value().zip_with(b.value(), |x, y| if x <= y { 1.0 } else { 0.0 });
+    let take_a = a
+        .value()
+        .zip_with(b.value(), |x, y| if x <= y { 1.0 } else { 0.0 });
     let take_b = take_a.map(|m| 1.0 - m);
     a.mul(&g.constant(take_a)).add(&b.mul(&g.constant(take_b)))
 }
@@ -371,11 +412,22 @@ impl SacAgent {
     /// width.
     pub fn with_encoder(config: SacConfig, pretrained: &ConvEncoder) -> Result<SacAgent> {
         if config.encoder_mode == EncoderMode::None {
-            return Err(Error::invalid("sac config", "encoder_mode", "none: an agent on vectors has no encoder (use SacAgent::new)"));
+            return Err(Error::invalid(
+                "sac config",
+                "encoder_mode",
+                "none: an agent on vectors has no encoder (use SacAgent::new)",
+            ));
         }
         let d = pretrained.config.latent_dim;
         if config.frame_dim != d {
-            return Err(Error::invalid("sac config", "frame_dim", format!("{}, expected the encoder's latent width {d}", config.frame_dim)));
+            return Err(Error::invalid(
+                "sac config",
+                "frame_dim",
+                format!(
+                    "{}, expected the encoder's latent width {d}",
+                    config.frame_dim
+                ),
+            ));
         }
         let encoders = Encoders::new(pretrained, config.encoder_mode);
         Self::build(config, Some(encoders))
@@ -387,21 +439,40 @@ impl SacAgent {
         let mut rng = Rng::new(config.seed).fork(STREAM_INIT);
         let orth = Init::Orthogonal { gain: 1.0 };
         let sizes = |d_in: usize, d_out: usize| -> Vec<usize> {
-            std::iter::once(d_in).chain(config.hidden.iter().copied()).chain(std::iter::once(d_out)).collect()
+            std::iter::once(d_in)
+                .chain(config.hidden.iter().copied())
+                .chain(std::iter::once(d_out))
+                .collect()
         };
-        let actor = MlpConfig::new(&sizes(o, 2 * a)).with_init(orth, orth).init("actor.trunk", &mut rng);
+        let actor = MlpConfig::new(&sizes(o, 2 * a))
+            .with_init(orth, orth)
+            .init("actor.trunk", &mut rng);
         let q = MlpConfig::new(&sizes(o + a, 1)).with_init(orth, orth);
-        let critic = Critic { q1: q.init("critic.q1", &mut rng), q2: q.init("critic.q2", &mut rng) };
+        let critic = Critic {
+            q1: q.init("critic.q1", &mut rng),
+            q2: q.init("critic.q2", &mut rng),
+        };
         let copy = |m: &Mlp, name: &str| -> Mlp {
             let mut t = m.clone();
             for (i, layer) in t.layers.iter_mut().enumerate() {
-                layer.weight = Param::new(format!("critic_target.{name}.layers.{i}.weight"), layer.weight.value());
-                layer.bias = layer.bias.as_ref().map(|b| Param::new(format!("critic_target.{name}.layers.{i}.bias"), b.value()));
+                layer.weight = Param::new(
+                    format!("critic_target.{name}.layers.{i}.weight"),
+                    layer.weight.value(),
+                );
+                layer.bias = layer.bias.as_ref().map(|b| {
+                    Param::new(format!("critic_target.{name}.layers.{i}.bias"), b.value())
+                });
             }
             t
         };
-        let critic_target = Critic { q1: copy(&critic.q1, "q1"), q2: copy(&critic.q2, "q2") };
-        let log_alpha = Param::new("log_alpha", Tensor::from_vec(vec![config.init_temperature.ln()], &[1]));
+        let critic_target = Critic {
+            q1: copy(&critic.q1, "q1"),
+            q2: copy(&critic.q2, "q2"),
+        };
+        let log_alpha = Param::new(
+            "log_alpha",
+            Tensor::from_vec(vec![config.init_temperature.ln()], &[1]),
+        );
         let adam = |lr: f32, beta1: f32| AdamConfig::adam(lr).with_betas(beta1, 0.999);
         let (mut actor_params, mut critic_params) = (actor.params(), critic.params());
         if let Some(e) = &encoders {
@@ -410,15 +481,46 @@ impl SacAgent {
         }
         let actor_opt = Adam::new(actor_params, adam(config.actor_lr, config.actor_beta1));
         let critic_opt = Adam::new(critic_params, adam(config.critic_lr, config.critic_beta1));
-        let alpha_opt = Adam::new(vec![log_alpha.clone()], adam(config.alpha_lr, config.alpha_beta1));
+        let alpha_opt = Adam::new(
+            vec![log_alpha.clone()],
+            adam(config.alpha_lr, config.alpha_beta1),
+        );
         let replay = match &encoders {
-            None => Replay::Vectors(ReplayBuffer::new(config.replay_capacity, config.frame_stack, config.frame_dim, a)),
+            None => Replay::Vectors(ReplayBuffer::new(
+                config.replay_capacity,
+                config.frame_stack,
+                config.frame_dim,
+                a,
+            )),
             Some(e) => {
                 let [height, width] = e.critic.config.image_size;
-                Replay::Frames(PixelReplay::new(config.replay_capacity, config.frame_stack, a, FrameShape { views: config.views, height, width }))
+                Replay::Frames(PixelReplay::new(
+                    config.replay_capacity,
+                    config.frame_stack,
+                    a,
+                    FrameShape {
+                        views: config.views,
+                        height,
+                        width,
+                    },
+                ))
             }
         };
-        Ok(SacAgent { config, actor, critic, critic_target, log_alpha, actor_opt, critic_opt, alpha_opt, encoders, replay, acts: 0, updates: 0, observed: 0 })
+        Ok(SacAgent {
+            config,
+            actor,
+            critic,
+            critic_target,
+            log_alpha,
+            actor_opt,
+            critic_opt,
+            alpha_opt,
+            encoders,
+            replay,
+            acts: 0,
+            updates: 0,
+            observed: 0,
+        })
     }
 
     /// The generator of `stream` at `counter`.
@@ -455,41 +557,91 @@ impl SacAgent {
         let (a, c) = (self.config.action_dim, &self.config);
         let out = mlp_forward(g, &self.actor, obs, true);
         let mu = out.slice(1, 0, a);
-        let log_std = out.slice(1, a, 2 * a).tanh().add_scalar(1.0).mul_scalar(0.5 * (c.log_std_max - c.log_std_min)).add_scalar(c.log_std_min);
+        let log_std = out
+            .slice(1, a, 2 * a)
+            .tanh()
+            .add_scalar(1.0)
+            .mul_scalar(0.5 * (c.log_std_max - c.log_std_min))
+            .add_scalar(c.log_std_min);
         let noise = noise.cloned().unwrap_or_else(|| Tensor::zeros(mu.shape()));
         let pi = mu.add(&g.constant(noise.clone()).mul(&log_std.exp()));
         // Gaussian log-density of pi: sum(-eps^2 / 2 - log_std) - (A/2) log(2 pi).
         let half_sq = g.constant(noise.map(|e| -0.5 * e * e));
         let log_2pi = (2.0 * std::f64::consts::PI).ln() as f32;
-        let log_pi = half_sq.sub(&log_std).sum_axis(-1, true).add_scalar(-0.5 * log_2pi * a as f32);
+        let log_pi = half_sq
+            .sub(&log_std)
+            .sum_axis(-1, true)
+            .add_scalar(-0.5 * log_2pi * a as f32);
         let (mu, pi) = (mu.tanh(), pi.tanh());
-        let correction = pi.pow(2.0).rsub_scalar(1.0).relu().add_scalar(1e-6).log().sum_axis(-1, true);
-        PolicyOutput { mu, pi, log_pi: log_pi.sub(&correction), log_std }
+        let correction = pi
+            .pow(2.0)
+            .rsub_scalar(1.0)
+            .relu()
+            .add_scalar(1e-6)
+            .log()
+            .sum_axis(-1, true);
+        PolicyOutput {
+            mu,
+            pi,
+            log_pi: log_pi.sub(&correction),
+            log_std,
+        }
     }
 
     /// (Q1, Q2) [B, 1] of a critic at obs [B, O] and action [B, A].
-    pub fn q_values(g: &Graph, critic: &Critic, obs: &Var, action: &Var, trainable: bool) -> (Var, Var) {
+    pub fn q_values(
+        g: &Graph,
+        critic: &Critic,
+        obs: &Var,
+        action: &Var,
+        trainable: bool,
+    ) -> (Var, Var) {
         let x = Var::concat(&[obs, action], 1);
-        (mlp_forward(g, &critic.q1, &x, trainable), mlp_forward(g, &critic.q2, &x, trainable))
+        (
+            mlp_forward(g, &critic.q1, &x, trainable),
+            mlp_forward(g, &critic.q2, &x, trainable),
+        )
     }
 
     /// The critic's regression target [B, 1], without gradient; `noise_next` [B, A] samples
     /// the next action.
     pub fn critic_target_values(&self, batch: &Batch, noise_next: &Tensor) -> Tensor {
-        self.target_values(&batch.next_obs, &batch.next_obs, &batch.reward, &batch.not_done, noise_next)
+        self.target_values(
+            &batch.next_obs,
+            &batch.next_obs,
+            &batch.reward,
+            &batch.not_done,
+            noise_next,
+        )
     }
 
     /// The target from the next observation as the actor sees it (`next_actor` [B, O]) and as
     /// the target critic does (`next_target` [B, O]; the same vectors unless the agent has
     /// encoders).
-    fn target_values(&self, next_actor: &Tensor, next_target: &Tensor, reward: &Tensor, not_done: &Tensor, noise_next: &Tensor) -> Tensor {
+    fn target_values(
+        &self,
+        next_actor: &Tensor,
+        next_target: &Tensor,
+        reward: &Tensor,
+        not_done: &Tensor,
+        noise_next: &Tensor,
+    ) -> Tensor {
         let g = Graph::no_grad();
         let p = self.policy(&g, &g.constant(next_actor.clone()), Some(noise_next));
-        let (t1, t2) = Self::q_values(&g, &self.critic_target, &g.constant(next_target.clone()), &p.pi, false);
+        let (t1, t2) = Self::q_values(
+            &g,
+            &self.critic_target,
+            &g.constant(next_target.clone()),
+            &p.pi,
+            false,
+        );
         let alpha = g.constant(Tensor::scalar(self.alpha()));
         let target_v = minimum(&t1, &t2).sub(&alpha.mul(&p.log_pi));
         let not_done = g.constant(not_done.clone());
-        g.constant(reward.clone()).add(&not_done.mul(&target_v).mul_scalar(self.config.discount)).value().clone()
+        g.constant(reward.clone())
+            .add(&not_done.mul(&target_v).mul_scalar(self.config.discount))
+            .value()
+            .clone()
     }
 
     /// The critic loss (a scalar) and Q1 [B, 1] on `g`, against `target_q` [B, 1].
@@ -497,7 +649,13 @@ impl SacAgent {
         self.critic_loss_on(g, &g.constant(batch.obs.clone()), &batch.action, target_q)
     }
 
-    fn critic_loss_on(&self, g: &Graph, obs: &Var, action: &Tensor, target_q: &Tensor) -> (Var, Var) {
+    fn critic_loss_on(
+        &self,
+        g: &Graph,
+        obs: &Var,
+        action: &Tensor,
+        target_q: &Tensor,
+    ) -> (Var, Var) {
         let (q1, q2) = Self::q_values(g, &self.critic, obs, &g.constant(action.clone()), true);
         let t = g.constant(target_q.clone());
         (q1.mse(&t).add(&q2.mse(&t)), q1)
@@ -512,7 +670,13 @@ impl SacAgent {
 
     /// The actor loss on the observation as the actor sees it (`actor_obs`, through its
     /// encoder when it has one) and as the critic does (`critic_obs`, a constant).
-    fn actor_loss_on(&self, g: &Graph, actor_obs: &Var, critic_obs: &Var, noise: &Tensor) -> (Var, PolicyOutput) {
+    fn actor_loss_on(
+        &self,
+        g: &Graph,
+        actor_obs: &Var,
+        critic_obs: &Var,
+        noise: &Tensor,
+    ) -> (Var, PolicyOutput) {
         let p = self.policy(g, actor_obs, Some(noise));
         let (q1, q2) = Self::q_values(g, &self.critic, critic_obs, &p.pi, false);
         let alpha = g.constant(Tensor::scalar(self.alpha()));
@@ -530,14 +694,20 @@ impl SacAgent {
     /// `target <- tau critic + (1 - tau) target`, every parameter; the target's encoder
     /// with `encoder_tau`.
     pub fn soft_update_targets(&self) {
-        polyak(&self.critic.params(), &self.critic_target.params(), self.config.tau);
+        polyak(
+            &self.critic.params(),
+            &self.critic_target.params(),
+            self.config.tau,
+        );
         if let Some(e) = &self.encoders {
             e.soft_update_target(self.config.encoder_tau);
         }
     }
 
     fn encoders(&self) -> &Encoders {
-        self.encoders.as_ref().expect("a frame batch implies encoders")
+        self.encoders
+            .as_ref()
+            .expect("a frame batch implies encoders")
     }
 
     /// The next observation as the actor and as the target critic see it, [B, O] each.
@@ -550,11 +720,21 @@ impl SacAgent {
         let poses = f.batch.poses.index_select(0, &f.next_rows);
         let conv = f.conv.index_select(0, &f.next_rows);
         let target_conv = match e.mode {
-            EncoderMode::Finetune => encoders::conv_features(&e.critic_target, &f.batch.images.index_select(0, &f.next_rows)),
+            EncoderMode::Finetune => encoders::conv_features(
+                &e.critic_target,
+                &f.batch.images.index_select(0, &f.next_rows),
+            ),
             _ => conv.clone(),
         };
         let g = Graph::no_grad();
-        let view = |enc: &ConvEncoder, conv: Tensor| encoders::stack(&encoders::latents(&g, enc, &g.constant(conv), &poses, b * k, v), b).value().clone();
+        let view = |enc: &ConvEncoder, conv: Tensor| {
+            encoders::stack(
+                &encoders::latents(&g, enc, &g.constant(conv), &poses, b * k, v),
+                b,
+            )
+            .value()
+            .clone()
+        };
         (view(&e.actor, conv), view(&e.critic_target, target_conv))
     }
 
@@ -567,7 +747,9 @@ impl SacAgent {
         };
         let (e, (b, k, v)) = (self.encoders(), f.dims);
         let conv = match e.mode {
-            EncoderMode::Finetune => e.critic.conv_features(g, &g.constant(f.batch.images.index_select(0, &f.obs_rows))),
+            EncoderMode::Finetune => e
+                .critic
+                .conv_features(g, &g.constant(f.batch.images.index_select(0, &f.obs_rows))),
             _ => g.constant(f.conv.index_select(0, &f.obs_rows)),
         };
         let poses = f.batch.poses.index_select(0, &f.obs_rows);
@@ -587,36 +769,79 @@ impl SacAgent {
         let (e, (b, k, v)) = (self.encoders(), f.dims);
         let conv = match e.mode {
             // The critic step changed the (tied) convolutions.
-            EncoderMode::Finetune => encoders::conv_features(&e.critic, &f.batch.images.index_select(0, &f.obs_rows)),
+            EncoderMode::Finetune => {
+                encoders::conv_features(&e.critic, &f.batch.images.index_select(0, &f.obs_rows))
+            }
             _ => f.conv.index_select(0, &f.obs_rows),
         };
         let poses = f.batch.poses.index_select(0, &f.obs_rows);
-        let actor = encoders::stack(&encoders::latents(g, &e.actor, &g.constant(conv.clone()), &poses, b * k, v), b);
+        let actor = encoders::stack(
+            &encoders::latents(g, &e.actor, &g.constant(conv.clone()), &poses, b * k, v),
+            b,
+        );
         let ng = Graph::no_grad();
-        let critic = encoders::stack(&encoders::latents(&ng, &e.critic, &ng.constant(conv), &poses, b * k, v), b);
+        let critic = encoders::stack(
+            &encoders::latents(&ng, &e.critic, &ng.constant(conv), &poses, b * k, v),
+            b,
+        );
         (actor, g.constant(critic.value().clone()))
     }
 
     /// One update on a given batch and noise (the deterministic core of [`SacAgent::update`]).
-    pub fn update_with(&mut self, batch: &Batch, noise_next: &Tensor, noise: &Tensor) -> BTreeMap<String, f32> {
+    pub fn update_with(
+        &mut self,
+        batch: &Batch,
+        noise_next: &Tensor,
+        noise: &Tensor,
+    ) -> BTreeMap<String, f32> {
         self.update_on(&UpdateBatch::Vectors(batch), noise_next, noise)
     }
 
     /// One update on a batch of frames (the pixel modes).
-    pub fn update_with_frames(&mut self, batch: &PixelBatch, noise_next: &Tensor, noise: &Tensor) -> BTreeMap<String, f32> {
-        let (k, v, n) = (self.config.frame_stack, self.config.views, batch.action.shape()[0]);
-        let rows = |offset: usize| -> Vec<usize> { (0..n).flat_map(|i| (0..k * v).map(move |j| i * (k + 1) * v + offset + j)).collect() };
+    pub fn update_with_frames(
+        &mut self,
+        batch: &PixelBatch,
+        noise_next: &Tensor,
+        noise: &Tensor,
+    ) -> BTreeMap<String, f32> {
+        let (k, v, n) = (
+            self.config.frame_stack,
+            self.config.views,
+            batch.action.shape()[0],
+        );
+        let rows = |offset: usize| -> Vec<usize> {
+            (0..n)
+                .flat_map(|i| (0..k * v).map(move |j| i * (k + 1) * v + offset + j))
+                .collect()
+        };
         let conv = encoders::conv_features(&self.encoders().critic, &batch.images);
-        let frames = FrameBatch { batch, obs_rows: rows(0), next_rows: rows(v), conv, dims: (n, k, v) };
+        let frames = FrameBatch {
+            batch,
+            obs_rows: rows(0),
+            next_rows: rows(v),
+            conv,
+            dims: (n, k, v),
+        };
         self.update_on(&UpdateBatch::Frames(frames), noise_next, noise)
     }
 
     // `%` rather than `is_multiple_of`: the workspace's MSRV (1.85) predates it.
     #[allow(clippy::manual_is_multiple_of)]
-    fn update_on(&mut self, batch: &UpdateBatch<'_>, noise_next: &Tensor, noise: &Tensor) -> BTreeMap<String, f32> {
+    fn update_on(
+        &mut self,
+        batch: &UpdateBatch<'_>,
+        noise_next: &Tensor,
+        noise: &Tensor,
+    ) -> BTreeMap<String, f32> {
         let mut m = BTreeMap::new();
         let (next_actor, next_target) = self.next_views(batch);
-        let target_q = self.target_values(&next_actor, &next_target, batch.reward(), batch.not_done(), noise_next);
+        let target_q = self.target_values(
+            &next_actor,
+            &next_target,
+            batch.reward(),
+            batch.not_done(),
+            noise_next,
+        );
         let g = Graph::new();
         let obs = self.critic_view(&g, batch);
         let (loss, q1) = self.critic_loss_on(&g, &obs, batch.action(), &target_q);
@@ -642,7 +867,8 @@ impl SacAgent {
             self.alpha_opt.step();
             // Entropy of the pre-squash Gaussian, as the reference logs it.
             let a = self.config.action_dim as f32;
-            let entropy = 0.5 * a * (1.0 + (2.0 * std::f32::consts::PI).ln()) + p.log_std.value().sum_axis(-1, false).mean_all().item();
+            let entropy = 0.5 * a * (1.0 + (2.0 * std::f32::consts::PI).ln())
+                + p.log_std.value().sum_axis(-1, false).mean_all().item();
             m.insert("actor_loss".into(), loss.item());
             m.insert("alpha_loss".into(), alpha_loss.item());
             m.insert("entropy".into(), entropy);
@@ -676,9 +902,18 @@ impl SacAgent {
     /// Every tensor of the agent's state, by checkpoint name (parameters, targets, optimiser
     /// moments, replay contents), and the metadata that completes it (counters, config).
     /// A pixel replay's frames are u8 tensors, the third element.
-    pub fn state(&self) -> (Vec<(String, Tensor)>, HashMap<String, String>, Vec<ByteTensor<'_>>) {
+    pub fn state(
+        &self,
+    ) -> (
+        Vec<(String, Tensor)>,
+        HashMap<String, String>,
+        Vec<ByteTensor<'_>>,
+    ) {
         let params: Vec<Param> = self.all_params();
-        let mut tensors: Vec<(String, Tensor)> = params.iter().map(|p| (p.name().to_string(), p.value())).collect();
+        let mut tensors: Vec<(String, Tensor)> = params
+            .iter()
+            .map(|p| (p.name().to_string(), p.value()))
+            .collect();
         tensors.extend(self.actor_opt.state_tensors("optim.actor."));
         tensors.extend(self.critic_opt.state_tensors("optim.critic."));
         tensors.extend(self.alpha_opt.state_tensors("optim.alpha."));
@@ -694,7 +929,10 @@ impl SacAgent {
         };
         tensors.extend(replay);
         meta.insert("format".into(), "snerl-sac-v1".into());
-        meta.insert("sac.config".into(), serde_json::to_string(&self.config).expect("config serialises"));
+        meta.insert(
+            "sac.config".into(),
+            serde_json::to_string(&self.config).expect("config serialises"),
+        );
         meta.insert("sac.acts".into(), self.acts.to_string());
         meta.insert("sac.updates".into(), self.updates.to_string());
         meta.insert("sac.observed".into(), self.observed.to_string());
@@ -723,10 +961,26 @@ impl SacAgent {
 fn check_frames(frames: &Frames<'_>, what: &str) -> Result<()> {
     let [b, k, v, h, w] = frames.shape;
     if frames.images.len() != b * k * v * h * w * 3 {
-        return Err(Error::invalid(what, "observation images", format!("{} bytes, expected B*K*V*H*W*3 = {}", frames.images.len(), b * k * v * h * w * 3)));
+        return Err(Error::invalid(
+            what,
+            "observation images",
+            format!(
+                "{} bytes, expected B*K*V*H*W*3 = {}",
+                frames.images.len(),
+                b * k * v * h * w * 3
+            ),
+        ));
     }
     if frames.poses.len() != b * k * v * 16 {
-        return Err(Error::invalid(what, "observation poses", format!("{} values, expected B*K*V*16 = {}", frames.poses.len(), b * k * v * 16)));
+        return Err(Error::invalid(
+            what,
+            "observation poses",
+            format!(
+                "{} values, expected B*K*V*16 = {}",
+                frames.poses.len(),
+                b * k * v * 16
+            ),
+        ));
     }
     Ok(())
 }
@@ -744,10 +998,24 @@ impl Agent for SacAgent {
         let obs = match observation {
             Observation::Vector(t) => {
                 if self.encoders.is_some() {
-                    return Err(Error::invalid("sac act", "observation", format!("vectors, but this agent (encoder_mode {:?}) takes frames", self.config.encoder_mode)));
+                    return Err(Error::invalid(
+                        "sac act",
+                        "observation",
+                        format!(
+                            "vectors, but this agent (encoder_mode {:?}) takes frames",
+                            self.config.encoder_mode
+                        ),
+                    ));
                 }
                 if t.rank() != 2 || t.shape()[1] != o {
-                    return Err(Error::invalid("sac act", "observation", format!("shape {:?}, expected [B, {o}] (frame_stack x frame_dim)", t.shape())));
+                    return Err(Error::invalid(
+                        "sac act",
+                        "observation",
+                        format!(
+                            "shape {:?}, expected [B, {o}] (frame_stack x frame_dim)",
+                            t.shape()
+                        ),
+                    ));
                 }
                 (*t).clone()
             }
@@ -765,24 +1033,43 @@ impl Agent for SacAgent {
         }
         let noise = rng.normal_tensor(&[b, a], 0.0, 1.0);
         let g = Graph::no_grad();
-        Ok(self.policy(&g, &g.constant(obs), Some(&noise)).pi.value().clone())
+        Ok(self
+            .policy(&g, &g.constant(obs), Some(&noise))
+            .pi
+            .value()
+            .clone())
     }
 
     fn observe(&mut self, t: &Transition<'_>) -> Result<()> {
         let (o, a) = (self.config.obs_dim(), self.config.action_dim);
         if t.action.len() != a {
-            return Err(Error::invalid("sac observe", "action", format!("width {}, expected {a}", t.action.len())));
+            return Err(Error::invalid(
+                "sac observe",
+                "action",
+                format!("width {}, expected {a}", t.action.len()),
+            ));
         }
         match (&mut self.replay, &t.observation, &t.next_observation) {
             (Replay::Vectors(r), Observation::Vector(obs), Observation::Vector(next)) => {
                 for (what, x) in [("observation", obs), ("next_observation", next)] {
                     if x.shape() != [1, o] && x.shape() != [o] {
-                        return Err(Error::invalid("sac observe", what, format!("shape {:?}, expected [{o}] (frame_stack x frame_dim)", x.shape())));
+                        return Err(Error::invalid(
+                            "sac observe",
+                            what,
+                            format!(
+                                "shape {:?}, expected [{o}] (frame_stack x frame_dim)",
+                                x.shape()
+                            ),
+                        ));
                     }
                 }
                 let (obs, next, d) = (obs.data(), next.data(), self.config.frame_dim);
                 if obs[d..] != next[..o - d] {
-                    return Err(Error::invalid("sac observe", "next_observation", "not the observation shifted by one frame (stack frames with FrameStack)"));
+                    return Err(Error::invalid(
+                        "sac observe",
+                        "next_observation",
+                        "not the observation shifted by one frame (stack frames with FrameStack)",
+                    ));
                 }
                 r.add(obs, t.action, t.reward, next, t.terminal);
             }
@@ -791,15 +1078,38 @@ impl Agent for SacAgent {
                 let want = [1, self.config.frame_stack, s.views, s.height, s.width];
                 for (what, f) in [("observation", obs), ("next_observation", next)] {
                     if f.shape != want {
-                        return Err(Error::invalid("sac observe", what, format!("frames of shape {:?}, expected {want:?}", f.shape)));
+                        return Err(Error::invalid(
+                            "sac observe",
+                            what,
+                            format!("frames of shape {:?}, expected {want:?}", f.shape),
+                        ));
                     }
                     check_frames(f, "sac observe")?;
                 }
-                r.add(obs.images, obs.poses, t.action, t.reward, next.images, next.poses, t.terminal)?;
+                r.add(
+                    obs.images,
+                    obs.poses,
+                    t.action,
+                    t.reward,
+                    next.images,
+                    next.poses,
+                    t.terminal,
+                )?;
             }
             _ => {
-                let want = if self.encoders.is_some() { "frames" } else { "vectors" };
-                return Err(Error::invalid("sac observe", "observation", format!("expected {want} (encoder_mode {:?}) for both observations", self.config.encoder_mode)));
+                let want = if self.encoders.is_some() {
+                    "frames"
+                } else {
+                    "vectors"
+                };
+                return Err(Error::invalid(
+                    "sac observe",
+                    "observation",
+                    format!(
+                        "expected {want} (encoder_mode {:?}) for both observations",
+                        self.config.encoder_mode
+                    ),
+                ));
             }
         }
         self.observed += 1;
@@ -826,7 +1136,11 @@ impl Agent for SacAgent {
 
     fn update(&mut self) -> Result<BTreeMap<String, f32>> {
         if self.replay.is_empty() {
-            return Err(Error::invalid("sac update", "replay buffer", "empty: observe transitions first"));
+            return Err(Error::invalid(
+                "sac update",
+                "replay buffer",
+                "empty: observe transitions first",
+            ));
         }
         let (b, a) = (self.config.batch_size, self.config.action_dim);
         let mut rng = self.rng(STREAM_UPDATE, self.updates);
@@ -855,27 +1169,57 @@ impl Agent for SacAgent {
     fn load(&mut self, path: &Path) -> Result<()> {
         let ck = Checkpoint::load(path)?;
         let meta = ck.metadata();
-        let get = |key: &str| meta.get(key).ok_or_else(|| Error::invalid(path, key, "missing metadata (not a snerl SAC checkpoint?)"));
+        let get = |key: &str| {
+            meta.get(key).ok_or_else(|| {
+                Error::invalid(path, key, "missing metadata (not a snerl SAC checkpoint?)")
+            })
+        };
         let format = get("format")?;
         if format != "snerl-sac-v1" {
-            return Err(Error::invalid(path, "format", format!("{format:?}, expected \"snerl-sac-v1\"")));
+            return Err(Error::invalid(
+                path,
+                "format",
+                format!("{format:?}, expected \"snerl-sac-v1\""),
+            ));
         }
-        let saved: SacConfig = serde_json::from_str(get("sac.config")?).map_err(|e| Error::invalid(path, "sac.config", e.to_string()))?;
+        let saved: SacConfig = serde_json::from_str(get("sac.config")?)
+            .map_err(|e| Error::invalid(path, "sac.config", e.to_string()))?;
         if saved != self.config {
             // Name the first differing field: resuming under other settings is not a resume.
-            let (s, c) = (serde_json::to_value(&saved).unwrap(), serde_json::to_value(&self.config).unwrap());
-            let field = c.as_object().unwrap().iter().find(|(k, v)| s.get(k.as_str()) != Some(v)).map(|(k, v)| format!("{k}: checkpoint has {}, this agent {v}", s[k.as_str()]));
-            return Err(Error::invalid(path, "sac.config", field.unwrap_or_else(|| "differs".into())));
+            let (s, c) = (
+                serde_json::to_value(&saved).unwrap(),
+                serde_json::to_value(&self.config).unwrap(),
+            );
+            let field = c
+                .as_object()
+                .unwrap()
+                .iter()
+                .find(|(k, v)| s.get(k.as_str()) != Some(v))
+                .map(|(k, v)| format!("{k}: checkpoint has {}, this agent {v}", s[k.as_str()]));
+            return Err(Error::invalid(
+                path,
+                "sac.config",
+                field.unwrap_or_else(|| "differs".into()),
+            ));
         }
         let counter = |key: &str| -> Result<u64> {
             let v = get(key)?;
-            v.parse().map_err(|_| Error::invalid(path, key, format!("{v:?} is not a non-negative integer")))
+            v.parse().map_err(|_| {
+                Error::invalid(path, key, format!("{v:?} is not a non-negative integer"))
+            })
         };
-        let (acts, updates, observed) = (counter("sac.acts")?, counter("sac.updates")?, counter("sac.observed")?);
+        let (acts, updates, observed) = (
+            counter("sac.acts")?,
+            counter("sac.updates")?,
+            counter("sac.observed")?,
+        );
         self.load_weights(&ck)?;
-        self.actor_opt.load_state("optim.actor.", |n| ck.get(n), path)?;
-        self.critic_opt.load_state("optim.critic.", |n| ck.get(n), path)?;
-        self.alpha_opt.load_state("optim.alpha.", |n| ck.get(n), path)?;
+        self.actor_opt
+            .load_state("optim.actor.", |n| ck.get(n), path)?;
+        self.critic_opt
+            .load_state("optim.critic.", |n| ck.get(n), path)?;
+        self.alpha_opt
+            .load_state("optim.alpha.", |n| ck.get(n), path)?;
         match &mut self.replay {
             Replay::Vectors(r) => r.load_state("replay.", &ck)?,
             Replay::Frames(r) => r.load_state("replay.", &ck)?,

@@ -12,7 +12,14 @@ const V: usize = 2;
 const S: usize = 16;
 
 fn encoder() -> ConvEncoder {
-    let cfg = EncoderConfig { image_size: [S, S], filters: 4, feature_dim: 8, mid_dim: 8, latent_dim: 8, ..EncoderConfig::default() };
+    let cfg = EncoderConfig {
+        image_size: [S, S],
+        filters: 4,
+        feature_dim: 8,
+        mid_dim: 8,
+        latent_dim: 8,
+        ..EncoderConfig::default()
+    };
     cfg.init("encoder", &mut Rng::new(3))
 }
 
@@ -36,8 +43,12 @@ fn config(mode: EncoderMode) -> SacConfig {
 /// One frame: V images [S, S, 3] whose bytes encode (episode, step), and poses.
 fn frame(episode: u64, t: u64) -> (Vec<u8>, Vec<f32>) {
     let mut rng = Rng::new(episode * 1000 + t);
-    let images: Vec<u8> = (0..V * S * S * 3).map(|_| rng.uniform(0.0, 255.0) as u8).collect();
-    let poses: Vec<f32> = (0..V * 16).map(|i| (i as f32 * 0.1 + t as f32).sin()).collect();
+    let images: Vec<u8> = (0..V * S * S * 3)
+        .map(|_| rng.uniform(0.0, 255.0) as u8)
+        .collect();
+    let poses: Vec<f32> = (0..V * 16)
+        .map(|i| (i as f32 * 0.1 + t as f32).sin())
+        .collect();
     (images, poses)
 }
 
@@ -67,16 +78,32 @@ fn run(agent: &mut SacAgent, first: u64, episodes: u64, steps: u64) {
         let mut stack = Stack::reset(frame(ep, 0));
         for t in 1..=steps {
             let (im, po) = (stack.images(), stack.poses());
-            let obs = Observation::Frames(Frames { images: &im, poses: &po, shape: [1, K, V, S, S] });
+            let obs = Observation::Frames(Frames {
+                images: &im,
+                poses: &po,
+                shape: [1, K, V, S, S],
+            });
             let action = agent.act(&obs, false).unwrap();
             for _ in 0..agent.updates_due() {
                 agent.update().unwrap();
             }
             let next = stack.push(frame(ep, t));
             let (nim, npo) = (next.images(), next.poses());
-            let next_obs = Observation::Frames(Frames { images: &nim, poses: &npo, shape: [1, K, V, S, S] });
+            let next_obs = Observation::Frames(Frames {
+                images: &nim,
+                poses: &npo,
+                shape: [1, K, V, S, S],
+            });
             let reward = action.data()[0];
-            agent.observe(&Transition { observation: obs, action: action.data(), reward, next_observation: next_obs, terminal: t == steps }).unwrap();
+            agent
+                .observe(&Transition {
+                    observation: obs,
+                    action: action.data(),
+                    reward,
+                    next_observation: next_obs,
+                    terminal: t == steps,
+                })
+                .unwrap();
             stack = next;
         }
     }
@@ -88,13 +115,26 @@ fn values(params: &[Param]) -> Vec<Vec<f32>> {
 
 #[test]
 fn frames_are_stored_once_and_batches_rebuild_the_observations() {
-    let shape = FrameShape { views: V, height: S, width: S };
+    let shape = FrameShape {
+        views: V,
+        height: S,
+        width: S,
+    };
     let mut rb = PixelReplay::new(10, K, 1, shape);
     let mut stack = Stack::reset(frame(0, 0));
     let mut transitions = Vec::new();
     for t in 1..=4 {
         let next = stack.push(frame(0, t));
-        rb.add(&stack.images(), &stack.poses(), &[t as f32], t as f32, &next.images(), &next.poses(), false).unwrap();
+        rb.add(
+            &stack.images(),
+            &stack.poses(),
+            &[t as f32],
+            t as f32,
+            &next.images(),
+            &next.poses(),
+            false,
+        )
+        .unwrap();
         transitions.push((stack.images(), next.images()));
         stack = next;
     }
@@ -107,11 +147,18 @@ fn frames_are_stored_once_and_batches_rebuild_the_observations() {
     for (bi, &ti) in [0usize, 3].iter().enumerate() {
         let (obs, next) = &transitions[ti];
         for j in 0..=K {
-            let bytes = if j < K { &obs[j * V * S * S * 3..(j + 1) * V * S * S * 3] } else { &next[(K - 1) * V * S * S * 3..] };
+            let bytes = if j < K {
+                &obs[j * V * S * S * 3..(j + 1) * V * S * S * 3]
+            } else {
+                &next[(K - 1) * V * S * S * 3..]
+            };
             for v in 0..V {
                 let row = (bi * (K + 1) + j) * V + v;
                 let got = &batch.images.data()[row * 3 * S * S..(row + 1) * 3 * S * S];
-                for (p, px) in bytes[v * S * S * 3..(v + 1) * S * S * 3].chunks(3).enumerate() {
+                for (p, px) in bytes[v * S * S * 3..(v + 1) * S * S * 3]
+                    .chunks(3)
+                    .enumerate()
+                {
                     for c in 0..3 {
                         assert_eq!(got[c * S * S + p], px[c] as f32 / 255.0);
                     }
@@ -123,30 +170,89 @@ fn frames_are_stored_once_and_batches_rebuild_the_observations() {
 
     // Observations that do not continue the last transition or start an episode are refused.
     let a = Stack(vec![frame(1, 0), frame(1, 1)]);
-    let e = rb.add(&a.images(), &a.poses(), &[0.0], 0.0, &a.push(frame(1, 2)).images(), &a.push(frame(1, 2)).poses(), false).unwrap_err().to_string();
+    let e = rb
+        .add(
+            &a.images(),
+            &a.poses(),
+            &[0.0],
+            0.0,
+            &a.push(frame(1, 2)).images(),
+            &a.push(frame(1, 2)).poses(),
+            false,
+        )
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("neither an episode's first"), "{e}");
     let b = Stack::reset(frame(2, 0));
-    let e = rb.add(&b.images(), &b.poses(), &[0.0], 0.0, &a.images(), &a.poses(), false).unwrap_err().to_string();
-    assert!(e.contains("not the observation shifted by one frame"), "{e}");
+    let e = rb
+        .add(
+            &b.images(),
+            &b.poses(),
+            &[0.0],
+            0.0,
+            &a.images(),
+            &a.poses(),
+            false,
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("not the observation shifted by one frame"),
+        "{e}"
+    );
 }
 
 #[test]
 fn reference_mode_trains_the_layers_after_the_frozen_convolutions() {
     let mut agent = SacAgent::with_encoder(config(EncoderMode::Reference), &encoder()).unwrap();
     let e = agent.encoders.clone().unwrap();
-    let (convs, critic_head, actor_head, target_head) = (values(&e.critic.conv_params()), values(&e.critic.head_params()), values(&e.actor.head_params()), values(&e.critic_target.head_params()));
+    let (convs, critic_head, actor_head, target_head) = (
+        values(&e.critic.conv_params()),
+        values(&e.critic.head_params()),
+        values(&e.actor.head_params()),
+        values(&e.critic_target.head_params()),
+    );
     run(&mut agent, 0, 2, 6);
     assert!(agent.updates() > 0);
-    assert_eq!(values(&e.critic.conv_params()), convs, "critic convolutions changed");
-    assert_eq!(values(&e.critic_target.conv_params()), convs, "target convolutions changed");
-    assert_eq!(values(&e.actor.conv_params()), convs, "actor convolutions changed");
-    assert_ne!(values(&e.critic.head_params()), critic_head, "the critic's encoder head did not train");
-    assert_ne!(values(&e.actor.head_params()), actor_head, "the actor's encoder head did not train");
+    assert_eq!(
+        values(&e.critic.conv_params()),
+        convs,
+        "critic convolutions changed"
+    );
+    assert_eq!(
+        values(&e.critic_target.conv_params()),
+        convs,
+        "target convolutions changed"
+    );
+    assert_eq!(
+        values(&e.actor.conv_params()),
+        convs,
+        "actor convolutions changed"
+    );
+    assert_ne!(
+        values(&e.critic.head_params()),
+        critic_head,
+        "the critic's encoder head did not train"
+    );
+    assert_ne!(
+        values(&e.actor.head_params()),
+        actor_head,
+        "the actor's encoder head did not train"
+    );
     let target_now = values(&e.critic_target.head_params());
     assert_ne!(target_now, target_head, "the target encoder did not follow");
-    assert_ne!(target_now, values(&e.critic.head_params()), "the target encoder is not a slow copy");
+    assert_ne!(
+        target_now,
+        values(&e.critic.head_params()),
+        "the target encoder is not a slow copy"
+    );
     // The actor's convolutions are the critic's (tied, as the reference).
-    assert!(e.actor.convs.iter().zip(&e.critic.convs).all(|(a, c)| a.weight.ptr_eq(&c.weight)));
+    assert!(e
+        .actor
+        .convs
+        .iter()
+        .zip(&e.critic.convs)
+        .all(|(a, c)| a.weight.ptr_eq(&c.weight)));
 }
 
 #[test]
@@ -160,7 +266,11 @@ fn finetune_mode_trains_the_convolutions_too() {
     let target = values(&e.critic_target.conv_params());
     assert_ne!(target, convs, "target convolutions did not follow");
     assert_ne!(target, critic_convs);
-    assert_eq!(values(&e.actor.conv_params()), critic_convs, "the actor's convolutions are the critic's");
+    assert_eq!(
+        values(&e.actor.conv_params()),
+        critic_convs,
+        "the actor's convolutions are the critic's"
+    );
 }
 
 #[test]
@@ -175,7 +285,15 @@ fn pixel_agents_resume_exactly() {
     run(&mut first, 0, 2, 5);
     first.save(&path).unwrap();
     // A fresh agent from other weights: everything comes from the checkpoint.
-    let other = EncoderConfig { image_size: [S, S], filters: 4, feature_dim: 8, mid_dim: 8, latent_dim: 8, ..EncoderConfig::default() }.init("encoder", &mut Rng::new(99));
+    let other = EncoderConfig {
+        image_size: [S, S],
+        filters: 4,
+        feature_dim: 8,
+        mid_dim: 8,
+        latent_dim: 8,
+        ..EncoderConfig::default()
+    }
+    .init("encoder", &mut Rng::new(99));
     let mut resumed = SacAgent::with_encoder(cfg, &other).unwrap();
     resumed.load(&path).unwrap();
     run(&mut resumed, 2, 1, 5);
@@ -187,7 +305,14 @@ fn pixel_agents_resume_exactly() {
         assert_eq!(na, nb);
         assert_eq!(ta.to_vec(), tb.to_vec(), "{na} differs after resume");
     }
-    assert_eq!(ba.iter().map(|(n, s, d)| (n.clone(), s.clone(), d.to_vec())).collect::<Vec<_>>(), bb.iter().map(|(n, s, d)| (n.clone(), s.clone(), d.to_vec())).collect::<Vec<_>>());
+    assert_eq!(
+        ba.iter()
+            .map(|(n, s, d)| (n.clone(), s.clone(), d.to_vec()))
+            .collect::<Vec<_>>(),
+        bb.iter()
+            .map(|(n, s, d)| (n.clone(), s.clone(), d.to_vec()))
+            .collect::<Vec<_>>()
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }
 
@@ -195,14 +320,45 @@ fn pixel_agents_resume_exactly() {
 fn wrong_observations_are_clear_errors() {
     let mut agent = SacAgent::with_encoder(config(EncoderMode::Reference), &encoder()).unwrap();
     let v = Tensor::zeros(&[1, 16]);
-    let e = agent.act(&Observation::Vector(&v), false).unwrap_err().to_string();
+    let e = agent
+        .act(&Observation::Vector(&v), false)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("takes frames"), "{e}");
     let im = vec![0u8; K * V * 8 * 8 * 3];
     let po = vec![0f32; K * V * 16];
-    let e = agent.act(&Observation::Frames(Frames { images: &im, poses: &po, shape: [1, K, V, 8, 8] }), false).unwrap_err().to_string();
+    let e = agent
+        .act(
+            &Observation::Frames(Frames {
+                images: &im,
+                poses: &po,
+                shape: [1, K, V, 8, 8],
+            }),
+            false,
+        )
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("expected [1, 2, 2, 16, 16]"), "{e}");
-    let e = SacAgent::new(config(EncoderMode::Finetune)).err().unwrap().to_string();
-    assert!(e.contains("encoder_mode") && e.contains("with_encoder"), "{e}");
-    let e = SacAgent::with_encoder(SacConfig { frame_dim: 9, ..config(EncoderMode::Reference) }, &encoder()).err().unwrap().to_string();
-    assert!(e.contains("frame_dim: 9, expected the encoder's latent width 8"), "{e}");
+    let e = SacAgent::new(config(EncoderMode::Finetune))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("encoder_mode") && e.contains("with_encoder"),
+        "{e}"
+    );
+    let e = SacAgent::with_encoder(
+        SacConfig {
+            frame_dim: 9,
+            ..config(EncoderMode::Reference)
+        },
+        &encoder(),
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(
+        e.contains("frame_dim: 9, expected the encoder's latent width 8"),
+        "{e}"
+    );
 }

@@ -22,11 +22,20 @@ impl PointMass {
     fn reset(seed: u64, k: u64) -> PointMass {
         let mut r = Rng::new(seed).fork(k);
         let mut u = || r.uniform(-0.8, 0.8);
-        PointMass { pos: [u(), u()], goal: [u(), u()], t: 0 }
+        PointMass {
+            pos: [u(), u()],
+            goal: [u(), u()],
+            t: 0,
+        }
     }
 
     fn frame(&self) -> [f32; 4] {
-        [self.pos[0], self.pos[1], self.goal[0] - self.pos[0], self.goal[1] - self.pos[1]]
+        [
+            self.pos[0],
+            self.pos[1],
+            self.goal[0] - self.pos[0],
+            self.goal[1] - self.pos[1],
+        ]
     }
 
     fn distance(&self) -> f32 {
@@ -59,7 +68,13 @@ fn train(agent: &mut SacAgent, first: u64, episodes: u64) {
             let next = fs.push(&env.frame()).to_vec();
             // The time limit is not a terminal state: the critic bootstraps through it.
             let next_t = Tensor::from_slice(&next, &[next.len()]);
-            let t = Transition { observation: Observation::Vector(&o), action: action.data(), reward, next_observation: Observation::Vector(&next_t), terminal: false };
+            let t = Transition {
+                observation: Observation::Vector(&o),
+                action: action.data(),
+                reward,
+                next_observation: Observation::Vector(&next_t),
+                terminal: false,
+            };
             agent.observe(&t).unwrap();
             obs = next;
             if over {
@@ -77,7 +92,12 @@ fn success_rate(agent: &mut SacAgent, n: u64) -> f32 {
         let mut fs = FrameStack::new(agent.config.frame_stack, 4);
         let mut obs = fs.reset(&env.frame()).to_vec();
         loop {
-            let a = agent.act(&Observation::Vector(&Tensor::from_vec(obs.clone(), &[1, obs.len()])), true).unwrap();
+            let a = agent
+                .act(
+                    &Observation::Vector(&Tensor::from_vec(obs.clone(), &[1, obs.len()])),
+                    true,
+                )
+                .unwrap();
             let (_, over) = env.step(a.data());
             obs = fs.push(&env.frame()).to_vec();
             if over {
@@ -109,9 +129,18 @@ fn sac_learns_to_reach_the_goal() {
     let before = success_rate(&mut agent, 20);
     train(&mut agent, 0, 160); // 4,000 steps
     let after = success_rate(&mut agent, 20);
-    eprintln!("point mass: success {before:.2} untrained -> {after:.2} after 4000 steps, alpha {:.4}", agent.alpha());
-    assert!(before <= 0.3, "the untrained agent already succeeds ({before}): the task is too easy to show learning");
-    assert!(after >= 0.8, "success rate {after} after training, expected >= 0.8");
+    eprintln!(
+        "point mass: success {before:.2} untrained -> {after:.2} after 4000 steps, alpha {:.4}",
+        agent.alpha()
+    );
+    assert!(
+        before <= 0.3,
+        "the untrained agent already succeeds ({before}): the task is too easy to show learning"
+    );
+    assert!(
+        after >= 0.8,
+        "success rate {after} after training, expected >= 0.8"
+    );
 }
 
 #[test]
@@ -123,7 +152,10 @@ fn resume_is_bitwise_the_uninterrupted_run() {
 
     let mut first = SacAgent::new(config.clone()).unwrap();
     train(&mut first, 0, 6);
-    let path = std::env::temp_dir().join(format!("snerl-sac-resume-{}.safetensors", std::process::id()));
+    let path = std::env::temp_dir().join(format!(
+        "snerl-sac-resume-{}.safetensors",
+        std::process::id()
+    ));
     first.save(&path).unwrap();
     drop(first);
     // A fresh agent with another initialisation: everything must come from the checkpoint.
@@ -138,7 +170,11 @@ fn resume_is_bitwise_the_uninterrupted_run() {
     for ((na, ta), (nb, tb)) in a.iter().zip(&b) {
         assert_eq!(na, nb);
         assert_eq!(ta.shape(), tb.shape(), "{na}");
-        let same = ta.data().iter().zip(tb.data()).all(|(x, y)| x.to_bits() == y.to_bits());
+        let same = ta
+            .data()
+            .iter()
+            .zip(tb.data())
+            .all(|(x, y)| x.to_bits() == y.to_bits());
         assert!(same, "{na} differs after resume");
     }
     assert_eq!(straight.updates(), 300 - 50);

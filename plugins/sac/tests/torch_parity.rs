@@ -8,19 +8,24 @@ use snerl_core::{Graph, Tensor};
 use snerl_sac::{Batch, SacAgent, SacConfig};
 
 fn fixture() -> Checkpoint {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/sac_update.safetensors");
+    let path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/sac_update.safetensors");
     Checkpoint::load(&path).expect("run tests/fixtures/make_sac_fixture.py")
 }
 
 fn get(ck: &Checkpoint, name: &str) -> Tensor {
-    ck.get(name).unwrap_or_else(|| panic!("{}: missing tensor {name}", ck.path().display()))
+    ck.get(name)
+        .unwrap_or_else(|| panic!("{}: missing tensor {name}", ck.path().display()))
 }
 
 /// `|a - b| <= atol + rtol |b|` everywhere, with a message naming the quantity.
 fn close(what: &str, a: &Tensor, b: &Tensor, atol: f32, rtol: f32) {
     assert_eq!(a.shape(), b.shape(), "{what}: shape");
     for (i, (x, y)) in a.data().iter().zip(b.data()).enumerate() {
-        assert!((x - y).abs() <= atol + rtol * y.abs(), "{what}[{i}]: snerl {x}, torch {y}");
+        assert!(
+            (x - y).abs() <= atol + rtol * y.abs(),
+            "{what}[{i}]: snerl {x}, torch {y}"
+        );
     }
 }
 
@@ -44,23 +49,61 @@ fn one_update_matches_pytorch() {
     let g = Graph::no_grad();
     let mu = agent.policy(&g, &g.constant(batch.obs.clone()), None).mu;
     close("mu", mu.value(), &get(&ck, "out.mu"), 1e-6, 1e-5);
-    close("target_q", &agent.critic_target_values(&batch, &noise_next), &get(&ck, "out.target_q"), 1e-5, 1e-5);
-    let log_pi = agent.policy(&g, &g.constant(batch.obs.clone()), Some(&noise)).log_pi;
-    close("log_pi", log_pi.value(), &get(&ck, "out.log_pi"), 1e-5, 1e-5);
+    close(
+        "target_q",
+        &agent.critic_target_values(&batch, &noise_next),
+        &get(&ck, "out.target_q"),
+        1e-5,
+        1e-5,
+    );
+    let log_pi = agent
+        .policy(&g, &g.constant(batch.obs.clone()), Some(&noise))
+        .log_pi;
+    close(
+        "log_pi",
+        log_pi.value(),
+        &get(&ck, "out.log_pi"),
+        1e-5,
+        1e-5,
+    );
 
     let m = agent.update_with(&batch, &noise_next, &noise);
     for key in ["critic_loss", "actor_loss", "alpha_loss"] {
-        close(key, &Tensor::from_vec(vec![m[key]], &[1]), &get(&ck, &format!("out.{key}")), 1e-6, 1e-5);
+        close(
+            key,
+            &Tensor::from_vec(vec![m[key]], &[1]),
+            &get(&ck, &format!("out.{key}")),
+            1e-6,
+            1e-5,
+        );
     }
     // Gradients stay on the parameters after the steps: critic loss -> critic, actor loss ->
     // actor (nothing into the critics: they are constants there), temperature loss -> log_alpha.
-    let trained: Vec<_> = agent.all_params().into_iter().filter(|p| !p.name().starts_with("critic_target.")).collect();
+    let trained: Vec<_> = agent
+        .all_params()
+        .into_iter()
+        .filter(|p| !p.name().starts_with("critic_target."))
+        .collect();
     for p in &trained {
-        let grad = p.grad().unwrap_or_else(|| panic!("{}: no gradient", p.name()));
-        close(&format!("grad {}", p.name()), &grad, &get(&ck, &format!("grad.{}", p.name())), 1e-6, 1e-4);
+        let grad = p
+            .grad()
+            .unwrap_or_else(|| panic!("{}: no gradient", p.name()));
+        close(
+            &format!("grad {}", p.name()),
+            &grad,
+            &get(&ck, &format!("grad.{}", p.name())),
+            1e-6,
+            1e-4,
+        );
     }
     for p in agent.all_params() {
-        close(&format!("after {}", p.name()), &p.value(), &get(&ck, &format!("after.{}", p.name())), 1e-6, 1e-5);
+        close(
+            &format!("after {}", p.name()),
+            &p.value(),
+            &get(&ck, &format!("after.{}", p.name())),
+            1e-6,
+            1e-5,
+        );
     }
     assert_eq!(agent.updates(), 1);
 }

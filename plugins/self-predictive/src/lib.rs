@@ -25,7 +25,11 @@ pub struct SelfPredictiveConfig {
 
 impl Default for SelfPredictiveConfig {
     fn default() -> Self {
-        SelfPredictiveConfig { input_dim: 256, hidden: None, weight: 0.1 }
+        SelfPredictiveConfig {
+            input_dim: 256,
+            hidden: None,
+            weight: 0.1,
+        }
     }
 }
 
@@ -42,10 +46,21 @@ impl SelfPredictive {
         let m = config.input_dim;
         let hidden = config.hidden.unwrap_or((m / 4).max(1));
         if m == 0 || hidden == 0 || !config.weight.is_finite() {
-            return Err(Error::invalid("<self-predictive config>", "input_dim/hidden/weight", format!("expected positive widths and a finite weight, got {m}, {hidden}, {}", config.weight)));
+            return Err(Error::invalid(
+                "<self-predictive config>",
+                "input_dim/hidden/weight",
+                format!(
+                    "expected positive widths and a finite weight, got {m}, {hidden}, {}",
+                    config.weight
+                ),
+            ));
         }
         let predictor = MlpConfig::new(&[m, hidden, m]).init("aux.self-predictive.predictor", rng);
-        Ok(SelfPredictive { predictor, input_dim: m, weight: config.weight })
+        Ok(SelfPredictive {
+            predictor,
+            input_dim: m,
+            weight: config.weight,
+        })
     }
 }
 
@@ -59,24 +74,38 @@ impl AuxLoss for SelfPredictive {
     /// per_view [B, V, M] -> scalar loss in [-1, 1].
     fn loss(&self, g: &Graph, inputs: &AuxInputs<'_>) -> Var {
         let shape = inputs.per_view.shape().to_vec();
-        assert!(shape.len() == 3 && shape[2] == self.input_dim, "self-predictive: per-view encodings of shape {shape:?}, expected [B, V, {}]", self.input_dim);
+        assert!(
+            shape.len() == 3 && shape[2] == self.input_dim,
+            "self-predictive: per-view encodings of shape {shape:?}, expected [B, V, {}]",
+            self.input_dim
+        );
         let (b, v, m) = (shape[0], shape[1], shape[2]);
-        assert!(v >= 2, "self-predictive: needs at least 2 views per scene, got {v}");
+        assert!(
+            v >= 2,
+            "self-predictive: needs at least 2 views per scene, got {v}"
+        );
         let z = inputs.per_view;
-        let p = self.predictor.forward(g, &z.reshape(&[b * v, m])).reshape(&[b, v, m]);
+        let p = self
+            .predictor
+            .forward(g, &z.reshape(&[b * v, m]))
+            .reshape(&[b, v, m]);
         let target = z.detach();
         let view = |x: &Var, i: usize| x.slice(1, i, i + 1).reshape(&[b, m]);
         let mut total: Option<Var> = None;
         for i in 0..v {
             for j in (0..v).filter(|&j| j != i) {
-                let cos = view(&p, i).cosine_similarity(&view(&target, j), 1e-8).mean();
+                let cos = view(&p, i)
+                    .cosine_similarity(&view(&target, j), 1e-8)
+                    .mean();
                 total = Some(match total {
                     None => cos,
                     Some(t) => t.add(&cos),
                 });
             }
         }
-        total.expect("at least one pair").mul_scalar(-1.0 / (v * (v - 1)) as f32)
+        total
+            .expect("at least one pair")
+            .mul_scalar(-1.0 / (v * (v - 1)) as f32)
     }
     fn params(&self) -> Vec<Param> {
         self.predictor.params()
@@ -102,11 +131,25 @@ mod tests {
 
     #[test]
     fn identical_views_through_an_identity_like_predictor_score_near_minus_one() {
-        let sp = SelfPredictive::new(&SelfPredictiveConfig { input_dim: 8, hidden: Some(4), weight: 0.1 }, &mut Rng::new(0)).unwrap();
+        let sp = SelfPredictive::new(
+            &SelfPredictiveConfig {
+                input_dim: 8,
+                hidden: Some(4),
+                weight: 0.1,
+            },
+            &mut Rng::new(0),
+        )
+        .unwrap();
         let g = Graph::new();
         let x = g.input(Rng::new(1).normal_tensor(&[3, 2, 8], 0.0, 1.0));
         let z = g.input(Tensor::zeros(&[3, 4]));
-        let loss = sp.loss(&g, &AuxInputs { per_view: &x, z: &z });
+        let loss = sp.loss(
+            &g,
+            &AuxInputs {
+                per_view: &x,
+                z: &z,
+            },
+        );
         assert!(loss.item() >= -1.0 && loss.item() <= 1.0);
         let grads = g.backward(&loss);
         // Gradient reaches the encodings through the predictor branch only.

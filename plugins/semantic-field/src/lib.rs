@@ -32,7 +32,15 @@ pub struct SemanticConfig {
 
 impl Default for SemanticConfig {
     fn default() -> Self {
-        SemanticConfig { classes: 5, input_dim: 256, hidden: 256, hidden_activation: HeadActivation::Relu, weight: 0.004, detach_weights: true, target_key: "semantic".into() }
+        SemanticConfig {
+            classes: 5,
+            input_dim: 256,
+            hidden: 256,
+            hidden_activation: HeadActivation::Relu,
+            weight: 0.004,
+            detach_weights: true,
+            target_key: "semantic".into(),
+        }
     }
 }
 
@@ -72,9 +80,21 @@ mod tests {
     #[test]
     fn defaults_match_the_reference() {
         let head = make_semantic(&serde_json::json!({}), &mut Rng::new(0)).unwrap();
-        assert_eq!((head.output_dim(), head.weight(), head.target_key(), head.view_dependent(), head.detach_weights()), (5, 0.004, "semantic", false, true));
+        assert_eq!(
+            (
+                head.output_dim(),
+                head.weight(),
+                head.target_key(),
+                head.view_dependent(),
+                head.detach_weights()
+            ),
+            (5, 0.004, "semantic", false, true)
+        );
         let shapes: Vec<Vec<usize>> = head.params().iter().map(|p| p.shape()).collect();
-        assert_eq!(shapes, vec![vec![256, 256], vec![256], vec![5, 256], vec![5]]);
+        assert_eq!(
+            shapes,
+            vec![vec![256, 256], vec![256], vec![5, 256], vec![5]]
+        );
         assert!(make_semantic(&serde_json::json!({"clases": 3}), &mut Rng::new(0)).is_err());
     }
 }

@@ -9,7 +9,10 @@ impl Var {
         let y = x.unary(op);
         let y_saved = y.clone();
         self.graph.record(y, &[self], move |g, _| {
-            vec![Some(g.zip_with(&x.zip_with(&y_saved, |x, y| op.derivative(x, y)), |g, d| g * d))]
+            vec![Some(g.zip_with(
+                &x.zip_with(&y_saved, |x, y| op.derivative(x, y)),
+                |g, d| g * d,
+            ))]
         })
     }
 
@@ -103,4 +106,3 @@ impl Var {
         self.neg().add_scalar(c)
     }
 }
-

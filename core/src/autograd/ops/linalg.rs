@@ -46,7 +46,13 @@ impl Var {
             let wr: Vec<&Tensor> = wt.iter().collect();
             let grads = Tensor::linear_backward(&xr, &wr, &y_saved, g, act, &needs[..n]);
             let mut out: Vec<Option<Tensor>> = grads.inputs;
-            out.extend(grads.weights.into_iter().zip(&needs[n..2 * n]).map(|(w, &need)| need.then_some(w)));
+            out.extend(
+                grads
+                    .weights
+                    .into_iter()
+                    .zip(&needs[n..2 * n])
+                    .map(|(w, &need)| need.then_some(w)),
+            );
             if has_bias {
                 out.push(needs[2 * n].then_some(grads.bias));
             }

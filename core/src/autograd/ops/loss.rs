@@ -7,7 +7,9 @@ impl Var {
     pub fn cross_entropy(&self, targets: &[usize]) -> Var {
         let (loss, logp) = self.value.cross_entropy(targets);
         let t = targets.to_vec();
-        self.graph.record(loss, &[self], move |g, _| vec![Some(logp.cross_entropy_backward(&t, g.item()))])
+        self.graph.record(loss, &[self], move |g, _| {
+            vec![Some(logp.cross_entropy_backward(&t, g.item()))]
+        })
     }
 
     /// Mean squared error `mean((self - target)^2)` (a scalar).

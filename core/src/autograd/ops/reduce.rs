@@ -16,9 +16,10 @@ impl Var {
     pub fn sum_axis(&self, axis: isize, keepdim: bool) -> Var {
         let full = self.shape().to_vec();
         let ax = shape::axis(axis, full.len());
-        self.graph.record(self.value.sum_axis(axis, keepdim), &[self], move |g, _| {
-            vec![Some(expand_over_axis(g, &full, ax))]
-        })
+        self.graph
+            .record(self.value.sum_axis(axis, keepdim), &[self], move |g, _| {
+                vec![Some(expand_over_axis(g, &full, ax))]
+            })
     }
 
     /// Mean over `axis`.
@@ -42,7 +43,10 @@ impl Var {
     /// Sum of all elements (a scalar).
     pub fn sum(&self) -> Var {
         let full = self.shape().to_vec();
-        self.graph.record(self.value.sum_all(), &[self], move |g, _| vec![Some(Tensor::full(&full, g.item()))])
+        self.graph
+            .record(self.value.sum_all(), &[self], move |g, _| {
+                vec![Some(Tensor::full(&full, g.item()))]
+            })
     }
 
     /// Mean of all elements (a scalar).

@@ -11,7 +11,11 @@ fn t(shape: &[usize], seed: usize) -> Tensor {
         (0..n)
             .map(|i| {
                 let v = (((i + 1) * (seed * 31 + 17)) as f32 * 0.618).sin();
-                if v.abs() < 0.05 { v + 0.1 } else { v }
+                if v.abs() < 0.05 {
+                    v + 0.1
+                } else {
+                    v
+                }
             })
             .collect(),
         shape,
@@ -48,14 +52,23 @@ fn unary_ops() {
 
 #[test]
 fn binary_ops_with_broadcasting() {
-    let shapes = [(&[2, 3][..], &[2, 3][..]), (&[2, 3], &[3]), (&[4, 1, 3], &[2, 1]), (&[2, 3], &[])];
+    let shapes = [
+        (&[2, 3][..], &[2, 3][..]),
+        (&[2, 3], &[3]),
+        (&[4, 1, 3], &[2, 1]),
+        (&[2, 3], &[]),
+    ];
     for (sa, sb) in shapes {
         let (a, b) = (t(sa, 3), positive(sb, 4));
         assert_gradients("add", |_, v| v[0].add(&v[1]), &[a.clone(), b.clone()]);
         assert_gradients("sub", |_, v| v[0].sub(&v[1]), &[a.clone(), b.clone()]);
         assert_gradients("mul", |_, v| v[0].mul(&v[1]), &[a.clone(), b.clone()]);
         assert_gradients("div", |_, v| v[0].div(&v[1]), &[a.clone(), b.clone()]);
-        assert_gradients("div (reversed)", |_, v| v[1].div(&v[0].abs().add_scalar(0.5)), &[a, b]);
+        assert_gradients(
+            "div (reversed)",
+            |_, v| v[1].div(&v[0].abs().add_scalar(0.5)),
+            &[a, b],
+        );
     }
 }
 
@@ -67,9 +80,16 @@ fn reductions() {
         assert_gradients("mean_axis", |_, v| v[0].mean_axis(axis, true), &[x.clone()]);
     }
     // Distinct values (a scrambled ramp), so no finite-difference step changes the argmax.
-    let distinct = Tensor::from_vec((0..24).map(|i| ((i * 7) % 24) as f32 * 0.1).collect(), &[2, 3, 4]);
+    let distinct = Tensor::from_vec(
+        (0..24).map(|i| ((i * 7) % 24) as f32 * 0.1).collect(),
+        &[2, 3, 4],
+    );
     for axis in [0isize, 1, -1] {
-        assert_gradients("max_axis", |_, v| v[0].max_axis(axis, false), &[distinct.clone()]);
+        assert_gradients(
+            "max_axis",
+            |_, v| v[0].max_axis(axis, false),
+            &[distinct.clone()],
+        );
     }
     assert_gradients("sum", |_, v| v[0].sum(), &[x.clone()]);
     assert_gradients("mean", |_, v| v[0].mean(), &[x]);
@@ -78,31 +98,76 @@ fn reductions() {
 #[test]
 fn layout_ops() {
     let x = t(&[2, 3, 4], 6);
-    assert_gradients("reshape", |_, v| v[0].reshape(&[6, 4]).mul(&v[0].reshape(&[6, 4])), &[x.clone()]);
+    assert_gradients(
+        "reshape",
+        |_, v| v[0].reshape(&[6, 4]).mul(&v[0].reshape(&[6, 4])),
+        &[x.clone()],
+    );
     assert_gradients("permute", |_, v| v[0].permute(&[2, 0, 1]), &[x.clone()]);
     assert_gradients("transpose", |_, v| v[0].transpose(0, -1), &[x.clone()]);
     assert_gradients("slice", |_, v| v[0].slice(1, 1, 3), &[x.clone()]);
-    assert_gradients("index_select", |_, v| v[0].index_select(2, &[3, 0, 3]), &[x.clone()]);
+    assert_gradients(
+        "index_select",
+        |_, v| v[0].index_select(2, &[3, 0, 3]),
+        &[x.clone()],
+    );
     let idx = [2usize, 0, 1, 1, 0, 2, 2, 2];
-    assert_gradients("gather", |_, v| v[0].gather(1, &idx, &[2, 1, 4]), &[x.clone()]);
-    assert_gradients("broadcast_to", |_, v| v[0].broadcast_to(&[5, 2, 3, 4]), &[x.clone()]);
+    assert_gradients(
+        "gather",
+        |_, v| v[0].gather(1, &idx, &[2, 1, 4]),
+        &[x.clone()],
+    );
+    assert_gradients(
+        "broadcast_to",
+        |_, v| v[0].broadcast_to(&[5, 2, 3, 4]),
+        &[x.clone()],
+    );
     let y = t(&[2, 2, 4], 7);
-    assert_gradients("concat", |_, v| Var::concat(&[&v[0], &v[1]], 1), &[x.clone(), y]);
+    assert_gradients(
+        "concat",
+        |_, v| Var::concat(&[&v[0], &v[1]], 1),
+        &[x.clone(), y],
+    );
     assert_gradients("cumsum", |_, v| v[0].cumsum(1), &[x.clone()]);
     assert_gradients("cumprod", |_, v| v[0].cumprod(-1), &[x]);
 }
 
 #[test]
 fn matmul_and_fused_linear() {
-    assert_gradients("matmul", |_, v| v[0].matmul(&v[1]), &[t(&[3, 4], 8), t(&[4, 2], 9)]);
-    assert_gradients("batched matmul", |_, v| v[0].matmul(&v[1]), &[t(&[2, 3, 4], 10), t(&[2, 4, 2], 11)]);
-    assert_gradients("matmul with shared matrix", |_, v| v[0].matmul(&v[1]), &[t(&[2, 3, 4], 12), t(&[4, 2], 13)]);
+    assert_gradients(
+        "matmul",
+        |_, v| v[0].matmul(&v[1]),
+        &[t(&[3, 4], 8), t(&[4, 2], 9)],
+    );
+    assert_gradients(
+        "batched matmul",
+        |_, v| v[0].matmul(&v[1]),
+        &[t(&[2, 3, 4], 10), t(&[2, 4, 2], 11)],
+    );
+    assert_gradients(
+        "matmul with shared matrix",
+        |_, v| v[0].matmul(&v[1]),
+        &[t(&[2, 3, 4], 12), t(&[4, 2], 13)],
+    );
     // Finite differences are meaningless across the ReLU kink: pick inputs whose
     // pre-activations all stay clear of 0.
     let inputs = (14..)
-        .map(|s| [t(&[5, 3], s), t(&[5, 2], s + 1), t(&[4, 3], s + 2), t(&[4, 2], s + 3), t(&[4], s + 4)])
+        .map(|s| {
+            [
+                t(&[5, 3], s),
+                t(&[5, 2], s + 1),
+                t(&[4, 3], s + 2),
+                t(&[4, 2], s + 3),
+                t(&[4], s + 4),
+            ]
+        })
         .find(|v| {
-            let pre = Tensor::linear(&[&v[0], &v[1]], &[&v[2], &v[3]], Some(&v[4]), Activation::Identity);
+            let pre = Tensor::linear(
+                &[&v[0], &v[1]],
+                &[&v[2], &v[3]],
+                Some(&v[4]),
+                Activation::Identity,
+            );
             pre.data().iter().all(|p| p.abs() > 0.05)
         })
         .unwrap();
@@ -131,14 +196,26 @@ fn normalisation_and_softmax() {
     assert_gradients("softmax axis 0", |_, v| v[0].softmax(0), &[x.clone()]);
     assert_gradients("log_softmax", |_, v| v[0].log_softmax(1), &[x.clone()]);
     let (w, b) = (t(&[5], 23), t(&[5], 24));
-    assert_gradients("layer_norm", |_, v| v[0].layer_norm(&v[1], &v[2], 1e-5), &[x, w, b]);
+    assert_gradients(
+        "layer_norm",
+        |_, v| v[0].layer_norm(&v[1], &v[2], 1e-5),
+        &[x, w, b],
+    );
 }
 
 #[test]
 fn losses() {
     let (a, b) = (t(&[4, 3], 25), t(&[4, 3], 26));
-    assert_gradients("cross_entropy", |_, v| v[0].cross_entropy(&[2, 0, 1, 2]), &[a.clone()]);
+    assert_gradients(
+        "cross_entropy",
+        |_, v| v[0].cross_entropy(&[2, 0, 1, 2]),
+        &[a.clone()],
+    );
     assert_gradients("mse", |_, v| v[0].mse(&v[1]), &[a.clone(), b.clone()]);
     assert_gradients("l1", |_, v| v[0].l1(&v[1]), &[a.clone(), b.clone()]);
-    assert_gradients("cosine_similarity", |_, v| v[0].cosine_similarity(&v[1], 1e-8), &[a, b]);
+    assert_gradients(
+        "cosine_similarity",
+        |_, v| v[0].cosine_similarity(&v[1], 1e-8),
+        &[a, b],
+    );
 }

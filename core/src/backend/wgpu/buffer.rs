@@ -23,7 +23,10 @@ struct Inner {
 
 impl fmt::Debug for GpuBuffer {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.debug_struct("GpuBuffer").field("len", &self.inner.len).field("device", &self.inner.device).finish()
+        f.debug_struct("GpuBuffer")
+            .field("len", &self.inner.len)
+            .field("device", &self.inner.device)
+            .finish()
     }
 }
 
@@ -64,7 +67,13 @@ fn binary_code(op: BinaryOp) -> u32 {
 
 impl GpuBuffer {
     pub(crate) fn new(device: WgpuDevice, buffer: ::wgpu::Buffer, len: usize) -> Self {
-        GpuBuffer { inner: Arc::new(Inner { device, buffer, len }) }
+        GpuBuffer {
+            inner: Arc::new(Inner {
+                device,
+                buffer,
+                len,
+            }),
+        }
     }
 
     /// The device holding this buffer.
@@ -99,27 +108,63 @@ impl GpuBuffer {
         let out = dev.alloc(n, "unary op");
         let (code, c0, c1) = unary_code(op);
         let params = dev.uniform(&[u32_of(n, "elements"), code, c0.to_bits(), c1.to_bits()]);
-        dev.dispatch(Kernel::Unary, &[self.raw(), out.raw(), &params], dev.elementwise_groups(n));
+        dev.dispatch(
+            Kernel::Unary,
+            &[self.raw(), out.raw(), &params],
+            dev.elementwise_groups(n),
+        );
         out
     }
 
     /// `op(self, b)` where `self` has shape `a_shape` and `b` shape `b_shape`, both broadcast
     /// (NumPy rules) to `out_shape`.
-    pub fn binary(&self, op: BinaryOp, a_shape: &[usize], b: &GpuBuffer, b_shape: &[usize], out_shape: &[usize]) -> GpuBuffer {
+    pub fn binary(
+        &self,
+        op: BinaryOp,
+        a_shape: &[usize],
+        b: &GpuBuffer,
+        b_shape: &[usize],
+        out_shape: &[usize],
+    ) -> GpuBuffer {
         let dev = self.device();
-        assert!(b.device() == dev, "wgpu binary op: operands on different wgpu devices");
-        assert_eq!(numel(a_shape), self.len(), "wgpu binary op: shape {a_shape:?} for a buffer of {}", self.len());
-        assert_eq!(numel(b_shape), b.len(), "wgpu binary op: shape {b_shape:?} for a buffer of {}", b.len());
+        assert!(
+            b.device() == dev,
+            "wgpu binary op: operands on different wgpu devices"
+        );
+        assert_eq!(
+            numel(a_shape),
+            self.len(),
+            "wgpu binary op: shape {a_shape:?} for a buffer of {}",
+            self.len()
+        );
+        assert_eq!(
+            numel(b_shape),
+            b.len(),
+            "wgpu binary op: shape {b_shape:?} for a buffer of {}",
+            b.len()
+        );
         let n = numel(out_shape);
         let out = dev.alloc(n, "binary op");
         let rank = out_shape.len();
         let mut info = Vec::with_capacity(4 + 3 * rank);
         info.extend([u32_of(n, "elements"), rank as u32, binary_code(op), 0]);
         info.extend(out_shape.iter().map(|&d| u32_of(d, "axis size")));
-        info.extend(broadcast_strides(a_shape, out_shape).iter().map(|&s| u32_of(s, "stride")));
-        info.extend(broadcast_strides(b_shape, out_shape).iter().map(|&s| u32_of(s, "stride")));
+        info.extend(
+            broadcast_strides(a_shape, out_shape)
+                .iter()
+                .map(|&s| u32_of(s, "stride")),
+        );
+        info.extend(
+            broadcast_strides(b_shape, out_shape)
+                .iter()
+                .map(|&s| u32_of(s, "stride")),
+        );
         let info = dev.storage_words(&info);
-        dev.dispatch(Kernel::Binary, &[self.raw(), b.raw(), out.raw(), &info], dev.elementwise_groups(n));
+        dev.dispatch(
+            Kernel::Binary,
+            &[self.raw(), b.raw(), out.raw(), &info],
+            dev.elementwise_groups(n),
+        );
         out
     }
 
@@ -138,20 +183,51 @@ impl GpuBuffer {
         b_batched: bool,
     ) -> GpuBuffer {
         let dev = self.device();
-        assert!(b.device() == dev, "wgpu matmul: operands on different wgpu devices");
-        let (m, k) = if ta == Transpose::No { (ar, ac) } else { (ac, ar) };
-        let (k2, n) = if tb == Transpose::No { (br, bc) } else { (bc, br) };
+        assert!(
+            b.device() == dev,
+            "wgpu matmul: operands on different wgpu devices"
+        );
+        let (m, k) = if ta == Transpose::No {
+            (ar, ac)
+        } else {
+            (ac, ar)
+        };
+        let (k2, n) = if tb == Transpose::No {
+            (br, bc)
+        } else {
+            (bc, br)
+        };
         assert_eq!(k, k2, "wgpu matmul of {m}x{k} by {k2}x{n}");
-        assert_eq!(self.len(), batches * ar * ac, "wgpu matmul: a holds {} f32, not {batches} x {ar}x{ac}", self.len());
+        assert_eq!(
+            self.len(),
+            batches * ar * ac,
+            "wgpu matmul: a holds {} f32, not {batches} x {ar}x{ac}",
+            self.len()
+        );
         let b_count = if b_batched { batches } else { 1 };
-        assert_eq!(b.len(), b_count * br * bc, "wgpu matmul: b holds {} f32, not {b_count} x {br}x{bc}", b.len());
+        assert_eq!(
+            b.len(),
+            b_count * br * bc,
+            "wgpu matmul: b holds {} f32, not {b_count} x {br}x{bc}",
+            b.len()
+        );
         // A shared b with an untransposed a is one product of (batches * m) x k by k x n.
-        let (batches, m) = if !b_batched && ta == Transpose::No { (1, batches * m) } else { (batches, m) };
+        let (batches, m) = if !b_batched && ta == Transpose::No {
+            (1, batches * m)
+        } else {
+            (batches, m)
+        };
         let out = dev.alloc(batches * m * n, "matmul");
-        let (col_tiles, row_tiles) = (u32_of(n.div_ceil(64), "column tiles"), u32_of(m.div_ceil(64), "row tiles"));
+        let (col_tiles, row_tiles) = (
+            u32_of(n.div_ceil(64), "column tiles"),
+            u32_of(m.div_ceil(64), "row tiles"),
+        );
         let batches = u32_of(batches, "batches");
         let max = dev.limits().max_compute_workgroups_per_dimension;
-        assert!(col_tiles <= max, "wgpu matmul: {n} columns exceed the adapter's grid ({max} tiles of 64)");
+        assert!(
+            col_tiles <= max,
+            "wgpu matmul: {n} columns exceed the adapter's grid ({max} tiles of 64)"
+        );
         // Grids taller or deeper than the workgroup limit run as several dispatches.
         for z0 in (0..batches).step_by(max as usize) {
             for tile0 in (0..row_tiles).step_by(max as usize) {
@@ -164,13 +240,25 @@ impl GpuBuffer {
                     (ta == Transpose::Yes) as u32,
                     (tb == Transpose::Yes) as u32,
                     u32_of(ar * ac, "matrix size of a"),
-                    if b_batched { u32_of(br * bc, "matrix size of b") } else { 0 },
+                    if b_batched {
+                        u32_of(br * bc, "matrix size of b")
+                    } else {
+                        0
+                    },
                     tile0,
                     z0,
                     0,
                 ]);
-                let groups = [col_tiles, (row_tiles - tile0).min(max), (batches - z0).min(max)];
-                dev.dispatch(Kernel::Matmul, &[self.raw(), b.raw(), out.raw(), &params], groups);
+                let groups = [
+                    col_tiles,
+                    (row_tiles - tile0).min(max),
+                    (batches - z0).min(max),
+                ];
+                dev.dispatch(
+                    Kernel::Matmul,
+                    &[self.raw(), b.raw(), out.raw(), &params],
+                    groups,
+                );
             }
         }
         out

@@ -64,15 +64,19 @@ impl WgpuDevice {
     /// (e.g. the workgroup grid or the binding size) lets tests reach the paths for large
     /// work on small inputs.
     pub fn new_with_limits(edit: impl FnOnce(&mut ::wgpu::Limits)) -> Result<WgpuDevice> {
-        let instance = ::wgpu::Instance::new(::wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-        let adapter = pollster::block_on(::wgpu::util::initialize_adapter_from_env_or_default(&instance, None))
-            .map_err(|e| {
-                Error::Unsupported(format!(
-                    "no wgpu adapter found ({e}); snerl's wgpu backend needs a Vulkan driver: on a \
+        let instance = ::wgpu::Instance::new(
+            ::wgpu::InstanceDescriptor::new_without_display_handle_from_env(),
+        );
+        let adapter = pollster::block_on(::wgpu::util::initialize_adapter_from_env_or_default(
+            &instance, None,
+        ))
+        .map_err(|e| {
+            Error::Unsupported(format!(
+                "no wgpu adapter found ({e}); snerl's wgpu backend needs a Vulkan driver: on a \
                      machine without a GPU install Mesa's software driver lavapipe \
                      (Debian/Ubuntu: `apt-get install mesa-vulkan-drivers`)"
-                ))
-            })?;
+            ))
+        })?;
         let mut limits = adapter.limits();
         edit(&mut limits);
         Self::from_adapter(adapter, limits)
@@ -88,8 +92,12 @@ impl WgpuDevice {
             required_limits: limits,
             ..Default::default()
         };
-        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
-            .map_err(|e| Error::Unsupported(format!("wgpu adapter {}: cannot open a device: {e}", info.name)))?;
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc)).map_err(|e| {
+            Error::Unsupported(format!(
+                "wgpu adapter {}: cannot open a device: {e}",
+                info.name
+            ))
+        })?;
         let limits = device.limits();
         Ok(WgpuDevice {
             inner: Arc::new(Inner {
@@ -148,11 +156,13 @@ impl WgpuDevice {
         let buffer = if data.is_empty() {
             self.raw_buffer(1)
         } else {
-            self.inner.device.create_buffer_init(&::wgpu::util::BufferInitDescriptor {
-                label: Some("snerl tensor"),
-                contents: bytemuck::cast_slice(data),
-                usage: Self::STORAGE_USAGE,
-            })
+            self.inner
+                .device
+                .create_buffer_init(&::wgpu::util::BufferInitDescriptor {
+                    label: Some("snerl tensor"),
+                    contents: bytemuck::cast_slice(data),
+                    usage: Self::STORAGE_USAGE,
+                })
         };
         Ok(GpuBuffer::new(self.clone(), buffer, data.len()))
     }
@@ -195,48 +205,70 @@ impl WgpuDevice {
 
     /// A small uniform buffer holding `params` (a kernel's sizes and constants).
     pub(crate) fn uniform(&self, params: &[u32]) -> ::wgpu::Buffer {
-        self.inner.device.create_buffer_init(&::wgpu::util::BufferInitDescriptor {
-            label: Some("snerl params"),
-            contents: bytemuck::cast_slice(params),
-            usage: ::wgpu::BufferUsages::UNIFORM,
-        })
+        self.inner
+            .device
+            .create_buffer_init(&::wgpu::util::BufferInitDescriptor {
+                label: Some("snerl params"),
+                contents: bytemuck::cast_slice(params),
+                usage: ::wgpu::BufferUsages::UNIFORM,
+            })
     }
 
     /// A read-only storage buffer holding `words` (variable-length kernel metadata).
     pub(crate) fn storage_words(&self, words: &[u32]) -> ::wgpu::Buffer {
-        let words: Vec<u32> = if words.is_empty() { vec![0] } else { words.to_vec() };
-        self.inner.device.create_buffer_init(&::wgpu::util::BufferInitDescriptor {
-            label: Some("snerl metadata"),
-            contents: bytemuck::cast_slice(&words),
-            usage: ::wgpu::BufferUsages::STORAGE,
-        })
+        let words: Vec<u32> = if words.is_empty() {
+            vec![0]
+        } else {
+            words.to_vec()
+        };
+        self.inner
+            .device
+            .create_buffer_init(&::wgpu::util::BufferInitDescriptor {
+                label: Some("snerl metadata"),
+                contents: bytemuck::cast_slice(&words),
+                usage: ::wgpu::BufferUsages::STORAGE,
+            })
     }
 
     /// The compiled pipeline of `kernel`, compiled on first use.
     fn pipeline(&self, kernel: Kernel) -> ::wgpu::ComputePipeline {
-        let mut cache = self.inner.pipelines.lock().unwrap_or_else(|e| e.into_inner());
+        let mut cache = self
+            .inner
+            .pipelines
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
         cache
             .entry(kernel)
             .or_insert_with(|| {
-                let module = self.inner.device.create_shader_module(::wgpu::ShaderModuleDescriptor {
-                    label: Some(kernel.name()),
-                    source: ::wgpu::ShaderSource::Wgsl(kernel.source().into()),
-                });
-                self.inner.device.create_compute_pipeline(&::wgpu::ComputePipelineDescriptor {
-                    label: Some(kernel.name()),
-                    layout: None,
-                    module: &module,
-                    entry_point: Some("main"),
-                    compilation_options: Default::default(),
-                    cache: None,
-                })
+                let module =
+                    self.inner
+                        .device
+                        .create_shader_module(::wgpu::ShaderModuleDescriptor {
+                            label: Some(kernel.name()),
+                            source: ::wgpu::ShaderSource::Wgsl(kernel.source().into()),
+                        });
+                self.inner
+                    .device
+                    .create_compute_pipeline(&::wgpu::ComputePipelineDescriptor {
+                        label: Some(kernel.name()),
+                        layout: None,
+                        module: &module,
+                        entry_point: Some("main"),
+                        compilation_options: Default::default(),
+                        cache: None,
+                    })
             })
             .clone()
     }
 
     /// Records and submits one dispatch of `kernel` over `workgroups`, binding `buffers` to
     /// `@group(0) @binding(0..)` in order. Does not wait: the queue orders later work after it.
-    pub(crate) fn dispatch(&self, kernel: Kernel, buffers: &[&::wgpu::Buffer], workgroups: [u32; 3]) {
+    pub(crate) fn dispatch(
+        &self,
+        kernel: Kernel,
+        buffers: &[&::wgpu::Buffer],
+        workgroups: [u32; 3],
+    ) {
         let max = self.inner.limits.max_compute_workgroups_per_dimension;
         assert!(
             workgroups.iter().all(|&g| g <= max),
@@ -250,20 +282,30 @@ impl WgpuDevice {
         let entries: Vec<::wgpu::BindGroupEntry<'_>> = buffers
             .iter()
             .enumerate()
-            .map(|(i, b)| ::wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+            .map(|(i, b)| ::wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
             .collect();
-        let bind_group = self.inner.device.create_bind_group(&::wgpu::BindGroupDescriptor {
-            label: Some(kernel.name()),
-            layout: &pipeline.get_bind_group_layout(0),
-            entries: &entries,
-        });
-        let mut encoder = self
+        let bind_group = self
             .inner
             .device
-            .create_command_encoder(&::wgpu::CommandEncoderDescriptor { label: Some(kernel.name()) });
+            .create_bind_group(&::wgpu::BindGroupDescriptor {
+                label: Some(kernel.name()),
+                layout: &pipeline.get_bind_group_layout(0),
+                entries: &entries,
+            });
+        let mut encoder =
+            self.inner
+                .device
+                .create_command_encoder(&::wgpu::CommandEncoderDescriptor {
+                    label: Some(kernel.name()),
+                });
         {
-            let mut pass = encoder
-                .begin_compute_pass(&::wgpu::ComputePassDescriptor { label: Some(kernel.name()), timestamp_writes: None });
+            let mut pass = encoder.begin_compute_pass(&::wgpu::ComputePassDescriptor {
+                label: Some(kernel.name()),
+                timestamp_writes: None,
+            });
             pass.set_pipeline(&pipeline);
             pass.set_bind_group(0, &bind_group, &[]);
             pass.dispatch_workgroups(workgroups[0], workgroups[1], workgroups[2]);
@@ -297,16 +339,20 @@ impl WgpuDevice {
             usage: ::wgpu::BufferUsages::MAP_READ | ::wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let mut encoder = self
-            .inner
-            .device
-            .create_command_encoder(&::wgpu::CommandEncoderDescriptor { label: Some("snerl readback") });
+        let mut encoder =
+            self.inner
+                .device
+                .create_command_encoder(&::wgpu::CommandEncoderDescriptor {
+                    label: Some("snerl readback"),
+                });
         encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes);
         self.inner.queue.submit([encoder.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
-        staging.slice(..).map_async(::wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
+        staging
+            .slice(..)
+            .map_async(::wgpu::MapMode::Read, move |r| {
+                let _ = tx.send(r);
+            });
         self.inner
             .device
             .poll(::wgpu::PollType::wait_indefinitely())
@@ -314,7 +360,9 @@ impl WgpuDevice {
         rx.recv()
             .expect("wgpu readback: map callback dropped")
             .unwrap_or_else(|e| panic!("wgpu readback on {}: {e}", self.inner.info.name));
-        let view = staging.get_mapped_range(..).unwrap_or_else(|e| panic!("wgpu readback: {e}"));
+        let view = staging
+            .get_mapped_range(..)
+            .unwrap_or_else(|e| panic!("wgpu readback: {e}"));
         // The mapping need not be 4-byte aligned for bytemuck's cast: copy element-wise.
         let out = bytemuck::pod_collect_to_vec::<u8, f32>(&view);
         drop(view);

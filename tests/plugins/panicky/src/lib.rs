@@ -38,11 +38,16 @@ impl FieldHead for Panicky {
         1.0
     }
     fn forward(&self, g: &Graph, feature: &Var, _: Option<&Tensor>) -> Var {
-        assert!(self.panic_in != "forward", "panicky: told to panic in forward");
+        assert!(
+            self.panic_in != "forward",
+            "panicky: told to panic in forward"
+        );
         let y = feature.sum_axis(-1, true);
         if self.panic_in == "backward" {
             let v = y.value().clone();
-            return g.custom(&[&y], v, |_, _| panic!("panicky: told to panic in backward"));
+            return g.custom(&[&y], v, |_, _| {
+                panic!("panicky: told to panic in backward")
+            });
         }
         y
     }
@@ -57,8 +62,13 @@ impl FieldHead for Panicky {
 
 fn make(config: &ComponentConfig, _: &mut Rng) -> Result<Box<dyn FieldHead>> {
     let config: Config = parse_config(config, "panicky")?;
-    assert!(config.panic_in != "create", "panicky: told to panic in create");
-    Ok(Box::new(Panicky { panic_in: config.panic_in }))
+    assert!(
+        config.panic_in != "create",
+        "panicky: told to panic in create"
+    );
+    Ok(Box::new(Panicky {
+        panic_in: config.panic_in,
+    }))
 }
 
 snerl_core::export_plugin! {
