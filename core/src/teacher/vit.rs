@@ -5,7 +5,6 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use faer::linalg::matmul::matmul as faer_matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
@@ -13,7 +12,7 @@ use super::gelu::gelu;
 use super::interp::{bicubic_grid, Ratio};
 use crate::error::{Error, Result};
 use crate::rng::Rng;
-use crate::tensor::{Activation, Conv2dGeometry, Tensor};
+use crate::tensor::{faer_gemm, Activation, Conv2dGeometry, Tensor};
 
 /// Sizes of a ViT.
 #[derive(Clone, Debug, PartialEq)]
@@ -481,7 +480,7 @@ fn attention(qkv: &[f32], b: usize, t: usize, heads: usize, hd: usize) -> Vec<f3
             };
             let mut scores = vec![0.0f32; t * t];
             let s = MatMut::from_row_major_slice_mut(&mut scores, t, t);
-            faer_matmul(
+            faer_gemm(
                 s,
                 Accum::Replace,
                 view(0),
@@ -492,7 +491,7 @@ fn attention(qkv: &[f32], b: usize, t: usize, heads: usize, hd: usize) -> Vec<f3
             softmax_rows(&mut scores, t);
             let mut o = vec![0.0f32; t * hd];
             let om = MatMut::from_row_major_slice_mut(&mut o, t, hd);
-            faer_matmul(
+            faer_gemm(
                 om,
                 Accum::Replace,
                 MatRef::from_row_major_slice(&scores, t, t),

@@ -68,7 +68,7 @@ pub(crate) fn gemm(
     } else {
         Accum::Replace
     };
-    faer_matmul(d, beta, av, bv, 1.0f32, par);
+    faer_gemm(d, beta, av, bv, 1.0, par);
 }
 
 /// `dst (m x n) = op(a) op(b)` into memory that holds no values yet (an output a kernel
@@ -97,9 +97,54 @@ pub(crate) fn gemm_init<'d>(
     // read", faer's matmul docs; k = 0 fills zeros), so all are initialised afterwards.
     unsafe {
         let d = MatMut::from_raw_parts_mut(dst.as_mut_ptr() as *mut f32, m, n, n as isize, 1);
-        faer_matmul(d, Accum::Replace, av, bv, 1.0f32, par);
+        faer_gemm(d, Accum::Replace, av, bv, 1.0, par);
         &mut *(dst as *mut [MaybeUninit<f32>] as *mut [f32])
     }
+}
+
+/// faer's `matmul` (`dst = alpha a b` or `dst += alpha a b`), then the vector registers' upper halves
+/// cleared on every thread that ran it. Every product here goes through this function.
+///
+/// faer's x86 kernels use AVX-512 and return without `vzeroupper`. Until the upper halves
+/// are cleared, each legacy-SSE instruction on that thread (all of this crate's own code, built
+/// for baseline x86-64) pays a merge with the dirty register state: measured here, the
+/// positional encoding of 65,536 points took 310 ms after any faer product (even a
+/// sequential 16x16) instead of 20 ms, and the same slowdown hit every elementwise pass,
+/// compositing and Adam. Clearing costs one instruction per product on the calling thread,
+/// and one broadcast to the rayon threads after a parallel product.
+pub(crate) fn faer_gemm(
+    dst: MatMut<'_, f32>,
+    accum: Accum,
+    a: MatRef<'_, f32>,
+    b: MatRef<'_, f32>,
+    alpha: f32,
+    par: Par,
+) {
+    faer_matmul(dst, accum, a, b, alpha, par);
+    upper_vector_state::clear();
+    if !matches!(par, Par::Seq) {
+        rayon::broadcast(|_| upper_vector_state::clear());
+    }
+}
+
+/// Clearing the upper halves of the vector registers (`vzeroupper`) where the CPU has them.
+mod upper_vector_state {
+    #[cfg(target_arch = "x86_64")]
+    pub fn clear() {
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX (checked above, cached by std).
+            unsafe { vzeroupper() }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn vzeroupper() {
+        std::arch::x86_64::_mm256_zeroupper();
+    }
+
+    #[cfg(not(target_arch = "x86_64"))]
+    pub fn clear() {}
 }
 
 /// A buffer of `n` floats with no values yet, for [`gemm_init`].

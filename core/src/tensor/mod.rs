@@ -16,6 +16,7 @@ pub mod shape;
 pub use conv::Conv2dGeometry;
 pub use elementwise::{BinaryOp, UnaryOp};
 pub use linear::{Activation, LinearGrads};
+pub(crate) use matmul::faer_gemm;
 pub use matmul::Transpose;
 
 use std::sync::Arc;
