@@ -1,6 +1,8 @@
 //! NeRF's positional encoding (Mildenhall et al. 2020, as in the public NeRF code): the input
 //! followed by `sin(2^k x)`, `cos(2^k x)` for k = 0..L-1.
 
+use rayon::prelude::*;
+
 use crate::tensor::Tensor;
 
 /// Encodes points [N, D] as [N, D * (1 + 2L)]: `[x, sin(x), cos(x), sin(2x), cos(2x), ...]`.
@@ -35,18 +37,40 @@ impl PositionalEncoding {
         );
         let (n, d) = (x.shape()[0], x.shape()[1]);
         let width = self.output_dim(d);
-        let mut out = Vec::with_capacity(n * width);
-        for row in x.data().chunks(d) {
-            if self.include_input {
-                out.extend_from_slice(row);
-            }
-            for k in 0..self.frequencies {
-                let f = (1u64 << k) as f32;
-                out.extend(row.iter().map(|v| (v * f).sin()));
-                out.extend(row.iter().map(|v| (v * f).cos()));
-            }
+        let mut out = vec![0.0f32; n * width];
+        if width == 0 {
+            return Tensor::from_vec(out, &[n, width]);
         }
+        // Rows in parallel: the paper-size trunk encodes 65,536 points (3.9 M sines and
+        // cosines) a step.
+        const ROWS_PER_TASK: usize = 1024;
+        out.par_chunks_mut(ROWS_PER_TASK * width)
+            .zip(x.data().par_chunks(ROWS_PER_TASK * d))
+            .for_each(|(out, x)| {
+                for (o, row) in out.chunks_mut(width).zip(x.chunks(d)) {
+                    self.encode_row(row, o);
+                }
+            });
         Tensor::from_vec(out, &[n, width])
+    }
+
+    /// One point `x` [D] into `out` [output_dim(D)].
+    fn encode_row(&self, x: &[f32], out: &mut [f32]) {
+        let d = x.len();
+        let mut parts = out.chunks_mut(d);
+        if self.include_input {
+            parts
+                .next()
+                .expect("output holds the input")
+                .copy_from_slice(x);
+        }
+        for k in 0..self.frequencies {
+            let f = (1u64 << k) as f32;
+            let sin = parts.next().expect("output holds each sine");
+            sin.iter_mut().zip(x).for_each(|(o, v)| *o = (v * f).sin());
+            let cos = parts.next().expect("output holds each cosine");
+            cos.iter_mut().zip(x).for_each(|(o, v)| *o = (v * f).cos());
+        }
     }
 }
 
@@ -81,5 +105,28 @@ mod tests {
             .iter()
             .zip(expect)
             .for_each(|(a, b)| assert!((a - b).abs() < 1e-6));
+    }
+
+    #[test]
+    fn rows_split_across_tasks_are_encoded_exactly_like_one_row() {
+        let n = 2500; // more than two parallel tasks, the last one partial
+        let x = Tensor::from_vec(
+            (0..n * 3).map(|i| (i as f32 * 0.37).sin() * 2.0).collect(),
+            &[n, 3],
+        );
+        let pe = PositionalEncoding::new(10);
+        let all = pe.encode(&x);
+        for i in [0, 1023, 1024, 2047, 2048, n - 1] {
+            let row = pe.encode(&Tensor::from_vec(
+                x.data()[i * 3..i * 3 + 3].to_vec(),
+                &[1, 3],
+            ));
+            assert_eq!(&all.data()[i * 63..(i + 1) * 63], row.data(), "row {i}");
+        }
+        assert_eq!(
+            all.data()[5 * 63 + 3 + 2 * 3 * 3 + 1],
+            (x.data()[5 * 3 + 1] * 8.0).sin(),
+            "sin(2^3 x) of row 5, coordinate 1"
+        );
     }
 }
