@@ -64,6 +64,32 @@ impl RgbHead {
     }
 }
 
+impl RgbHead {
+    /// `views_linear` with `feature_linear` folded in: its weight blocks for the trunk
+    /// feature `[W/2, W]` and for PE(d) `[W/2, d]`, and its bias `[W/2]`. `feature_linear` has
+    /// no activation, so `W_v [W_f h + b_f, PE(d)] + b_v` is
+    /// `(W_v,h W_f) h + W_v,d PE(d) + (W_v,h b_f + b_v)`: one `W/2 x W x W` matmul a step
+    /// instead of a `W x W` layer per sample (~9% of a paper-size step's FLOPs); gradients
+    /// reach both layers' parameters through the product.
+    fn fused_views_weights(&self, g: &Graph) -> (Var, Var, Option<Var>) {
+        let width = self.feature_linear.d_out();
+        let wf = g.param(&self.feature_linear.weight);
+        let wv = g.param(&self.views_linear.weight);
+        let wv_h = wv.slice(1, 0, width);
+        let w_dirs = wv.slice(1, width, wv.shape()[1]);
+        let folded_bias = self.feature_linear.bias.as_ref().map(|bf| {
+            wv_h.matmul(&g.param(bf).reshape(&[width, 1]))
+                .reshape(&[wv.shape()[0]])
+        });
+        let bv = self.views_linear.bias.as_ref().map(|b| g.param(b));
+        let b = match (folded_bias, bv) {
+            (Some(a), Some(b)) => Some(a.add(&b)),
+            (a, b) => a.or(b),
+        };
+        (wv_h.matmul(&wf), w_dirs, b)
+    }
+}
+
 impl FieldHead for RgbHead {
     fn name(&self) -> &str {
         "rgb"
@@ -85,16 +111,12 @@ impl FieldHead for RgbHead {
     }
     fn forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
         let dirs = directions.expect("the rgb head reads view directions");
-        let f = self.feature_linear.forward(g, feature);
         let pe = g.constant(self.dir_pe.encode(dirs));
-        let w = g.param(&self.views_linear.weight);
-        let b = self.views_linear.bias.as_ref().map(|b| g.param(b));
-        let width = f.shape()[1];
-        let d = pe.shape()[1];
-        // views_linear over [feature, PE(d)] through split weight blocks.
+        let (w_feature, w_dirs, b) = self.fused_views_weights(g);
+        // views_linear over [feature_linear(feature), PE(d)] through split weight blocks.
         let h = Var::linear(
-            &[&f, &pe],
-            &[&w.slice(1, 0, width), &w.slice(1, width, width + d)],
+            &[feature, &pe],
+            &[&w_feature, &w_dirs],
             b.as_ref(),
             Activation::Relu,
         );
