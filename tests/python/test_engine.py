@@ -33,7 +33,7 @@ def test_pretrain_bench_counts_the_trunks_matmuls():
     trunk = _snerl.TrunkStep(1024, pe_dim=63, latent_dim=63, width=256, depth=8, skips=[4], output_dim=4)
     with_heads = matmul_flops(16, 64, features=False)
     more = matmul_flops(16, 64, features=True)
-    # The feature head: its hidden layer per sample, its output layer per ray.
-    assert more - with_heads == 6 * 256 * 256 * 16 * 64 + 6 * 256 * 384 * 16
+    # The feature head: affine, both its layers per ray.
+    assert more - with_heads == 6 * (256 * 256 + 256 * 384) * 16
     assert 0 < with_heads < 2 * trunk.dense_flops
     assert _snerl.gemm_flops_per_s(64, 64, 64, 1) > 1e6

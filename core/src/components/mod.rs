@@ -78,13 +78,22 @@ pub trait FieldHead {
     fn linear_tail(&self) -> Option<usize> {
         None
     }
+    /// Whether the head is linear in its input altogether (every layer affine, no
+    /// activation; the reference's semantic and DINO heads): its hidden activation is the
+    /// trunk feature itself ([`FieldHead::forward_hidden`] is the identity) and
+    /// [`FieldHead::project`] applies all its layers per ray. The renderer then composites the
+    /// trunk feature once for all such heads and never runs them per sample.
+    fn tail_is_input(&self) -> bool {
+        false
+    }
     /// feature [N, W] (and directions) -> the hidden activation h [N, H] before the linear
     /// output layer. Only called when [`FieldHead::linear_tail`] is `Some`.
     fn forward_hidden(&self, _g: &Graph, _feature: &Var, _directions: Option<&Tensor>) -> Var {
         panic!("head {} has no linear tail", self.name())
     }
     /// Composited hidden activations [R, H] and the rays' summed weights `acc` [R, 1] ->
-    /// the composited output [R, out] (`W h + b acc`).
+    /// the composited output [R, out] (`W h + b acc`; through each layer in turn, every bias
+    /// times `acc`, when [`FieldHead::tail_is_input`]).
     fn project(&self, _g: &Graph, _hidden: &Var, _acc: &Tensor) -> Var {
         panic!("head {} has no linear tail", self.name())
     }

@@ -312,9 +312,20 @@ impl FieldHead for DeclarativeHead {
         head_loss(g, self.spec.loss, rendered, target)
     }
 
+    /// The whole MLP when it is affine throughout ([`FieldHead::tail_is_input`]), else its
+    /// output layer when that has no activation.
     fn linear_tail(&self) -> Option<usize> {
+        if self.tail_is_input() {
+            return Some(self.spec.input_dim);
+        }
         (self.spec.output_activation == HeadActivation::None && self.layers.len() >= 2)
             .then(|| self.spec.hidden[self.spec.hidden.len() - 1])
+    }
+
+    fn tail_is_input(&self) -> bool {
+        self.spec.output_activation == HeadActivation::None
+            && (self.spec.hidden.is_empty() || self.spec.activation == HeadActivation::None)
+            && !self.spec.view_dependent
     }
 
     fn forward_hidden(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
@@ -323,6 +334,9 @@ impl FieldHead for DeclarativeHead {
             "head {} has no linear tail",
             self.spec.name
         );
+        if self.tail_is_input() {
+            return feature.clone();
+        }
         let x = self.input(g, feature, directions);
         let last = self.layers.len() - 1;
         self.layers[..last]
@@ -331,7 +345,12 @@ impl FieldHead for DeclarativeHead {
     }
 
     fn project(&self, g: &Graph, hidden: &Var, acc: &Tensor) -> Var {
-        super::project(g, &self.layers[self.layers.len() - 1], hidden, acc)
+        let first = if self.tail_is_input() {
+            0
+        } else {
+            self.layers.len() - 1
+        };
+        super::project(g, &self.layers[first..], hidden, acc)
     }
 
     fn params(&self) -> Vec<Param> {

@@ -7,20 +7,24 @@ use crate::autograd::{Graph, Var};
 use crate::nn::Linear;
 use crate::tensor::{Activation, Tensor};
 
-/// A head's linear output layer applied after compositing: `W h + b acc` for composited
-/// hidden activations `h` [R, H] and summed weights `acc` [R, 1] (see
-/// [`crate::components::FieldHead::linear_tail`]).
-pub fn project(g: &Graph, out: &Linear, hidden: &Var, acc: &Tensor) -> Var {
-    let y = Var::linear(
-        &[hidden],
-        &[&g.param(&out.weight)],
-        None,
-        Activation::Identity,
-    );
-    match &out.bias {
-        Some(b) => y.add(&g.constant(acc.clone()).mul(&g.param(b))),
-        None => y,
-    }
+/// A head's linear layers applied after compositing: for each layer in turn `W h + b acc`,
+/// from composited hidden activations `h` [R, H] and summed weights `acc` [R, 1] (see
+/// [`crate::components::FieldHead::linear_tail`]): `sum_i w_i (W x_i + b) = W sum_i w_i x_i
+/// + b acc`, so a chain of affine layers composites exactly.
+pub fn project(g: &Graph, layers: &[Linear], hidden: &Var, acc: &Tensor) -> Var {
+    let acc = g.constant(acc.clone());
+    layers.iter().fold(hidden.clone(), |h, layer| {
+        let y = Var::linear(
+            &[&h],
+            &[&g.param(&layer.weight)],
+            None,
+            Activation::Identity,
+        );
+        match &layer.bias {
+            Some(b) => y.add(&acc.mul(&g.param(b))),
+            None => y,
+        }
+    })
 }
 
 #[cfg(test)]
@@ -85,8 +89,19 @@ mod tests {
             ..DeclarativeHeadSpec::new("t", 4)
         };
         let decl = spec.build(&mut rng).unwrap();
-        assert_eq!(decl.linear_tail(), Some(6));
+        assert_eq!(decl.linear_tail(), Some(6), "ReLU hidden layer: the output layer runs per ray");
+        assert!(!decl.tail_is_input());
         tail_matches_per_sample_output(&decl);
+        // Affine throughout (two hidden layers, no activation): every layer runs per ray.
+        let affine = DeclarativeHeadSpec {
+            hidden: vec![6, 5],
+            input_dim: 8,
+            activation: super::declarative::HeadActivation::None,
+            ..DeclarativeHeadSpec::new("a", 4)
+        };
+        let affine = affine.build(&mut rng).unwrap();
+        assert_eq!((affine.linear_tail(), affine.tail_is_input()), (Some(8), true));
+        tail_matches_per_sample_output(&affine);
         let builtin = LinearHead::new(
             "semantic",
             "heads",
@@ -98,7 +113,7 @@ mod tests {
             true,
             &mut rng,
         );
-        assert_eq!(builtin.linear_tail(), Some(8));
+        assert_eq!((builtin.linear_tail(), builtin.tail_is_input()), (Some(8), true));
         tail_matches_per_sample_output(&builtin);
         // An output activation is not linear: no tail.
         let sig = DeclarativeHeadSpec {

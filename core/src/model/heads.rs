@@ -213,14 +213,19 @@ impl FieldHead for LinearHead {
     fn params(&self) -> Vec<Param> {
         self.layers.iter().flat_map(Module::params).collect()
     }
+    /// Both layers are affine (no activation between them): the head composites the trunk
+    /// feature itself and runs both layers per ray.
     fn linear_tail(&self) -> Option<usize> {
-        Some(self.layers[0].weight.shape()[0])
+        Some(self.layers[0].d_in())
     }
-    fn forward_hidden(&self, g: &Graph, feature: &Var, _directions: Option<&Tensor>) -> Var {
-        self.layers[0].forward(g, feature)
+    fn tail_is_input(&self) -> bool {
+        true
+    }
+    fn forward_hidden(&self, _g: &Graph, feature: &Var, _directions: Option<&Tensor>) -> Var {
+        feature.clone()
     }
     fn project(&self, g: &Graph, hidden: &Var, acc: &Tensor) -> Var {
-        crate::heads::project(g, &self.layers[1], hidden, acc)
+        crate::heads::project(g, &self.layers, hidden, acc)
     }
 }
 

@@ -356,35 +356,48 @@ impl SnerlModel {
         let background = |h: &dyn FieldHead| {
             (self.config.white_background && h.target_key() == "rgb").then_some(1.0)
         };
-        // A head with a linear output layer on detached weights composites its hidden
-        // activation and applies the layer per ray (exact, see FieldHead::linear_tail).
+        // A head that is linear after a hidden activation, on detached weights, composites
+        // that activation and applies the rest per ray (exact, see FieldHead::linear_tail);
+        // heads linear in the trunk feature itself share one composite of it.
         let tail = |h: &dyn FieldHead| {
             h.linear_tail()
                 .filter(|_| h.detach_weights() && background(h).is_none())
         };
-        let values: Vec<Var> = branch
-            .heads
+        let shares_feature = |h: &dyn FieldHead| tail(h).is_some() && h.tail_is_input();
+        // What is composited: (values [R, S, C], detach weights, background); `slot[i]` is
+        // head i's entry.
+        let mut composited: Vec<(Var, bool, Option<f32>)> = Vec::new();
+        let mut slot = Vec::with_capacity(branch.heads.len());
+        let mut feature_slot = None;
+        for h in &branch.heads {
+            let h = h.as_ref();
+            if shares_feature(h) {
+                let k = *feature_slot.get_or_insert_with(|| {
+                    let width = out.feature.shape()[1];
+                    composited.push((out.feature.reshape(&[r, s, width]), true, None));
+                    composited.len() - 1
+                });
+                slot.push(k);
+                continue;
+            }
+            let d = h.view_dependent().then_some(&dirs);
+            let v = match tail(h) {
+                Some(hidden) => h
+                    .forward_hidden(g, &out.feature, d)
+                    .reshape(&[r, s, hidden]),
+                None => h
+                    .forward(g, &out.feature, d)
+                    .reshape(&[r, s, h.output_dim()]),
+            };
+            slot.push(composited.len());
+            composited.push((v, h.detach_weights(), background(h)));
+        }
+        let inputs: Vec<CompositeInput<'_>> = composited
             .iter()
-            .map(|h| {
-                let d = h.view_dependent().then_some(&dirs);
-                match tail(h.as_ref()) {
-                    Some(hidden) => h
-                        .forward_hidden(g, &out.feature, d)
-                        .reshape(&[r, s, hidden]),
-                    None => h
-                        .forward(g, &out.feature, d)
-                        .reshape(&[r, s, h.output_dim()]),
-                }
-            })
-            .collect();
-        let inputs: Vec<CompositeInput<'_>> = branch
-            .heads
-            .iter()
-            .zip(&values)
-            .map(|(h, v)| CompositeInput {
-                values: v,
-                detach_weights: h.detach_weights(),
-                background: background(h.as_ref()),
+            .map(|(values, detach_weights, background)| CompositeInput {
+                values,
+                detach_weights: *detach_weights,
+                background: *background,
             })
             .collect();
         let dists = render::intervals(depths, rays.directions);
@@ -393,14 +406,15 @@ impl SnerlModel {
         let maps = branch
             .heads
             .iter()
-            .zip(c.maps)
-            .map(|(h, m)| {
+            .zip(&slot)
+            .map(|(h, &k)| {
+                let m = &c.maps[k];
                 (
                     h.name().to_string(),
                     if tail(h.as_ref()).is_some() {
-                        h.project(g, &m, &acc)
+                        h.project(g, m, &acc)
                     } else {
-                        m
+                        m.clone()
                     },
                 )
             })

@@ -509,6 +509,9 @@ struct HeadInfo {
     /// Plugins built before linear tails existed send none.
     #[serde(default)]
     linear_tail: Option<usize>,
+    /// Plugins built before [`FieldHead::tail_is_input`] existed send none.
+    #[serde(default)]
+    tail_is_input: bool,
 }
 
 /// A field head living in a plugin. Its parameters are host [`Param`]s (the optimiser and
@@ -630,6 +633,9 @@ impl FieldHead for PluginHead {
     }
     fn linear_tail(&self) -> Option<usize> {
         self.info.linear_tail
+    }
+    fn tail_is_input(&self) -> bool {
+        self.info.tail_is_input
     }
     fn forward_hidden(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
         self.try_forward_hidden(g, feature, directions)

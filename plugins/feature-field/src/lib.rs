@@ -18,7 +18,9 @@ pub struct FeatureConfig {
     pub input_dim: usize,
     /// Width of the hidden layer.
     pub hidden: usize,
-    /// Activation after the hidden layer: `relu` (default) or `none` (as the reference code).
+    /// Activation after the hidden layer: `none` (default, as the reference code: the head is
+    /// then linear in the trunk feature and runs per ray after compositing, see
+    /// `FieldHead::tail_is_input`) or `relu`.
     pub hidden_activation: HeadActivation,
     /// `"l1"` (default, the paper) or `"mse"` (the reference code).
     pub loss: String,
@@ -36,7 +38,7 @@ impl Default for FeatureConfig {
             dim: 384,
             input_dim: 256,
             hidden: 256,
-            hidden_activation: HeadActivation::Relu,
+            hidden_activation: HeadActivation::None,
             loss: "l1".into(),
             weight: 0.04,
             detach_weights: true,
@@ -96,6 +98,9 @@ mod tests {
             (head.output_dim(), head.weight(), head.target_key()),
             (384, 0.04, "features")
         );
+        assert!(head.tail_is_input(), "two affine layers, as the reference");
+        let relu = make_feature(&serde_json::json!({"hidden_activation": "relu"}), &mut Rng::new(0)).unwrap();
+        assert!(!relu.tail_is_input() && relu.linear_tail() == Some(256));
         assert!(make_feature(
             &serde_json::json!({"loss": "mse", "dim": 8}),
             &mut Rng::new(0)

@@ -18,8 +18,9 @@ pub struct SemanticConfig {
     pub input_dim: usize,
     /// Width of the hidden layer.
     pub hidden: usize,
-    /// Activation after the hidden layer: `relu` (default) or `none` (the reference code
-    /// stacks two linear layers with nothing between them).
+    /// Activation after the hidden layer: `none` (default: the reference code stacks two
+    /// linear layers with nothing between them, so the head is linear in the trunk feature
+    /// and runs per ray after compositing, see `FieldHead::tail_is_input`) or `relu`.
     pub hidden_activation: HeadActivation,
     /// Loss weight.
     pub weight: f32,
@@ -36,7 +37,7 @@ impl Default for SemanticConfig {
             classes: 5,
             input_dim: 256,
             hidden: 256,
-            hidden_activation: HeadActivation::Relu,
+            hidden_activation: HeadActivation::None,
             weight: 0.004,
             detach_weights: true,
             target_key: "semantic".into(),
@@ -90,6 +91,7 @@ mod tests {
             ),
             (5, 0.004, "semantic", false, true)
         );
+        assert!(head.tail_is_input(), "two affine layers, as the reference");
         let shapes: Vec<Vec<usize>> = head.params().iter().map(|p| p.shape()).collect();
         assert_eq!(
             shapes,

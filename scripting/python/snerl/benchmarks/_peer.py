@@ -42,8 +42,8 @@ def run_worker(module: str, which: str, argv: list[str], threads: int) -> dict |
 def alternate(spawn, sides: list[str], rounds: int) -> dict[str, dict | None]:
     """Runs each side's worker ``rounds`` times, alternating (ours, torch, ours, torch, ...),
     so a burst of load on this shared machine hits both sides rather than one; returns per
-    side the merged result: every round's ``times_ms``, the largest peak RSS (None if a
-    worker failed)."""
+    side the merged result: every round's lists (``times_ms``, ...) joined, the largest of
+    each number (peak RSS) (None if a worker failed)."""
     merged: dict[str, dict | None] = {side: {} for side in sides}
     for _ in range(max(1, rounds)):
         for side in sides:
@@ -54,9 +54,10 @@ def alternate(spawn, sides: list[str], rounds: int) -> dict[str, dict | None]:
                 merged[side] = None
                 continue
             m = merged[side]
-            m["times_ms"] = m.get("times_ms", []) + r["times_ms"]
             for key, value in r.items():
-                if key != "times_ms":
+                if isinstance(value, list):
+                    m[key] = m.get(key, []) + value
+                else:
                     m[key] = max(m.get(key, value), value) if isinstance(value, (int, float)) else value
     return merged
 

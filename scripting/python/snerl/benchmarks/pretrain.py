@@ -36,12 +36,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _ours(dataset, rays, samples, repeats, features):
+    """Our step's times, and after each step the engine's GEMM rate on the trunk's dominant
+    product (65,536 x 256 by 256 x 256), measured in the same moment so that the matmul-only
+    time of each step is read at the machine's speed of that moment."""
     from snerl import _snerl, pretrain
 
     model = pretrain.model_config(dataset, features=features, aux=False)
     model["samples"] = samples
     t = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps({"rays": rays}))
-    return time_steps(lambda: t.train(1, None, 0), repeats)
+    rates = []
+
+    def step():
+        t.train(1, None, 0)
+        rates.append(_snerl.gemm_flops_per_s(rays * samples, 256, 256, 2))
+
+    times = time_steps(step, repeats)
+    return {"times_ms": times, "gemm_rates": rates[1:]}
 
 
 def _torch(rays, samples, repeats, threads, features, classes=5, size=128, views=3, dim=384):
@@ -77,8 +87,9 @@ def _torch(rays, samples, repeats, threads, features, classes=5, size=128, views
             d = 126
             self.pts = nn.ModuleList([nn.Linear(d, W)] + [nn.Linear(W + d if i == 4 else W, W) for i in range(7)])
             self.alpha, self.feat, self.views, self.rgb = nn.Linear(W, 1), nn.Linear(W, W), nn.Linear(W + 27, W // 2), nn.Linear(W // 2, 3)
-            self.sem = nn.Sequential(nn.Linear(W, W), nn.ReLU(), nn.Linear(W, classes))
-            self.fea = nn.Sequential(nn.Linear(W, W), nn.ReLU(), nn.Linear(W, dim)) if features else None
+            # As the reference (and our heads' default): two linear layers, nothing between.
+            self.sem = nn.Sequential(nn.Linear(W, W), nn.Linear(W, classes))
+            self.fea = nn.Sequential(nn.Linear(W, W), nn.Linear(W, dim)) if features else None
 
         def forward(self, x, d, z):
             inp = torch.cat([pe(x, 10), z.expand(len(x), 63)], -1)
@@ -126,31 +137,35 @@ def matmul_flops(rays: int, samples: int, features: bool, classes: int = 5, dim:
                  width: int = 256, depth: int = 8, pe: int = 63, dirs: int = 27, views: int = 3) -> float:
     """FLOPs of our step's matrix products (forward 2 x MACs; backward the weight and input
     gradients, 4 x MACs, less the first layers' input gradients, which nothing needs):
-    the trunk per sample (the latent's share is once per scene), the heads per sample except
-    the semantic and feature heads' linear output layers, which run per ray after compositing
-    (FieldHead::linear_tail), the encoder's convolutions (as im2col GEMMs) and fc per view."""
+    the trunk per sample (the latent's share is once per scene), the density and RGB heads per
+    sample (the RGB head's feature layer folded into the layer after it: one weight product a
+    step), the semantic and feature heads per ray (affine, they run after compositing:
+    FieldHead::tail_is_input), the encoder's convolutions (as im2col GEMMs) and fc per view."""
     n = rays * samples
     trunk = pe * width + (depth - 1) * width * width + pe * width  # skip re-injects PE(x)
-    heads = width * 1 + width * width + (width + dirs) * (width // 2) + (width // 2) * 3  # density, RGB
-    heads += width * width + (width * width if features else 0)  # semantic, feature hidden layers
-    tails = width * classes + (width * dim if features else 0)  # their output layers, per ray
+    # density, RGB (feature_linear is folded into views_linear: see RgbHead::fused_views_weights)
+    heads = width * 1 + (width + dirs) * (width // 2) + (width // 2) * 3
+    # The semantic and feature heads are affine in the trunk feature (FieldHead::tail_is_input):
+    # both their layers run per ray on the composited feature.
+    tails = width * width + width * classes + ((width * width + width * dim) if features else 0)
     first_inputs = pe * width  # layer 0's input gradient is not needed
     per_sample = 6 * (trunk + heads) - 2 * first_inputs
     per_ray = 6 * tails
+    folding = 6 * (width // 2) * width * width  # the fold's weight product, once a step
     convs, hw = [], 128
     for i, (c_in, stride) in enumerate([(3, 2), (32, 1), (32, 1), (32, 1)]):
         hw = (hw - 3) // stride + 1
         convs.append((c_in * 9, hw * hw, i > 0))
     conv = sum(2 * 32 * k * p * (3 if needs_dx else 2) for k, p, needs_dx in convs) * views
     fc = 6 * 32 * hw * hw * 63 * views
-    return float(per_sample) * n + float(per_ray) * rays + conv + fc
+    return float(per_sample) * n + float(per_ray) * rays + folding + conv + fc
 
 
 def _worker(args):
     features = not args.no_features
-    times = _ours(args.dataset, args.rays, args.samples, args.repeats, features) if args.worker == "ours" else \
-        _torch(args.rays, args.samples, args.repeats, args.threads, features)
-    print(json.dumps({"times_ms": times}))
+    result = _ours(args.dataset, args.rays, args.samples, args.repeats, features) if args.worker == "ours" else \
+        {"times_ms": _torch(args.rays, args.samples, args.repeats, args.threads, features)}
+    print(json.dumps(result))
 
 
 def _spawn(which, args, dataset):
@@ -188,16 +203,18 @@ def run(args) -> int:
         figures[f"{which}_ms"] = med
         print(f"{which:>6}: {med:8.1f} ms/step (min {min(r['times_ms']):.1f}), {args.rays / med * 1e3:8.0f} rays/s")
     # The matmul-only time: the step's matmul FLOPs at the engine's GEMM rate on the
-    # trunk's dominant product (65,536 x 256 by 256 x 256).
-    from snerl import _snerl
-
+    # trunk's dominant product, measured right after each step (so a slow moment of this
+    # shared machine slows both); the ratio is the median over steps.
+    r = results["ours"]
     flops = matmul_flops(args.rays, args.samples, not args.no_features)
-    rate = _snerl.gemm_flops_per_s(args.rays * args.samples, 256, 256, 5)
+    ratios = [ms / (flops / rate * 1e3) for ms, rate in zip(r["times_ms"], r["gemm_rates"])]
+    rate = statistics.median(r["gemm_rates"])
     matmul_ms = flops / rate * 1e3
     figures.update(matmul_gflop=round(flops / 1e9, 1), gemm_gflops=round(rate / 1e9, 1), matmul_ms=round(matmul_ms, 1),
-                   step_over_matmul=round(figures["ours_ms"] / matmul_ms, 2))
-    print(f"matmuls: {flops / 1e9:.1f} GFLOP a step; at the engine's GEMM rate ({rate / 1e9:.0f} GFLOP/s) "
-          f"{matmul_ms:.0f} ms; ours / matmul time: {figures['step_over_matmul']:.2f} (goal <= 1.5)")
+                   step_over_matmul=round(statistics.median(ratios), 2))
+    print(f"matmuls: {flops / 1e9:.1f} GFLOP a step; at the engine's GEMM rate (median {rate / 1e9:.0f} GFLOP/s, "
+          f"measured after each step) {matmul_ms:.0f} ms; ours / matmul time: {figures['step_over_matmul']:.2f} "
+          f"(median over steps; goal <= 1.5)")
     return finish(figures, args.json)
 
 
