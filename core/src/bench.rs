@@ -70,25 +70,43 @@ impl TrunkStep {
 
 /// The engine's matrix-product rate on an `m x k` by `k x n` product, as its layers run
 /// them (the fused linear op, no bias or activation, all threads), in FLOP/s (2 m k n per
-/// product): the best of `repeats` after a warm-up. `snerl bench pretrain` divides a step's
-/// matmul FLOPs by it for the matmul-only time.
+/// product). The operands are made once, so probing between the steps of a workload
+/// (`snerl bench pretrain` does, for the matmul-only time of each step) adds no allocation
+/// of its own but the product's output.
+pub struct GemmProbe {
+    a: Tensor,
+    w: Tensor,
+}
+
+impl GemmProbe {
+    pub fn new(m: usize, k: usize, n: usize) -> Self {
+        let mut rng = Rng::new(0);
+        GemmProbe {
+            a: rng.uniform_tensor(&[m, k], -1.0, 1.0),
+            w: rng.uniform_tensor(&[n, k], -1.0, 1.0),
+        }
+    }
+
+    /// The best rate of `repeats` products (after one warm-up).
+    pub fn flops_per_s(&self, repeats: usize) -> f64 {
+        use crate::tensor::Activation;
+        let product = || Tensor::linear(&[&self.a], &[&self.w], None, Activation::Identity);
+        let _ = product();
+        let best = (0..repeats.max(1))
+            .map(|_| {
+                let t = std::time::Instant::now();
+                let c = product();
+                let s = t.elapsed().as_secs_f64();
+                assert_eq!(c.shape(), &[self.a.shape()[0], self.w.shape()[0]]);
+                s
+            })
+            .fold(f64::INFINITY, f64::min);
+        2.0 * self.a.numel() as f64 * self.w.shape()[0] as f64 / best
+    }
+}
+
+/// [`GemmProbe::flops_per_s`] of a fresh probe: the best of `repeats` after a warm-up.
+/// `snerl bench pretrain` divides a step's matmul FLOPs by it for the matmul-only time.
 pub fn gemm_flops_per_s(m: usize, k: usize, n: usize, repeats: usize) -> f64 {
-    use crate::tensor::Activation;
-    let mut rng = Rng::new(0);
-    let (a, w) = (
-        rng.uniform_tensor(&[m, k], -1.0, 1.0),
-        rng.uniform_tensor(&[n, k], -1.0, 1.0),
-    );
-    let product = || Tensor::linear(&[&a], &[&w], None, Activation::Identity);
-    let _ = product();
-    let best = (0..repeats.max(1))
-        .map(|_| {
-            let t = std::time::Instant::now();
-            let c = product();
-            let s = t.elapsed().as_secs_f64();
-            assert_eq!(c.shape(), &[m, n]);
-            s
-        })
-        .fold(f64::INFINITY, f64::min);
-    2.0 * (m * k * n) as f64 / best
+    GemmProbe::new(m, k, n).flops_per_s(repeats)
 }

@@ -1,7 +1,7 @@
 //! Benchmark workloads for `snerl bench` (timed in Python, next to their PyTorch peers).
 
 use pyo3::prelude::*;
-use snerl_core::bench::TrunkStep;
+use snerl_core::bench::{GemmProbe, TrunkStep};
 use snerl_core::field::TrunkConfig;
 
 /// One training step of the NeRF trunk (see `snerl_core::bench::TrunkStep`).
@@ -56,7 +56,27 @@ fn gemm_flops_per_s(m: usize, k: usize, n: usize, repeats: usize) -> f64 {
     snerl_core::bench::gemm_flops_per_s(m, k, n, repeats)
 }
 
+/// The engine's matrix-product rate on `m x k` by `k x n`, with operands made once (see
+/// `snerl_core::bench::GemmProbe`).
+#[pyclass(name = "GemmProbe", unsendable)]
+pub struct PyGemmProbe(GemmProbe);
+
+#[pymethods]
+impl PyGemmProbe {
+    #[new]
+    fn new(m: usize, k: usize, n: usize) -> Self {
+        PyGemmProbe(GemmProbe::new(m, k, n))
+    }
+
+    /// FLOP/s: the best of `repeats` products after a warm-up.
+    #[pyo3(signature = (repeats=2))]
+    fn flops_per_s(&self, repeats: usize) -> f64 {
+        self.0.flops_per_s(repeats)
+    }
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyTrunkStep>()?;
+    m.add_class::<PyGemmProbe>()?;
     m.add_function(wrap_pyfunction!(gemm_flops_per_s, m)?)
 }

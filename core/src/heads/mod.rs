@@ -89,7 +89,11 @@ mod tests {
             ..DeclarativeHeadSpec::new("t", 4)
         };
         let decl = spec.build(&mut rng).unwrap();
-        assert_eq!(decl.linear_tail(), Some(6), "ReLU hidden layer: the output layer runs per ray");
+        assert_eq!(
+            decl.linear_tail(),
+            Some(6),
+            "ReLU hidden layer: the output layer runs per ray"
+        );
         assert!(!decl.tail_is_input());
         tail_matches_per_sample_output(&decl);
         // Affine throughout (two hidden layers, no activation): every layer runs per ray.
@@ -100,7 +104,10 @@ mod tests {
             ..DeclarativeHeadSpec::new("a", 4)
         };
         let affine = affine.build(&mut rng).unwrap();
-        assert_eq!((affine.linear_tail(), affine.tail_is_input()), (Some(8), true));
+        assert_eq!(
+            (affine.linear_tail(), affine.tail_is_input()),
+            (Some(8), true)
+        );
         tail_matches_per_sample_output(&affine);
         let builtin = LinearHead::new(
             "semantic",
@@ -113,7 +120,10 @@ mod tests {
             true,
             &mut rng,
         );
-        assert_eq!((builtin.linear_tail(), builtin.tail_is_input()), (Some(8), true));
+        assert_eq!(
+            (builtin.linear_tail(), builtin.tail_is_input()),
+            (Some(8), true)
+        );
         tail_matches_per_sample_output(&builtin);
         // An output activation is not linear: no tail.
         let sig = DeclarativeHeadSpec {

@@ -44,11 +44,12 @@ def _ours(dataset, rays, samples, repeats, features):
     model = pretrain.model_config(dataset, features=features, aux=False)
     model["samples"] = samples
     t = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps({"rays": rays}))
+    probe = _snerl.GemmProbe(rays * samples, 256, 256)
     rates = []
 
     def step():
         t.train(1, None, 0)
-        rates.append(_snerl.gemm_flops_per_s(rays * samples, 256, 256, 2))
+        rates.append(probe.flops_per_s(1))
 
     times = time_steps(step, repeats)
     return {"times_ms": times, "gemm_rates": rates[1:]}
