@@ -99,7 +99,11 @@ mod tests {
             (384, 0.04, "features")
         );
         assert!(head.tail_is_input(), "two affine layers, as the reference");
-        let relu = make_feature(&serde_json::json!({"hidden_activation": "relu"}), &mut Rng::new(0)).unwrap();
+        let relu = make_feature(
+            &serde_json::json!({"hidden_activation": "relu"}),
+            &mut Rng::new(0),
+        )
+        .unwrap();
         assert!(!relu.tail_is_input() && relu.linear_tail() == Some(256));
         assert!(make_feature(
             &serde_json::json!({"loss": "mse", "dim": 8}),
