@@ -247,3 +247,91 @@ fn renamed_encoder_copies_values_under_new_names() {
         .zip(copy.conv_params())
         .all(|(a, b)| a.ptr_eq(&b)));
 }
+
+#[test]
+fn heads_of_every_kind_render_as_compositing_their_per_sample_outputs() {
+    use crate::heads::declarative::{DeclarativeHeadSpec, HeadActivation};
+    // rgb (per sample), semantic and feature (affine: one shared composite of the trunk
+    // feature, both layers per ray), a ReLU head (hidden composited, output layer per ray),
+    // a sigmoid head (per sample).
+    let model_cfg = tiny_config(snerl_heads());
+    let mut model = SnerlModel::new(&model_cfg, &mut Rng::new(11)).unwrap();
+    let mut rng = Rng::new(12);
+    let width = model_cfg.field.width;
+    let relu = DeclarativeHeadSpec {
+        input_dim: width,
+        hidden: vec![4],
+        ..DeclarativeHeadSpec::new("relu_tail", 2)
+    };
+    let sig = DeclarativeHeadSpec {
+        output_activation: HeadActivation::Sigmoid,
+        ..relu.clone()
+    };
+    let sig = DeclarativeHeadSpec {
+        name: "sigmoid".into(),
+        ..sig
+    };
+    model
+        .coarse
+        .heads
+        .push(Box::new(relu.build(&mut rng).unwrap()));
+    model
+        .coarse
+        .heads
+        .push(Box::new(sig.build(&mut rng).unwrap()));
+    let flags: Vec<(bool, bool)> = model
+        .coarse
+        .heads
+        .iter()
+        .map(|h| (h.linear_tail().is_some(), h.tail_is_input()))
+        .collect();
+    assert_eq!(
+        flags,
+        [
+            (false, false),
+            (true, true),
+            (true, true),
+            (true, false),
+            (false, false)
+        ]
+    );
+
+    let (o, d) = rays(5, &mut rng);
+    let rs = RaySet {
+        origins: &o,
+        directions: &d,
+        near: 2.0,
+        far: 4.0,
+    };
+    let g = Graph::no_grad();
+    let z = g.constant(rng.uniform_tensor(&[model_cfg.encoder.latent_dim], -1.0, 1.0));
+    let depths = render::stratified_depths(5, model_cfg.samples, 2.0, 4.0, None);
+    let out = model.render_branch(&g, &model.coarse, &z, &rs, &depths);
+
+    let (r, s) = (5, model_cfg.samples);
+    let (points, dirs) = render::sample_points(&o, &d, &depths);
+    let field = model.coarse.field.forward(&g, &points, &z);
+    let w = out.weights.data();
+    for h in &model.coarse.heads {
+        let per_sample = h.forward(&g, &field.feature, h.view_dependent().then_some(&dirs));
+        let c = h.output_dim();
+        let v = per_sample.value().data();
+        let bg = if h.target_key() == "rgb" { 1.0 } else { 0.0 };
+        let map = out.maps[h.name()].value().data();
+        for ray in 0..r {
+            let acc: f32 = (0..s).map(|i| w[ray * s + i]).sum();
+            for k in 0..c {
+                let expect: f32 = (0..s)
+                    .map(|i| w[ray * s + i] * v[(ray * s + i) * c + k])
+                    .sum::<f32>()
+                    + bg * (1.0 - acc);
+                let got = map[ray * c + k];
+                assert!(
+                    (got - expect).abs() <= 1e-5 * (1.0 + expect.abs()),
+                    "head {} ray {ray} channel {k}: {got} vs {expect}",
+                    h.name()
+                );
+            }
+        }
+    }
+}
