@@ -35,9 +35,10 @@ stamp=.venv/.snerl-deps
 want="$(sha256sum scripting/pyproject.toml | cut -d' ' -f1) $extras"
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   step "Python dependencies (extras: $extras)"
-  # No pip cache: torch's CUDA wheels alone are ~4 GB compressed, ~7 GB installed, and a second
-  # copy in ~/.cache/pip decides whether a machine with ~10 GB free runs out of disk (one CI run
-  # did). Free space is printed to explain an "[Errno 28] No space left on device" from pip.
+  # The extras need disk: torch's CUDA wheels are ~4 GB compressed and ~7 GB installed (PyPI
+  # has no CPU-only Linux torch), the venv ~8.7 GB in all, and one CI machine ran out
+  # ("[Errno 28] No space left on device"). Free space is printed first to explain such a
+  # failure, and pip's cache is off so that no second copy of the wheels stays behind.
   echo "free disk at $root: $(df -h --output=avail "$root" | tail -1 | tr -d ' ') (extras torch,lerobot need ~9 GB)"
   export PIP_NO_CACHE_DIR=1
   "$py" -m pip install -q --upgrade pip
