@@ -6,7 +6,7 @@ mod plugin_support;
 use plugin_support::plugin_library;
 use serde_json::json;
 use snerl_core::components::FieldHead;
-use snerl_core::heads::declarative::{DeclarativeHeadSpec, HeadLossKind};
+use snerl_core::heads::declarative::{DeclarativeHeadSpec, HeadActivation, HeadLossKind};
 use snerl_core::registry::Registry;
 use snerl_core::{Graph, Rng, Tensor};
 
@@ -68,6 +68,7 @@ fn semantic_plugin_matches_the_native_head() {
     let spec = DeclarativeHeadSpec {
         input_dim: 16,
         hidden: vec![12],
+        activation: HeadActivation::None, // the plugin's default, as the reference
         loss: HeadLossKind::CrossEntropy,
         weight: 0.004,
         ..DeclarativeHeadSpec::new("semantic", 4)
@@ -84,10 +85,16 @@ fn semantic_plugin_matches_the_native_head() {
 
 #[test]
 fn feature_plugin_matches_the_native_head_for_both_losses() {
-    for (loss, kind) in [("l1", HeadLossKind::L1), ("mse", HeadLossKind::Mse)] {
+    let cases = [
+        ("l1", HeadLossKind::L1, "none", HeadActivation::None),
+        ("mse", HeadLossKind::Mse, "none", HeadActivation::None),
+        ("l1", HeadLossKind::L1, "relu", HeadActivation::Relu),
+    ];
+    for (loss, kind, act_name, activation) in cases {
         let spec = DeclarativeHeadSpec {
             input_dim: 16,
             hidden: vec![12],
+            activation,
             loss: kind,
             ..DeclarativeHeadSpec::new("feature", 5)
         };
@@ -95,7 +102,7 @@ fn feature_plugin_matches_the_native_head_for_both_losses() {
         compare(
             "snerl_feature_field",
             "feature",
-            json!({"dim": 5, "input_dim": 16, "hidden": 12, "loss": loss}),
+            json!({"dim": 5, "input_dim": 16, "hidden": 12, "loss": loss, "hidden_activation": act_name}),
             spec,
             target,
         );
