@@ -73,6 +73,19 @@ impl Dims {
     fn out_image(&self) -> usize {
         self.cout * self.ho * self.wo
     }
+    /// Per kernel column `j`: the output columns `ox0[j]..ox1[j]` whose input column
+    /// `ox * stride + j - padding` lies inside the image (the others read padding).
+    fn valid_columns(&self) -> (Vec<usize>, Vec<usize>) {
+        (0..self.kw)
+            .map(|j| {
+                let inside = |ox: &usize| self.source(*ox, j, self.w).is_some();
+                let a = (0..self.wo).find(inside).unwrap_or(self.wo);
+                let b = (a..self.wo).rev().find(inside).map_or(a, |last| last + 1);
+                (a, b)
+            })
+            .unzip()
+    }
+
     /// Input coordinate read by output position `o` with kernel offset `k`, if inside the image.
     #[inline(always)]
     fn source(&self, o: usize, k: usize, size: usize) -> Option<usize> {
@@ -83,20 +96,30 @@ impl Dims {
 
 /// Unfolds one image [cin, h, w] into columns [cin*kh*kw, ho*wo].
 fn im2col(x: &[f32], d: &Dims, col: &mut [f32]) {
+    let (ox0, ox1) = d.valid_columns();
     for c in 0..d.cin {
         for i in 0..d.kh {
             for j in 0..d.kw {
                 let row = ((c * d.kh + i) * d.kw + j) * d.col_cols();
                 for oy in 0..d.ho {
                     let dst = &mut col[row + oy * d.wo..row + (oy + 1) * d.wo];
-                    match d.source(oy, i, d.h) {
-                        None => dst.fill(0.0),
-                        Some(y) => {
-                            let src = &x[(c * d.h + y) * d.w..(c * d.h + y + 1) * d.w];
-                            for (ox, v) in dst.iter_mut().enumerate() {
-                                *v = d.source(ox, j, d.w).map_or(0.0, |xx| src[xx]);
-                            }
-                        }
+                    let Some(y) = d.source(oy, i, d.h) else {
+                        dst.fill(0.0);
+                        continue;
+                    };
+                    let src = &x[(c * d.h + y) * d.w..(c * d.h + y + 1) * d.w];
+                    // Output columns ox0[j]..ox1[j] read inside the row; the rest is padding.
+                    let (a, b) = (ox0[j], ox1[j]);
+                    dst[..a].fill(0.0);
+                    dst[b..].fill(0.0);
+                    let first = a * d.g.stride + j - d.g.padding;
+                    if d.g.stride == 1 {
+                        dst[a..b].copy_from_slice(&src[first..first + (b - a)]);
+                    } else {
+                        dst[a..b]
+                            .iter_mut()
+                            .zip(src[first..].iter().step_by(d.g.stride))
+                            .for_each(|(v, s)| *v = *s);
                     }
                 }
             }
@@ -107,6 +130,7 @@ fn im2col(x: &[f32], d: &Dims, col: &mut [f32]) {
 /// Folds columns back into an image, adding overlapping contributions (adjoint of im2col).
 fn col2im(col: &[f32], d: &Dims, x: &mut [f32]) {
     x.fill(0.0);
+    let (ox0, ox1) = d.valid_columns();
     for c in 0..d.cin {
         for i in 0..d.kh {
             for j in 0..d.kw {
@@ -115,10 +139,21 @@ fn col2im(col: &[f32], d: &Dims, x: &mut [f32]) {
                     let Some(y) = d.source(oy, i, d.h) else {
                         continue;
                     };
-                    for ox in 0..d.wo {
-                        if let Some(xx) = d.source(ox, j, d.w) {
-                            x[(c * d.h + y) * d.w + xx] += col[row + oy * d.wo + ox];
-                        }
+                    let (a, b) = (ox0[j], ox1[j]);
+                    let src = &col[row + oy * d.wo + a..row + oy * d.wo + b];
+                    let first = a * d.g.stride + j - d.g.padding;
+                    let dst = &mut x[(c * d.h + y) * d.w..(c * d.h + y + 1) * d.w];
+                    if d.g.stride == 1 {
+                        dst[first..first + (b - a)]
+                            .iter_mut()
+                            .zip(src)
+                            .for_each(|(v, s)| *v += s);
+                    } else {
+                        dst[first..]
+                            .iter_mut()
+                            .step_by(d.g.stride)
+                            .zip(src)
+                            .for_each(|(v, s)| *v += s);
                     }
                 }
             }
@@ -264,5 +299,50 @@ mod tests {
             }
         }
         assert!((y.data()[((1 * 3 + 2) * 3 + 1) * 3 + 2] - expect).abs() < 1e-5);
+    }
+
+    #[test]
+    fn col2im_is_the_adjoint_of_im2col_for_strides_and_padding() {
+        // <im2col(x), c> = <x, col2im(c)> for any x and c: the backward pass is exact.
+        for (stride, padding, h, w) in [
+            (1, 0, 7, 6),
+            (2, 0, 9, 8),
+            (1, 1, 5, 7),
+            (2, 1, 6, 9),
+            (3, 2, 8, 5),
+        ] {
+            let d = Dims::new(
+                &[1, 2, h, w],
+                &[3, 2, 3, 3],
+                Conv2dGeometry { stride, padding },
+            );
+            let x: Vec<f32> = (0..d.image()).map(|i| (i as f32 * 0.37).sin()).collect();
+            let c: Vec<f32> = (0..d.col_rows() * d.col_cols())
+                .map(|i| (i as f32 * 0.71).cos())
+                .collect();
+            let mut col = vec![f32::NAN; c.len()];
+            im2col(&x, &d, &mut col);
+            let mut back = vec![f32::NAN; x.len()];
+            col2im(&c, &d, &mut back);
+            let lhs: f64 = col
+                .iter()
+                .zip(&c)
+                .map(|(a, b)| (*a as f64) * (*b as f64))
+                .sum();
+            let rhs: f64 = x
+                .iter()
+                .zip(&back)
+                .map(|(a, b)| (*a as f64) * (*b as f64))
+                .sum();
+            assert!(
+                (lhs - rhs).abs() < 1e-4 * (1.0 + lhs.abs()),
+                "stride {stride} padding {padding}: {lhs} vs {rhs}"
+            );
+            // Every column entry is written (padding as zeros), none left as NaN.
+            assert!(
+                col.iter().all(|v| v.is_finite()),
+                "stride {stride} padding {padding}"
+            );
+        }
     }
 }
