@@ -133,3 +133,62 @@ fn frozen_parameters_get_no_gradient_through_the_plugin() {
     let y = head.forward(&g, &g.constant(Tensor::ones(&[2, 8])), None);
     assert!(!y.is_tracked());
 }
+
+#[test]
+fn an_affine_plugin_head_says_so_and_projects_like_the_native_head() {
+    // The semantic plugin's default head is affine: the renderer composites the trunk
+    // feature and calls `project` across the ABI (every layer per ray, biases times the
+    // summed weights). Values, input and parameter gradients equal the native head's.
+    let mut reg = Registry::new();
+    reg.load_plugin(&plugin_library("snerl_semantic_field"))
+        .unwrap();
+    let config = json!({"classes": 4, "input_dim": 16, "hidden": 12});
+    let plugin_head = reg
+        .field_head("semantic", &config, &mut Rng::new(5))
+        .unwrap();
+    let native = DeclarativeHeadSpec {
+        input_dim: 16,
+        hidden: vec![12],
+        activation: HeadActivation::None,
+        loss: HeadLossKind::CrossEntropy,
+        ..DeclarativeHeadSpec::new("semantic", 4)
+    }
+    .build(&mut Rng::new(99))
+    .unwrap();
+    for (n, p) in native.params().iter().zip(plugin_head.params()) {
+        n.set_value(p.value());
+    }
+    assert_eq!(
+        (plugin_head.linear_tail(), plugin_head.tail_is_input()),
+        (Some(16), true)
+    );
+    let composited = Rng::new(3).normal_tensor(&[5, 16], 0.0, 1.0);
+    let acc = Rng::new(4).uniform_tensor(&[5, 1], 0.2, 1.0);
+    let run = |head: &dyn FieldHead| {
+        head.params().iter().for_each(|p| p.zero_grad());
+        let g = Graph::new();
+        let h = g.input(composited.clone());
+        let y = head.project(&g, &h, &acc);
+        let grads = g.backward(&y.mul(&y).sum());
+        let params: Vec<Tensor> = head.params().iter().map(|p| p.grad().unwrap()).collect();
+        (y.value().clone(), grads.get(&h).unwrap().clone(), params)
+    };
+    let ((yp, gp, pp), (yn, gn, pn)) = (run(plugin_head.as_ref()), run(&native));
+    assert!(
+        yp.max_abs_diff(&yn) <= 1e-6,
+        "values differ by {}",
+        yp.max_abs_diff(&yn)
+    );
+    assert!(
+        gp.max_abs_diff(&gn) <= 1e-5,
+        "input gradient differs by {}",
+        gp.max_abs_diff(&gn)
+    );
+    for (a, b) in pp.iter().zip(&pn) {
+        assert!(
+            a.max_abs_diff(b) <= 1e-5,
+            "parameter gradient differs by {}",
+            a.max_abs_diff(b)
+        );
+    }
+}
