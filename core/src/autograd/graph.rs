@@ -302,7 +302,7 @@ impl Graph {
 fn accumulate(slot: &mut Option<Tensor>, g: Tensor) {
     *slot = Some(match slot.take() {
         None => g,
-        Some(prev) => prev.add(&g),
+        Some(prev) => prev.add_owned(&g),
     });
 }
 

@@ -80,7 +80,7 @@ impl Param {
         );
         *slot = Some(match slot.take() {
             None => g.clone(),
-            Some(prev) => prev.add(g),
+            Some(prev) => prev.add_owned(g),
         });
     }
 

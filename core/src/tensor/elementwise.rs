@@ -153,6 +153,18 @@ pub(crate) fn zip_slices(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32 + Syn
     }
 }
 
+/// `a += b` elementwise (equal lengths), in parallel chunks when large.
+fn add_in_place(a: &mut [f32], b: &[f32]) {
+    debug_assert_eq!(a.len(), b.len());
+    if a.len() >= PARALLEL_THRESHOLD {
+        a.par_chunks_mut(PARALLEL_CHUNK)
+            .zip(b.par_chunks(PARALLEL_CHUNK))
+            .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, b)| *a += b));
+    } else {
+        a.iter_mut().zip(b).for_each(|(a, b)| *a += b);
+    }
+}
+
 /// `f(a, b)` with `a` and `b` broadcast to `out_shape` (strided gather for the general case).
 fn broadcast_zip(
     a: &Tensor,
@@ -249,6 +261,30 @@ impl Tensor {
     pub fn add(&self, other: &Tensor) -> Tensor {
         self.binary(BinaryOp::Add, other)
     }
+
+    /// `self + other`, written into `self`'s buffer when the shapes match and this tensor
+    /// is the buffer's only owner (gradient accumulation at a fan-out: no new buffer per
+    /// consumer, 64 MB each for the NeRF trunk's feature), else [`Tensor::add`]. Bitwise the
+    /// same result either way.
+    pub fn add_owned(mut self, other: &Tensor) -> Tensor {
+        let added_in_place = match (&mut self.storage, &other.storage) {
+            (Storage::Cpu(a), Storage::Cpu(b)) if self.shape == other.shape => {
+                match std::sync::Arc::get_mut(a) {
+                    Some(a) => {
+                        add_in_place(a, b);
+                        true
+                    }
+                    None => false,
+                }
+            }
+            _ => false,
+        };
+        if added_in_place {
+            self
+        } else {
+            self.add(other)
+        }
+    }
     pub fn sub(&self, other: &Tensor) -> Tensor {
         self.binary(BinaryOp::Sub, other)
     }
@@ -290,6 +326,35 @@ impl Tensor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn add_owned_reuses_a_buffer_it_owns_alone_and_never_writes_a_shared_one() {
+        let n = PARALLEL_THRESHOLD + 5; // the parallel path
+        let a = Tensor::from_vec((0..n).map(|i| i as f32).collect(), &[n]);
+        let b = Tensor::full(&[n], 0.5);
+        let expect = a.add(&b);
+        let ptr = a.data().as_ptr();
+        let sum = a.add_owned(&b);
+        assert_eq!(
+            sum.data().as_ptr(),
+            ptr,
+            "the only owner's buffer is reused"
+        );
+        assert_eq!(sum.data(), expect.data());
+        let shared = sum.clone();
+        let again = sum.add_owned(&b);
+        assert_ne!(again.data().as_ptr(), shared.data().as_ptr());
+        assert_eq!(
+            shared.data(),
+            expect.data(),
+            "a shared buffer is left alone"
+        );
+        assert_eq!(again.data(), expect.add(&b).data());
+        // Broadcasting falls back to a new tensor.
+        let row = Tensor::from_vec(vec![1.0, 2.0], &[1, 2]);
+        let m = Tensor::zeros(&[3, 2]).add_owned(&row);
+        assert_eq!(m.data(), &[1.0, 2.0, 1.0, 2.0, 1.0, 2.0]);
+    }
 
     #[test]
     fn broadcast_add_matches_manual_loop() {
