@@ -221,3 +221,19 @@ def test_custom_head_recipe_runs(dataset, tmp_path):
 
     # GT | RGB | GT sem | sem | diffuse | depth: six 32 px tiles.
     assert np.asarray(Image.open(sorted((out / "renders").glob("*.png"))[-1])).shape[1] == 6 * 32 + 5 * 2
+
+
+def test_loss_plot_takes_negative_losses(tmp_path):
+    """The self-predictive loss (a negative cosine similarity) and with it the total can be
+    negative: their panels are plotted on a linear scale, the others on a log scale, with no
+    warning."""
+    import warnings
+
+    log = tmp_path / "log.jsonl"
+    rows = [{"step": s, "loss/total": -0.1 * s, "loss/rgb": 1.0 / (s + 1), "loss/self-predictive": -0.5}
+            for s in range(1, 30)]
+    log.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        png = pretrain.plot_losses(log, tmp_path / "losses.png")
+    assert png is not None and png.stat().st_size > 0

@@ -184,7 +184,8 @@ def read_log(path) -> list[dict]:
 
 
 def plot_losses(log_path, png_path) -> Path | None:
-    """Every ``loss/*`` column of the JSON-lines log against the step (log scale)."""
+    """Every ``loss/*`` column of the JSON-lines log against the step (log scale where the
+    loss stays positive)."""
     rows = read_log(log_path)
     if not rows:
         return None
@@ -203,7 +204,10 @@ def plot_losses(log_path, png_path) -> Path | None:
         if len(v) >= n:
             smooth = np.convolve(v, np.ones(n) / n, mode="valid")
             ax.plot(steps[n - 1:], smooth, lw=1.5)
-        ax.set_yscale("log")
+        # Log scale unless the loss can be negative (the self-predictive loss is a negative
+        # cosine similarity, and with it the total).
+        if np.nanmin(v) > 0:
+            ax.set_yscale("log")
         ax.set_title(k[5:])
         ax.set_xlabel("step")
     fig.tight_layout()
