@@ -16,6 +16,16 @@ pub enum Transpose {
     Yes,
 }
 
+impl Transpose {
+    /// The shape `(rows, cols)` of an operand stored as `stored`, read this way.
+    pub(crate) fn dims(self, stored: (usize, usize)) -> (usize, usize) {
+        match self {
+            Transpose::No => stored,
+            Transpose::Yes => (stored.1, stored.0),
+        }
+    }
+}
+
 /// A row-major `rows x cols` view of `data`, transposed when asked.
 fn view(data: &[f32], rows: usize, cols: usize, t: Transpose) -> MatRef<'_, f32> {
     let m = MatRef::from_row_major_slice(data, rows, cols);
@@ -191,16 +201,8 @@ impl Tensor {
         );
         let (ar, ac) = last_two(self.shape());
         let (br, bc) = last_two(other.shape());
-        let (m, k) = if ta == Transpose::No {
-            (ar, ac)
-        } else {
-            (ac, ar)
-        };
-        let (k2, n) = if tb == Transpose::No {
-            (br, bc)
-        } else {
-            (bc, br)
-        };
+        let (m, k) = ta.dims((ar, ac));
+        let (k2, n) = tb.dims((br, bc));
         assert_eq!(
             k,
             k2,

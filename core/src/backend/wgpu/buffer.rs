@@ -187,16 +187,8 @@ impl GpuBuffer {
             b.device() == dev,
             "wgpu matmul: operands on different wgpu devices"
         );
-        let (m, k) = if ta == Transpose::No {
-            (ar, ac)
-        } else {
-            (ac, ar)
-        };
-        let (k2, n) = if tb == Transpose::No {
-            (br, bc)
-        } else {
-            (bc, br)
-        };
+        let (m, k) = ta.dims((ar, ac));
+        let (k2, n) = tb.dims((br, bc));
         assert_eq!(k, k2, "wgpu matmul of {m}x{k} by {k2}x{n}");
         assert_eq!(
             self.len(),
