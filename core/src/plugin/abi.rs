@@ -121,8 +121,9 @@ pub struct PluginVTable {
     pub describe: unsafe extern "C" fn(out: *const AbiSink) -> i32,
     /// Creates component `name` of `kind` from a JSON config, seeding its initialisation
     /// with `seed`; writes the instance to `*handle` and sends one JSON text describing it
-    /// (a head: `name, output_dim, view_dependent, detach_weights, target_key, weight`; an
-    /// aux loss: `name, weight`).
+    /// (a head: `name, output_dim, view_dependent, detach_weights, target_key, weight`, and
+    /// optionally `linear_tail` and `tail_is_input`, which older plugins omit; an aux loss:
+    /// `name, weight`; an agent: its `info`).
     pub create: unsafe extern "C" fn(
         kind: u32,
         name: AbiStr,
