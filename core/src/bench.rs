@@ -104,9 +104,3 @@ impl GemmProbe {
         2.0 * self.a.numel() as f64 * self.w.shape()[0] as f64 / best
     }
 }
-
-/// [`GemmProbe::flops_per_s`] of a fresh probe: the best of `repeats` after a warm-up.
-/// `snerl bench pretrain` divides a step's matmul FLOPs by it for the matmul-only time.
-pub fn gemm_flops_per_s(m: usize, k: usize, n: usize, repeats: usize) -> f64 {
-    GemmProbe::new(m, k, n).flops_per_s(repeats)
-}

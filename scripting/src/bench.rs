@@ -49,13 +49,6 @@ impl PyTrunkStep {
     }
 }
 
-/// The engine's matrix-product rate (FLOP/s) on `m x k` by `k x n`, best of `repeats`.
-#[pyfunction]
-#[pyo3(signature = (m, k, n, repeats=3))]
-fn gemm_flops_per_s(m: usize, k: usize, n: usize, repeats: usize) -> f64 {
-    snerl_core::bench::gemm_flops_per_s(m, k, n, repeats)
-}
-
 /// The engine's matrix-product rate on `m x k` by `k x n`, with operands made once (see
 /// `snerl_core::bench::GemmProbe`).
 #[pyclass(name = "GemmProbe", unsendable)]
@@ -77,6 +70,5 @@ impl PyGemmProbe {
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyTrunkStep>()?;
-    m.add_class::<PyGemmProbe>()?;
-    m.add_function(wrap_pyfunction!(gemm_flops_per_s, m)?)
+    m.add_class::<PyGemmProbe>()
 }

@@ -36,4 +36,4 @@ def test_pretrain_bench_counts_the_trunks_matmuls():
     # The feature head: affine, both its layers per ray.
     assert more - with_heads == 6 * (256 * 256 + 256 * 384) * 16
     assert 0 < with_heads < 2 * trunk.dense_flops
-    assert _snerl.gemm_flops_per_s(64, 64, 64, 1) > 1e6
+    assert _snerl.GemmProbe(64, 64, 64).flops_per_s(1) > 1e6
