@@ -107,7 +107,7 @@ impl Graph {
             .iter()
             .flat_map(|p| p.ops.values().cloned())
             .collect();
-        ops.sort_by(|a, b| (b.forward + b.backward).cmp(&(a.forward + a.backward)));
+        ops.sort_by_key(|o| std::cmp::Reverse(o.forward + o.backward));
         ops
     }
 
