@@ -4,6 +4,7 @@
 //! (`snerl bench pretrain` times the same step against PyTorch; this splits it up).
 use snerl_core::data::Dataset;
 use snerl_core::model::ModelConfig;
+use snerl_core::registry::{plugin_path, Registry};
 use snerl_core::train::{TrainConfig, Trainer};
 use std::time::Instant;
 
@@ -26,13 +27,21 @@ fn main() -> snerl_core::Result<()> {
         heads,
         ..Default::default()
     };
-    let mut trainer = Trainer::new(
+    // SNeRL's semantic and feature heads come from its plugins (SNERL_PLUGIN_PATH, as
+    // installed by scripting/setup.sh).
+    let mut registry = Registry::with_builtins();
+    let report = registry.load_plugins(&plugin_path(&[]));
+    for (lib, e) in &report.failed {
+        eprintln!("plugin {} failed to load: {e}", lib.display());
+    }
+    let mut trainer = Trainer::with_registry(
         model,
         TrainConfig {
             rays: 1024,
             ..Default::default()
         },
         ds,
+        &registry,
     )?;
     for it in 0..steps {
         let t0 = Instant::now();

@@ -32,6 +32,8 @@ pub mod render;
 pub mod rng;
 pub mod teacher;
 pub mod tensor;
+#[doc(hidden)]
+pub mod testing;
 pub mod train;
 
 pub use autograd::{Graph, Param, Var};

@@ -89,6 +89,10 @@ pub struct Registry {
     field_heads: BTreeMap<String, (Entry, FieldHeadFactory)>,
     aux_losses: BTreeMap<String, (Entry, AuxLossFactory)>,
     agents: BTreeMap<String, (Entry, AgentFactory)>,
+    /// Directories [`Registry::load_plugins`] searched, and the libraries that failed there
+    /// (named in the error for a component no one provides).
+    searched: Vec<PathBuf>,
+    failed: Vec<(PathBuf, String)>,
 }
 
 impl Registry {
@@ -97,11 +101,20 @@ impl Registry {
         Self::default()
     }
 
-    /// A registry with the built-in components: the `declarative` field head (its config
-    /// is a whole [`DeclarativeHeadSpec`]). Model parts registered by the trainer (e.g. the
-    /// RGB head) are added by their owners with [`Registry::register_field_head`].
+    /// A registry with the built-in components: the `rgb` field head
+    /// ([`crate::heads::rgb`]) and the `declarative` field head (its config is a whole
+    /// [`DeclarativeHeadSpec`]). Everything else comes from plugins or declarations.
     pub fn with_builtins() -> Self {
         let mut reg = Self::new();
+        reg.register_field_head(
+            Entry::built_in(
+                "rgb",
+                Kind::FieldHead,
+                "view-dependent colour 256 -> 256 -> [., PE(d)] -> 128 -> 3, sigmoid; MSE, weight 1",
+            ),
+            Rc::new(crate::heads::rgb::make_rgb),
+        )
+        .expect("empty registry");
         let factory: FieldHeadFactory = Rc::new(|config, rng| {
             let spec = DeclarativeHeadSpec::from_config(config, "declarative")?;
             Ok(Box::new(spec.build(rng)?) as Box<dyn FieldHead>)
@@ -187,10 +200,14 @@ impl Registry {
     /// fails is reported, not fatal.
     pub fn load_plugins(&mut self, dirs: &[PathBuf]) -> PluginLoadReport {
         let mut report = PluginLoadReport::default();
+        self.searched.extend(dirs.iter().cloned());
         for lib in crate::plugin::host::find_libraries(dirs) {
             match self.load_plugin(&lib) {
                 Ok(entries) => report.loaded.push((lib, entries)),
-                Err(e) => report.failed.push((lib, e)),
+                Err(e) => {
+                    self.failed.push((lib.clone(), e.to_string()));
+                    report.failed.push((lib, e))
+                }
             }
         }
         report
@@ -283,11 +300,21 @@ impl Registry {
 
     fn unknown(&self, name: &str, kind: Kind) -> Error {
         let known = self.names(kind);
-        Error::Unsupported(format!(
-            "unknown {} {name:?}; registered: [{}] (plugins load from SNERL_PLUGIN_PATH and snerl/plugins/; `snerl plugins` lists them)",
+        let searched: Vec<String> = self
+            .searched
+            .iter()
+            .map(|d| d.display().to_string())
+            .collect();
+        let mut message = format!(
+            "unknown {} {name:?}; registered: [{}]; plugin libraries were looked for in [{}] (SNERL_PLUGIN_PATH, then snerl/plugin_libs/, filled by scripting/setup.sh; `snerl plugins` lists what loads)",
             kind.as_str(),
-            known.join(", ")
-        ))
+            known.join(", "),
+            searched.join(", ")
+        );
+        for (lib, e) in &self.failed {
+            message += &format!("; {} failed to load: {e}", lib.display());
+        }
+        Error::Unsupported(message)
     }
 }
 

@@ -52,11 +52,45 @@ mod data {
         (dir, opened)
     }
 
-    /// Writes `ds`, opens it (must succeed) and validates it.
+    /// Writes `ds` and validates it ([`check_dir`]); asserts that nothing the report finds
+    /// gets through [`Dataset::open`] and [`Dataset::scene`]: opening fails with the first
+    /// problem, or (a bulk-content problem) every scene of that problem's shard is refused.
     fn report_of(ds: &SynthDataset, tag: &str) -> (TempDir, Report) {
-        let (dir, opened) = write_open(ds, tag);
-        let report = opened.unwrap().validate();
+        let dir = TempDir::new(tag);
+        ds.write(dir.path()).unwrap();
+        let report = check_dir(dir.path());
+        assert_refused(dir.path(), &report);
         (dir, report)
+    }
+
+    fn assert_refused(dir: &Path, report: &Report) {
+        let Some(first) = report.problems.first() else {
+            return;
+        };
+        match Dataset::open(dir) {
+            Err(e) => {
+                let e = e.to_string();
+                assert!(
+                    e.contains(&first.what()) && e.contains(&first.message),
+                    "{e} vs {first}"
+                );
+            }
+            Ok(ds) => {
+                let shard = ds
+                    .shards()
+                    .iter()
+                    .position(|s| s.path() == first.path)
+                    .unwrap();
+                for g in ds.shard_starts()[shard]..ds.shard_starts()[shard + 1] {
+                    let e = ds
+                        .scene(g)
+                        .err()
+                        .expect("a scene of a corrupt shard")
+                        .to_string();
+                    assert!(e.contains(&first.message), "{e} vs {first}");
+                }
+            }
+        }
     }
 
     fn open_err(ds: &SynthDataset, tag: &str) -> String {
@@ -401,7 +435,8 @@ mod data {
         edit_meta(dir.path(), |m| {
             m["shards"][1]["sha256"] = json!("ab".repeat(32))
         });
-        let report = Dataset::open(dir.path()).unwrap().validate();
+        let report = check_dir(dir.path());
+        assert_refused(dir.path(), &report);
         let p = single(&report);
         assert!(
             p.contains(SHARD1) && p.contains(": file: sha256 is ") && p.contains(&"ab".repeat(32)),
@@ -416,7 +451,8 @@ mod data {
         let n = bytes.len();
         bytes[n - 1] ^= 1;
         std::fs::write(&path, bytes).unwrap();
-        let report = Dataset::open(dir.path()).unwrap().validate();
+        let report = check_dir(dir.path());
+        assert_refused(dir.path(), &report);
         assert!(single(&report).contains("sha256"));
     }
 

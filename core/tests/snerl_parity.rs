@@ -27,6 +27,16 @@ const FIXTURE: &str = concat!(
 const RTOL: f32 = 1e-4;
 const FLOOR: f32 = 0.2;
 
+/// The fixture's name of a model parameter: the fixture names head parameters by branch
+/// (`coarse.heads.rgb...`); a coarse-only model's heads name theirs `heads.{name}...`.
+fn fixture_name(name: &str) -> String {
+    if name.starts_with("heads.") {
+        format!("coarse.{name}")
+    } else {
+        name.to_string()
+    }
+}
+
 fn tensor(st: &SafeTensors<'_>, name: &str) -> Tensor {
     let v = st
         .tensor(name)
@@ -138,11 +148,13 @@ fn snerl_loss_and_gradients_match_pytorch() {
         perturb: false,
         white_background: cfg["white_background"].as_bool().unwrap(),
     };
-    let model = SnerlModel::new(&config, &mut Rng::new(0)).expect("model");
+    let model =
+        SnerlModel::with_registry(&config, &snerl_core::testing::registry(), &mut Rng::new(0))
+            .expect("model");
 
     // Weights by name, both ways.
     let params = model.params();
-    let model_names: BTreeSet<String> = params.iter().map(|p| p.name().to_string()).collect();
+    let model_names: BTreeSet<String> = params.iter().map(|p| fixture_name(p.name())).collect();
     let fixture_names: BTreeSet<String> = cfg["param_order"]
         .as_array()
         .expect("param_order")
@@ -156,7 +168,7 @@ fn snerl_loss_and_gradients_match_pytorch() {
         "parameters the fixture lacks: {missing:?}; fixture parameters the model lacks: {extra:?}"
     );
     for p in &params {
-        p.set_value(tensor(&st, p.name()));
+        p.set_value(tensor(&st, &fixture_name(p.name())));
         p.zero_grad();
     }
 
@@ -214,7 +226,7 @@ fn snerl_loss_and_gradients_match_pytorch() {
                 &mut failures,
                 &format!("grad {}", p.name()),
                 &grad,
-                &tensor(&st, &format!("grad.{}", p.name())),
+                &tensor(&st, &format!("grad.{}", fixture_name(p.name()))),
             ),
             None => failures.push(format!("grad {}: none reached the parameter", p.name())),
         }

@@ -9,24 +9,19 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 
+use crate::errors::to_py;
+
 use numpy::{
     IntoPyArray, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn,
     PyUntypedArrayMethods,
 };
-use pyo3::exceptions::{PyAttributeError, PyOSError, PyValueError};
+use pyo3::exceptions::{PyAttributeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use snerl_core::components::{Agent, Encoder, Frames, Observation, Transition};
 use snerl_core::model::{ConvEncoder, EncoderConfig};
 use snerl_core::registry::Registry;
-use snerl_core::{Error, Graph, Rng, Tensor};
-
-fn to_py(e: Error) -> PyErr {
-    match e {
-        Error::Io { .. } => PyOSError::new_err(e.to_string()),
-        other => PyValueError::new_err(other.to_string()),
-    }
-}
+use snerl_core::{Graph, Rng, Tensor};
 
 fn slice<'a>(a: &'a PyReadonlyArray1<'_, f32>, what: &str) -> PyResult<&'a [f32]> {
     a.as_slice()

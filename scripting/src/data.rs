@@ -17,23 +17,9 @@ use pyo3::exceptions::{PyIndexError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 use snerl_core::data::{Dataset, Problem, RayBatch, RaySampler, SamplerConfig, TargetView};
-use snerl_core::{Error, Rng};
+use snerl_core::Rng;
 
-pyo3::create_exception!(
-    snerl._snerl,
-    DatasetError,
-    PyValueError,
-    "A dataset does not follow the format: the message names the file, the tensor or field, the index and what was expected."
-);
-
-/// The Python exception for an engine error (see the module docs).
-fn to_py(e: Error) -> PyErr {
-    match e {
-        Error::Invalid { .. } | Error::Io { .. } => DatasetError::new_err(e.to_string()),
-        Error::Plugin { .. } => PyRuntimeError::new_err(e.to_string()),
-        other => PyValueError::new_err(other.to_string()),
-    }
-}
+use crate::errors::dataset_to_py as to_py;
 
 /// `index` as an index into `0..len`, else `IndexError` naming `what`.
 fn index(index: i64, len: usize, what: &str) -> PyResult<usize> {
@@ -572,8 +558,24 @@ impl PySampler {
     }
 }
 
+/// Every problem of the dataset directory `path` (`snerl dataset check`): a list of dicts as
+/// `Dataset.validate()` returns; a directory that does not open is its one problem.
+#[pyfunction]
+fn validate_dataset<'py>(
+    py: Python<'py>,
+    path: std::path::PathBuf,
+) -> PyResult<Bound<'py, PyList>> {
+    let report = py.detach(|| snerl_core::data::check_dir(&path));
+    let items = report
+        .problems
+        .iter()
+        .map(|p| problem_dict(py, p))
+        .collect::<PyResult<Vec<_>>>()?;
+    PyList::new(py, items)
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    m.add("DatasetError", m.py().get_type::<DatasetError>())?;
+    m.add_function(wrap_pyfunction!(validate_dataset, m)?)?;
     m.add_class::<PyDataset>()?;
     m.add_class::<PySampler>()?;
     m.add_class::<PyRng>()?;

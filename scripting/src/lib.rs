@@ -6,6 +6,7 @@ use pyo3::prelude::*;
 mod agents;
 mod bench;
 mod data;
+mod errors;
 mod plugins;
 mod pretrain;
 mod teacher;
@@ -31,6 +32,7 @@ fn _snerl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     }
     m.add_function(wrap_pyfunction!(core_version, m)?)?;
     m.add_function(wrap_pyfunction!(num_threads, m)?)?;
+    errors::register(m)?;
     bench::register(m)?;
     data::register(m)?;
     teacher::register(m)?;

@@ -4,23 +4,17 @@
 //! Other bindings that build a model call [`registry`] to get the registry the user
 //! configured from Python (plugin directories and declared heads from `snerl.plugins`).
 
-use pyo3::exceptions::{PyKeyError, PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyKeyError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 use snerl_core::components::ComponentConfig;
 use snerl_core::registry::{DeclarativeHeadSpec, Entry, Kind, Origin, Registry};
-use snerl_core::{Error, Rng};
+use snerl_core::Rng;
 
-fn to_py(e: Error) -> PyErr {
-    match e {
-        Error::Plugin { .. } => PyRuntimeError::new_err(e.to_string()),
-        other => PyValueError::new_err(other.to_string()),
-    }
-}
+use crate::errors::to_py;
 
 fn parse_json(text: &str, what: &str) -> PyResult<ComponentConfig> {
-    snerl_core::registry::parse_config_text(text, what)
-        .map_err(|e| PyValueError::new_err(e.to_string()))
+    snerl_core::registry::parse_config_text(text, what).map_err(to_py)
 }
 
 fn entry_dict<'py>(py: Python<'py>, e: &Entry) -> PyResult<Bound<'py, PyDict>> {

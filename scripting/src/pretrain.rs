@@ -8,23 +8,15 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
+use crate::errors::to_py;
+
 use numpy::{IntoPyArray, PyArray1, PyArrayMethods};
-use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use snerl_core::data::Dataset;
-use snerl_core::model::RegistryComponents;
 use snerl_core::registry::Registry;
 use snerl_core::tensor::Tensor;
 use snerl_core::train::{self, Trainer};
-use snerl_core::Error;
-
-fn to_py(e: Error) -> PyErr {
-    match e {
-        Error::Invalid { .. } | Error::Io { .. } => PyValueError::new_err(e.to_string()),
-        _ => PyRuntimeError::new_err(e.to_string()),
-    }
-}
 
 /// Built-ins, plugins (on `SNERL_PLUGIN_PATH`, in `plugin_dirs` and beside the package) and
 /// the heads declared with `snerl.plugins.register_head`.
@@ -65,12 +57,10 @@ impl PyTrainer {
         train_config: &str,
         plugin_dirs: Vec<PathBuf>,
     ) -> PyResult<Self> {
-        let (model, config) = train::parse_configs(model_config, train_config)
-            .map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let (model, config) = train::parse_configs(model_config, train_config).map_err(to_py)?;
         let ds = Dataset::open(&dataset).map_err(to_py)?;
         let reg = registry(py, plugin_dirs)?;
-        let trainer =
-            Trainer::with_factory(model, config, ds, &RegistryComponents(&reg)).map_err(to_py)?;
+        let trainer = Trainer::with_registry(model, config, ds, &reg).map_err(to_py)?;
         Ok(PyTrainer {
             trainer,
             _registry: reg,
@@ -78,9 +68,8 @@ impl PyTrainer {
     }
 
     /// Where the model's components come from: one dict per head and auxiliary loss of the
-    /// model config, `{name, kind, origin, path}` (`origin` "built-in", "built-in fallback"
-    /// (a head no registry entry provides, built by the engine), "declarative" or "plugin";
-    /// `path` the plugin library, else None).
+    /// model config, `{name, kind, origin, path}` (`origin` "built-in", "declarative" or
+    /// "plugin"; `path` the plugin library, else None).
     #[getter]
     fn components(&self) -> Vec<BTreeMap<String, Option<String>>> {
         use snerl_core::registry::{Kind, Origin};
@@ -96,8 +85,7 @@ impl PyTrainer {
             for c in configs {
                 let name = named(c);
                 let (origin, path) = match self._registry.entry(&name, kind) {
-                    _ if kind == Kind::FieldHead && name == "rgb" => ("built-in".to_string(), None),
-                    None => ("built-in fallback".to_string(), None),
+                    None => ("unregistered".to_string(), None), // not reached: the model was built from this registry
                     Some(e) => match &e.origin {
                         Origin::BuiltIn => ("built-in".to_string(), None),
                         Origin::Declarative => ("declarative".to_string(), None),
@@ -128,8 +116,7 @@ impl PyTrainer {
     ) -> PyResult<Self> {
         let ds = Dataset::open(&dataset).map_err(to_py)?;
         let reg = registry(py, plugin_dirs)?;
-        let trainer = Trainer::resume_with_factory(&checkpoint, ds, &RegistryComponents(&reg))
-            .map_err(to_py)?;
+        let trainer = Trainer::resume_with_registry(&checkpoint, ds, &reg).map_err(to_py)?;
         Ok(PyTrainer {
             trainer,
             _registry: reg,
@@ -247,7 +234,7 @@ fn render_checkpoint<'py>(
     let reg = registry(py, plugin_dirs)?;
     let ck = snerl_core::checkpoint::Checkpoint::load(&checkpoint).map_err(to_py)?;
     let (_, tc) = train::checkpoint_configs(&ck).map_err(to_py)?;
-    let model = train::load_model(&checkpoint, &RegistryComponents(&reg)).map_err(to_py)?;
+    let model = train::load_model(&checkpoint, &reg).map_err(to_py)?;
     maps_to_dict(
         py,
         train::render_view(&model, &ds, scene, view, tc.input_views, chunk).map_err(to_py)?,

@@ -10,15 +10,13 @@ use pyo3::types::PyDict;
 use snerl_core::components::Teacher;
 use std::collections::BTreeMap;
 
+use crate::errors::to_py;
+
 use snerl_core::teacher::{
     DinoConfig, DinoTeacher, Facet, PosInterp, Vit, IMAGENET_MEAN, IMAGENET_STD, REFERENCE_MEAN,
     REFERENCE_STD,
 };
-use snerl_core::{Error, Tensor};
-
-fn to_py(e: Error) -> PyErr {
-    PyValueError::new_err(e.to_string())
-}
+use snerl_core::Tensor;
 
 /// A frozen DINO ViT read out the SNeRL way (docs/teacher.md): images in [0, 1] -> features
 /// on the token grid. `arch`: `dino_vits8`, `dino_vits16` or `tiny` (the test network);

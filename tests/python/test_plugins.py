@@ -48,7 +48,7 @@ def test_plugins_on_snerl_plugin_path_and_a_refused_abi(monkeypatch):
     info = reg.describe("depth", json.dumps({"input_dim": 8, "hidden": 4}))
     assert info["output_dim"] == 1 and info["target_key"] == "depth" and info["detach_weights"] is False
     assert [n for n, _ in info["params"]] == ["heads.depth.hidden.weight", "heads.depth.hidden.bias", "heads.depth.out.weight", "heads.depth.out.bias"]
-    with pytest.raises(RuntimeError, match="told to panic in create"):
+    with pytest.raises(_snerl.PluginError, match="told to panic in create"):
         reg.load_plugin(str(_lib("snerl_test_panicky")))
         reg.describe("panicky", json.dumps({"panic_in": "create"}))
     # The host goes on.

@@ -168,23 +168,19 @@ def test_trainer_from_python_uses_the_installed_plugins(dataset, tmp_path, monke
     assert all(np.isfinite(r["loss/semantic"]) for r in rows)
 
 
-def test_missing_plugin_component_is_a_clear_error_unless_fallback_allowed(dataset, monkeypatch, capsys):
+def test_missing_plugin_component_is_a_clear_error(dataset, monkeypatch):
+    from snerl.errors import InputError
+
     monkeypatch.delenv("SNERL_PLUGIN_PATH", raising=False)
     cfg = dict(pretrain.model_config(dataset, size="tiny", features=False), aux=[{"name": "no-such-aux"}])
-    with pytest.raises(RuntimeError) as e:
+    with pytest.raises(InputError) as e:
         pretrain.make_trainer(dataset, cfg, {"rays": 64})
     msg = str(e.value)
-    assert "aux_loss 'no-such-aux'" in msg and str(PLUGIN_LIBS) in msg and "allow_fallback" in msg
-    t, model = pretrain.make_trainer(dataset, dict(cfg, allow_fallback=True), {"rays": 64})
-    assert model["aux"] == [] and "allow_fallback" not in model
-    assert "no-such-aux" in capsys.readouterr().out
-    # With no plugins at all, the semantic head is looked for too.
+    assert 'unknown aux_loss "no-such-aux"' in msg and str(PLUGIN_LIBS) in msg, msg
+    # With no plugins at all, the semantic head is looked for too: no built-in stands in.
     monkeypatch.setattr("snerl.plugins.plugin_dirs", lambda: [])
-    with pytest.raises(RuntimeError, match="field_head 'semantic'"):
+    with pytest.raises(InputError, match='unknown field_head "semantic"; registered: \\[declarative, rgb\\]'):
         pretrain.make_trainer(dataset, pretrain.model_config(dataset, size="tiny", aux=False, features=False), {"rays": 64})
-    t, _ = pretrain.make_trainer(dataset, pretrain.model_config(dataset, size="tiny", aux=False, features=False),
-                                 {"rays": 64}, allow_fallback=True)
-    assert {c["name"]: c["origin"] for c in t.components}["semantic"] == "built-in fallback"
 
 
 def test_a_python_registered_head_trains(dataset, tmp_path):

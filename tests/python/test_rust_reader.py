@@ -166,8 +166,14 @@ def test_flipped_byte_is_a_checksum_problem_naming_the_shard(collected, tmp_path
     with pytest.raises(_snerl.DatasetError, match="sha256") as e:
         _snerl.Dataset(str(root)).check()
     assert str(shard) in str(e.value)
-    # The Python validator agrees on which file is broken.
     assert any(meta["shards"][1]["file"] in str(i) for i in validate(root))
+    # It opens (the checksum is read when a shard is first used), but no scene of the shard
+    # can be read; the other shard's can.
+    ds = _snerl.Dataset(str(root))
+    first = ds.num_scenes - STEPS
+    with pytest.raises(_snerl.DatasetError, match="sha256"):
+        ds.rgb(first, 0)
+    assert ds.rgb(0, 0).shape == (SIZE, SIZE, 3)
 
 
 def test_nan_pose_written_by_the_python_writer_is_named(collected, tmp_path):
@@ -181,7 +187,7 @@ def test_nan_pose_written_by_the_python_writer_is_named(collected, tmp_path):
         if i == 1:
             t["cam_to_world"][2, 1, 0, 3] = np.nan  # shard 1, scene 2, view 1
         writer.write_episode(int(t["episode"][0]), t)
-    problems = _snerl.Dataset(str(root)).validate()
+    problems = _snerl.validate_dataset(str(root))
     assert len(problems) == 1, problems
     (p,) = problems
     assert Path(p["path"]) == root / src.shards[1]["file"]
@@ -189,8 +195,9 @@ def test_nan_pose_written_by_the_python_writer_is_named(collected, tmp_path):
     assert (p["scene"], p["global_scene"], p["view"]) == (2, STEPS + 2, 1)
     assert "finite" in p["message"] and "nan" in p["message"].lower()
     assert "cam_to_world[scene 2 (dataset scene 5), view 1]" in p["text"]
-    with pytest.raises(_snerl.DatasetError, match="cam_to_world"):
-        _snerl.Dataset(str(root)).check()
+    # Opening refuses it: the pose is checked where the data enters.
+    with pytest.raises(_snerl.DatasetError, match=r"cam_to_world\[scene 2 \(dataset scene 5\), view 1\]"):
+        _snerl.Dataset(str(root))
 
 
 # ------------------------------------------------------------------------------ rays
@@ -289,18 +296,17 @@ def test_sampler_options_and_errors(ds):
 
 # ------------------------------------------------------------------------------ CLI
 
-def test_cli_check_reports_both_validators(collected, tmp_path, capsys):
+def test_cli_check_reports_every_problem(collected, tmp_path, capsys):
     from snerl.cli import main
 
     assert main(["dataset", "check", str(collected)]) == 0
     out = capsys.readouterr().out
-    assert f"{collected}: ok (2 shards, 6 scenes" in out
-    assert f"{collected}: rust reader: ok (2 shards, 6 scenes, checksums match)" in out
+    assert f"{collected}: ok (2 shards, 6 scenes, checksums match)" in out
     root = _copy(collected, tmp_path / "ds")
     meta = json.loads((root / "meta.json").read_text())
     meta["shards"][0]["sha256"] = "0" * 64
     (root / "meta.json").write_text(json.dumps(meta))
     assert main(["dataset", "check", str(root)]) == 1
     err = capsys.readouterr().err
-    assert f"rust reader: {root / meta['shards'][0]['file']}: file: sha256 is" in err
-    assert f"{root}: rust reader: 1 problem(s)" in err
+    assert f"{root}/{meta['shards'][0]['file']}: file: sha256 is" in err
+    assert f"{root}: 1 problem(s)" in err

@@ -126,19 +126,19 @@ def drop(name):
 
 
 BROKEN = [  # (breakage, tensor/field named, index named or None, words in the message)
-    (set_at("cam_to_world", (3, 1, 0, 3), np.nan), "cam_to_world", [3, 1], "non-finite"),
+    (set_at("cam_to_world", (3, 1, 0, 3), np.nan), "cam_to_world", [3, 1], "expected finite values, found NaN at [0][3]"),
     (set_at("cam_to_world", (2, 0, 0, 1), 0.5), "cam_to_world", [2, 0], "orthonormal"),
     (set_at("cam_to_world", (1, 1, 3, 0), 0.2), "cam_to_world", [1, 1], "last row"),
-    (set_at("semantic", (4, 1, 2, 3), 9), "semantic", [4, 1, 2, 3], "class id 9 >= "),
-    (set_at("intrinsics", (0, 1, 0, 1), 2.0), "intrinsics", [0, 1], "fx,0,cx"),
-    (set_at("state", (2, 5), np.inf), "state", [2, 5], "non-finite"),
-    (set_at("action", (1, 0), np.nan), "action", [1, 0], "non-finite"),
+    (set_at("semantic", (4, 1, 2, 3), 9), "semantic", [4, 1], "class id 9 at pixel (u=3, v=2) is not < "),
+    (set_at("intrinsics", (0, 1, 0, 1), 2.0), "intrinsics", [0, 1], "expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]"),
+    (set_at("state", (2, 5), np.inf), "state", [2], "expected finite values, found inf at element 5"),
+    (set_at("action", (1, 0), np.nan), "action", [1], "expected finite values, found NaN at element 0"),
     (set_at("success", 3, 2), "success", [3], "0 or 1"),
     (set_at("step", 2, 7), "step", [2], "expected 2"),
     (set_at("episode", 4, 0), "episode", [4], "expected 1"),
     (set_tensor("rgb", lambda a: a[:, :, :-1]), "rgb", None, "expected shape [5, 2, 8, 10, 3]"),
     (set_tensor("reward", lambda a: a.astype(np.float64)), "reward", None, "expected dtype"),
-    (drop("semantic"), "semantic", None, "tensor missing"),
+    (drop("semantic"), "semantic", None, "tensor is missing"),
     (set_tensor("extra", lambda a: None), "extra", None, "unexpected tensor"),
 ]
 
@@ -163,17 +163,18 @@ def test_checksum_and_missing_file_errors(dataset):
     data = bytearray(path.read_bytes())
     data[-1] ^= 0xFF
     path.write_bytes(bytes(data))
-    (dataset / shard_name(1)).unlink()
     issues = {(i.file, i.field): i.message for i in validate(dataset)}
-    assert "meta.json says" in issues[(shard_name(0), "sha256")]
-    assert "missing" in issues[(shard_name(1), "file")]
+    assert "meta.json shards[0].sha256 expects" in issues[(shard_name(0), "file")]
+    (dataset / shard_name(1)).unlink()
+    (issue,) = validate(dataset)
+    assert issue.file == shard_name(1) and "No such file" in issue.message
 
 
 @pytest.mark.parametrize("edit,field,words", [
     (lambda m: m.pop("classes"), "classes", "missing"),
-    (lambda m: m.update(num_views="2"), "num_views", "expected int"),
-    (lambda m: m.update(near=2.0), "near/far", "0 < near < far"),
-    (lambda m: m["cameras"].update(names=["a"]), "cameras.names", "num_views=2"),
+    (lambda m: m.update(num_views="2"), "num_views", "expected a non-negative integer"),
+    (lambda m: m.update(near=2.0), "far", "expected a finite number > near"),
+    (lambda m: m["cameras"].update(names=["a"]), "cameras.names", "expected num_views = 2 names"),
     (lambda m: m.update(episodes=1), "shards", "2 shards listed"),
 ])
 def test_meta_errors(dataset, edit, field, words):
@@ -190,4 +191,4 @@ def test_not_a_dataset(tmp_path):
     (tmp_path / "meta.json").write_text("{nope")
     assert "not valid JSON" in str(validate(tmp_path)[0])
     (tmp_path / "meta.json").write_text(json.dumps({"format": "other"}))
-    assert "'format'" in str(validate(tmp_path)[0])
+    assert 'format: expected "snerl-dataset"' in str(validate(tmp_path)[0])

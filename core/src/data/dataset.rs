@@ -1,6 +1,7 @@
 //! [`Dataset`]: `meta.json` plus every listed shard, memory-mapped, with a global scene index.
 
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 use super::meta::Meta;
 use super::rays::{Camera, Ray, Rays};
@@ -15,8 +16,10 @@ pub type Mat3 = [[f32; 3]; 3];
 /// A dataset directory in format v1 (docs/datasets.md), opened for reading.
 ///
 /// Scenes are numbered globally `0..num_scenes()` in the order of `meta.json`'s `shards`.
-/// [`Dataset::open`] checks the structure (meta fields, tensor presence, dtypes, shapes);
-/// [`Dataset::validate`] checks the content (checksums, poses, intrinsics, labels, indices).
+/// Nothing invalid is read: [`Dataset::open`] checks the structure and every small tensor
+/// (poses, intrinsics, state, indices); the first access to a shard's scenes
+/// ([`Dataset::scene`] and everything built on it) checks that shard's checksum, class ids
+/// and features once. [`Dataset::validate`] runs every check and lists every problem.
 #[derive(Debug)]
 pub struct Dataset {
     dir: PathBuf,
@@ -24,6 +27,9 @@ pub struct Dataset {
     shards: Vec<Shard>,
     /// `starts[i]` = global index of shard i's first scene; `starts[len]` = num_scenes.
     starts: Vec<usize>,
+    /// Per shard: the first problem of its bulk content (checksum, class ids, features), once
+    /// checked ([`Dataset::verify_shard`]).
+    verified: Vec<OnceLock<Option<super::validate::Problem>>>,
 }
 
 /// Where a global scene lives.
@@ -36,11 +42,22 @@ pub struct SceneLocation {
 }
 
 impl Dataset {
-    /// Opens `dir`: reads `meta.json`, maps every listed shard and checks that each has the
-    /// tensors of docs/datasets.md with the right dtypes and shapes (`n` from the shard entry;
-    /// `V`, `H`, `W`, `S`, `A` from meta), `semantic` iff `has_semantic`, and `features` iff
-    /// meta `features` is set. Shards not listed in `meta.json` are ignored.
+    /// Opens `dir` for reading: [`Dataset::open_unchecked`], then the checks of
+    /// [`Dataset::index_report`] (every pose, intrinsics matrix, state, action, reward, success
+    /// flag and episode/step index; cheap: a few bytes per view). The error names the first
+    /// problem's file, tensor, scene and view, and how many more there are.
     pub fn open(dir: impl AsRef<Path>) -> Result<Dataset> {
+        let ds = Self::open_unchecked(dir)?;
+        ds.index_report().into_first_error()?;
+        Ok(ds)
+    }
+
+    /// Opens `dir` checking only its structure, to report on it ([`Dataset::validate`]):
+    /// reads `meta.json`, maps every listed shard and checks that each has the tensors of
+    /// docs/datasets.md with the right dtypes and shapes (`n` from the shard entry; `V`, `H`,
+    /// `W`, `S`, `A` from meta), `semantic` iff `has_semantic`, and `features` iff meta
+    /// `features` is set. Shards not listed in `meta.json` are ignored.
+    pub fn open_unchecked(dir: impl AsRef<Path>) -> Result<Dataset> {
         let dir = dir.as_ref().to_path_buf();
         let meta_path = dir.join("meta.json");
         if !meta_path.is_file() && dir.is_dir() {
@@ -63,12 +80,27 @@ impl Dataset {
             shards.push(shard);
         }
         starts.push(total);
+        let verified = shards.iter().map(|_| OnceLock::new()).collect();
         Ok(Dataset {
             dir,
             meta,
             shards,
             starts,
+            verified,
         })
+    }
+
+    /// Checks shard `shard`'s bulk content ([`Dataset::content_problems`]: checksum, class
+    /// ids, finite features) the first time it is asked, and returns the first problem found
+    /// as an error on every call. [`Dataset::scene`] calls it, so no scene of a corrupt shard
+    /// reaches a sampler or a trainer.
+    pub fn verify_shard(&self, shard: usize) -> Result<()> {
+        let first =
+            self.verified[shard].get_or_init(|| self.content_problems(shard).into_iter().next());
+        match first {
+            None => Ok(()),
+            Some(p) => Err(p.to_error()),
+        }
     }
 
     /// The dataset directory.
@@ -177,9 +209,11 @@ impl Dataset {
         })
     }
 
-    /// A view of global scene `scene`.
+    /// A view of global scene `scene`; an error when its shard's content is corrupt
+    /// ([`Dataset::verify_shard`]).
     pub fn scene(&self, scene: usize) -> Result<Scene<'_>> {
         let loc = self.locate(scene)?;
+        self.verify_shard(loc.shard)?;
         Ok(Scene {
             ds: self,
             index: scene,

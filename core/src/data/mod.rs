@@ -1,10 +1,13 @@
 //! Reading snerl datasets (format v1, see docs/datasets.md): memory-mapped shards,
 //! validation, and the ray sampler used in pretraining.
 //!
-//! - [`Dataset::open`] reads `meta.json` ([`Meta`]), maps every listed shard ([`Shard`]) and
-//!   checks tensor presence, dtypes and shapes; accessors give zero-copy views per scene/view.
-//! - [`Dataset::validate`] checks content (checksums, poses, intrinsics, labels, indices) and
-//!   returns a [`Report`] of every [`Problem`], each naming file, tensor and (scene, view).
+//! - [`Dataset::open`] reads `meta.json` ([`Meta`]), maps every listed shard ([`Shard`]),
+//!   checks tensor presence, dtypes and shapes and every small tensor (poses, intrinsics,
+//!   indices); the first use of a shard's scenes checks its checksum and class ids. Accessors
+//!   give zero-copy views per scene/view.
+//! - [`Dataset::validate`] (and [`check_dir`], for a directory that may not even open) runs
+//!   every check and returns a [`Report`] of every [`Problem`], each naming file, tensor and
+//!   (scene, view). It is the one validator: Python's `snerl dataset check` calls it.
 //! - [`rays`]: the camera convention ([`Camera`], [`camera_ray`], [`project`]) and the
 //!   pretraining [`RaySampler`] producing [`RayBatch`]es, drawing from the engine's
 //!   [`crate::Rng`] (through the [`RandomSource`] trait).
@@ -25,4 +28,4 @@ pub use rays::{
     RaySampler, Rays, SamplerConfig, SplitMix64, TargetView,
 };
 pub use shard::{f16_to_f32, f32_to_f16, Dtype, Shard, TensorInfo};
-pub use validate::{Problem, Report};
+pub use validate::{check_dir, Problem, Report};

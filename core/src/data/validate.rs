@@ -67,6 +67,19 @@ impl Problem {
         }
     }
 
+    /// The problem an error of opening a dataset describes (its file and field).
+    pub fn from_error(e: Error) -> Problem {
+        match e {
+            Error::Invalid {
+                path,
+                what,
+                message,
+            } => Problem::whole(path, what, message),
+            Error::Io { path, source } => Problem::whole(path, "file", source.to_string()),
+            other => Problem::whole(PathBuf::new(), "dataset", other.to_string()),
+        }
+    }
+
     /// As an [`Error::Invalid`].
     pub fn to_error(&self) -> Error {
         Error::invalid(&self.path, self.what(), &self.message)
@@ -98,6 +111,24 @@ pub struct Report {
 impl Report {
     pub fn is_ok(&self) -> bool {
         self.problems.is_empty()
+    }
+
+    /// `Ok(())` when there is no problem, else the first problem's error on one line, with
+    /// how many more there are and the command that lists them.
+    pub fn into_first_error(self) -> Result<()> {
+        let Some(first) = self.problems.first() else {
+            return Ok(());
+        };
+        let more = self.problems.len() - 1;
+        if more == 0 {
+            return Err(first.to_error());
+        }
+        let message = format!(
+            "{} (and {more} more problems: `snerl dataset check {}` lists them)",
+            first.message,
+            self.dir.display()
+        );
+        Err(Error::invalid(&first.path, first.what(), message))
     }
 
     /// `Ok(())` when there is no problem; the problem's error when there is one; otherwise an
@@ -198,6 +229,21 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
     h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// Every problem of the dataset directory `dir`, as `snerl dataset check` reports them: a
+/// structure that cannot be opened ([`Dataset::open_unchecked`]: meta.json, a missing shard,
+/// a tensor of the wrong shape) is the one problem reported; otherwise [`Dataset::validate`].
+pub fn check_dir(dir: &Path) -> Report {
+    match Dataset::open_unchecked(dir) {
+        Ok(ds) => ds.validate(),
+        Err(e) => Report {
+            problems: vec![Problem::from_error(e)],
+            shards_checked: 0,
+            scenes_checked: 0,
+            dir: dir.to_path_buf(),
+        },
+    }
+}
+
 /// The episode number in a shard file name `.../episode-00042.safetensors`, if it has one.
 fn episode_from_name(file: &str) -> Option<i64> {
     let name = file.rsplit(['/', '\\']).next()?;
@@ -210,23 +256,33 @@ fn episode_from_name(file: &str) -> Option<i64> {
 }
 
 impl Dataset {
-    /// Checks the content of every shard (in parallel) and returns all problems found:
-    /// - sha256 of each file against `meta.json` (streamed from the mapping);
+    /// Checks everything (shards in parallel) and returns all problems found: those of
+    /// [`Dataset::index_report`] and of [`Dataset::content_problems`].
+    pub fn validate(&self) -> Report {
+        let mut report = self.index_report();
+        let content: Vec<Vec<Problem>> = (0..self.shards().len())
+            .into_par_iter()
+            .map(|i| self.content_problems(i))
+            .collect();
+        report.problems.extend(content.into_iter().flatten());
+        report
+    }
+
+    /// The checks [`Dataset::open`] runs, on the small tensors of every shard:
     /// - `cam_to_world`: finite, last row `0 0 0 1`, rotation orthonormal and `det = +1`
     ///   (within [`ROTATION_TOLERANCE`]);
     /// - `intrinsics`: finite, `fx, fy > 0`, zero skew, last row `0 0 1`, principal point inside
     ///   the image;
-    /// - `semantic`: class ids `< classes.len()`;
-    /// - `state`, `action`, `reward`, `features` finite; `success` 0 or 1;
+    /// - `state`, `action`, `reward` finite; `success` 0 or 1;
     /// - `episode`: one value per shard, equal to the number in the file name
     ///   (`episode-NNNNN.safetensors`) and to the header metadata `episode`, distinct across
     ///   shards and increasing in `meta.json` order; `step[i] = i`;
     /// - no tensor other than those of docs/datasets.md (as announced by meta);
     /// - meta: no more shards listed than `episodes`.
-    pub fn validate(&self) -> Report {
+    pub fn index_report(&self) -> Report {
         let per_shard: Vec<(Vec<Problem>, Option<i32>)> = (0..self.shards().len())
             .into_par_iter()
-            .map(|i| self.validate_shard(i))
+            .map(|i| self.index_problems(i))
             .collect();
         let mut problems = Vec::new();
         let mut episodes: Vec<(i32, usize)> = Vec::new();
@@ -282,8 +338,9 @@ impl Dataset {
         }
     }
 
-    /// Problems of shard `i`, and its episode index when it has a single one.
-    fn validate_shard(&self, i: usize) -> (Vec<Problem>, Option<i32>) {
+    /// [`Dataset::index_report`]'s problems of shard `i`, and its episode index when it has a
+    /// single one.
+    fn index_problems(&self, i: usize) -> (Vec<Problem>, Option<i32>) {
         let shard = &self.shards()[i];
         let entry = &self.meta().shards[i];
         let mut c = Collector {
@@ -295,20 +352,6 @@ impl Dataset {
         let n = entry.scenes;
         let v = self.num_views();
         let (h, w) = self.image_size();
-
-        shard.advise_sequential();
-        let sha = sha256_hex(shard.bytes());
-        if sha != entry.sha256 {
-            c.push(
-                "file",
-                None,
-                None,
-                format!(
-                    "sha256 is {sha}, meta.json shards[{i}].sha256 expects {}",
-                    entry.sha256
-                ),
-            );
-        }
 
         // Shapes were checked at open, so the typed views below cannot fail.
         if let Ok(poses) = shard.f32("cam_to_world") {
@@ -327,34 +370,6 @@ impl Dataset {
                     let k = &ks[(s * v + view) * 9..][..9];
                     if let Some(msg) = intrinsics_problem(k, h, w) {
                         c.push("intrinsics", Some(s), Some(view), msg);
-                    }
-                }
-            }
-        }
-        if self.has_semantic() {
-            if let Ok(sem) = shard.u8("semantic") {
-                let classes = self.num_classes();
-                for s in 0..n {
-                    for view in 0..v {
-                        let img = &sem[(s * v + view) * h * w..][..h * w];
-                        let mut bad = img
-                            .iter()
-                            .enumerate()
-                            .filter(|(_, &id)| id as usize >= classes);
-                        if let Some((first, &id)) = bad.next() {
-                            let more = bad.count();
-                            c.push(
-                                "semantic",
-                                Some(s),
-                                Some(view),
-                                format!(
-                                    "class id {id} at pixel (u={}, v={}) is not < {classes} (number of classes){}",
-                                    first % w,
-                                    first / w,
-                                    if more > 0 { format!("; {more} more pixels out of range") } else { String::new() }
-                                ),
-                            );
-                        }
                     }
                 }
             }
@@ -395,28 +410,6 @@ impl Dataset {
                 }
             }
         }
-        if let Some((gh, gw, ch)) = self.features_shape() {
-            if let Ok(x) = shard.f16_bits("features") {
-                let per = gh * gw * ch;
-                for s in 0..n {
-                    for view in 0..v {
-                        let f = &x[(s * v + view) * per..][..per];
-                        if let Some(j) = f.iter().position(|&h| !f16_is_finite(h)) {
-                            c.push(
-                                "features",
-                                Some(s),
-                                Some(view),
-                                format!(
-                                    "expected finite values, found {} at element {j}",
-                                    super::shard::f16_to_f32(f[j])
-                                ),
-                            );
-                        }
-                    }
-                }
-            }
-        }
-
         if let Some(f) = shard.metadata().get("format") {
             if f != super::meta::FORMAT {
                 c.push(
@@ -447,6 +440,90 @@ impl Dataset {
 
         let episode = self.check_indices(shard, &entry.file, &mut c);
         (c.finish(), episode)
+    }
+
+    /// The checks of a shard's bulk content, which read the whole file (run once per shard by
+    /// [`Dataset::verify_shard`] before its scenes are used, and by [`Dataset::validate`]):
+    /// sha256 against `meta.json` (streamed from the mapping); `semantic` class ids
+    /// `< classes.len()`; `features` finite.
+    pub fn content_problems(&self, i: usize) -> Vec<Problem> {
+        let shard = &self.shards()[i];
+        let entry = &self.meta().shards[i];
+        let mut c = Collector {
+            path: shard.path(),
+            start: self.shard_starts()[i],
+            out: Vec::new(),
+            counts: Vec::new(),
+        };
+        let n = entry.scenes;
+        let v = self.num_views();
+        let (h, w) = self.image_size();
+
+        shard.advise_sequential();
+        let sha = sha256_hex(shard.bytes());
+        if sha != entry.sha256 {
+            c.push(
+                "file",
+                None,
+                None,
+                format!(
+                    "sha256 is {sha}, meta.json shards[{i}].sha256 expects {}",
+                    entry.sha256
+                ),
+            );
+        }
+
+        if self.has_semantic() {
+            if let Ok(sem) = shard.u8("semantic") {
+                let classes = self.num_classes();
+                for s in 0..n {
+                    for view in 0..v {
+                        let img = &sem[(s * v + view) * h * w..][..h * w];
+                        let mut bad = img
+                            .iter()
+                            .enumerate()
+                            .filter(|(_, &id)| id as usize >= classes);
+                        if let Some((first, &id)) = bad.next() {
+                            let more = bad.count();
+                            c.push(
+                                "semantic",
+                                Some(s),
+                                Some(view),
+                                format!(
+                                    "class id {id} at pixel (u={}, v={}) is not < {classes} (number of classes){}",
+                                    first % w,
+                                    first / w,
+                                    if more > 0 { format!("; {more} more pixels out of range") } else { String::new() }
+                                ),
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        if let Some((gh, gw, ch)) = self.features_shape() {
+            if let Ok(x) = shard.f16_bits("features") {
+                let per = gh * gw * ch;
+                for s in 0..n {
+                    for view in 0..v {
+                        let f = &x[(s * v + view) * per..][..per];
+                        if let Some(j) = f.iter().position(|&h| !f16_is_finite(h)) {
+                            c.push(
+                                "features",
+                                Some(s),
+                                Some(view),
+                                format!(
+                                    "expected finite values, found {} at element {j}",
+                                    super::shard::f16_to_f32(f[j])
+                                ),
+                            );
+                        }
+                    }
+                }
+            }
+        }
+
+        c.finish()
     }
 
     fn check_indices(&self, shard: &Shard, file: &str, c: &mut Collector<'_>) -> Option<i32> {

@@ -1,7 +1,9 @@
-//! Field heads shipped with the core. [`declarative`]: heads described by data (name, layer
-//! sizes, activation, loss), registered at run time, e.g. from Python.
+//! Field heads shipped with the core, found by name through the registry like plugin heads:
+//! [`rgb`], the view-dependent colour head every model has; [`declarative`], heads described
+//! by data (name, layer sizes, activation, loss), registered at run time, e.g. from Python.
 
 pub mod declarative;
+pub mod rgb;
 
 use crate::autograd::{Graph, Var};
 use crate::nn::Linear;
@@ -32,7 +34,6 @@ mod tests {
     use super::declarative::DeclarativeHeadSpec;
     use crate::autograd::Graph;
     use crate::components::FieldHead;
-    use crate::model::heads::{HeadLoss, LinearHead};
     use crate::rng::Rng;
 
     /// Compositing the output (`sum_s w_s out_s`) and projecting the composited hidden
@@ -109,22 +110,6 @@ mod tests {
             (Some(8), true)
         );
         tail_matches_per_sample_output(&affine);
-        let builtin = LinearHead::new(
-            "semantic",
-            "heads",
-            "semantic",
-            8,
-            5,
-            HeadLoss::CrossEntropy,
-            0.004,
-            true,
-            &mut rng,
-        );
-        assert_eq!(
-            (builtin.linear_tail(), builtin.tail_is_input()),
-            (Some(8), true)
-        );
-        tail_matches_per_sample_output(&builtin);
         // An output activation is not linear: no tail.
         let sig = DeclarativeHeadSpec {
             hidden: vec![6],

@@ -9,7 +9,6 @@
 //! head alone this is NeRF-RL (the RGB-only baseline): the same pipeline minus the plugins.
 
 pub mod encoder;
-pub mod heads;
 #[cfg(test)]
 mod tests;
 
@@ -18,7 +17,6 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 pub use encoder::{ConvEncoder, EncoderConfig};
-pub use heads::{build_head, HeadLoss, LinearHead, RgbHead};
 
 use crate::autograd::{Graph, Param, Var};
 use crate::components::{
@@ -26,6 +24,7 @@ use crate::components::{
 };
 use crate::error::Result;
 use crate::field::{FieldConfig, NerfField};
+use crate::registry::Registry;
 use crate::render::{self, CompositeInput};
 use crate::rng::Rng;
 use crate::tensor::Tensor;
@@ -57,7 +56,7 @@ impl Default for ModelConfig {
         ModelConfig {
             encoder: EncoderConfig::default(),
             field: FieldConfig::default(),
-            heads: vec![heads::rgb_config()],
+            heads: vec![serde_json::json!({"name": "rgb"})],
             aux: vec![],
             samples: 64,
             fine_samples: 0,
@@ -93,55 +92,6 @@ impl ModelConfig {
                     .to_string()
             })
             .collect()
-    }
-}
-
-/// Creates heads and auxiliary losses by config. The default uses the built-in heads; the
-/// component registry (plugins) plugs in here.
-pub trait ComponentFactory {
-    /// A head reading a trunk feature of width `width`; parameters named under `prefix`.
-    fn head(
-        &self,
-        config: &ComponentConfig,
-        prefix: &str,
-        width: usize,
-        rng: &mut Rng,
-    ) -> Result<Box<dyn FieldHead>>;
-    /// An auxiliary loss on encodings (`mid_dim` per view, `latent_dim` for z).
-    fn aux(
-        &self,
-        config: &ComponentConfig,
-        prefix: &str,
-        mid_dim: usize,
-        latent_dim: usize,
-        rng: &mut Rng,
-    ) -> Result<Box<dyn AuxLoss>>;
-}
-
-/// The built-in components: [`build_head`]; no auxiliary loss is built in.
-pub struct BuiltinComponents;
-
-impl ComponentFactory for BuiltinComponents {
-    fn head(
-        &self,
-        config: &ComponentConfig,
-        prefix: &str,
-        width: usize,
-        rng: &mut Rng,
-    ) -> Result<Box<dyn FieldHead>> {
-        build_head(config, prefix, width, rng)
-    }
-    fn aux(
-        &self,
-        config: &ComponentConfig,
-        _prefix: &str,
-        _mid: usize,
-        _latent: usize,
-        _rng: &mut Rng,
-    ) -> Result<Box<dyn AuxLoss>> {
-        Err(crate::Error::Unsupported(format!(
-            "auxiliary loss {config}: no built-in; it comes from the component registry (plugins)"
-        )))
     }
 }
 
@@ -261,18 +211,17 @@ pub struct SnerlModel {
 }
 
 impl SnerlModel {
-    /// Builds the model with the built-in components.
+    /// Builds the model with the built-in components ([`Registry::with_builtins`]).
     pub fn new(config: &ModelConfig, rng: &mut Rng) -> Result<Self> {
-        Self::with_factory(config, &BuiltinComponents, rng)
+        Self::with_registry(config, &Registry::with_builtins(), rng)
     }
 
-    /// Builds the model, heads and auxiliary losses from `factory`. Parameter creation order
-    /// (hence values for a seed) is: encoder, coarse field, coarse heads, fine field, fine heads, aux.
-    pub fn with_factory(
-        config: &ModelConfig,
-        factory: &dyn ComponentFactory,
-        rng: &mut Rng,
-    ) -> Result<Self> {
+    /// Builds the model; every head and auxiliary loss is found by name in `registry`
+    /// (a name it does not hold is an error listing what it holds). Heads get the trunk width,
+    /// aux losses the per-view encoding width, as `input_dim` unless their config sets it.
+    /// Parameter creation order (hence values for a seed) is: encoder, coarse field, coarse
+    /// heads, fine field, fine heads, aux.
+    pub fn with_registry(config: &ModelConfig, registry: &Registry, rng: &mut Rng) -> Result<Self> {
         assert_eq!(
             config.field.latent_dim, config.encoder.latent_dim,
             "field latent width must equal the encoder's"
@@ -284,8 +233,11 @@ impl SnerlModel {
                 .heads
                 .iter()
                 .map(|h| {
-                    let hn = h.get("name").and_then(|n| n.as_str()).unwrap_or("head");
-                    factory.head(h, &format!("{name}.heads.{hn}"), config.field.width, rng)
+                    registry.field_head(
+                        component_name(h, "heads")?,
+                        &with_input_dim(h, config.field.width),
+                        rng,
+                    )
                 })
                 .collect::<Result<_>>()?;
             Ok(Branch::new(field, heads, name, config.fine_samples > 0))
@@ -300,12 +252,9 @@ impl SnerlModel {
             .aux
             .iter()
             .map(|a| {
-                let an = a.get("name").and_then(|n| n.as_str()).unwrap_or("aux");
-                factory.aux(
-                    a,
-                    &format!("aux.{an}"),
-                    config.encoder.mid_dim,
-                    config.encoder.latent_dim,
+                registry.aux_loss(
+                    component_name(a, "aux")?,
+                    &with_input_dim(a, config.encoder.mid_dim),
                     rng,
                 )
             })
@@ -530,13 +479,18 @@ impl SnerlModel {
     }
 }
 
-/// Components from a [`crate::registry::Registry`] (built-ins, declared heads, plugins): the
-/// `rgb` head is the model's own; other names go to the registry, with the trunk width (heads)
-/// or the per-view encoding width (aux losses) given as `input_dim` unless the config sets it.
-/// A head name the registry does not know falls back to [`build_head`] (built-in `semantic`
-/// and `feature`).
-pub struct RegistryComponents<'a>(pub &'a crate::registry::Registry);
+/// The `name` of a component config in the model config's list `list`.
+fn component_name<'a>(config: &'a ComponentConfig, list: &str) -> Result<&'a str> {
+    config.get("name").and_then(|n| n.as_str()).ok_or_else(|| {
+        crate::Error::invalid(
+            "<model config>",
+            list,
+            format!("expected every entry to have a \"name\" string, found {config}"),
+        )
+    })
+}
 
+/// The component's config as its factory takes it: without `name`, with `input_dim`.
 fn with_input_dim(config: &ComponentConfig, dim: usize) -> ComponentConfig {
     let mut c = config.clone();
     if let Some(obj) = c.as_object_mut() {
@@ -544,36 +498,4 @@ fn with_input_dim(config: &ComponentConfig, dim: usize) -> ComponentConfig {
         obj.remove("name");
     }
     c
-}
-
-impl ComponentFactory for RegistryComponents<'_> {
-    fn head(
-        &self,
-        config: &ComponentConfig,
-        prefix: &str,
-        width: usize,
-        rng: &mut Rng,
-    ) -> Result<Box<dyn FieldHead>> {
-        let name = config.get("name").and_then(|n| n.as_str()).unwrap_or("");
-        if name == "rgb"
-            || self
-                .0
-                .entry(name, crate::registry::Kind::FieldHead)
-                .is_none()
-        {
-            return build_head(config, prefix, width, rng);
-        }
-        self.0.field_head(name, &with_input_dim(config, width), rng)
-    }
-    fn aux(
-        &self,
-        config: &ComponentConfig,
-        _prefix: &str,
-        mid_dim: usize,
-        _latent: usize,
-        rng: &mut Rng,
-    ) -> Result<Box<dyn AuxLoss>> {
-        let name = config.get("name").and_then(|n| n.as_str()).unwrap_or("");
-        self.0.aux_loss(name, &with_input_dim(config, mid_dim), rng)
-    }
 }

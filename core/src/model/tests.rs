@@ -163,8 +163,11 @@ fn nerf_rl_is_snerl_minus_plugins() {
     let nerf_cfg = snerl_cfg.without_plugins();
     assert_eq!(nerf_cfg.head_names(), ["rgb"]);
     assert_eq!(nerf_cfg, tiny_config(vec![json!({"name": "rgb"})]));
-    let snerl = SnerlModel::new(&snerl_cfg, &mut Rng::new(5)).unwrap();
-    let nerf = SnerlModel::new(&nerf_cfg, &mut Rng::new(5)).unwrap();
+    let snerl =
+        SnerlModel::with_registry(&snerl_cfg, &crate::testing::registry(), &mut Rng::new(5))
+            .unwrap();
+    let nerf = SnerlModel::with_registry(&nerf_cfg, &crate::testing::registry(), &mut Rng::new(5))
+        .unwrap();
     // Same seed: every NeRF-RL parameter is the SNeRL parameter of the same name.
     let by_name: BTreeMap<String, Param> = snerl
         .params()
@@ -213,7 +216,8 @@ fn nerf_rl_is_snerl_minus_plugins() {
 fn semantic_and_feature_losses_do_not_shape_the_density_and_fine_network_renders() {
     let mut cfg = tiny_config(snerl_heads());
     cfg.fine_samples = 8;
-    let model = SnerlModel::new(&cfg, &mut Rng::new(7)).unwrap();
+    let model =
+        SnerlModel::with_registry(&cfg, &crate::testing::registry(), &mut Rng::new(7)).unwrap();
     let mut rng = Rng::new(8);
     let (o, d) = rays(6, &mut rng);
     let images = rng.uniform_tensor(&[1, 2, 3, 16, 16], 0.0, 1.0);
@@ -301,7 +305,9 @@ fn heads_of_every_kind_render_as_compositing_their_per_sample_outputs() {
     // feature, both layers per ray), a ReLU head (hidden composited, output layer per ray),
     // a sigmoid head (per sample).
     let model_cfg = tiny_config(snerl_heads());
-    let mut model = SnerlModel::new(&model_cfg, &mut Rng::new(11)).unwrap();
+    let mut model =
+        SnerlModel::with_registry(&model_cfg, &crate::testing::registry(), &mut Rng::new(11))
+            .unwrap();
     let mut rng = Rng::new(12);
     let width = model_cfg.field.width;
     let relu = DeclarativeHeadSpec {
@@ -380,4 +386,35 @@ fn heads_of_every_kind_render_as_compositing_their_per_sample_outputs() {
             }
         }
     }
+}
+
+/// Every head is found by name in the registry: a name it does not hold, or a misspelt
+/// setting of a built-in head, is an error naming it (no silent fallback).
+#[test]
+fn unknown_heads_and_settings_are_errors() {
+    let cfg = |heads: Vec<serde_json::Value>| ModelConfig {
+        heads,
+        ..ModelConfig::default()
+    };
+    let err = |c: &ModelConfig| {
+        SnerlModel::new(c, &mut Rng::new(0))
+            .err()
+            .expect("refused")
+            .to_string()
+    };
+    let e = err(&cfg(vec![
+        json!({"name": "rgb"}),
+        json!({"name": "semantic", "classes": 3}),
+    ]));
+    assert!(
+        e.contains("unknown field_head \"semantic\"") && e.contains("rgb"),
+        "{e}"
+    );
+    let e = err(&cfg(vec![json!({"name": "rgb", "dir_frequncies": 2})]));
+    assert!(e.contains("rgb") && e.contains("dir_frequncies"), "{e}");
+    let e = err(&cfg(vec![json!({"classes": 3})]));
+    assert!(e.contains("heads") && e.contains("\"name\""), "{e}");
+    let mut with_aux = cfg(vec![json!({"name": "rgb"})]);
+    with_aux.aux = vec![json!({"name": "self-predictive"})];
+    assert!(err(&with_aux).contains("unknown aux_loss \"self-predictive\""));
 }

@@ -19,10 +19,9 @@ use crate::checkpoint::{self, Checkpoint};
 use crate::components::{Encoder, RayTargets};
 use crate::data::{crop_window, Dataset, RayBatch, RaySampler, SamplerConfig, TargetView};
 use crate::error::{Error, Result};
-use crate::model::{
-    BuiltinComponents, ComponentFactory, ConvEncoder, ModelConfig, RaySet, SnerlModel,
-};
+use crate::model::{ConvEncoder, ModelConfig, RaySet, SnerlModel};
 use crate::optim::{Adam, AdamConfig, ExponentialDecay, ParamGroup};
+use crate::registry::Registry;
 use crate::rng::Rng;
 use crate::tensor::Tensor;
 
@@ -229,15 +228,15 @@ pub fn bilinear_feature(
 impl Trainer {
     /// A fresh run with the built-in components. The encoder's image size is set from the dataset.
     pub fn new(model: ModelConfig, config: TrainConfig, dataset: Dataset) -> Result<Self> {
-        Self::with_factory(model, config, dataset, &BuiltinComponents)
+        Self::with_registry(model, config, dataset, &Registry::with_builtins())
     }
 
-    /// A fresh run whose heads and auxiliary losses come from `factory` (e.g. the registry).
-    pub fn with_factory(
+    /// A fresh run whose heads and auxiliary losses come from `registry`.
+    pub fn with_registry(
         mut model: ModelConfig,
         config: TrainConfig,
         dataset: Dataset,
-        factory: &dyn ComponentFactory,
+        registry: &Registry,
     ) -> Result<Self> {
         let scale = config.encoder_lr_scale;
         if !(scale.is_finite() && scale > 0.0) {
@@ -250,7 +249,7 @@ impl Trainer {
         let (h, w) = dataset.image_size();
         model.encoder.image_size = [h, w];
         let mut rng = Rng::new(config.seed);
-        let model = SnerlModel::with_factory(&model, factory, &mut rng)?;
+        let model = SnerlModel::with_registry(&model, registry, &mut rng)?;
         let optimizer = optimizer(&model, &config);
         // Pixels drawn without replacement unless the smallest window (the crop, when there
         // is one) has fewer than a batch.
@@ -444,17 +443,18 @@ impl Trainer {
 
     /// Resumes the run saved at `path` on `dataset` (its configs come from the checkpoint).
     pub fn resume(path: &Path, dataset: Dataset) -> Result<Self> {
-        Self::resume_with_factory(path, dataset, &BuiltinComponents)
+        Self::resume_with_registry(path, dataset, &Registry::with_builtins())
     }
 
-    pub fn resume_with_factory(
+    /// Resumes the run saved at `path`, its components from `registry`.
+    pub fn resume_with_registry(
         path: &Path,
         dataset: Dataset,
-        factory: &dyn ComponentFactory,
+        registry: &Registry,
     ) -> Result<Self> {
         let ck = Checkpoint::load(path)?;
         let (model, config) = checkpoint_configs(&ck)?;
-        let mut t = Self::with_factory(model, config, dataset, factory)?;
+        let mut t = Self::with_registry(model, config, dataset, registry)?;
         ck.load_params(&t.model.params())?;
         t.optimizer.load_state("optim.", |n| ck.get(n), path)?;
         t.step = ck.metadata()["step"]
@@ -503,10 +503,10 @@ pub fn checkpoint_configs(ck: &Checkpoint) -> Result<(ModelConfig, TrainConfig)>
 }
 
 /// Loads a model (weights only) from a pretraining checkpoint.
-pub fn load_model(path: &Path, factory: &dyn ComponentFactory) -> Result<SnerlModel> {
+pub fn load_model(path: &Path, registry: &Registry) -> Result<SnerlModel> {
     let ck = Checkpoint::load(path)?;
     let (config, train) = checkpoint_configs(&ck)?;
-    let model = SnerlModel::with_factory(&config, factory, &mut Rng::new(train.seed))?;
+    let model = SnerlModel::with_registry(&config, registry, &mut Rng::new(train.seed))?;
     ck.load_params(&model.params())?;
     Ok(model)
 }

@@ -19,6 +19,12 @@ fn dataset(name: &str, features: bool) -> (PathBuf, Dataset) {
     (dir, ds)
 }
 
+/// A fresh run whose components come from the test registry (built-ins plus SNeRL's
+/// semantic and feature heads).
+fn trainer(model: ModelConfig, config: TrainConfig, dataset: Dataset) -> Result<Trainer> {
+    Trainer::with_registry(model, config, dataset, &crate::testing::registry())
+}
+
 fn model(heads: Vec<serde_json::Value>) -> ModelConfig {
     ModelConfig {
         encoder: EncoderConfig {
@@ -60,15 +66,20 @@ fn resume_reproduces_an_uninterrupted_run_bit_for_bit() {
     ];
     let mut cfg = model(heads);
     cfg.fine_samples = 4;
-    let mut full = Trainer::new(cfg.clone(), train_cfg(), Dataset::open(&dir).unwrap()).unwrap();
+    let mut full = trainer(cfg.clone(), train_cfg(), Dataset::open(&dir).unwrap()).unwrap();
     let a = full.train(6, None, 0).unwrap();
 
-    let mut first = Trainer::new(cfg, train_cfg(), Dataset::open(&dir).unwrap()).unwrap();
+    let mut first = trainer(cfg, train_cfg(), Dataset::open(&dir).unwrap()).unwrap();
     first.train(3, None, 0).unwrap();
     let ck = dir.join("ck.safetensors");
     first.save(&ck).unwrap();
     drop(first);
-    let mut resumed = Trainer::resume(&ck, Dataset::open(&dir).unwrap()).unwrap();
+    let mut resumed = Trainer::resume_with_registry(
+        &ck,
+        Dataset::open(&dir).unwrap(),
+        &crate::testing::registry(),
+    )
+    .unwrap();
     assert_eq!(resumed.step_count(), 3);
     let b = resumed.train(3, None, 0).unwrap();
     for (x, y) in a[3..].iter().zip(&b) {
@@ -93,7 +104,7 @@ fn resume_reproduces_an_uninterrupted_run_bit_for_bit() {
 #[test]
 fn a_short_run_lowers_the_loss_and_logs_every_step() {
     let (dir, _) = dataset("short", false);
-    let mut t = Trainer::new(
+    let mut t = trainer(
         model(vec![json!({"name": "rgb"})]),
         TrainConfig {
             rays: 128,
@@ -125,7 +136,7 @@ fn a_short_run_lowers_the_loss_and_logs_every_step() {
 fn same_seed_same_run_and_missing_targets_are_clear_errors() {
     let (dir, _) = dataset("seed", false);
     let run = |seed| {
-        let mut t = Trainer::new(
+        let mut t = trainer(
             model(vec![json!({"name": "rgb"})]),
             TrainConfig {
                 seed,
@@ -138,7 +149,7 @@ fn same_seed_same_run_and_missing_targets_are_clear_errors() {
     };
     assert_eq!(run(1), run(1));
     assert_ne!(run(1), run(2));
-    let mut t = Trainer::new(
+    let mut t = trainer(
         model(vec![
             json!({"name": "rgb"}),
             json!({"name": "feature", "dim": 5}),
@@ -225,7 +236,6 @@ fn batch_targets_interpolate_the_datasets_feature_grid() {
 
 #[test]
 fn a_fine_network_with_registry_heads_prefixes_their_parameters_and_trains_them() {
-    use crate::model::RegistryComponents;
     use crate::registry::{DeclarativeHeadSpec, Registry};
     let (dir, _) = dataset("fine-plugins", false);
     let mut reg = Registry::with_builtins();
@@ -234,13 +244,9 @@ fn a_fine_network_with_registry_heads_prefixes_their_parameters_and_trains_them(
         .unwrap();
     let mut cfg = model(vec![json!({"name": "rgb"}), json!({"name": "sem2"})]);
     cfg.fine_samples = 4;
-    let mut t = Trainer::with_factory(
-        cfg.clone(),
-        train_cfg(),
-        Dataset::open(&dir).unwrap(),
-        &RegistryComponents(&reg),
-    )
-    .unwrap();
+    let mut t =
+        Trainer::with_registry(cfg.clone(), train_cfg(), Dataset::open(&dir).unwrap(), &reg)
+            .unwrap();
     let names: Vec<String> = t
         .model
         .params()
@@ -265,22 +271,14 @@ fn a_fine_network_with_registry_heads_prefixes_their_parameters_and_trains_them(
     // Saved under the prefixed names, and a resumed run loads them back.
     let ck = dir.join("ck.safetensors");
     t.save(&ck).unwrap();
-    let r =
-        Trainer::resume_with_factory(&ck, Dataset::open(&dir).unwrap(), &RegistryComponents(&reg))
-            .unwrap();
+    let r = Trainer::resume_with_registry(&ck, Dataset::open(&dir).unwrap(), &reg).unwrap();
     for (p, q) in t.model.params().iter().zip(r.model.params()) {
         assert_eq!(p.name(), q.name());
         assert_eq!(p.value().data(), q.value().data(), "{}", p.name());
     }
     // Without a fine network the names stay as the head gives them.
     cfg.fine_samples = 0;
-    let t0 = Trainer::with_factory(
-        cfg,
-        train_cfg(),
-        Dataset::open(&dir).unwrap(),
-        &RegistryComponents(&reg),
-    )
-    .unwrap();
+    let t0 = Trainer::with_registry(cfg, train_cfg(), Dataset::open(&dir).unwrap(), &reg).unwrap();
     assert!(t0
         .model
         .params()
@@ -296,7 +294,7 @@ fn the_first_steps_draw_rays_from_the_centre_crop_only() {
         precrop_steps: 2,
         ..train_cfg()
     };
-    let mut t = Trainer::new(model(vec![json!({"name": "rgb"})]), cfg, ds).unwrap();
+    let mut t = trainer(model(vec![json!({"name": "rgb"})]), cfg, ds).unwrap();
     // Which pixels the sampler of each step draws: the step's own generator, as step_on.
     let drawn = |t: &mut Trainer| -> Vec<u32> {
         let mut rng = Rng::new(t.config.seed).fork(STEP_STREAM + t.step);
@@ -333,7 +331,7 @@ fn the_encoder_can_learn_at_a_fraction_of_the_rate() {
         encoder_lr_scale: 0.2,
         ..train_cfg()
     };
-    let mut t = Trainer::new(model(vec![json!({"name": "rgb"})]), cfg.clone(), ds).unwrap();
+    let mut t = trainer(model(vec![json!({"name": "rgb"})]), cfg.clone(), ds).unwrap();
     let before: Vec<(String, Vec<f32>)> = t
         .model
         .params()
@@ -371,7 +369,7 @@ fn the_encoder_can_learn_at_a_fraction_of_the_rate() {
         encoder_lr_scale: 0.0,
         ..train_cfg()
     };
-    let e = Trainer::new(model(vec![json!({"name": "rgb"})]), bad, ds2)
+    let e = trainer(model(vec![json!({"name": "rgb"})]), bad, ds2)
         .err()
         .unwrap()
         .to_string();

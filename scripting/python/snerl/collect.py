@@ -30,6 +30,8 @@ from typing import Callable
 
 import numpy as np
 
+from snerl.errors import InputError
+
 POLICIES = ("random", "expert", "mixed", "expert-perturbed")
 
 
@@ -48,7 +50,7 @@ def expert_policy(env_id: str):
     from metaworld.policies import ENV_POLICY_MAP
 
     if env_id not in ENV_POLICY_MAP:
-        raise ValueError(f"no scripted expert policy for {env_id}")
+        raise InputError(f"no scripted expert policy for {env_id}")
     return ENV_POLICY_MAP[env_id]()
 
 
@@ -132,16 +134,16 @@ def collect(task: str, out, episodes: int = 120, steps: int = 120, policy: str =
     # actions are clipped anyway.
     warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high")
     if policy not in POLICIES:
-        raise ValueError(f"policy: expected one of {POLICIES}, got {policy!r}")
+        raise InputError(f"policy: expected one of {POLICIES}, got {policy!r}")
     if not expert_noise >= 0:
-        raise ValueError(f"expert_noise: expected a standard deviation >= 0, got {expert_noise}")
+        raise InputError(f"expert_noise: expected a standard deviation >= 0, got {expert_noise}")
     if episodes < 1 or steps < 1:
-        raise ValueError(f"episodes and steps must be >= 1, got {episodes}, {steps}")
+        raise InputError(f"episodes and steps must be >= 1, got {episodes}, {steps}")
     env = make_env(task, cameras=cameras, image_size=image_size, action_repeat=action_repeat,
                    white_background=white_background, seed=seed)
     try:
         if steps > env.max_episode_steps:
-            raise ValueError(f"steps: {env.env_id} episodes last at most "
+            raise InputError(f"steps: {env.env_id} episodes last at most "
                              f"{env.max_episode_steps} steps, got {steps}")
         writer = DatasetWriter(out, dataset_meta(env, policy, seed, episodes, steps, expert_noise))
         todo = [e for e in range(episodes) if e not in writer.done()]

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from snerl.errors import InputError
 from snerl.store import Dataset, DatasetError, DatasetWriter
 from snerl.store.io import atomic_write_json
 
@@ -53,7 +54,7 @@ CALIBRATION_SCHEMA = (
     '"cam_to_world": 4x4 (camera looks along -z, +y up), "image_size": [H, W] (optional)}}}')
 
 
-class LeRobotMissing(ImportError):
+class LeRobotMissing(InputError, ImportError):
     """lerobot is not installed; the message says how to install the extra."""
 
 

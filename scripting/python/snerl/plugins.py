@@ -14,6 +14,8 @@ import json
 from pathlib import Path
 from typing import Sequence
 
+from snerl.errors import InputError
+
 LOSSES = ("mse", "l1", "cross-entropy")
 ACTIVATIONS = ("relu", "tanh", "sigmoid", "softplus", "none")
 
@@ -48,12 +50,12 @@ def register_head(
     name), scaled by ``weight``. Returns the spec; raises ``ValueError`` naming a bad field.
     ``replace=True`` overwrites an earlier declaration of the same name."""
     if loss not in LOSSES:
-        raise ValueError(f"register_head({name!r}): loss must be one of {LOSSES}, got {loss!r}")
+        raise InputError(f"register_head({name!r}): loss must be one of {LOSSES}, got {loss!r}")
     for field, value in (("activation", activation), ("output_activation", output_activation)):
         if value not in ACTIVATIONS:
-            raise ValueError(f"register_head({name!r}): {field} must be one of {ACTIVATIONS}, got {value!r}")
+            raise InputError(f"register_head({name!r}): {field} must be one of {ACTIVATIONS}, got {value!r}")
     if name in _declared and not replace:
-        raise ValueError(f"register_head: a head {name!r} is already declared (pass replace=True to overwrite)")
+        raise InputError(f"register_head: a head {name!r} is already declared (pass replace=True to overwrite)")
     spec = {
         "name": name,
         "input_dim": int(input_dim),

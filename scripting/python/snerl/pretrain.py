@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from snerl.errors import InputError
+
 # Semantic palette (class id -> RGB): background white, then distinct colours.
 PALETTE = np.array([
     [255, 255, 255], [230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48], [145, 30, 180],
@@ -22,7 +24,11 @@ PALETTE = np.array([
 
 
 def dataset_meta(dataset) -> dict:
-    return json.loads((Path(dataset) / "meta.json").read_text())
+    """``meta.json`` of ``dataset``, after the engine's checks of opening it (an
+    :class:`snerl.errors.DatasetError` naming the file and field when it is not valid)."""
+    from snerl import _snerl
+
+    return _snerl.Dataset(str(dataset)).meta
 
 
 def model_config(dataset, *, semantic: bool = True, features: bool = True, aux: bool = False,
@@ -50,7 +56,7 @@ def model_config(dataset, *, semantic: bool = True, features: bool = True, aux: 
         cfg.update(field={"width": 32, "depth": 4, "skips": [2], "latent_dim": 16},
                    encoder={"latent_dim": 16, "mid_dim": 16, "feature_dim": 16, "filters": 8}, samples=16)
     elif size != "paper":
-        raise ValueError(f"size {size!r}: expected paper, small or tiny")
+        raise InputError(f"size {size!r}: expected paper, small or tiny")
     return cfg
 
 
@@ -85,50 +91,15 @@ def plugin_search_dirs() -> list[str]:
     return env + [str(d) for d in plugins.plugin_dirs()]
 
 
-def missing_components(model: dict) -> tuple[list[str], list[tuple[str, str]]]:
-    """The model's plugin components (heads other than ``rgb``, every auxiliary loss) that no
-    plugin library (nor declared head) provides, as ``"kind name"``; and the libraries that
-    failed to load, ``[(path, message)]``."""
-    from snerl import plugins
+def make_trainer(dataset, model: dict, train: dict):
+    """A fresh trainer whose heads and auxiliary losses are found by name among the built-in
+    components, the declared heads and the installed plugins (:func:`plugin_search_dirs`);
+    a name none provides is an :class:`snerl.errors.InputError` listing what is registered.
+    Returns ``(trainer, model)``; ``trainer.components`` says where each component came from."""
+    from snerl import _snerl, plugins
 
-    reg, failures = plugins.registry()
-    have = {(e["kind"], e["name"]) for e in reg.list()}
-    wanted = [("field_head", h["name"]) for h in model.get("heads", []) if h["name"] != "rgb"]
-    wanted += [("aux_loss", a["name"]) for a in model.get("aux", [])]
-    return [f"{k} {n!r}" for k, n in wanted if (k, n) not in have], failures
-
-
-def make_trainer(dataset, model: dict, train: dict, *, allow_fallback: bool | None = None):
-    """A fresh trainer whose heads and auxiliary losses come from the installed plugins
-    (:func:`plugin_search_dirs`). Returns ``(trainer, model)``.
-
-    A requested component no plugin provides is an error naming it and where it was looked
-    for, unless fallback is allowed (``allow_fallback=True`` or the model config's
-    ``"allow_fallback": true``): then heads use the engine's built-in versions and missing
-    auxiliary losses are dropped, with a printed note. ``trainer.components`` says where each
-    component came from."""
-    from snerl import _snerl
-
-    model = dict(model)
-    allow = bool(model.pop("allow_fallback", False)) if allow_fallback is None else bool(allow_fallback)
-    model.pop("allow_fallback", None)
-    missing, failures = missing_components(model)
-    if missing:
-        where = plugin_search_dirs()
-        msg = (f"{', '.join(missing)} not provided by any plugin: looked for plugin libraries in "
-               f"{where} (SNERL_PLUGIN_PATH, then snerl/plugin_libs/; install SNeRL's plugins with "
-               f"`bash scripting/setup.sh`)")
-        if failures:
-            msg += "; libraries that failed to load: " + "; ".join(f"{p}: {m}" for p, m in failures)
-        if not allow:
-            raise RuntimeError(msg + ". Pass allow_fallback=True (or \"allow_fallback\": true in the model "
-                               "config) to use built-in heads and drop missing auxiliary losses.")
-        print(f"note: {msg}; allow_fallback: built-in heads, missing auxiliary losses dropped")
-        gone = {m.split(" ", 1)[1].strip("'") for m in missing if m.startswith("aux_loss ")}
-        model["aux"] = [a for a in model.get("aux", []) if a["name"] not in gone]
-    from snerl import plugins
-
-    trainer = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps(train), [str(d) for d in plugins.plugin_dirs()])
+    trainer = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps(train),
+                             [str(d) for d in plugins.plugin_dirs()])
     return trainer, model
 
 
@@ -228,8 +199,7 @@ def plot_losses(log_path, png_path) -> Path | None:
 
 def run(dataset, out, *, model: dict | None = None, train: dict | None = None, steps: int = 1000,
         render_every: int = 200, checkpoint_every: int = 500, scene: int = 0, view: int = 0,
-        resume: bool = False, progress_every: int = 10, chunk: int = 4096,
-        allow_fallback: bool | None = None) -> dict:
+        resume: bool = False, progress_every: int = 10, chunk: int = 4096) -> dict:
     """Pretrains for ``steps`` steps in total (resuming from ``out/checkpoint.safetensors`` when
     ``resume`` and it exists), rendering (scene, view) at step 0 and every ``render_every``
     steps, checkpointing every ``checkpoint_every`` and at the end. Returns a summary."""
@@ -247,7 +217,7 @@ def run(dataset, out, *, model: dict | None = None, train: dict | None = None, s
     else:
         if log.exists():
             log.unlink()
-        trainer, model = make_trainer(dataset, model or model_config(dataset), train or {}, allow_fallback=allow_fallback)
+        trainer, model = make_trainer(dataset, model or model_config(dataset), train or {})
     renders = []
 
     def render():

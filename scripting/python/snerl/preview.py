@@ -14,6 +14,7 @@ from PIL import Image, ImageDraw
 
 from snerl.envs.semantics import palette
 from snerl.store import Dataset
+from snerl.errors import InputError
 
 LABEL_H = 14
 
@@ -22,7 +23,7 @@ def pick_scenes(ds: Dataset, count: int) -> list[tuple[int, int]]:
     """``count`` (episode, step) pairs spread evenly over the dataset."""
     pairs = [(e, s) for e, sh in enumerate(ds.shards) for s in range(int(sh["scenes"]))]
     if not pairs:
-        raise ValueError(f"{ds.root}: no scenes to preview")
+        raise InputError(f"{ds.root}: no scenes to preview")
     idx = np.linspace(0, len(pairs) - 1, min(count, len(pairs))).round().astype(int)
     return [pairs[i] for i in idx]
 

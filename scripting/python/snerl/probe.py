@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from snerl.errors import InputError
+
 # Meta-World v3 observation layout: [0:3] hand, [3] gripper, [4:7] object 1, [7:11] its
 # quaternion, [11:14] object 2, [14:18] its quaternion, [18:36] the previous frame's [0:18],
 # [36:39] goal.
@@ -39,7 +41,7 @@ REPRESENTATIONS = ("z", "conv")
 CONSTANT_STD = 1e-6
 
 
-class ProbeError(ValueError):
+class ProbeError(InputError):
     """Bad input to a probe; the message names the file or field and what was expected."""
 
 
@@ -62,7 +64,7 @@ def ridge_solve(X: np.ndarray, Y: np.ndarray, lam: float, form: str = "auto") ->
         return np.linalg.solve(X.T @ X + lam * np.eye(f), X.T @ Y)
     if form == "dual":
         return X.T @ np.linalg.solve(X @ X.T + lam * np.eye(n), Y)
-    raise ValueError(f"ridge_solve: form {form!r}, expected 'primal', 'dual' or 'auto'")
+    raise InputError(f"ridge_solve: form {form!r}, expected 'primal', 'dual' or 'auto'")
 
 
 class RidgePath:

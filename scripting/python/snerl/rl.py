@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from snerl.store.io import atomic_write_bytes
+from snerl.errors import InputError
 
 ENCODER_MODES = ("frozen", "reference", "finetune")
 
@@ -170,7 +171,7 @@ def load_encoder(name: str, seed: int, image_size: int = 128):
         return PixelEncoder.random(json.dumps({"image_size": [image_size, image_size]}), seed)
     path = Path(name)
     if not path.exists():
-        raise ValueError(f"encoder: {name!r} is neither 'state', 'random' nor an existing "
+        raise InputError(f"encoder: {name!r} is neither 'state', 'random' nor an existing "
                          "pretraining checkpoint (e.g. runs/pretrain/checkpoint.safetensors)")
     return PixelEncoder.load(str(path))
 
@@ -188,7 +189,7 @@ def make_env(cfg: RunConfig, seed: int, encoder=None):
     if cfg.encoder == "state":
         return StateEnv(cfg.task, repeat, seed)
     if cfg.encoder_mode not in ENCODER_MODES:
-        raise ValueError(f"encoder_mode: expected one of {ENCODER_MODES}, got {cfg.encoder_mode!r}")
+        raise InputError(f"encoder_mode: expected one of {ENCODER_MODES}, got {cfg.encoder_mode!r}")
     return PixelEnv(cfg.task, repeat, seed, encoder, raw=cfg.encoder_mode != "frozen", cameras=cfg.cameras)
 
 
@@ -201,12 +202,12 @@ class FrameStack:
 
     def __init__(self, k: int, frame_dim: int | None = None):
         if k < 1 or (frame_dim is not None and frame_dim < 1):
-            raise ValueError(f"FrameStack: expected k >= 1 and frame_dim >= 1, got {k} and {frame_dim}")
+            raise InputError(f"FrameStack: expected k >= 1 and frame_dim >= 1, got {k} and {frame_dim}")
         self.k, self.frame_dim = k, frame_dim
 
     def _check(self, frame):
         if self.frame_dim is not None and np.shape(frame) != (self.frame_dim,):
-            raise ValueError(f"FrameStack: frame of shape {np.shape(frame)}, expected ({self.frame_dim},)")
+            raise InputError(f"FrameStack: frame of shape {np.shape(frame)}, expected ({self.frame_dim},)")
 
     def reset(self, frame):
         self._check(frame)
@@ -356,7 +357,7 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
         # Everything but the length must match: a resume may extend a run, not change it.
         diff = [key for key in saved["config"] if key != "steps" and saved["config"][key] != asdict(cfg).get(key)]
         if diff:
-            raise ValueError(f"{run_path}: config: resuming with other settings ({', '.join(diff)}); "
+            raise InputError(f"{run_path}: config: resuming with other settings ({', '.join(diff)}); "
                              "use another --out or the same arguments")
         saved["config"] = asdict(cfg)
         agent.load(str(out / saved["checkpoint"]))

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 NAME = "collect"
 HELP = "collect a multi-view Meta-World dataset (resumes an interrupted one)"
 
@@ -34,15 +32,11 @@ def run(args) -> int:
     from snerl.collect import collect
 
     size = args.image_size[0] if len(args.image_size) == 1 else tuple(args.image_size[:2])
-    try:
-        summary = collect(args.task, args.out, episodes=args.episodes, steps=args.steps,
-                          policy=args.policy, seed=args.seed, cameras=args.cameras,
-                          image_size=size, action_repeat=args.action_repeat,
-                          white_background=not args.no_white_background,
-                          progress=not args.quiet, expert_noise=args.expert_noise)
-    except ValueError as e:
-        print(f"snerl collect: error: {e}", file=sys.stderr)
-        return 2
+    summary = collect(args.task, args.out, episodes=args.episodes, steps=args.steps,
+                      policy=args.policy, seed=args.seed, cameras=args.cameras,
+                      image_size=size, action_repeat=args.action_repeat,
+                      white_background=not args.no_white_background,
+                      progress=not args.quiet, expert_noise=args.expert_noise)
     print(f"{summary['out']}: {summary['episodes_total']} episodes complete, wrote "
           f"{summary['episodes_written']} now ({summary['scenes']} scenes in "
           f"{summary['seconds']:.1f} s, {summary['scenes_per_second']:.1f} scenes/s)")

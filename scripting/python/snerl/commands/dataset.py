@@ -24,13 +24,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from snerl.store import DatasetError
-
-    try:
-        return {"info": _info, "check": _check, "preview": _preview}[args.action](args)
-    except DatasetError as e:
-        print(f"snerl dataset {args.action}: error: {e}", file=sys.stderr)
-        return 2
+    return {"info": _info, "check": _check, "preview": _preview}[args.action](args)
 
 
 def _info(args) -> int:
@@ -67,39 +61,12 @@ def _check(args) -> int:
         print(f"{args.dir}/{issue}", file=sys.stderr)
     if issues:
         print(f"{args.dir}: {len(issues)} problem(s)", file=sys.stderr)
-    else:
-        from snerl.store import Dataset
-
-        ds = Dataset(args.dir)
-        print(f"{args.dir}: ok ({len(ds)} shards, {ds.num_scenes} scenes, checksums match)")
-    rust_problems = _rust_check(args.dir)
-    return 1 if issues or rust_problems else 0
-
-
-def _rust_check(root: str) -> int:
-    """Validate with the Rust reader too (when the extension is built); prints its result and
-    returns its number of problems (0 when it is not available)."""
-    try:
-        from snerl import _snerl
-        reader = _snerl.Dataset
-    except (ImportError, AttributeError):
-        print(f"{root}: rust reader: not checked (extension not built: bash scripting/setup.sh)",
-              file=sys.stderr)
-        return 0
-    try:
-        ds = reader(root)
-    except _snerl.DatasetError as e:
-        print(f"{root}: rust reader: cannot open: {e}", file=sys.stderr)
         return 1
-    problems = ds.validate()
-    for p in problems:
-        print(f"rust reader: {p['text']}", file=sys.stderr)
-    if problems:
-        print(f"{root}: rust reader: {len(problems)} problem(s)", file=sys.stderr)
-    else:
-        print(f"{root}: rust reader: ok ({ds.num_shards} shards, {ds.num_scenes} scenes, "
-              "checksums match)")
-    return len(problems)
+    from snerl import _snerl
+
+    ds = _snerl.Dataset(args.dir)
+    print(f"{args.dir}: ok ({ds.num_shards} shards, {ds.num_scenes} scenes, checksums match)")
+    return 0
 
 
 def _preview(args) -> int:

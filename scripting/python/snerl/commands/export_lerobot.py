@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 NAME = "export-lerobot"
 HELP = ("write a snerl dataset as a LeRobot dataset (v3.0) that LeRobotDataset loads "
         "(needs the extra snerl[lerobot])")
@@ -28,21 +26,13 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from snerl.lerobot_io import CALIBRATION_FILE, LeRobotMissing, export_lerobot
-    from snerl.store import DatasetError
+    from snerl.lerobot_io import CALIBRATION_FILE, export_lerobot
 
-    try:
-        summary = export_lerobot(args.dir, args.out, repo_id=args.repo_id, fps=args.fps,
-                                 use_videos=args.videos, vcodec=args.vcodec,
-                                 semantic=not args.no_semantic,
-                                 camera_features=not args.no_camera_features,
-                                 progress=not args.quiet)
-    except LeRobotMissing as e:
-        print(f"snerl {NAME}: error: {e}", file=sys.stderr)
-        return 2
-    except (DatasetError, ValueError) as e:
-        print(f"snerl {NAME}: error: {e}", file=sys.stderr)
-        return 2
+    summary = export_lerobot(args.dir, args.out, repo_id=args.repo_id, fps=args.fps,
+                             use_videos=args.videos, vcodec=args.vcodec,
+                             semantic=not args.no_semantic,
+                             camera_features=not args.no_camera_features,
+                             progress=not args.quiet)
     print(f"{summary['out']}: LeRobot dataset {summary['repo_id']} with {summary['episodes']} "
           f"episodes, {summary['frames']} frames at {summary['fps']} fps, "
           f"{'videos' if summary['videos'] else 'PNG images'}; calibration in "

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 NAME = "import-lerobot"
 HELP = ("import a local LeRobot dataset (v3.0) as a snerl dataset; camera calibration from "
         "--calibration (needs the extra snerl[lerobot])")
@@ -34,23 +32,15 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from snerl.lerobot_io import LeRobotMissing, import_lerobot
-    from snerl.store import DatasetError
+    from snerl.lerobot_io import import_lerobot
 
-    try:
-        size = None
-        if args.image_size:
-            size = tuple(args.image_size[:2]) if len(args.image_size) > 1 else args.image_size[0]
-        summary = import_lerobot(args.root, args.out, cameras=args.cameras,
-                                 calibration=args.calibration, repo_id=args.repo_id,
-                                 image_size=size, semantic=not args.no_semantic,
-                                 video_backend=args.video_backend, progress=not args.quiet)
-    except LeRobotMissing as e:
-        print(f"snerl {NAME}: error: {e}", file=sys.stderr)
-        return 2
-    except (DatasetError, ValueError) as e:
-        print(f"snerl {NAME}: error: {e}", file=sys.stderr)
-        return 2
+    size = None
+    if args.image_size:
+        size = tuple(args.image_size[:2]) if len(args.image_size) > 1 else args.image_size[0]
+    summary = import_lerobot(args.root, args.out, cameras=args.cameras,
+                             calibration=args.calibration, repo_id=args.repo_id,
+                             image_size=size, semantic=not args.no_semantic,
+                             video_backend=args.video_backend, progress=not args.quiet)
     h, w = summary["image_size"]
     print(f"{summary['out']}: {summary['episodes']} episodes, {summary['scenes']} scenes, "
           f"{len(summary['cameras'])} views ({', '.join(summary['cameras'])}) at {h}x{w}, "

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import sys
+from snerl.errors import InputError
 
 NAME = "probe"
 HELP = ("ridge probes of a pretrained (or random) encoder's z and pooled conv features for the "
@@ -42,10 +42,10 @@ def _parse_sizes(text: str) -> list:
         except ValueError:
             n = 0
         if n < 1:
-            raise ValueError(f"--sizes: expected positive integers or 'all', got {part!r}")
+            raise InputError(f"--sizes: expected positive integers or 'all', got {part!r}")
         sizes.append(n)
     if not sizes:
-        raise ValueError(f"--sizes: expected positive integers or 'all', got {text!r}")
+        raise InputError(f"--sizes: expected positive integers or 'all', got {text!r}")
     return sizes
 
 
@@ -59,7 +59,7 @@ def _parse_ridge(text: str | None) -> list[float]:
     except ValueError:
         grid = []
     if not grid or any(not lam > 0 for lam in grid):
-        raise ValueError(f"--ridge: expected positive numbers, comma-separated, got {text!r}")
+        raise InputError(f"--ridge: expected positive numbers, comma-separated, got {text!r}")
     return grid
 
 
@@ -74,20 +74,16 @@ def _default_out(args):
 def run(args) -> int:
     from snerl import probe
 
-    try:
-        sizes, ridge = _parse_sizes(args.sizes), _parse_ridge(args.ridge)
-        if args.folds < 2:
-            raise ValueError(f"--folds: expected at least 2, got {args.folds}")
-        ds = probe.open_dataset(args.dataset)
-        encoder = probe.load_encoder(args.checkpoint, ds, seed=args.seed)
-        probe.check_encoder(encoder, ds)
-        report = probe.probe(encoder, ds, heldout_episodes=args.heldout_episodes, sizes=sizes,
-                             ridge=ridge, seed=args.seed, grid=args.grid, batch=args.batch,
-                             folds=args.folds, progress=not args.quiet,
-                             checkpoint="random" if args.checkpoint == "random" else str(args.checkpoint))
-    except (ValueError, OSError) as e:  # ProbeError, DatasetError, the extension's errors
-        print(f"snerl {NAME}: error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
+    sizes, ridge = _parse_sizes(args.sizes), _parse_ridge(args.ridge)
+    if args.folds < 2:
+        raise InputError(f"--folds: expected at least 2, got {args.folds}")
+    ds = probe.open_dataset(args.dataset)
+    encoder = probe.load_encoder(args.checkpoint, ds, seed=args.seed)
+    probe.check_encoder(encoder, ds)
+    report = probe.probe(encoder, ds, heldout_episodes=args.heldout_episodes, sizes=sizes,
+                         ridge=ridge, seed=args.seed, grid=args.grid, batch=args.batch,
+                         folds=args.folds, progress=not args.quiet,
+                         checkpoint="random" if args.checkpoint == "random" else str(args.checkpoint))
     out = args.out or _default_out(args)
     json_path, png_path = probe.write_outputs(report, out)
     print(probe.format_table(report))

@@ -4,7 +4,8 @@ store them in its shards (docs/teacher.md)."""
 from __future__ import annotations
 
 import json
-import sys
+
+from snerl.errors import InputError
 
 NAME = "teacher"
 HELP = "teacher features: `snerl teacher run DIR` stores DINO features in a dataset"
@@ -39,7 +40,7 @@ def _settings(args) -> dict:
             cfg = json.load(f)
         unknown = set(cfg) - set(s)
         if unknown:
-            raise ValueError(f"{args.config}: unknown keys {sorted(unknown)}; expected some of {sorted(s)}")
+            raise InputError(f"{args.config}: unknown keys {sorted(unknown)}; expected some of {sorted(s)}")
         s.update(cfg)
     for key in s:
         if getattr(args, key, None) is not None:
@@ -52,27 +53,18 @@ def _settings(args) -> dict:
     for key in ("mean", "std"):
         v = s[key]
         if v is not None and (not isinstance(v, list) or len(v) != 3 or not all(isinstance(x, (int, float)) for x in v)):
-            raise ValueError(f"{args.config}: {key}: expected three numbers, got {v!r}")
+            raise InputError(f"{args.config}: {key}: expected three numbers, got {v!r}")
     return s
 
 
 def run(args) -> int:
-    from snerl.store.dataset import DatasetError
     from snerl.teacher import make_teacher, run as run_teacher
 
-    try:
-        s = _settings(args)
-        teacher = make_teacher(s["arch"], s["weights"], s["stride"], s["facet"], s["layer"],
-                               mean=s["mean"], std=s["std"])
-    except (ValueError, OSError) as e:
-        print(f"snerl teacher: {e}", file=sys.stderr)
-        return 2
-    try:
-        out = run_teacher(args.dir, teacher, pca=s["pca"], batch=args.batch, force=args.force,
-                          progress=not args.no_progress)
-    except DatasetError as e:
-        print(f"snerl teacher: {e}", file=sys.stderr)
-        return 1
+    s = _settings(args)
+    teacher = make_teacher(s["arch"], s["weights"], s["stride"], s["facet"], s["layer"],
+                           mean=s["mean"], std=s["std"])
+    out = run_teacher(args.dir, teacher, pca=s["pca"], batch=args.batch, force=args.force,
+                      progress=not args.no_progress)
     f = out["features"]
     rate = out["computed"] / out["seconds"] if out["seconds"] > 0 else float("nan")
     print(f"{args.dir}: features {f['teacher']} grid {f['grid'][0]}x{f['grid'][1]} x {f['dim']} "

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from snerl.errors import InputError
+
 # The reference arrangement (SNeRL, Shim et al. 2023): a hemisphere of 20 longitudes x 5
 # latitudes around the task object, radius 0.5 m, fovy 90 degrees.
 HEMI_LONGITUDES = 20
@@ -61,7 +63,7 @@ def hemisphere_offset(cell: tuple[int, int], radius: float = HEMI_RADIUS) -> np.
     """
     i, j = cell
     if not (0 <= i < HEMI_LONGITUDES and 0 <= j < HEMI_LATITUDES):
-        raise ValueError(
+        raise InputError(
             f"hemisphere cell {cell}: expected 0 <= longitude < {HEMI_LONGITUDES} and "
             f"0 <= latitude < {HEMI_LATITUDES}"
         )
@@ -128,10 +130,10 @@ def parse_cameras(cameras, named: set[str]) -> list[CameraSpec]:
         cameras = [c.strip() for c in cameras.split(",") if c.strip()]
     specs = [_parse_one(c, k, named) for k, c in enumerate(cameras)]
     if not specs:
-        raise ValueError("cameras: expected at least one camera")
+        raise InputError("cameras: expected at least one camera")
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
-        raise ValueError(f"cameras: duplicate camera names {names}")
+        raise InputError(f"cameras: duplicate camera names {names}")
     return specs
 
 
@@ -155,7 +157,7 @@ def _parse_one(item, index: int, named: set[str]) -> CameraSpec:
             return _parse_one((int(match[1]), int(match[2])), index, named)
         if item in named:
             return CameraSpec("named", item)
-    raise ValueError(
+    raise InputError(
         f"cameras[{index}] = {item!r}: expected a hemisphere cell (i, j) or 'hemi-i-j', "
         f"one of the model's cameras {sorted(named)}, or a dict with 'cam_to_world'"
     )
@@ -164,11 +166,11 @@ def _parse_one(item, index: int, named: set[str]) -> CameraSpec:
 def check_pose(pose: np.ndarray, what: str, tol: float = 1e-4) -> None:
     """Raise ValueError naming ``what`` unless ``pose`` is a finite rigid transform [4,4]."""
     if pose.shape != (4, 4):
-        raise ValueError(f"{what}: expected shape [4, 4], got {list(pose.shape)}")
+        raise InputError(f"{what}: expected shape [4, 4], got {list(pose.shape)}")
     if not np.all(np.isfinite(pose)):
-        raise ValueError(f"{what}: non-finite values")
+        raise InputError(f"{what}: non-finite values")
     rot = pose[:3, :3]
     if np.abs(rot @ rot.T - np.eye(3)).max() > tol or np.linalg.det(rot) < 0:
-        raise ValueError(f"{what}: rotation is not orthonormal with det +1")
+        raise InputError(f"{what}: rotation is not orthonormal with det +1")
     if np.abs(pose[3] - np.array([0, 0, 0, 1])).max() > tol:
-        raise ValueError(f"{what}: last row must be [0, 0, 0, 1]")
+        raise InputError(f"{what}: last row must be [0, 0, 0, 1]")

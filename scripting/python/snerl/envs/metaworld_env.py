@@ -15,6 +15,7 @@ from snerl.envs.cameras import (CameraSpec, hemisphere_offset, intrinsics, look_
                                 parse_cameras, upright)
 from snerl.envs.render import MultiViewRenderer
 from snerl.envs.semantics import build_class_map
+from snerl.errors import InputError
 
 # Tasks where the cameras are centred on the object's initial position (the rest: the target),
 # and where the object starts at the same place every episode, as in the reference.
@@ -38,7 +39,7 @@ def resolve_task(task: str) -> tuple[str, str]:
     env_id = f"{short}-v3"
     if env_id not in ALL_V3_ENVIRONMENTS:
         known = ", ".join(sorted(k[:-3] for k in ALL_V3_ENVIRONMENTS))
-        raise ValueError(f"unknown Meta-World task {task!r}; known tasks: {known}")
+        raise InputError(f"unknown Meta-World task {task!r}; known tasks: {known}")
     return short, env_id
 
 
@@ -74,7 +75,7 @@ class MultiViewMetaWorld(gym.Env):
         from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
 
         if action_repeat < 1:
-            raise ValueError(f"action_repeat: expected >= 1, got {action_repeat}")
+            raise InputError(f"action_repeat: expected >= 1, got {action_repeat}")
         self.task, self.env_id = resolve_task(task)
         self.height, self.width = _size(image_size)
         self.action_repeat = int(action_repeat)
@@ -261,7 +262,7 @@ def _near_far(cameras, near, far) -> tuple[float, float]:
     near = 0.05 if near is None else float(near)
     far = default_far if far is None else float(far)
     if not 0 < near < far:
-        raise ValueError(f"near/far: expected 0 < near < far, got near={near}, far={far}")
+        raise InputError(f"near/far: expected 0 < near < far, got near={near}, far={far}")
     return near, far
 
 

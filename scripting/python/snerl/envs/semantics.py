@@ -14,6 +14,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from snerl.errors import InputError
+
 BASE_CLASSES = ("background", "table", "arm", "gripper")
 
 # root body name -> class name, per task (short task name).
@@ -46,7 +48,7 @@ def build_class_map(model: mujoco.MjModel, task: str) -> tuple[list[str], np.nda
             names.append(cls)
         geom_class[g] = names.index(cls)
     if len(names) > 255:
-        raise ValueError(f"{task}: {len(names)} semantic classes do not fit in uint8")
+        raise InputError(f"{task}: {len(names)} semantic classes do not fit in uint8")
     return names, geom_class
 
 

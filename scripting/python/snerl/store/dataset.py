@@ -9,6 +9,7 @@ import numpy as np
 from safetensors.numpy import load as st_load
 from safetensors.numpy import save as st_save
 
+from snerl.errors import DatasetError
 from snerl.store.format import (DTYPES, FORMAT, FORMAT_VERSION, META_FILE, SHARD_DIR, TENSORS,
                                 expected_shape, required_tensors, shard_name)
 from snerl.store.io import atomic_write_bytes, atomic_write_json, sha256_bytes, sha256_file
@@ -32,10 +33,6 @@ def canonical_safetensors(data: bytes) -> bytes:
     if len(text) != n:
         raise AssertionError("canonical safetensors header changed length")
     return n.to_bytes(8, "little") + text + data[8 + n:]
-
-
-class DatasetError(ValueError):
-    """A dataset does not follow the format; the message names file, field and expectation."""
 
 
 def read_meta(root: Path) -> dict:
