@@ -236,3 +236,34 @@ def test_loss_plot_takes_negative_losses(tmp_path):
         warnings.simplefilter("error")
         png = pretrain.plot_losses(log, tmp_path / "losses.png")
     assert png is not None and png.stat().st_size > 0
+
+
+def test_a_killed_run_resumes_with_each_step_logged_once(dataset, tmp_path):
+    """kill -9 between checkpoints, then --resume: the log holds every step exactly once."""
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "snerl.cli", "pretrain", str(dataset), "--out", str(out), "--size", "tiny",
+            "--nerf-rl", "--rays", "32", "--render-every", "0", "--checkpoint-every", "7", "--progress-every", "0"]
+    proc = subprocess.Popen(args + ["--steps", "100000"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log, ckpt = out / "log.jsonl", out / "checkpoint.safetensors"
+    deadline = time.time() + 120
+    try:
+        # Kill once the log is past a checkpoint by a few steps (steps 8..13 after step 7's).
+        while time.time() < deadline:
+            rows = pretrain.read_log(log)
+            if ckpt.exists() and rows and rows[-1]["step"] % 7 >= 3:
+                break
+            time.sleep(0.02)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    before = [r["step"] for r in pretrain.read_log(log)]
+    saved = int(_snerl.Trainer.resume(str(ckpt), str(dataset), []).step)
+    assert max(before) > saved, (before, saved)  # the kill left steps the checkpoint lacks
+    total = max(before) + 5
+    subprocess.run(args + ["--steps", str(total), "--resume"], check=True, stdout=subprocess.DEVNULL)
+    steps = [r["step"] for r in pretrain.read_log(log)]
+    assert steps == list(range(1, total + 1)), steps

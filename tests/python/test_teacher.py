@@ -140,7 +140,7 @@ def test_cli_run_with_config_file(ds, tmp_path, capsys):
     cfg.write_text(json.dumps({"arch": "tiny", "weights": str(WEIGHTS), "stride": 8, "pca": 3}))
     assert cli(["teacher", "run", str(ds), "--config", str(cfg), "--no-progress"]) == 0
     assert "grid 4x4 x 3 (PCA)" in capsys.readouterr().out
-    assert cli(["teacher", "run", str(ds), "--config", str(cfg), "--no-progress"]) == 1
+    assert cli(["teacher", "run", str(ds), "--config", str(cfg), "--no-progress"]) == 2
     assert "features already present" in capsys.readouterr().err
     # Normalisation keys: recorded in the dataset's teacher name; malformed ones refused.
     cfg.write_text(json.dumps({"arch": "tiny", "weights": str(WEIGHTS), "stride": 8, **IMAGENET}))

@@ -209,6 +209,16 @@ impl Dataset {
         })
     }
 
+    /// [`Dataset::verify_shard`] for every shard, in parallel: the first problem, if any.
+    /// A trainer calls it before its first step (about 5 s for 1.9 GB on 2 cores), so a
+    /// corrupt dataset is refused before anything is written.
+    pub fn verify_all(&self) -> Result<()> {
+        use rayon::prelude::*;
+        (0..self.shards.len())
+            .into_par_iter()
+            .try_for_each(|i| self.verify_shard(i))
+    }
+
     /// A view of global scene `scene`; an error when its shard's content is corrupt
     /// ([`Dataset::verify_shard`]).
     pub fn scene(&self, scene: usize) -> Result<Scene<'_>> {

@@ -14,7 +14,7 @@ use crate::tensor::Tensor;
 
 /// Sizes of a [`NerfField`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct FieldConfig {
     /// Frequencies of the position encoding (10 -> 63 dims).
     pub pos_frequencies: usize,

@@ -17,7 +17,7 @@ use crate::tensor::Activation;
 
 /// Sizes of a [`ConvEncoder`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct EncoderConfig {
     /// Input image height and width.
     pub image_size: [usize; 2],

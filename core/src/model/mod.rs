@@ -31,7 +31,7 @@ use crate::tensor::Tensor;
 
 /// Everything that defines a model (saved in checkpoints as JSON).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct ModelConfig {
     pub encoder: EncoderConfig,
     pub field: FieldConfig,

@@ -32,7 +32,7 @@ pub const CHECKPOINT_FORMAT: &str = "snerl-pretrain-1";
 
 /// Settings of a pretraining run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
     pub seed: u64,
     /// Rays per step (1024).
@@ -124,6 +124,31 @@ pub struct Trainer {
     /// The step a run aims for, so progress shows the ETA of the whole run when it trains in
     /// several calls (between renders and checkpoints); `None`: the end of each call.
     pub run_until: Option<u64>,
+    /// The model's plugin components: name -> `"{plugin} {version}"` (saved in checkpoints,
+    /// checked on resume).
+    plugins: BTreeMap<String, String>,
+}
+
+/// The plugin (and its version) that provides each component of `model` in `registry`.
+fn plugin_versions(model: &ModelConfig, registry: &Registry) -> BTreeMap<String, String> {
+    use crate::registry::{Kind, Origin};
+    let named = |list: &[crate::components::ComponentConfig], kind: Kind| {
+        list.iter()
+            .filter_map(|c| c.get("name").and_then(|n| n.as_str()))
+            .filter_map(
+                |n| match registry.entry(n, kind).map(|e| (&e.origin, &e.version)) {
+                    Some((Origin::Plugin { plugin, .. }, v)) => {
+                        Some((n.to_string(), format!("{plugin} {v}")))
+                    }
+                    _ => None,
+                },
+            )
+            .collect::<Vec<_>>()
+    };
+    named(&model.heads, Kind::FieldHead)
+        .into_iter()
+        .chain(named(&model.aux, Kind::AuxLoss))
+        .collect()
 }
 
 /// Adam over the model's parameters: one group at `lr`, or, with an `encoder_lr_scale` other
@@ -246,9 +271,11 @@ impl Trainer {
                 format!("{scale}, expected a positive number"),
             ));
         }
+        dataset.verify_all()?;
         let (h, w) = dataset.image_size();
         model.encoder.image_size = [h, w];
         let mut rng = Rng::new(config.seed);
+        let plugins = plugin_versions(&model, registry);
         let model = SnerlModel::with_registry(&model, registry, &mut rng)?;
         let optimizer = optimizer(&model, &config);
         // Pixels drawn without replacement unless the smallest window (the crop, when there
@@ -274,6 +301,7 @@ impl Trainer {
             sampler,
             step: 0,
             run_until: None,
+            plugins,
         })
     }
 
@@ -429,6 +457,10 @@ impl Trainer {
                 "dataset".to_string(),
                 self.dataset.dir().display().to_string(),
             ),
+            (
+                "plugins".to_string(),
+                serde_json::to_string(&self.plugins).expect("a map of strings"),
+            ),
         ]);
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
@@ -455,6 +487,7 @@ impl Trainer {
         let ck = Checkpoint::load(path)?;
         let (model, config) = checkpoint_configs(&ck)?;
         let mut t = Self::with_registry(model, config, dataset, registry)?;
+        check_plugins(&ck, &t.plugins)?;
         ck.load_params(&t.model.params())?;
         t.optimizer.load_state("optim.", |n| ck.get(n), path)?;
         t.step = ck.metadata()["step"]
@@ -481,6 +514,32 @@ impl Trainer {
             chunk,
         )
     }
+}
+
+/// A resumed run needs the plugin versions that made its checkpoint: a component from another
+/// version (or no longer from a plugin) is an error naming both.
+fn check_plugins(ck: &Checkpoint, installed: &BTreeMap<String, String>) -> Result<()> {
+    let Some(saved) = ck.metadata().get("plugins") else {
+        return Ok(()); // written before versions were recorded
+    };
+    let saved: BTreeMap<String, String> = serde_json::from_str(saved).map_err(|e| {
+        Error::invalid(
+            ck.path(),
+            "plugins",
+            format!("expected a JSON map of names to versions: {e}"),
+        )
+    })?;
+    for (name, made_with) in &saved {
+        let now = installed.get(name).map_or("no plugin", String::as_str);
+        if now != made_with {
+            return Err(Error::invalid(
+                ck.path(),
+                "plugins",
+                format!("{name:?} was made with plugin {made_with}, this installation has {now}: install that version, or start a new run"),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// The configs stored in a pretraining checkpoint.

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from snerl import runlog
 from snerl.errors import InputError
 
 # Semantic palette (class id -> RGB): background white, then distinct colours.
@@ -161,8 +162,7 @@ def save_png(array: np.ndarray, path) -> Path:
 
 
 def read_log(path) -> list[dict]:
-    p = Path(path)
-    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()] if p.exists() else []
+    return runlog.read(path)
 
 
 def plot_losses(log_path, png_path) -> Path | None:
@@ -206,18 +206,20 @@ def run(dataset, out, *, model: dict | None = None, train: dict | None = None, s
     from snerl import _snerl
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     ckpt, log = out / "checkpoint.safetensors", out / "log.jsonl"
+    # The trainer is made (dataset, configs, plugins and checkpoint checked) before anything
+    # in `out` is touched: a refused input leaves the run directory as it was.
     if resume and ckpt.exists():
         from snerl import plugins
 
         trainer = _snerl.Trainer.resume(str(ckpt), str(dataset), [str(d) for d in plugins.plugin_dirs()])
         model = json.loads(trainer.model_config)
+        runlog.truncate_after(log, trainer.step)  # steps past the checkpoint run again
         print(f"resumed {ckpt} at step {trainer.step}")
     else:
-        if log.exists():
-            log.unlink()
         trainer, model = make_trainer(dataset, model or model_config(dataset), train or {})
+        log.unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     renders = []
 
     def render():

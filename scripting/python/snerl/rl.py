@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from snerl import runlog
 from snerl.store.io import atomic_write_bytes
 from snerl.errors import InputError
 
@@ -363,9 +364,7 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
         agent.load(str(out / saved["checkpoint"]))
         state = saved
         # Lines past the checkpoint are produced again by the resumed run.
-        if log_path.exists():
-            kept = [l for l in open(log_path) if json.loads(l)["step"] <= state["step"]]
-            atomic_write_bytes(log_path, "".join(kept).encode())
+        runlog.truncate_after(log_path, state["step"])
     elif log_path.exists():
         log_path.unlink()
 
@@ -478,9 +477,9 @@ def run_from_args(args) -> int:
     try:
         overrides = json.loads(args.sac)
     except json.JSONDecodeError as e:
-        raise SystemExit(f"--sac: not a JSON object: {e}")
+        raise InputError(f"--sac: expected a JSON object of SacConfig settings, got {args.sac!r} ({e})") from e
     if not isinstance(overrides, dict):
-        raise SystemExit(f"--sac: expected a JSON object, got {args.sac!r}")
+        raise InputError(f"--sac: expected a JSON object of SacConfig settings, got {args.sac!r}")
     cfg = RunConfig(task=args.task, encoder=args.encoder, encoder_mode=args.encoder_mode,
                     steps=args.steps, seed=args.seed,
                     eval_every=args.eval_every, eval_episodes=args.eval_episodes,
@@ -488,10 +487,7 @@ def run_from_args(args) -> int:
                     z_norm_episodes=args.z_norm_episodes, sac=overrides)
     label = encoder_label(cfg).replace(" ", "-")
     out = Path(args.out or f"runs/sac-{args.task}-{label}-s{args.seed}")
-    try:
-        summary = train(cfg, out, resume=args.resume)
-    except ValueError as e:
-        raise SystemExit(str(e))
+    summary = train(cfg, out, resume=args.resume)
     print(f"done: {out}/log.jsonl, {out}/curve.png; last eval: success "
           f"{summary.get('success_rate', float('nan')):.2f}, return {summary.get('mean_return', float('nan')):.1f}")
     return 0

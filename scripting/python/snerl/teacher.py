@@ -167,6 +167,7 @@ def run(root, teacher, pca: int | None = None, batch: int = 8, force: bool = Fal
     the images computed by this call (fewer when resuming) and the seconds they took.
     """
     root = Path(root)
+    _refuse_invalid(root)
     meta = read_meta(root)
     if meta.get("features") and not force and not (root / STAGE_DIR).exists():
         raise DatasetError(f"{root / META_FILE}: features already present "
@@ -185,6 +186,17 @@ def run(root, teacher, pca: int | None = None, batch: int = 8, force: bool = Fal
     _commit(root, meta, staged, entry)
     images = sum(int(s["scenes"]) for s in meta["shards"]) * meta["num_views"]
     return {"features": entry, "images": images, "computed": computed, "seconds": elapsed}
+
+
+def _refuse_invalid(root: Path) -> None:
+    """The teacher rewrites every shard (and its checksum): it first checks the whole dataset,
+    so that it never stamps a valid checksum on corrupt data."""
+    from snerl.store import validate
+
+    problems = validate(root)
+    if problems:
+        more = f" (and {len(problems) - 1} more: `snerl dataset check {root}` lists them)" if len(problems) > 1 else ""
+        raise DatasetError(f"{root}/{problems[0]}{more}")
 
 
 def _commit(root: Path, meta: dict, staged: list[Path], entry: dict) -> None:
