@@ -4,8 +4,8 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use super::meta::Meta;
-use super::rays::{Camera, Ray, Rays};
-use super::shard::{Dtype, Shard};
+use super::shard::Shard;
+use super::validate::{check_structure, Contents, Problem, Report};
 use crate::{Error, Result};
 
 /// A 4x4 row-major matrix (`m[row][col]`).
@@ -29,7 +29,7 @@ pub struct Dataset {
     starts: Vec<usize>,
     /// Per shard: the first problem of its bulk content (checksum, class ids, features), once
     /// checked ([`Dataset::verify_shard`]).
-    verified: Vec<OnceLock<Option<super::validate::Problem>>>,
+    verified: Vec<OnceLock<Option<Problem>>>,
 }
 
 /// Where a global scene lives.
@@ -88,6 +88,31 @@ impl Dataset {
             starts,
             verified,
         })
+    }
+
+    /// What [`super::validate`]'s checks read.
+    fn contents(&self) -> Contents<'_> {
+        Contents {
+            dir: &self.dir,
+            meta: &self.meta,
+            shards: &self.shards,
+            starts: &self.starts,
+        }
+    }
+
+    /// Every check of [`super::validate`] (shards in parallel): every problem found.
+    pub fn validate(&self) -> Report {
+        self.contents().validate()
+    }
+
+    /// The checks [`Dataset::open`] runs ([`Contents::index_report`]).
+    pub fn index_report(&self) -> Report {
+        self.contents().index_report()
+    }
+
+    /// The checks of shard `i`'s bulk content ([`Contents::content_problems`]).
+    pub fn content_problems(&self, i: usize) -> Vec<Problem> {
+        self.contents().content_problems(i)
     }
 
     /// Checks shard `shard`'s bulk content ([`Dataset::content_problems`]: checksum, class
@@ -257,11 +282,6 @@ impl Dataset {
         self.scene(scene)?.features(view)
     }
 
-    /// Pose, intrinsics and image size of a view.
-    pub fn camera(&self, scene: usize, view: usize) -> Result<Camera> {
-        self.scene(scene)?.camera(view)
-    }
-
     /// Images of `views` of a scene as f32 in `[0, 1]`, `[K, H, W, 3]` (K = `views.len()`),
     /// e.g. the encoder's input views of a [`super::RayBatch`].
     pub fn images_f32(&self, scene: usize, views: &[usize]) -> Result<Vec<f32>> {
@@ -272,23 +292,6 @@ impl Dataset {
             out.extend(sc.rgb(v)?.iter().map(|&c| c as f32 / 255.0));
         }
         Ok(out)
-    }
-
-    /// The world-space ray through the centre of pixel (column `u`, row `v`) of a view.
-    pub fn ray(&self, scene: usize, view: usize, u: usize, v: usize) -> Result<Ray> {
-        let cam = self.camera(scene, view)?;
-        if u >= cam.width || v >= cam.height {
-            return Err(Error::Unsupported(format!(
-                "pixel (u={u}, v={v}) outside a {}x{} (W x H) image",
-                cam.width, cam.height
-            )));
-        }
-        Ok(cam.pixel_ray(u, v))
-    }
-
-    /// All `H * W` rays of a view, row-major (pixel `(u, v)` at index `v * W + u`).
-    pub fn view_rays(&self, scene: usize, view: usize) -> Result<Rays> {
-        Ok(self.camera(scene, view)?.rays())
     }
 }
 
@@ -302,6 +305,11 @@ pub struct Scene<'a> {
 }
 
 impl<'a> Scene<'a> {
+    /// The dataset the scene belongs to.
+    pub fn dataset(&self) -> &'a Dataset {
+        self.ds
+    }
+
     /// Global scene index.
     pub fn index(&self) -> usize {
         self.index
@@ -388,17 +396,6 @@ impl<'a> Scene<'a> {
             .map(|f| f.iter().map(|&h| super::shard::f16_to_f32(h)).collect()))
     }
 
-    /// Pose, intrinsics and image size of a view.
-    pub fn camera(&self, view: usize) -> Result<Camera> {
-        let (height, width) = self.ds.image_size();
-        Ok(Camera {
-            cam_to_world: self.cam_to_world(view)?,
-            intrinsics: self.intrinsics(view)?,
-            height,
-            width,
-        })
-    }
-
     /// State vector `[S]`.
     pub fn state(&self) -> Result<&'a [f32]> {
         Ok(self.per_scene(self.shard.f32("state")?, self.ds.meta.state_dim))
@@ -426,102 +423,17 @@ impl<'a> Scene<'a> {
     }
 }
 
-/// The tensors every shard holds: name, dtype and shape (as a function of meta and `n`).
-pub(crate) fn expected_tensors(
-    meta: &Meta,
-    n: usize,
-) -> Vec<(&'static str, Dtype, Vec<usize>, &'static str)> {
-    let v = meta.num_views;
-    let [h, w] = meta.image_size;
-    let mut out = vec![
-        ("rgb", Dtype::U8, vec![n, v, h, w, 3], "[n, V, H, W, 3]"),
-        ("cam_to_world", Dtype::F32, vec![n, v, 4, 4], "[n, V, 4, 4]"),
-        ("intrinsics", Dtype::F32, vec![n, v, 3, 3], "[n, V, 3, 3]"),
-        (
-            "state",
-            Dtype::F32,
-            vec![n, meta.state_dim],
-            "[n, S] (S = state_dim)",
-        ),
-        (
-            "action",
-            Dtype::F32,
-            vec![n, meta.action_dim],
-            "[n, A] (A = action_dim)",
-        ),
-        ("reward", Dtype::F32, vec![n], "[n]"),
-        ("success", Dtype::U8, vec![n], "[n]"),
-        ("episode", Dtype::I32, vec![n], "[n]"),
-        ("step", Dtype::I32, vec![n], "[n]"),
-    ];
-    if meta.has_semantic {
-        out.insert(1, ("semantic", Dtype::U8, vec![n, v, h, w], "[n, V, H, W]"));
+/// Every problem of the dataset directory `dir`, as `snerl dataset check` reports them: a
+/// structure that cannot be opened ([`Dataset::open_unchecked`]: meta.json, a missing shard,
+/// a tensor of the wrong shape) is the one problem reported; otherwise [`Dataset::validate`].
+pub fn check_dir(dir: &Path) -> Report {
+    match Dataset::open_unchecked(dir) {
+        Ok(ds) => ds.validate(),
+        Err(e) => Report {
+            problems: vec![Problem::from_error(e)],
+            shards_checked: 0,
+            scenes_checked: 0,
+            dir: dir.to_path_buf(),
+        },
     }
-    if let Some(f) = &meta.features {
-        out.push((
-            "features",
-            Dtype::F16,
-            vec![n, v, f.grid[0], f.grid[1], f.dim],
-            "[n, V, Gh, Gw, C] (grid, dim from meta features)",
-        ));
-    }
-    out
-}
-
-fn check_structure(meta: &Meta, index: usize, shard: &Shard) -> Result<()> {
-    let path = shard.path();
-    let n = meta.shards[index].scenes;
-    for (name, dtype, shape, formula) in expected_tensors(meta, n) {
-        let Some(info) = shard.info(name) else {
-            return Err(Error::invalid(
-                path,
-                name,
-                format!("tensor is missing: expected {dtype:?} {shape:?} {formula}"),
-            ));
-        };
-        if info.dtype != dtype {
-            return Err(Error::invalid(
-                path,
-                name,
-                format!("expected dtype {dtype:?}, found {:?}", info.dtype),
-            ));
-        }
-        if info.shape != shape {
-            return Err(Error::invalid(
-                path,
-                name,
-                format!("expected shape {shape:?} {formula}, n = {n} from meta.json shards[{index}].scenes; found {:?}", info.shape),
-            ));
-        }
-        let align = match dtype {
-            Dtype::F32 | Dtype::I32 => 4,
-            Dtype::F16 => 2,
-            _ => 1,
-        };
-        if info.start % align != 0 {
-            return Err(Error::invalid(
-                path,
-                name,
-                format!(
-                    "data at byte offset {} is not aligned to {align} bytes",
-                    info.start
-                ),
-            ));
-        }
-    }
-    if !meta.has_semantic && shard.info("semantic").is_some() {
-        return Err(Error::invalid(
-            path,
-            "semantic",
-            "tensor is present but meta.json has_semantic is false",
-        ));
-    }
-    if meta.features.is_none() && shard.info("features").is_some() {
-        return Err(Error::invalid(
-            path,
-            "features",
-            "tensor is present but meta.json features is null",
-        ));
-    }
-    Ok(())
 }

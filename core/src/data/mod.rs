@@ -21,11 +21,11 @@ pub mod shard;
 pub mod synth;
 pub mod validate;
 
-pub use dataset::{Dataset, Mat3, Mat4, Scene, SceneLocation};
+pub use dataset::{check_dir, Dataset, Mat3, Mat4, Scene, SceneLocation};
 pub use meta::{Cameras, FeaturesMeta, Meta, Pca, ShardEntry, FORMAT, FORMAT_VERSION};
 pub use rays::{
     camera_ray, crop_window, project, sample_pixels, Camera, RandomSource, Ray, RayBatch,
     RaySampler, Rays, SamplerConfig, SplitMix64, TargetView,
 };
 pub use shard::{f16_to_f32, f32_to_f16, Dtype, Shard, TensorInfo};
-pub use validate::{check_dir, Problem, Report};
+pub use validate::{Contents, Problem, Report};

@@ -12,7 +12,7 @@
 //!
 //! Arithmetic is done in f64 and stored as f32.
 
-use super::dataset::{Dataset, Mat3, Mat4};
+use super::dataset::{Dataset, Mat3, Mat4, Scene};
 use crate::{Error, Result, Rng};
 
 /// A ray in world space; `direction` has unit length.
@@ -529,6 +529,44 @@ pub fn sample_pixels(
         b.pixel_index.push(flat as u32);
     }
     Ok(b)
+}
+
+/// The cameras of a dataset's views, and their rays.
+impl Dataset {
+    /// Pose, intrinsics and image size of a view.
+    pub fn camera(&self, scene: usize, view: usize) -> Result<Camera> {
+        self.scene(scene)?.camera(view)
+    }
+
+    /// The world-space ray through the centre of pixel (column `u`, row `v`) of a view.
+    pub fn ray(&self, scene: usize, view: usize, u: usize, v: usize) -> Result<Ray> {
+        let cam = self.camera(scene, view)?;
+        if u >= cam.width || v >= cam.height {
+            return Err(Error::Unsupported(format!(
+                "pixel (u={u}, v={v}) outside a {}x{} (W x H) image",
+                cam.width, cam.height
+            )));
+        }
+        Ok(cam.pixel_ray(u, v))
+    }
+
+    /// All `H * W` rays of a view, row-major (pixel `(u, v)` at index `v * W + u`).
+    pub fn view_rays(&self, scene: usize, view: usize) -> Result<Rays> {
+        Ok(self.camera(scene, view)?.rays())
+    }
+}
+
+impl Scene<'_> {
+    /// Pose, intrinsics and image size of a view.
+    pub fn camera(&self, view: usize) -> Result<Camera> {
+        let (height, width) = self.dataset().image_size();
+        Ok(Camera {
+            cam_to_world: self.cam_to_world(view)?,
+            intrinsics: self.intrinsics(view)?,
+            height,
+            width,
+        })
+    }
 }
 
 #[cfg(test)]

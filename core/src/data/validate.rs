@@ -8,7 +8,8 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 use sha2::{Digest, Sha256};
 
-use super::dataset::Dataset;
+use super::meta::Meta;
+use super::shard::Dtype;
 use super::shard::{f16_is_finite, Shard};
 use crate::{Error, Result};
 
@@ -229,18 +230,55 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
     h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// Every problem of the dataset directory `dir`, as `snerl dataset check` reports them: a
-/// structure that cannot be opened ([`Dataset::open_unchecked`]: meta.json, a missing shard,
-/// a tensor of the wrong shape) is the one problem reported; otherwise [`Dataset::validate`].
-pub fn check_dir(dir: &Path) -> Report {
-    match Dataset::open_unchecked(dir) {
-        Ok(ds) => ds.validate(),
-        Err(e) => Report {
-            problems: vec![Problem::from_error(e)],
-            shards_checked: 0,
-            scenes_checked: 0,
-            dir: dir.to_path_buf(),
-        },
+/// What the checks read: a dataset's directory, its meta and its mapped shards (a
+/// [`Dataset`](super::Dataset) lends them).
+pub struct Contents<'a> {
+    pub dir: &'a Path,
+    pub meta: &'a Meta,
+    pub shards: &'a [Shard],
+    /// Global index of each shard's first scene, then the number of scenes.
+    pub starts: &'a [usize],
+}
+
+impl Contents<'_> {
+    fn dir(&self) -> &Path {
+        self.dir
+    }
+    fn meta(&self) -> &Meta {
+        self.meta
+    }
+    fn shards(&self) -> &[Shard] {
+        self.shards
+    }
+    fn shard_starts(&self) -> &[usize] {
+        self.starts
+    }
+    fn num_scenes(&self) -> usize {
+        *self.starts.last().unwrap_or(&0)
+    }
+    fn num_views(&self) -> usize {
+        self.meta.num_views
+    }
+    fn image_size(&self) -> (usize, usize) {
+        (self.meta.image_size[0], self.meta.image_size[1])
+    }
+    fn has_semantic(&self) -> bool {
+        self.meta.has_semantic
+    }
+    fn num_classes(&self) -> usize {
+        self.meta.classes.len()
+    }
+    fn state_dim(&self) -> usize {
+        self.meta.state_dim
+    }
+    fn action_dim(&self) -> usize {
+        self.meta.action_dim
+    }
+    fn features_shape(&self) -> Option<(usize, usize, usize)> {
+        self.meta
+            .features
+            .as_ref()
+            .map(|f| (f.grid[0], f.grid[1], f.dim))
     }
 }
 
@@ -255,7 +293,7 @@ fn episode_from_name(file: &str) -> Option<i64> {
     digits.parse().ok()
 }
 
-impl Dataset {
+impl Contents<'_> {
     /// Checks everything (shards in parallel) and returns all problems found: those of
     /// [`Dataset::index_report`] and of [`Dataset::content_problems`].
     pub fn validate(&self) -> Report {
@@ -423,7 +461,7 @@ impl Dataset {
                 );
             }
         }
-        let expected: Vec<&str> = super::dataset::expected_tensors(self.meta(), n)
+        let expected: Vec<&str> = expected_tensors(self.meta(), n)
             .iter()
             .map(|t| t.0)
             .collect();
@@ -653,6 +691,106 @@ fn intrinsics_problem(k: &[f32], h: usize, w: usize) -> Option<String> {
         return Some(format!("expected the principal point inside the {w}x{h} (W x H) image, found cx = {cx}, cy = {cy}"));
     }
     None
+}
+
+/// The tensors every shard holds: name, dtype and shape (as a function of meta and `n`).
+pub(crate) fn expected_tensors(
+    meta: &Meta,
+    n: usize,
+) -> Vec<(&'static str, Dtype, Vec<usize>, &'static str)> {
+    let v = meta.num_views;
+    let [h, w] = meta.image_size;
+    let mut out = vec![
+        ("rgb", Dtype::U8, vec![n, v, h, w, 3], "[n, V, H, W, 3]"),
+        ("cam_to_world", Dtype::F32, vec![n, v, 4, 4], "[n, V, 4, 4]"),
+        ("intrinsics", Dtype::F32, vec![n, v, 3, 3], "[n, V, 3, 3]"),
+        (
+            "state",
+            Dtype::F32,
+            vec![n, meta.state_dim],
+            "[n, S] (S = state_dim)",
+        ),
+        (
+            "action",
+            Dtype::F32,
+            vec![n, meta.action_dim],
+            "[n, A] (A = action_dim)",
+        ),
+        ("reward", Dtype::F32, vec![n], "[n]"),
+        ("success", Dtype::U8, vec![n], "[n]"),
+        ("episode", Dtype::I32, vec![n], "[n]"),
+        ("step", Dtype::I32, vec![n], "[n]"),
+    ];
+    if meta.has_semantic {
+        out.insert(1, ("semantic", Dtype::U8, vec![n, v, h, w], "[n, V, H, W]"));
+    }
+    if let Some(f) = &meta.features {
+        out.push((
+            "features",
+            Dtype::F16,
+            vec![n, v, f.grid[0], f.grid[1], f.dim],
+            "[n, V, Gh, Gw, C] (grid, dim from meta features)",
+        ));
+    }
+    out
+}
+
+pub(crate) fn check_structure(meta: &Meta, index: usize, shard: &Shard) -> Result<()> {
+    let path = shard.path();
+    let n = meta.shards[index].scenes;
+    for (name, dtype, shape, formula) in expected_tensors(meta, n) {
+        let Some(info) = shard.info(name) else {
+            return Err(Error::invalid(
+                path,
+                name,
+                format!("tensor is missing: expected {dtype:?} {shape:?} {formula}"),
+            ));
+        };
+        if info.dtype != dtype {
+            return Err(Error::invalid(
+                path,
+                name,
+                format!("expected dtype {dtype:?}, found {:?}", info.dtype),
+            ));
+        }
+        if info.shape != shape {
+            return Err(Error::invalid(
+                path,
+                name,
+                format!("expected shape {shape:?} {formula}, n = {n} from meta.json shards[{index}].scenes; found {:?}", info.shape),
+            ));
+        }
+        let align = match dtype {
+            Dtype::F32 | Dtype::I32 => 4,
+            Dtype::F16 => 2,
+            _ => 1,
+        };
+        if info.start % align != 0 {
+            return Err(Error::invalid(
+                path,
+                name,
+                format!(
+                    "data at byte offset {} is not aligned to {align} bytes",
+                    info.start
+                ),
+            ));
+        }
+    }
+    if !meta.has_semantic && shard.info("semantic").is_some() {
+        return Err(Error::invalid(
+            path,
+            "semantic",
+            "tensor is present but meta.json has_semantic is false",
+        ));
+    }
+    if meta.features.is_none() && shard.info("features").is_some() {
+        return Err(Error::invalid(
+            path,
+            "features",
+            "tensor is present but meta.json features is null",
+        ));
+    }
+    Ok(())
 }
 
 #[cfg(test)]

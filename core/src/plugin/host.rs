@@ -18,7 +18,7 @@ use crate::components::{
 };
 use crate::device::Device;
 use crate::error::{Error, Result};
-use crate::registry::{AgentFactory, AuxLossFactory, Entry, FieldHeadFactory, Kind, Origin};
+use crate::registry::entry::{AgentFactory, AuxLossFactory, Entry, FieldHeadFactory, Kind, Origin};
 use crate::rng::Rng;
 use crate::tensor::Tensor;
 

@@ -91,7 +91,7 @@ impl Encoders {
             EncoderMode::Finetune => (self.critic.params(), self.critic_target.params()),
             _ => (self.critic.head_params(), self.critic_target.head_params()),
         };
-        crate::sac::polyak(&critic, &target, tau);
+        snerl_core::optim::polyak(&critic, &target, tau);
     }
 }
 

@@ -34,7 +34,7 @@ use snerl_core::checkpoint::{self, ByteTensor, Checkpoint};
 use snerl_core::components::{Agent, Frames, Observation, Transition};
 use snerl_core::model::ConvEncoder;
 use snerl_core::nn::{Init, Mlp, MlpConfig, Module};
-use snerl_core::optim::{Adam, AdamConfig};
+use snerl_core::optim::{polyak, Adam, AdamConfig};
 use snerl_core::tensor::Activation;
 use snerl_core::{Error, Graph, Param, Result, Rng, Tensor, Var};
 
@@ -403,14 +403,6 @@ fn mlp_forward(g: &Graph, mlp: &Mlp, x: &Var, trainable: bool) -> Var {
             };
             Var::linear(&[&h], &[&w], b.as_ref(), act)
         })
-}
-
-/// `target <- tau source + (1 - tau) target`, parameter by parameter.
-pub(crate) fn polyak(source: &[Param], target: &[Param], tau: f32) {
-    let keep = (1.0 - tau as f64) as f32;
-    for (p, t) in source.iter().zip(target) {
-        t.set_value(p.value().zip_with(&t.value(), |p, t| tau * p + keep * t));
-    }
 }
 
 /// Elementwise `min(a, b)` with torch's gradient (all of it to the smaller input). The

@@ -3,6 +3,8 @@
 use std::fmt;
 use std::sync::Arc;
 
+use ::wgpu::util::DeviceExt;
+
 use super::device::WgpuDevice;
 use super::kernels::Kernel;
 use crate::tensor::shape::{broadcast_strides, numel};
@@ -254,5 +256,38 @@ impl GpuBuffer {
             }
         }
         out
+    }
+}
+
+/// Buffers are made here, next to the type, so that the device does not depend on it.
+impl WgpuDevice {
+    /// Copies `data` to a new buffer on this device. Panics when it exceeds the device's
+    /// largest buffer (see [`WgpuDevice::try_upload`]).
+    pub fn upload(&self, data: &[f32]) -> GpuBuffer {
+        self.try_upload(data).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// Copies `data` to a new buffer on this device, or fails with [`crate::Error::Unsupported`] when
+    /// it exceeds the device's largest buffer.
+    pub fn try_upload(&self, data: &[f32]) -> crate::Result<GpuBuffer> {
+        self.check_len(data.len(), "upload")?;
+        let buffer = if data.is_empty() {
+            self.raw_buffer(1)
+        } else {
+            self.raw()
+                .0
+                .create_buffer_init(&::wgpu::util::BufferInitDescriptor {
+                    label: Some("snerl tensor"),
+                    contents: bytemuck::cast_slice(data),
+                    usage: Self::STORAGE_USAGE,
+                })
+        };
+        Ok(GpuBuffer::new(self.clone(), buffer, data.len()))
+    }
+
+    /// A new output buffer of `len` f32; panics with the limit when it does not fit.
+    pub(crate) fn alloc(&self, len: usize, what: &str) -> GpuBuffer {
+        self.check_len(len, what).unwrap_or_else(|e| panic!("{e}"));
+        GpuBuffer::new(self.clone(), self.raw_buffer(len), len)
     }
 }

@@ -7,7 +7,6 @@ use std::sync::{Arc, Mutex};
 
 use ::wgpu::util::DeviceExt;
 
-use super::buffer::GpuBuffer;
 use super::kernels::Kernel;
 use crate::error::{Error, Result};
 
@@ -143,31 +142,7 @@ impl WgpuDevice {
         (&self.inner.device, &self.inner.queue)
     }
 
-    /// Copies `data` to a new buffer on this device. Panics when it exceeds the device's
-    /// largest buffer (see [`WgpuDevice::try_upload`]).
-    pub fn upload(&self, data: &[f32]) -> GpuBuffer {
-        self.try_upload(data).unwrap_or_else(|e| panic!("{e}"))
-    }
-
-    /// Copies `data` to a new buffer on this device, or fails with [`Error::Unsupported`] when
-    /// it exceeds the device's largest buffer.
-    pub fn try_upload(&self, data: &[f32]) -> Result<GpuBuffer> {
-        self.check_len(data.len(), "upload")?;
-        let buffer = if data.is_empty() {
-            self.raw_buffer(1)
-        } else {
-            self.inner
-                .device
-                .create_buffer_init(&::wgpu::util::BufferInitDescriptor {
-                    label: Some("snerl tensor"),
-                    contents: bytemuck::cast_slice(data),
-                    usage: Self::STORAGE_USAGE,
-                })
-        };
-        Ok(GpuBuffer::new(self.clone(), buffer, data.len()))
-    }
-
-    const STORAGE_USAGE: ::wgpu::BufferUsages = ::wgpu::BufferUsages::STORAGE
+    pub(super) const STORAGE_USAGE: ::wgpu::BufferUsages = ::wgpu::BufferUsages::STORAGE
         .union(::wgpu::BufferUsages::COPY_SRC)
         .union(::wgpu::BufferUsages::COPY_DST);
 
@@ -188,19 +163,13 @@ impl WgpuDevice {
 
     /// An uninitialised storage buffer of `len` f32 (at least one element: wgpu bindings cannot
     /// be empty). The caller has checked `len`.
-    fn raw_buffer(&self, len: usize) -> ::wgpu::Buffer {
+    pub(super) fn raw_buffer(&self, len: usize) -> ::wgpu::Buffer {
         self.inner.device.create_buffer(&::wgpu::BufferDescriptor {
             label: Some("snerl tensor"),
             size: (len.max(1) * 4) as u64,
             usage: Self::STORAGE_USAGE,
             mapped_at_creation: false,
         })
-    }
-
-    /// A new output buffer of `len` f32; panics with the limit when it does not fit.
-    pub(crate) fn alloc(&self, len: usize, what: &str) -> GpuBuffer {
-        self.check_len(len, what).unwrap_or_else(|e| panic!("{e}"));
-        GpuBuffer::new(self.clone(), self.raw_buffer(len), len)
     }
 
     /// A small uniform buffer holding `params` (a kernel's sizes and constants).

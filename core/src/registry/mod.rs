@@ -14,74 +14,17 @@
 //! Names are unique across origins: registering a name twice is an error.
 
 use std::collections::BTreeMap;
-use std::fmt;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
 use crate::components::{Agent, AuxLoss, ComponentConfig, FieldHead};
 use crate::error::{Error, Result};
+
+pub mod entry;
 pub use crate::heads::declarative::{DeclarativeHeadSpec, HeadActivation, HeadLossKind};
 pub use crate::plugin::host::{plugin_path, PluginLoadReport};
 use crate::rng::Rng;
-
-/// What a registry entry makes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
-pub enum Kind {
-    FieldHead,
-    AuxLoss,
-    Agent,
-}
-
-impl Kind {
-    /// `"field_head"` / `"aux_loss"` (as in `snerl plugins` and the plugin ABI's JSON).
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Kind::FieldHead => "field_head",
-            Kind::AuxLoss => "aux_loss",
-            Kind::Agent => "agent",
-        }
-    }
-}
-
-/// Where a component comes from.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum Origin {
-    /// Compiled into this binary.
-    BuiltIn,
-    /// A [`DeclarativeHeadSpec`] registered at run time (e.g. from Python).
-    Declarative,
-    /// A dynamic plugin: the shared library's path and the plugin's name.
-    Plugin { path: PathBuf, plugin: String },
-}
-
-impl fmt::Display for Origin {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Origin::BuiltIn => write!(f, "built-in"),
-            Origin::Declarative => write!(f, "declarative"),
-            Origin::Plugin { path, plugin } => write!(f, "plugin {plugin} ({})", path.display()),
-        }
-    }
-}
-
-/// One registered component, as `snerl plugins` lists it.
-#[derive(Clone, Debug)]
-pub struct Entry {
-    pub name: String,
-    pub kind: Kind,
-    /// The component's version (a plugin's version for its components).
-    pub version: String,
-    pub origin: Origin,
-    pub description: String,
-}
-
-/// Makes a field head from its config; `rng` seeds its initialisation.
-pub type FieldHeadFactory = Rc<dyn Fn(&ComponentConfig, &mut Rng) -> Result<Box<dyn FieldHead>>>;
-/// Makes an aux loss from its config; `rng` seeds its initialisation.
-pub type AuxLossFactory = Rc<dyn Fn(&ComponentConfig, &mut Rng) -> Result<Box<dyn AuxLoss>>>;
-
-/// Makes an agent from its config (the agent seeds itself from it).
-pub type AgentFactory = Rc<dyn Fn(&ComponentConfig) -> Result<Box<dyn Agent>>>;
+pub use entry::{AgentFactory, AuxLossFactory, Entry, FieldHeadFactory, Kind, Origin};
 
 /// Name -> factory, per kind. Cheap to clone (factories are shared).
 #[derive(Clone, Default)]
@@ -315,19 +258,6 @@ impl Registry {
             message += &format!("; {} failed to load: {e}", lib.display());
         }
         Error::Unsupported(message)
-    }
-}
-
-impl Entry {
-    /// An entry for a component compiled into snerl-core (version = the core's).
-    pub fn built_in(name: &str, kind: Kind, description: &str) -> Self {
-        Entry {
-            name: name.into(),
-            kind,
-            version: crate::VERSION.into(),
-            origin: Origin::BuiltIn,
-            description: description.into(),
-        }
     }
 }
 

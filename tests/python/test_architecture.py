@@ -1,0 +1,41 @@
+"""The architecture's rules, checked on the source: no dependency cycles among the Rust
+modules (tests/architecture/module_graph.py), and docs that describe the product, not its
+development history."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _module_graph():
+    spec = importlib.util.spec_from_file_location("module_graph", ROOT / "tests" / "architecture" / "module_graph.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_no_cycles_among_the_rust_modules(capsys):
+    assert _module_graph().main([]) == 0, capsys.readouterr().out
+
+
+def test_the_checker_finds_a_cycle(tmp_path):
+    mg = _module_graph()
+    (tmp_path / "lib.rs").write_text("pub mod a;\npub mod b;\npub mod c;\n")
+    (tmp_path / "a.rs").write_text("use crate::b::B;\npub struct A;\n")
+    (tmp_path / "b.rs").write_text("pub struct B;\nfn f() { let _ = crate::c::C; }\n")
+    (tmp_path / "c.rs").write_text("use super::a::A;\npub struct C;\n#[cfg(test)]\nmod tests { use crate::b::B; }\n")
+    assert mg.cycles(mg.graph(tmp_path)) == [[("a",), ("b",), ("c",)]]
+    (tmp_path / "c.rs").write_text("pub struct C;\n#[cfg(test)]\nmod tests { use crate::a::A; }\n")
+    assert mg.cycles(mg.graph(tmp_path)) == []  # tests may use anything
+
+
+def test_docs_hold_no_development_history():
+    files = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+    pattern = re.compile(r"session [0-9]|issue [0-9]", re.I)
+    hits = [f"{f.relative_to(ROOT)}:{i + 1}: {line.strip()}" for f in files
+            for i, line in enumerate(f.read_text().splitlines()) if pattern.search(line)]
+    assert hits == [], hits
