@@ -16,8 +16,8 @@ fn run(head: &dyn FieldHead, feature: &Tensor, target: &Tensor) -> (f32, Tensor,
     let g = Graph::new();
     let x = g.input(feature.clone());
     // A host op on each side of the plugin op, so the node sits inside a host graph.
-    let out = head.forward(&g, &x.mul_scalar(2.0), None).tanh();
-    let loss = head.loss(&g, &out, target);
+    let out = head.forward(&g, &x.mul_scalar(2.0), None).unwrap().tanh();
+    let loss = head.loss(&g, &out, target).unwrap();
     let grads = g.backward(&loss);
     (
         loss.item(),
@@ -124,13 +124,21 @@ fn frozen_parameters_get_no_gradient_through_the_plugin() {
     let params = head.params();
     params[0].set_requires_grad(false);
     let g = Graph::new();
-    let out = head.forward(&g, &g.input(Tensor::ones(&[2, 8])), None);
-    g.backward(&head.loss(&g, &out, &Tensor::from_vec(vec![0.0, 2.0], &[2])));
+    let out = head
+        .forward(&g, &g.input(Tensor::ones(&[2, 8])), None)
+        .unwrap();
+    g.backward(
+        &head
+            .loss(&g, &out, &Tensor::from_vec(vec![0.0, 2.0], &[2]))
+            .unwrap(),
+    );
     assert!(params[0].grad().is_none());
     assert!(params[1..].iter().all(|p| p.grad().is_some()));
     // Inference records nothing in the plugin either.
     let g = Graph::no_grad();
-    let y = head.forward(&g, &g.constant(Tensor::ones(&[2, 8])), None);
+    let y = head
+        .forward(&g, &g.constant(Tensor::ones(&[2, 8])), None)
+        .unwrap();
     assert!(!y.is_tracked());
 }
 
@@ -168,7 +176,7 @@ fn an_affine_plugin_head_says_so_and_projects_like_the_native_head() {
         head.params().iter().for_each(|p| p.zero_grad());
         let g = Graph::new();
         let h = g.input(composited.clone());
-        let y = head.project(&g, &h, &acc);
+        let y = head.project(&g, &h, &acc).unwrap();
         let grads = g.backward(&y.mul(&y).sum());
         let params: Vec<Tensor> = head.params().iter().map(|p| p.grad().unwrap()).collect();
         (y.value().clone(), grads.get(&h).unwrap().clone(), params)

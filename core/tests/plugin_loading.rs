@@ -138,8 +138,8 @@ fn a_head_built_outside_the_workspace_trains_through_the_host_graph() {
     for _ in 0..40 {
         let g = Graph::new();
         let feature = host.forward(&g, &g.constant(x.clone())).relu();
-        let out = head.forward(&g, &feature, None);
-        let loss = head.loss(&g, &out, &targets["depth"]);
+        let out = head.forward(&g, &feature, None).unwrap();
+        let loss = head.loss(&g, &out, &targets["depth"]).unwrap();
         losses.push(loss.item());
         adam.zero_grad();
         g.backward(&loss);
@@ -202,11 +202,13 @@ fn a_panicking_plugin_yields_errors_and_the_host_goes_on() {
         .unwrap()
         .to_string();
     assert!(err.contains("told to panic in forward"), "{err}");
-    // Through the trait, the failure is a host-side panic that the host can catch.
-    let caught = catch_unwind(AssertUnwindSafe(|| {
-        head.forward(&g, &g.input(feature.clone()), None)
-    }));
-    assert!(caught.is_err());
+    // Through the trait, the failure is the same error: nothing panics.
+    let err = head
+        .forward(&g, &g.input(feature.clone()), None)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("told to panic in forward"), "{err}");
 
     let head =
         PluginHead::create(&lib, "panicky", &json!({"panic_in": "backward"}), &mut rng).unwrap();
@@ -252,13 +254,15 @@ fn self_predictive_plugin_gives_gradients_to_encodings_and_predictor() {
     let g = Graph::new();
     let per_view = g.input(Rng::new(1).normal_tensor(&[4, 2, 16], 0.0, 1.0));
     let z = g.input(Tensor::zeros(&[4, 8]));
-    let loss = sp.loss(
-        &g,
-        &AuxInputs {
-            per_view: &per_view,
-            z: &z,
-        },
-    );
+    let loss = sp
+        .loss(
+            &g,
+            &AuxInputs {
+                per_view: &per_view,
+                z: &z,
+            },
+        )
+        .unwrap();
     assert!((-1.0..=1.0).contains(&loss.item()));
     let grads = g.backward(&loss);
     assert!(grads.get(&per_view).is_some());

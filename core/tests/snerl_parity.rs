@@ -195,11 +195,15 @@ fn snerl_loss_and_gradients_match_pytorch() {
     let g = Graph::new();
     let (zb, _) = model.encode(&g, &g.constant(images), &g.constant(poses));
     let z = zb.reshape(&[config.encoder.latent_dim]);
-    let out = model.render_branch(&g, &model.coarse, &z, &rays, &depths);
+    let out = model
+        .render_branch(&g, &model.coarse, &z, &rays, &depths)
+        .unwrap();
     let mut failures = Vec::new();
     let mut total: Option<snerl_core::Var> = None;
     for head in &model.coarse.heads {
-        let l = head.loss(&g, &out.maps[head.name()], &targets[head.target_key()]);
+        let l = head
+            .loss(&g, &out.maps[head.name()], &targets[head.target_key()])
+            .unwrap();
         check(
             &mut failures,
             &format!("loss part {}", head.name()),

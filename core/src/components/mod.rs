@@ -67,9 +67,12 @@ pub trait FieldHead {
     /// Weight of this head's loss in the total.
     fn weight(&self) -> f32;
     /// feature [N, W] and, for view-dependent heads, directions [N, 3] -> output [N, out].
-    fn forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var;
-    /// Unweighted loss of the composited output [R, out] against `target`.
-    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Var;
+    /// Errors (a plugin's failure, inputs it cannot take) come back as [`crate::Error`]s:
+    /// nothing panics across the plugin boundary.
+    fn forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Result<Var>;
+    /// Unweighted loss of the composited output [R, out] against `target` (an error for a
+    /// target it cannot take, e.g. a class id out of range).
+    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Result<Var>;
     fn params(&self) -> Vec<Param>;
     /// `Some(H)` when the output is a linear layer of an `H`-wide hidden activation
     /// (`out = W h + b`, no output activation): compositing is linear, so the renderer may
@@ -88,15 +91,24 @@ pub trait FieldHead {
     }
     /// feature [N, W] (and directions) -> the hidden activation h [N, H] before the linear
     /// output layer. Only called when [`FieldHead::linear_tail`] is `Some`.
-    fn forward_hidden(&self, _g: &Graph, _feature: &Var, _directions: Option<&Tensor>) -> Var {
-        panic!("head {} has no linear tail", self.name())
+    fn forward_hidden(
+        &self,
+        _g: &Graph,
+        _feature: &Var,
+        _directions: Option<&Tensor>,
+    ) -> Result<Var> {
+        Err(no_linear_tail(self.name()))
     }
     /// Composited hidden activations [R, H] and the rays' summed weights `acc` [R, 1] ->
     /// the composited output [R, out] (`W h + b acc`; through each layer in turn, every bias
     /// times `acc`, when [`FieldHead::tail_is_input`]).
-    fn project(&self, _g: &Graph, _hidden: &Var, _acc: &Tensor) -> Var {
-        panic!("head {} has no linear tail", self.name())
+    fn project(&self, _g: &Graph, _hidden: &Var, _acc: &Tensor) -> Result<Var> {
+        Err(no_linear_tail(self.name()))
     }
+}
+
+fn no_linear_tail(head: &str) -> crate::Error {
+    crate::Error::Unsupported(format!("head {head} has no linear tail"))
 }
 
 /// What an [`AuxLoss`] sees of a training step.
@@ -112,8 +124,8 @@ pub trait AuxLoss {
     fn name(&self) -> &str;
     /// Weight of this loss in the total.
     fn weight(&self) -> f32;
-    /// The unweighted loss (a scalar).
-    fn loss(&self, g: &Graph, inputs: &AuxInputs<'_>) -> Var;
+    /// The unweighted loss (a scalar), or the error that kept it from being computed.
+    fn loss(&self, g: &Graph, inputs: &AuxInputs<'_>) -> Result<Var>;
     fn params(&self) -> Vec<Param>;
 }
 

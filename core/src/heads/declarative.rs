@@ -217,14 +217,14 @@ impl DeclarativeHead {
 
     /// What the first layer reads: the feature, with the directions appended when the head
     /// is view-dependent.
-    fn input(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
+    fn input(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Result<Var> {
         match (self.spec.view_dependent, directions) {
-            (true, Some(d)) => Var::concat(&[feature, &g.constant(d.clone())], -1),
-            (true, None) => panic!(
+            (true, Some(d)) => Ok(Var::concat(&[feature, &g.constant(d.clone())], -1)),
+            (true, None) => Err(Error::Unsupported(format!(
                 "head {} is view-dependent but was given no directions",
                 self.spec.name
-            ),
-            (false, _) => feature.clone(),
+            ))),
+            (false, _) => Ok(feature.clone()),
         }
     }
 }
@@ -241,37 +241,45 @@ fn layer(g: &Graph, l: &Linear, x: &Var, act: HeadActivation) -> Var {
 }
 
 /// Class ids stored as f32 -> indices (panics on a negative or fractional id, naming it).
-pub fn class_ids(target: &Tensor, classes: usize) -> Vec<usize> {
+pub fn class_ids(target: &Tensor, classes: usize) -> Result<Vec<usize>> {
     target
         .to_vec()
         .iter()
         .enumerate()
         .map(|(i, &c)| {
-            assert!(
-                c >= 0.0 && c.fract() == 0.0 && (c as usize) < classes,
-                "target class id {c} at ray {i} is not an integer in 0..{classes}"
-            );
-            c as usize
+            if c >= 0.0 && c.fract() == 0.0 && (c as usize) < classes {
+                Ok(c as usize)
+            } else {
+                Err(Error::Unsupported(format!(
+                    "target class id {c} at ray {i} is not an integer in 0..{classes}"
+                )))
+            }
         })
         .collect()
 }
 
 /// `rendered` [R, out] against `target` ([R, out], or [R] when `out` is 1) with `kind`.
-pub fn head_loss(g: &Graph, kind: HeadLossKind, rendered: &Var, target: &Tensor) -> Var {
+pub fn head_loss(g: &Graph, kind: HeadLossKind, rendered: &Var, target: &Tensor) -> Result<Var> {
     let out = rendered.shape()[rendered.shape().len() - 1];
     if kind == HeadLossKind::CrossEntropy {
-        return rendered.cross_entropy(&class_ids(target, out));
+        return Ok(rendered.cross_entropy(&class_ids(target, out)?));
     }
     let target = if target.shape() == rendered.shape() {
         target.clone()
-    } else {
+    } else if target.numel() == rendered.value().numel() {
         target.reshape(rendered.shape())
+    } else {
+        return Err(Error::Unsupported(format!(
+            "target of shape {:?} for an output of shape {:?}",
+            target.shape(),
+            rendered.shape()
+        )));
     };
     let t = g.constant(target);
-    match kind {
+    Ok(match kind {
         HeadLossKind::Mse => rendered.mse(&t),
         _ => rendered.l1(&t),
-    }
+    })
 }
 
 impl FieldHead for DeclarativeHead {
@@ -295,20 +303,20 @@ impl FieldHead for DeclarativeHead {
     }
 
     /// feature [N, input_dim] (+ directions [N, 3] when view-dependent) -> [N, output_dim].
-    fn forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
-        let x = self.input(g, feature, directions);
+    fn forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Result<Var> {
+        let x = self.input(g, feature, directions)?;
         let last = self.layers.len() - 1;
-        self.layers.iter().enumerate().fold(x, |h, (i, l)| {
+        Ok(self.layers.iter().enumerate().fold(x, |h, (i, l)| {
             let act = if i == last {
                 self.spec.output_activation
             } else {
                 self.spec.activation
             };
             layer(g, l, &h, act)
-        })
+        }))
     }
 
-    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Var {
+    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Result<Var> {
         head_loss(g, self.spec.loss, rendered, target)
     }
 
@@ -328,29 +336,30 @@ impl FieldHead for DeclarativeHead {
             && !self.spec.view_dependent
     }
 
-    fn forward_hidden(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
-        assert!(
-            self.linear_tail().is_some(),
-            "head {} has no linear tail",
-            self.spec.name
-        );
-        if self.tail_is_input() {
-            return feature.clone();
+    fn forward_hidden(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Result<Var> {
+        if self.linear_tail().is_none() {
+            return Err(Error::Unsupported(format!(
+                "head {} has no linear tail",
+                self.spec.name
+            )));
         }
-        let x = self.input(g, feature, directions);
+        if self.tail_is_input() {
+            return Ok(feature.clone());
+        }
+        let x = self.input(g, feature, directions)?;
         let last = self.layers.len() - 1;
-        self.layers[..last]
+        Ok(self.layers[..last]
             .iter()
-            .fold(x, |h, l| layer(g, l, &h, self.spec.activation))
+            .fold(x, |h, l| layer(g, l, &h, self.spec.activation)))
     }
 
-    fn project(&self, g: &Graph, hidden: &Var, acc: &Tensor) -> Var {
+    fn project(&self, g: &Graph, hidden: &Var, acc: &Tensor) -> Result<Var> {
         let first = if self.tail_is_input() {
             0
         } else {
             self.layers.len() - 1
         };
-        super::project(g, &self.layers[first..], hidden, acc)
+        Ok(super::project(g, &self.layers[first..], hidden, acc))
     }
 
     fn params(&self) -> Vec<Param> {
@@ -402,9 +411,40 @@ mod tests {
         let head = spec.build(&mut Rng::new(1)).unwrap();
         let g = Graph::new();
         let f = g.input(Tensor::ones(&[5, 8]));
-        let y = head.forward(&g, &f, Some(&Tensor::zeros(&[5, 3])));
+        let y = head.forward(&g, &f, Some(&Tensor::zeros(&[5, 3]))).unwrap();
         assert_eq!(y.shape(), &[5, 1]);
-        let l = head.loss(&g, &y, &Tensor::zeros(&[5]));
+        let l = head.loss(&g, &y, &Tensor::zeros(&[5])).unwrap();
         assert_eq!(l.value().numel(), 1);
+    }
+
+    /// Inputs a head cannot take are errors, not panics (they may cross the plugin boundary).
+    #[test]
+    fn bad_targets_and_inputs_are_errors() {
+        let spec = DeclarativeHeadSpec {
+            input_dim: 4,
+            loss: HeadLossKind::CrossEntropy,
+            ..DeclarativeHeadSpec::new("sem", 3)
+        };
+        let head = spec.build(&mut Rng::new(0)).unwrap();
+        let g = Graph::new();
+        let y = head
+            .forward(&g, &g.input(Tensor::ones(&[2, 4])), None)
+            .unwrap();
+        let e = head
+            .loss(&g, &y, &Tensor::from_vec(vec![1.0, 200.0], &[2]))
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("class id 200 at ray 1"), "{e}");
+        let view = DeclarativeHeadSpec {
+            input_dim: 4,
+            view_dependent: true,
+            ..DeclarativeHeadSpec::new("v", 1)
+        };
+        let head = view.build(&mut Rng::new(0)).unwrap();
+        let e = head
+            .forward(&g, &g.input(Tensor::ones(&[2, 4])), None)
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("no directions"), "{e}");
     }
 }

@@ -55,9 +55,14 @@ mod tests {
             let f = g.constant(feature.clone());
             let out = if tail {
                 let acc = w.sum_axis(1, true);
-                head.project(&g, &composite(&head.forward_hidden(&g, &f, None), &g), &acc)
+                head.project(
+                    &g,
+                    &composite(&head.forward_hidden(&g, &f, None).unwrap(), &g),
+                    &acc,
+                )
+                .unwrap()
             } else {
-                composite(&head.forward(&g, &f, None), &g)
+                composite(&head.forward(&g, &f, None).unwrap(), &g)
             };
             let loss = out.mul(&out).sum();
             g.backward(&loss);

@@ -114,8 +114,10 @@ impl FieldHead for RgbHead {
     fn weight(&self) -> f32 {
         self.weight
     }
-    fn forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
-        let dirs = directions.expect("the rgb head is view-dependent: the model passes directions");
+    fn forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Result<Var> {
+        let dirs = directions.ok_or_else(|| {
+            crate::Error::Unsupported("the rgb head reads view directions; none were given".into())
+        })?;
         let pe = g.constant(self.dir_pe.encode(dirs));
         let (w_feature, w_dirs, b) = self.fused_views_weights(g);
         // views_linear over [feature_linear(feature), PE(d)] through split weight blocks.
@@ -125,10 +127,17 @@ impl FieldHead for RgbHead {
             b.as_ref(),
             Activation::Relu,
         );
-        self.rgb_linear.forward(g, &h).sigmoid()
+        Ok(self.rgb_linear.forward(g, &h).sigmoid())
     }
-    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Var {
-        rendered.mse(&g.constant(target.clone()))
+    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Result<Var> {
+        if target.shape() != rendered.shape() {
+            return Err(crate::Error::Unsupported(format!(
+                "rgb target of shape {:?}, expected {:?}",
+                target.shape(),
+                rendered.shape()
+            )));
+        }
+        Ok(rendered.mse(&g.constant(target.clone())))
     }
     fn params(&self) -> Vec<Param> {
         [&self.feature_linear, &self.views_linear, &self.rgb_linear]

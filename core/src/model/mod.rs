@@ -296,7 +296,7 @@ impl SnerlModel {
         z: &Var,
         rays: &RaySet<'_>,
         depths: &Tensor,
-    ) -> BranchOutput {
+    ) -> Result<BranchOutput> {
         branch.sync_values();
         let (r, s) = (depths.shape()[0], depths.shape()[1]);
         let (points, dirs) = render::sample_points(rays.origins, rays.directions, depths);
@@ -332,10 +332,10 @@ impl SnerlModel {
             let d = h.view_dependent().then_some(&dirs);
             let v = match tail(h) {
                 Some(hidden) => h
-                    .forward_hidden(g, &out.feature, d)
+                    .forward_hidden(g, &out.feature, d)?
                     .reshape(&[r, s, hidden]),
                 None => h
-                    .forward(g, &out.feature, d)
+                    .forward(g, &out.feature, d)?
                     .reshape(&[r, s, h.output_dim()]),
             };
             slot.push(composited.len());
@@ -358,22 +358,20 @@ impl SnerlModel {
             .zip(&slot)
             .map(|(h, &k)| {
                 let m = &c.maps[k];
-                (
-                    h.name().to_string(),
-                    if tail(h.as_ref()).is_some() {
-                        h.project(g, m, &acc)
-                    } else {
-                        m.clone()
-                    },
-                )
+                let map = if tail(h.as_ref()).is_some() {
+                    h.project(g, m, &acc)?
+                } else {
+                    m.clone()
+                };
+                Ok((h.name().to_string(), map))
             })
-            .collect();
-        BranchOutput {
+            .collect::<Result<_>>()?;
+        Ok(BranchOutput {
             maps,
             weights: c.weights,
             depths: depths.clone(),
             acc: c.acc,
-        }
+        })
     }
 
     /// Renders rays: the coarse branch at stratified depths (jittered from `rng` when given and
@@ -385,7 +383,7 @@ impl SnerlModel {
         z: &Var,
         rays: &RaySet<'_>,
         mut rng: Option<&mut Rng>,
-    ) -> (BranchOutput, Option<BranchOutput>) {
+    ) -> Result<(BranchOutput, Option<BranchOutput>)> {
         let jitter = if self.config.perturb {
             rng.as_deref_mut()
         } else {
@@ -393,7 +391,7 @@ impl SnerlModel {
         };
         let depths =
             render::stratified_depths(rays.len(), self.config.samples, rays.near, rays.far, jitter);
-        let coarse = self.render_branch(g, &self.coarse, z, rays, &depths);
+        let coarse = self.render_branch(g, &self.coarse, z, rays, &depths)?;
         let fine = self.fine.as_ref().map(|fine| {
             let s = depths.shape()[1];
             let bins = render::midpoints(&depths);
@@ -407,7 +405,7 @@ impl SnerlModel {
             let all = render::merge_sorted(&depths, &extra);
             self.render_branch(g, fine, z, rays, &all)
         });
-        (coarse, fine)
+        Ok((coarse, fine.transpose()?))
     }
 
     /// z `[D]` of one scene from its views: images `[1, V, 3, H, W]`, poses `[1, V, 4, 4]`;
@@ -432,7 +430,7 @@ impl SnerlModel {
         let (zb, per_view) =
             self.encode(g, &g.constant(images.clone()), &g.constant(poses.clone()));
         let z = zb.reshape(&[self.config.encoder.latent_dim]);
-        let (coarse, fine) = self.render(g, &z, rays, rng);
+        let (coarse, fine) = self.render(g, &z, rays, rng)?;
         let mut parts = BTreeMap::new();
         let mut total: Option<Var> = None;
         let mut add = |name: String, l: Var, weight: f32, total: &mut Option<Var>| {
@@ -459,7 +457,7 @@ impl SnerlModel {
                         h.target_key()
                     ))
                 })?;
-                let l = h.loss(g, &out.maps[h.name()], target);
+                let l = h.loss(g, &out.maps[h.name()], target)?;
                 add(format!("{}{suffix}", h.name()), l, h.weight(), &mut total);
             }
         }
@@ -470,7 +468,7 @@ impl SnerlModel {
                     per_view: &per_view,
                     z: &zb,
                 },
-            );
+            )?;
             add(a.name().to_string(), l, a.weight(), &mut total);
         }
         let total = total.expect("a model has at least one head");

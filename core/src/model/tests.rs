@@ -231,7 +231,7 @@ fn semantic_and_feature_losses_do_not_shape_the_density_and_fine_network_renders
     let g = Graph::new();
     let (zb, _) = model.encode(&g, &g.constant(images), &g.constant(poses));
     let z = zb.reshape(&[8]);
-    let (coarse, fine) = model.render(&g, &z, &rs, Some(&mut rng));
+    let (coarse, fine) = model.render(&g, &z, &rs, Some(&mut rng)).unwrap();
     let fine = fine.unwrap();
     assert_eq!(fine.depths.shape(), &[6, 16]);
     assert_eq!(coarse.maps["semantic"].shape(), &[6, 3]);
@@ -358,14 +358,18 @@ fn heads_of_every_kind_render_as_compositing_their_per_sample_outputs() {
     let g = Graph::no_grad();
     let z = g.constant(rng.uniform_tensor(&[model_cfg.encoder.latent_dim], -1.0, 1.0));
     let depths = render::stratified_depths(5, model_cfg.samples, 2.0, 4.0, None);
-    let out = model.render_branch(&g, &model.coarse, &z, &rs, &depths);
+    let out = model
+        .render_branch(&g, &model.coarse, &z, &rs, &depths)
+        .unwrap();
 
     let (r, s) = (5, model_cfg.samples);
     let (points, dirs) = render::sample_points(&o, &d, &depths);
     let field = model.coarse.field.forward(&g, &points, &z);
     let w = out.weights.data();
     for h in &model.coarse.heads {
-        let per_sample = h.forward(&g, &field.feature, h.view_dependent().then_some(&dirs));
+        let per_sample = h
+            .forward(&g, &field.feature, h.view_dependent().then_some(&dirs))
+            .unwrap();
         let c = h.output_dim();
         let v = per_sample.value().data();
         let bg = if h.target_key() == "rgb" { 1.0 } else { 0.0 };

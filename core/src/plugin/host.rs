@@ -618,15 +618,12 @@ impl FieldHead for PluginHead {
     fn weight(&self) -> f32 {
         self.info.weight
     }
-    /// Panics (in the host, with the plugin's message) if the plugin fails; use
-    /// [`PluginHead::try_forward`] to get an error instead.
-    fn forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
+    /// The plugin's failure comes back as an error naming the plugin.
+    fn forward(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Result<Var> {
         self.try_forward(g, feature, directions)
-            .unwrap_or_else(|e| panic!("{e}"))
     }
-    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Var {
+    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Result<Var> {
         self.try_loss(g, rendered, target)
-            .unwrap_or_else(|e| panic!("{e}"))
     }
     fn params(&self) -> Vec<Param> {
         self.params.clone()
@@ -637,13 +634,11 @@ impl FieldHead for PluginHead {
     fn tail_is_input(&self) -> bool {
         self.info.tail_is_input
     }
-    fn forward_hidden(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Var {
+    fn forward_hidden(&self, g: &Graph, feature: &Var, directions: Option<&Tensor>) -> Result<Var> {
         self.try_forward_hidden(g, feature, directions)
-            .unwrap_or_else(|e| panic!("{e}"))
     }
-    fn project(&self, g: &Graph, hidden: &Var, acc: &Tensor) -> Var {
+    fn project(&self, g: &Graph, hidden: &Var, acc: &Tensor) -> Result<Var> {
         self.try_project(g, hidden, acc)
-            .unwrap_or_else(|e| panic!("{e}"))
     }
 }
 
@@ -698,8 +693,8 @@ impl AuxLoss for PluginAuxLoss {
     fn weight(&self) -> f32 {
         self.info.weight
     }
-    fn loss(&self, g: &Graph, inputs: &AuxInputs<'_>) -> Var {
-        self.try_loss(g, inputs).unwrap_or_else(|e| panic!("{e}"))
+    fn loss(&self, g: &Graph, inputs: &AuxInputs<'_>) -> Result<Var> {
+        self.try_loss(g, inputs)
     }
     fn params(&self) -> Vec<Param> {
         self.params.clone()

@@ -291,27 +291,27 @@ fn run(
             let feature = g.input(required(inputs, 0, "feature")?);
             let dirs = inputs.get(1).cloned().flatten();
             Ok((
-                h.forward(g, &feature, dirs.as_ref()),
+                h.forward(g, &feature, dirs.as_ref())?,
                 vec![Some(feature), None],
             ))
         }
         (Component::Head(h), OP_HEAD_LOSS) => {
             let rendered = g.input(required(inputs, 0, "rendered")?);
             let target = required(inputs, 1, "target")?;
-            Ok((h.loss(g, &rendered, &target), vec![Some(rendered), None]))
+            Ok((h.loss(g, &rendered, &target)?, vec![Some(rendered), None]))
         }
         (Component::Head(h), OP_HEAD_HIDDEN) if h.linear_tail().is_some() => {
             let feature = g.input(required(inputs, 0, "feature")?);
             let dirs = inputs.get(1).cloned().flatten();
             Ok((
-                h.forward_hidden(g, &feature, dirs.as_ref()),
+                h.forward_hidden(g, &feature, dirs.as_ref())?,
                 vec![Some(feature), None],
             ))
         }
         (Component::Head(h), OP_HEAD_PROJECT) if h.linear_tail().is_some() => {
             let hidden = g.input(required(inputs, 0, "hidden")?);
             let acc = required(inputs, 1, "acc")?;
-            Ok((h.project(g, &hidden, &acc), vec![Some(hidden), None]))
+            Ok((h.project(g, &hidden, &acc)?, vec![Some(hidden), None]))
         }
         (Component::Aux(a), OP_AUX_LOSS) => {
             let per_view = g.input(required(inputs, 0, "per_view")?);
@@ -322,7 +322,7 @@ fn run(
                     per_view: &per_view,
                     z: &z,
                 },
-            );
+            )?;
             Ok((loss, vec![Some(per_view), Some(z)]))
         }
         (_, op) => Err(plugin_error(format!(

@@ -609,7 +609,7 @@ pub fn render_view(
             far: ds.far(),
         };
         let g = Graph::no_grad();
-        let (coarse, fine) = model.render(&g, &g.constant(z.value().clone()), &rs, None);
+        let (coarse, fine) = model.render(&g, &g.constant(z.value().clone()), &rs, None)?;
         let out = fine.unwrap_or(coarse);
         for (k, v) in &out.maps {
             parts.entry(k.clone()).or_default().push(v.value().clone());

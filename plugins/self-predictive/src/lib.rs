@@ -71,19 +71,17 @@ impl AuxLoss for SelfPredictive {
     fn weight(&self) -> f32 {
         self.weight
     }
-    /// per_view [B, V, M] -> scalar loss in [-1, 1].
-    fn loss(&self, g: &Graph, inputs: &AuxInputs<'_>) -> Var {
+    /// per_view [B, V, M] -> scalar loss in [-1, 1]; an error for encodings of another
+    /// width or fewer than 2 views.
+    fn loss(&self, g: &Graph, inputs: &AuxInputs<'_>) -> Result<Var> {
         let shape = inputs.per_view.shape().to_vec();
-        assert!(
-            shape.len() == 3 && shape[2] == self.input_dim,
-            "self-predictive: per-view encodings of shape {shape:?}, expected [B, V, {}]",
-            self.input_dim
-        );
+        if shape.len() != 3 || shape[2] != self.input_dim || shape[1] < 2 {
+            return Err(Error::Unsupported(format!(
+                "self-predictive: per-view encodings of shape {shape:?}, expected [B, V >= 2, {}]",
+                self.input_dim
+            )));
+        }
         let (b, v, m) = (shape[0], shape[1], shape[2]);
-        assert!(
-            v >= 2,
-            "self-predictive: needs at least 2 views per scene, got {v}"
-        );
         let z = inputs.per_view;
         let p = self
             .predictor
@@ -103,9 +101,8 @@ impl AuxLoss for SelfPredictive {
                 });
             }
         }
-        total
-            .expect("at least one pair")
-            .mul_scalar(-1.0 / (v * (v - 1)) as f32)
+        let total = total.expect("v >= 2 views give at least one pair");
+        Ok(total.mul_scalar(-1.0 / (v * (v - 1)) as f32))
     }
     fn params(&self) -> Vec<Param> {
         self.predictor.params()
@@ -143,13 +140,15 @@ mod tests {
         let g = Graph::new();
         let x = g.input(Rng::new(1).normal_tensor(&[3, 2, 8], 0.0, 1.0));
         let z = g.input(Tensor::zeros(&[3, 4]));
-        let loss = sp.loss(
-            &g,
-            &AuxInputs {
-                per_view: &x,
-                z: &z,
-            },
-        );
+        let loss = sp
+            .loss(
+                &g,
+                &AuxInputs {
+                    per_view: &x,
+                    z: &z,
+                },
+            )
+            .unwrap();
         assert!(loss.item() >= -1.0 && loss.item() <= 1.0);
         let grads = g.backward(&loss);
         // Gradient reaches the encodings through the predictor branch only.

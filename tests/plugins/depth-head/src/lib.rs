@@ -56,13 +56,13 @@ impl FieldHead for DepthHead {
         self.weight
     }
     /// feature [N, W] -> [N, 1].
-    fn forward(&self, g: &Graph, feature: &Var, _directions: Option<&Tensor>) -> Var {
+    fn forward(&self, g: &Graph, feature: &Var, _directions: Option<&Tensor>) -> Result<Var> {
         let h = self.hidden.forward_act(g, feature, Activation::Relu);
-        self.out.forward(g, &h)
+        Ok(self.out.forward(g, &h))
     }
     /// rendered [R, 1] against depth [R].
-    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Var {
-        rendered.mse(&g.constant(target.reshape(rendered.shape())))
+    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Result<Var> {
+        Ok(rendered.mse(&g.constant(target.reshape(rendered.shape()))))
     }
     fn params(&self) -> Vec<Param> {
         [self.hidden.params(), self.out.params()].concat()

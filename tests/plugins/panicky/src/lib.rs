@@ -37,7 +37,7 @@ impl FieldHead for Panicky {
     fn weight(&self) -> f32 {
         1.0
     }
-    fn forward(&self, g: &Graph, feature: &Var, _: Option<&Tensor>) -> Var {
+    fn forward(&self, g: &Graph, feature: &Var, _: Option<&Tensor>) -> Result<Var> {
         assert!(
             self.panic_in != "forward",
             "panicky: told to panic in forward"
@@ -45,15 +45,15 @@ impl FieldHead for Panicky {
         let y = feature.sum_axis(-1, true);
         if self.panic_in == "backward" {
             let v = y.value().clone();
-            return g.custom(&[&y], v, |_, _| {
+            return Ok(g.custom(&[&y], v, |_, _| {
                 panic!("panicky: told to panic in backward")
-            });
+            }));
         }
-        y
+        Ok(y)
     }
-    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Var {
+    fn loss(&self, g: &Graph, rendered: &Var, target: &Tensor) -> Result<Var> {
         assert!(self.panic_in != "loss", "panicky: told to panic in loss");
-        rendered.mse(&g.constant(target.reshape(rendered.shape())))
+        Ok(rendered.mse(&g.constant(target.reshape(rendered.shape()))))
     }
     fn params(&self) -> Vec<Param> {
         vec![]
