@@ -1,6 +1,7 @@
 //! snerl-sac: Soft Actor-Critic for SNeRL's downstream RL (see docs/sac.md).
 //!
-//! [`sac`] holds the algorithm, readable top to bottom; [`replay`] the replay buffer and the
+//! [`sac`] holds the algorithm (its settings, networks, losses, and the agent whose update
+//! reads top to bottom); [`replay`] the replay buffer and the
 //! frame stack; [`encoders`] and [`pixel_replay`] the pixel encoder modes (frames through
 //! the agent's own copies of a pretrained encoder). [`plugin`] exports the agent as `sac`
 //! through the plugin C ABI; the cdylib is what `snerl` loads. The agent implements [`snerl_core::components::Agent`]. Built as an rlib

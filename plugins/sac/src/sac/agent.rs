@@ -1,299 +1,28 @@
-//! Soft Actor-Critic (Haarnoja et al. 2018) as SNeRL's downstream agent, top to bottom.
-//!
-//! It follows the reference code (SNeRL's `curl_sac.py`, itself SAC-AE / CURL's SAC):
-//! - actor: MLP obs -> (hidden..) -> [mu, log_std]; `log_std = min + 0.5 (max - min)
-//!   (tanh(x) + 1)`; `pi = tanh(mu + eps * exp(log_std))`, `eps ~ N(0, 1)`; `log_pi` is the
-//!   Gaussian log-density minus `sum log(relu(1 - pi^2) + 1e-6)` (the tanh correction);
-//! - twin critics Q1, Q2: MLP [obs, action] -> (hidden..) -> 1, and their Polyak-averaged
-//!   targets;
-//! - temperature `alpha = exp(log_alpha)`, tuned so the policy's entropy tracks `-|A|`.
-//!
-//! One [`SacAgent::update`]:
-//! 1. sample a batch; `target_Q = r + not_done * gamma * (min(Q1', Q2')(s', a') - alpha log_pi(a'|s'))`,
-//!    `a' ~ pi(s')`, no gradient;
-//! 2. critic step on `mse(Q1(s, a), target_Q) + mse(Q2(s, a), target_Q)`;
-//! 3. every `actor_update_every` updates: actor step on `mean(alpha log_pi(a~|s) - min(Q1, Q2)(s, a~))`
-//!    with the (just updated) critics held fixed, then temperature step on
-//!    `mean(alpha * (-log_pi - target_entropy))` with `log_pi` held fixed;
-//! 4. every `critic_target_update_every` updates: `target <- tau critic + (1 - tau) target`.
-//!
-//! Observations are vectors: Meta-World's state, or an encoder's z computed once per step
-//! (the `frozen` encoder mode), stacked over `frame_stack` frames by [`FrameStack`]. See
-//! docs/sac.md for the encoder modes.
-//!
-//! Randomness: the core's [`Rng`] exposes no state to save, so every random draw comes from a
-//! generator derived from `(seed, stream, counter)` (the counters are the number of `act` and
-//! `update` calls). Saving the counters saves the random state, and a resumed run draws
-//! exactly the numbers the uninterrupted one would have.
+//! The SAC agent: acting, the replay, one update top to bottom, checkpoints.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
-use serde::{Deserialize, Serialize};
 use snerl_core::checkpoint::{self, ByteTensor, Checkpoint};
 use snerl_core::components::{Agent, Frames, Observation, Transition};
 use snerl_core::model::ConvEncoder;
 use snerl_core::nn::{Init, Mlp, MlpConfig, Module};
 use snerl_core::optim::{polyak, Adam, AdamConfig};
-use snerl_core::tensor::Activation;
 use snerl_core::{Error, Graph, Param, Result, Rng, Tensor, Var};
 
-use crate::conv_cache::CachePrecision;
 use crate::encoders::{self, EncoderMode, Encoders, Reader};
 use crate::pixel_replay::{self, ConvBatch, FrameShape, PixelBatch, PixelReplay};
-pub use crate::replay::{Batch, FrameStack, ReplayBuffer};
+use crate::replay::{Batch, ReplayBuffer};
 
-/// Every setting of SAC. Defaults are the paper's (SNeRL table 3, appendix A.1) and the
-/// reference code's; `frame_dim` and `action_dim` describe the problem and have no default.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SacConfig {
-    /// Width of one observation frame: 39 for Meta-World's state, the encoder's latent width
-    /// for z.
-    pub frame_dim: usize,
-    /// Frames stacked into one observation (paper: 2, the z of the last two frames).
-    pub frame_stack: usize,
-    /// Width `A` of an action (4 in Meta-World); actions lie in [-1, 1].
-    pub action_dim: usize,
-    /// Hidden layer widths of the actor and of each critic (paper: 1024, 1024).
-    pub hidden: Vec<usize>,
-    /// Transitions the replay buffer holds (paper: 100,000).
-    pub replay_capacity: usize,
-    /// Environment steps with uniformly random actions before the policy acts and updates
-    /// start (paper: 1,000).
-    pub initial_random_steps: usize,
-    /// Transitions per update (paper: 128).
-    pub batch_size: usize,
-    /// Updates per environment step once updates have started (reference: 1).
-    pub updates_per_step: usize,
-    /// Actor learning rate (paper: 1e-3).
-    pub actor_lr: f32,
-    /// Adam beta1 of the actor (reference: 0.9; beta2 is 0.999 everywhere).
-    pub actor_beta1: f32,
-    /// Critic learning rate (paper: 1e-3).
-    pub critic_lr: f32,
-    /// Adam beta1 of the critics (reference: 0.9).
-    pub critic_beta1: f32,
-    /// Temperature learning rate (paper: 1e-4).
-    pub alpha_lr: f32,
-    /// Adam beta1 of the temperature (paper: 0.5).
-    pub alpha_beta1: f32,
-    /// Initial temperature alpha (paper: 0.1).
-    pub init_temperature: f32,
-    /// Entropy the temperature tuning aims for; `None` means `-action_dim` (paper: -|A|).
-    pub target_entropy: Option<f32>,
-    /// Discount gamma (paper: 0.99).
-    pub discount: f32,
-    /// Polyak rate of the target critics (paper: 0.01).
-    pub tau: f32,
-    /// Target critics are updated every this many updates (paper: 2).
-    pub critic_target_update_every: usize,
-    /// The actor and temperature are updated every this many updates (paper: 2).
-    pub actor_update_every: usize,
-    /// Lower bound of the actor's log standard deviation (paper: -10).
-    pub log_std_min: f32,
-    /// Upper bound of the actor's log standard deviation (paper: 2).
-    pub log_std_max: f32,
-    /// Times the environment loop repeats each action (reference: 1 in effect: its
-    /// `--action_repeat 5` reaches the env wrapper as `frame_skip`, which it never uses; the
-    /// paper states none). Applied by the environment loop (`snerl.rl`), not the agent: the
-    /// agent sees one transition per action.
-    pub action_repeat: usize,
-    /// Seed of every random draw of the agent (initial weights, exploration, sampling).
-    pub seed: u64,
-    /// How the agent sees observations: `none` (vectors: the state, or z of a frozen encoder
-    /// computed outside the agent), `reference` or `finetune` (frames through the agent's own
-    /// copies of a pretrained encoder; see [`crate::encoders`]). Pixel modes need
-    /// [`SacAgent::with_encoder`].
-    pub encoder_mode: EncoderMode,
-    /// Polyak rate of the target critic's encoder (reference `train.py`: 0.05).
-    pub encoder_tau: f32,
-    /// Camera views per frame in the pixel modes (SNeRL: 3).
-    pub views: usize,
-    /// `reference` mode: keep each stored frame's (frozen) convolution features, computed
-    /// once when the frame enters the buffer, instead of running the convolutions on every
-    /// update's images: `f32` (the same values), `f16` (half the memory) or `none` (the
-    /// reference code's way). Ignored in the other modes.
-    pub conv_cache: CachePrecision,
-    /// Pixel modes: every episode has at least this many transitions, which bounds the frame
-    /// slots the buffer needs (`capacity + capacity / L + frame_stack + 1`); a shorter
-    /// episode is an error. 1 accepts any episodes (twice the slots).
-    pub min_episode_steps: usize,
-    /// Pixel modes: memory the replay buffer may take, in GB (1e9 bytes); `None`: the
-    /// memory available when the agent is built less 4 GB for the rest of training. A
-    /// `replay_capacity` that needs more is an error naming the capacity that fits.
-    pub replay_memory_gb: Option<f64>,
-}
-
-impl Default for SacConfig {
-    fn default() -> Self {
-        SacConfig {
-            frame_dim: 0,
-            frame_stack: 2,
-            action_dim: 0,
-            hidden: vec![1024, 1024],
-            replay_capacity: 100_000,
-            initial_random_steps: 1_000,
-            batch_size: 128,
-            updates_per_step: 1,
-            actor_lr: 1e-3,
-            actor_beta1: 0.9,
-            critic_lr: 1e-3,
-            critic_beta1: 0.9,
-            alpha_lr: 1e-4,
-            alpha_beta1: 0.5,
-            init_temperature: 0.1,
-            target_entropy: None,
-            discount: 0.99,
-            tau: 0.01,
-            critic_target_update_every: 2,
-            actor_update_every: 2,
-            log_std_min: -10.0,
-            log_std_max: 2.0,
-            action_repeat: 1,
-            seed: 0,
-            encoder_mode: EncoderMode::None,
-            encoder_tau: 0.05,
-            views: 3,
-            conv_cache: CachePrecision::F32,
-            min_episode_steps: 1,
-            replay_memory_gb: None,
-        }
-    }
-}
-
-impl SacConfig {
-    /// Parses a JSON object (unknown fields are an error naming them); `source` names where
-    /// it came from in errors.
-    pub fn from_json(json: &str, source: &str) -> Result<SacConfig> {
-        let c: SacConfig = serde_json::from_str(json)
-            .map_err(|e| Error::invalid(source, "sac config", e.to_string()))?;
-        c.validate(source)?;
-        Ok(c)
-    }
-
-    /// Checks every field that has a constraint; the error names the field and what it needs.
-    // Negated comparisons on purpose: NaN fails them.
-    #[allow(clippy::neg_cmp_op_on_partial_ord)]
-    pub fn validate(&self, source: &str) -> Result<()> {
-        let bad = |field: &str, msg: String| Err(Error::invalid(source, field, msg));
-        let positive = [
-            ("frame_dim", self.frame_dim),
-            ("frame_stack", self.frame_stack),
-            ("action_dim", self.action_dim),
-            ("replay_capacity", self.replay_capacity),
-            ("batch_size", self.batch_size),
-            (
-                "critic_target_update_every",
-                self.critic_target_update_every,
-            ),
-            ("actor_update_every", self.actor_update_every),
-            ("action_repeat", self.action_repeat),
-            ("views", self.views),
-            ("min_episode_steps", self.min_episode_steps),
-        ];
-        for (field, v) in positive {
-            if v == 0 {
-                return bad(field, "expected >= 1, got 0".into());
-            }
-        }
-        if self.hidden.contains(&0) {
-            return bad(
-                "hidden",
-                format!("expected widths >= 1, got {:?}", self.hidden),
-            );
-        }
-        if !(self.log_std_min < self.log_std_max) {
-            return bad(
-                "log_std_min",
-                format!(
-                    "expected log_std_min < log_std_max, got {} and {}",
-                    self.log_std_min, self.log_std_max
-                ),
-            );
-        }
-        if !(0.0..=1.0).contains(&self.tau) {
-            return bad("tau", format!("expected 0 <= tau <= 1, got {}", self.tau));
-        }
-        if !(0.0..=1.0).contains(&self.encoder_tau) {
-            return bad(
-                "encoder_tau",
-                format!("expected 0 <= encoder_tau <= 1, got {}", self.encoder_tau),
-            );
-        }
-        if !(0.0..=1.0).contains(&self.discount) {
-            return bad(
-                "discount",
-                format!("expected 0 <= discount <= 1, got {}", self.discount),
-            );
-        }
-        if !(self.init_temperature > 0.0) {
-            return bad(
-                "init_temperature",
-                format!("expected > 0, got {}", self.init_temperature),
-            );
-        }
-        Ok(())
-    }
-
-    /// The configuration as a JSON object (every field, defaults filled in).
-    pub fn to_json(&self) -> String {
-        serde_json::to_string(self).expect("a SacConfig serialises")
-    }
-
-    /// Width of the agent's (stacked) observation.
-    pub fn obs_dim(&self) -> usize {
-        self.frame_stack * self.frame_dim
-    }
-
-    /// The convolution cache the pixel replay keeps: `conv_cache` in `reference` mode, none
-    /// otherwise (the other modes' convolutions train or are not the agent's).
-    pub fn cache_precision(&self) -> CachePrecision {
-        match self.encoder_mode {
-            EncoderMode::Reference => self.conv_cache,
-            _ => CachePrecision::None,
-        }
-    }
-
-    /// The entropy target (`-action_dim` unless set).
-    pub fn target_entropy(&self) -> f32 {
-        self.target_entropy.unwrap_or(-(self.action_dim as f32))
-    }
-}
+use super::config::SacConfig;
+use super::losses;
+use super::memory::check_replay_memory;
+use super::networks::{self, Critic, PolicyOutput};
 
 /// Random streams: each consumer derives its generator from the seed and its own counter.
 const STREAM_INIT: u64 = 1;
 const STREAM_ACT: u64 = 2;
 const STREAM_UPDATE: u64 = 3;
-
-/// Twin Q-functions.
-#[derive(Clone, Debug)]
-pub struct Critic {
-    pub q1: Mlp,
-    pub q2: Mlp,
-}
-
-impl Module for Critic {
-    fn params(&self) -> Vec<Param> {
-        self.q1
-            .params()
-            .into_iter()
-            .chain(self.q2.params())
-            .collect()
-    }
-}
-
-/// What the actor computes for a batch of observations.
-pub struct PolicyOutput {
-    /// `tanh(mu)` [B, A]: the deterministic action.
-    pub mu: Var,
-    /// `tanh(mu + eps std)` [B, A]: the sampled action.
-    pub pi: Var,
-    /// `log pi(a|s)` with the tanh correction, [B, 1].
-    pub log_pi: Var,
-    /// [B, A], in [log_std_min, log_std_max].
-    pub log_std: Var,
-}
 
 /// Where the agent keeps its transitions.
 #[derive(Clone, Debug)]
@@ -377,43 +106,6 @@ pub struct SacAgent {
     updates: u64,
     /// Transitions observed.
     observed: u64,
-}
-
-/// An MLP forward whose weights are either parameters (gradients flow into them) or
-/// constants (held fixed: the critics inside the actor loss, the target critics).
-fn mlp_forward(g: &Graph, mlp: &Mlp, x: &Var, trainable: bool) -> Var {
-    let enter = |p: &Param| {
-        if trainable {
-            g.param(p)
-        } else {
-            g.constant(p.value())
-        }
-    };
-    let last = mlp.layers.len() - 1;
-    mlp.layers
-        .iter()
-        .enumerate()
-        .fold(x.clone(), |h, (i, layer)| {
-            let w = enter(&layer.weight);
-            let b = layer.bias.as_ref().map(enter);
-            let act = if i == last {
-                Activation::Identity
-            } else {
-                Activation::Relu
-            };
-            Var::linear(&[&h], &[&w], b.as_ref(), act)
-        })
-}
-
-/// Elementwise `min(a, b)` with torch's gradient (all of it to the smaller input). The
-/// selection mask is a constant, so the value is exactly the smaller one.
-fn minimum(a: &Var, b: &Var) -> Var {
-    let g = a.graph();
-    let take_a = a
-        .value()
-        .zip_with(b.value(), |x, y| if x <= y { 1.0 } else { 0.0 });
-    let take_b = take_a.map(|m| 1.0 - m);
-    a.mul(&g.constant(take_a)).add(&b.mul(&g.constant(take_b)))
 }
 
 impl SacAgent {
@@ -577,38 +269,15 @@ impl SacAgent {
     /// The policy on observations [B, O]; `noise` [B, A] is the reparameterisation's eps
     /// (`None`: deterministic, `pi = mu`, `log_pi` of eps = 0).
     pub fn policy(&self, g: &Graph, obs: &Var, noise: Option<&Tensor>) -> PolicyOutput {
-        let (a, c) = (self.config.action_dim, &self.config);
-        let out = mlp_forward(g, &self.actor, obs, true);
-        let mu = out.slice(1, 0, a);
-        let log_std = out
-            .slice(1, a, 2 * a)
-            .tanh()
-            .add_scalar(1.0)
-            .mul_scalar(0.5 * (c.log_std_max - c.log_std_min))
-            .add_scalar(c.log_std_min);
-        let noise = noise.cloned().unwrap_or_else(|| Tensor::zeros(mu.shape()));
-        let pi = mu.add(&g.constant(noise.clone()).mul(&log_std.exp()));
-        // Gaussian log-density of pi: sum(-eps^2 / 2 - log_std) - (A/2) log(2 pi).
-        let half_sq = g.constant(noise.map(|e| -0.5 * e * e));
-        let log_2pi = (2.0 * std::f64::consts::PI).ln() as f32;
-        let log_pi = half_sq
-            .sub(&log_std)
-            .sum_axis(-1, true)
-            .add_scalar(-0.5 * log_2pi * a as f32);
-        let (mu, pi) = (mu.tanh(), pi.tanh());
-        let correction = pi
-            .pow(2.0)
-            .rsub_scalar(1.0)
-            .relu()
-            .add_scalar(1e-6)
-            .log()
-            .sum_axis(-1, true);
-        PolicyOutput {
-            mu,
-            pi,
-            log_pi: log_pi.sub(&correction),
-            log_std,
-        }
+        let c = &self.config;
+        networks::gaussian_policy(
+            g,
+            &self.actor,
+            obs,
+            noise,
+            c.action_dim,
+            (c.log_std_min, c.log_std_max),
+        )
     }
 
     /// (Q1, Q2) [B, 1] of a critic at obs [B, O] and action [B, A].
@@ -619,11 +288,7 @@ impl SacAgent {
         action: &Var,
         trainable: bool,
     ) -> (Var, Var) {
-        let x = Var::concat(&[obs, action], 1);
-        (
-            mlp_forward(g, &critic.q1, &x, trainable),
-            mlp_forward(g, &critic.q2, &x, trainable),
-        )
+        critic.q_values(g, obs, action, trainable)
     }
 
     /// The critic's regression target [B, 1], without gradient; `noise_next` [B, A] samples
@@ -658,13 +323,14 @@ impl SacAgent {
             &p.pi,
             false,
         );
-        let alpha = g.constant(Tensor::scalar(self.alpha()));
-        let target_v = minimum(&t1, &t2).sub(&alpha.mul(&p.log_pi));
-        let not_done = g.constant(not_done.clone());
-        g.constant(reward.clone())
-            .add(&not_done.mul(&target_v).mul_scalar(self.config.discount))
-            .value()
-            .clone()
+        losses::td_target(
+            (&t1, &t2),
+            &p.log_pi,
+            self.alpha(),
+            reward,
+            not_done,
+            self.config.discount,
+        )
     }
 
     /// The critic loss (a scalar) and Q1 [B, 1] on `g`, against `target_q` [B, 1].
@@ -680,8 +346,7 @@ impl SacAgent {
         target_q: &Tensor,
     ) -> (Var, Var) {
         let (q1, q2) = Self::q_values(g, &self.critic, obs, &g.constant(action.clone()), true);
-        let t = g.constant(target_q.clone());
-        (q1.mse(&t).add(&q2.mse(&t)), q1)
+        (losses::critic_loss(&q1, &q2, target_q), q1)
     }
 
     /// The actor loss (a scalar) on `g` with the critics held fixed, and the policy output
@@ -702,16 +367,13 @@ impl SacAgent {
     ) -> (Var, PolicyOutput) {
         let p = self.policy(g, actor_obs, Some(noise));
         let (q1, q2) = Self::q_values(g, &self.critic, critic_obs, &p.pi, false);
-        let alpha = g.constant(Tensor::scalar(self.alpha()));
-        (alpha.mul(&p.log_pi).sub(&minimum(&q1, &q2)).mean(), p)
+        (losses::actor_loss(self.alpha(), &p.log_pi, (&q1, &q2)), p)
     }
 
     /// The temperature loss `mean(alpha (-log_pi - target_entropy))` on `g`; `log_pi` [B, 1]
     /// is data here.
     pub fn alpha_loss(&self, g: &Graph, log_pi: &Tensor) -> Var {
-        let h = self.config.target_entropy();
-        let weight = g.constant(log_pi.map(|l| -l - h));
-        g.param(&self.log_alpha).exp().mul(&weight).mean()
+        losses::alpha_loss(g, &self.log_alpha, log_pi, self.config.target_entropy())
     }
 
     /// `target <- tau critic + (1 - tau) target`, every parameter; the target's encoder
@@ -1043,77 +705,6 @@ impl SacAgent {
     pub fn load_weights(&self, ck: &Checkpoint) -> Result<()> {
         ck.load_params(&self.all_params())
     }
-}
-
-/// Bytes of memory the system has available now (`MemAvailable`), where the platform says.
-fn available_memory() -> Option<u64> {
-    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
-}
-
-/// Refuses a pixel replay whose full size exceeds its memory budget (`replay_memory_gb`, or
-/// the memory available less 4 GB), naming the capacity that fits; a platform that does not
-/// report its available memory is not checked without `replay_memory_gb`.
-fn check_replay_memory(
-    config: &SacConfig,
-    replay: &PixelReplay,
-    encoder: &ConvEncoder,
-) -> Result<()> {
-    const RESERVE: u64 = 4_000_000_000;
-    let budget = match config.replay_memory_gb {
-        Some(gb) => (gb * 1e9) as u64,
-        None => match available_memory() {
-            Some(bytes) => bytes.saturating_sub(RESERVE),
-            None => return Ok(()),
-        },
-    };
-    let precision = config.cache_precision();
-    let (k, l) = (config.frame_stack, config.min_episode_steps);
-    let per_frame = |p: CachePrecision| {
-        pixel_replay::frame_bytes(replay.shape(), encoder.config.conv_feature_width(), p)
-    };
-    let needed = |capacity: usize, p: CachePrecision| -> u64 {
-        (pixel_replay::slots_needed(capacity, k, l) * per_frame(p)) as u64
-    };
-    if needed(config.replay_capacity, precision) <= budget {
-        return Ok(());
-    }
-    // The largest capacity that fits (needed grows with the capacity).
-    let fits = |p: CachePrecision| -> usize {
-        let (mut lo, mut hi) = (0usize, config.replay_capacity);
-        while lo < hi {
-            let mid = (lo + hi).div_ceil(2);
-            if needed(mid, p) <= budget {
-                lo = mid
-            } else {
-                hi = mid - 1
-            }
-        }
-        lo
-    };
-    let gb = |b: u64| b as f64 / 1e9;
-    let mut msg = format!(
-        "{} transitions need {:.2} GB ({} frame slots x {:.3} MB: images, poses{}) but {:.2} GB is available for the replay buffer (replay_memory_gb, else the available memory less 4 GB): a replay_capacity of at most {} fits",
-        config.replay_capacity,
-        gb(needed(config.replay_capacity, precision)),
-        pixel_replay::slots_needed(config.replay_capacity, k, l),
-        per_frame(precision) as f64 / 1e6,
-        match precision {
-            CachePrecision::None => String::new(),
-            p => format!(", {p:?} convolution features").to_lowercase(),
-        },
-        gb(budget),
-        fits(precision),
-    );
-    if precision == CachePrecision::F32 {
-        msg += &format!(" ({} with conv_cache f16)", fits(CachePrecision::F16));
-    }
-    if l == 1 {
-        msg += "; set min_episode_steps to the episode length to need fewer frame slots";
-    }
-    Err(Error::invalid("sac config", "replay_capacity", msg))
 }
 
 /// Errors for frames whose buffers do not match their shape.

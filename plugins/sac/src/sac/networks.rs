@@ -1,0 +1,130 @@
+//! SAC's networks: the twin critics, the squashed Gaussian policy, and the MLP forward both
+//! use (weights as parameters or as constants).
+
+use snerl_core::nn::{Mlp, Module};
+use snerl_core::tensor::Activation;
+use snerl_core::{Graph, Param, Tensor, Var};
+
+/// Twin Q-functions.
+#[derive(Clone, Debug)]
+pub struct Critic {
+    pub q1: Mlp,
+    pub q2: Mlp,
+}
+
+impl Module for Critic {
+    fn params(&self) -> Vec<Param> {
+        self.q1
+            .params()
+            .into_iter()
+            .chain(self.q2.params())
+            .collect()
+    }
+}
+
+/// What the actor computes for a batch of observations.
+pub struct PolicyOutput {
+    /// `tanh(mu)` [B, A]: the deterministic action.
+    pub mu: Var,
+    /// `tanh(mu + eps std)` [B, A]: the sampled action.
+    pub pi: Var,
+    /// `log pi(a|s)` with the tanh correction, [B, 1].
+    pub log_pi: Var,
+    /// [B, A], in [log_std_min, log_std_max].
+    pub log_std: Var,
+}
+
+impl Critic {
+    /// (Q1, Q2) [B, 1] at obs [B, O] and action [B, A]; `trainable`: gradients reach the
+    /// weights (else they are constants: the critics inside the actor loss, the targets).
+    pub fn q_values(&self, g: &Graph, obs: &Var, action: &Var, trainable: bool) -> (Var, Var) {
+        let x = Var::concat(&[obs, action], 1);
+        (
+            mlp_forward(g, &self.q1, &x, trainable),
+            mlp_forward(g, &self.q2, &x, trainable),
+        )
+    }
+}
+
+/// The squashed Gaussian policy (as the reference's actor): the actor MLP's output [B, 2A] is
+/// (means, pre-squash log-stds); `log_std = min + 0.5 (max - min) (tanh(x) + 1)`;
+/// `pi = tanh(mu + eps exp(log_std))` with `eps = noise` [B, A] (`None`: deterministic);
+/// `log_pi` is the Gaussian log-density minus `sum log(relu(1 - pi^2) + 1e-6)`.
+pub fn gaussian_policy(
+    g: &Graph,
+    actor: &Mlp,
+    obs: &Var,
+    noise: Option<&Tensor>,
+    action_dim: usize,
+    (log_std_min, log_std_max): (f32, f32),
+) -> PolicyOutput {
+    let a = action_dim;
+    let out = mlp_forward(g, actor, obs, true);
+    let mu = out.slice(1, 0, a);
+    let log_std = out
+        .slice(1, a, 2 * a)
+        .tanh()
+        .add_scalar(1.0)
+        .mul_scalar(0.5 * (log_std_max - log_std_min))
+        .add_scalar(log_std_min);
+    let noise = noise.cloned().unwrap_or_else(|| Tensor::zeros(mu.shape()));
+    let pi = mu.add(&g.constant(noise.clone()).mul(&log_std.exp()));
+    // Gaussian log-density of pi: sum(-eps^2 / 2 - log_std) - (A/2) log(2 pi).
+    let half_sq = g.constant(noise.map(|e| -0.5 * e * e));
+    let log_2pi = (2.0 * std::f64::consts::PI).ln() as f32;
+    let log_pi = half_sq
+        .sub(&log_std)
+        .sum_axis(-1, true)
+        .add_scalar(-0.5 * log_2pi * a as f32);
+    let (mu, pi) = (mu.tanh(), pi.tanh());
+    let correction = pi
+        .pow(2.0)
+        .rsub_scalar(1.0)
+        .relu()
+        .add_scalar(1e-6)
+        .log()
+        .sum_axis(-1, true);
+    PolicyOutput {
+        mu,
+        pi,
+        log_pi: log_pi.sub(&correction),
+        log_std,
+    }
+}
+
+/// An MLP forward whose weights are either parameters (gradients flow into them) or
+/// constants (held fixed: the critics inside the actor loss, the target critics).
+pub fn mlp_forward(g: &Graph, mlp: &Mlp, x: &Var, trainable: bool) -> Var {
+    let enter = |p: &Param| {
+        if trainable {
+            g.param(p)
+        } else {
+            g.constant(p.value())
+        }
+    };
+    let last = mlp.layers.len() - 1;
+    mlp.layers
+        .iter()
+        .enumerate()
+        .fold(x.clone(), |h, (i, layer)| {
+            let w = enter(&layer.weight);
+            let b = layer.bias.as_ref().map(enter);
+            let act = if i == last {
+                Activation::Identity
+            } else {
+                Activation::Relu
+            };
+            Var::linear(&[&h], &[&w], b.as_ref(), act)
+        })
+}
+
+/// Elementwise `min(a, b)` with torch's gradient (all of it to the smaller input). The
+/// selection mask is a constant, so the value is exactly the smaller one.
+pub fn minimum(a: &Var, b: &Var) -> Var {
+    let g = a.graph();
+    let take_a = a
+        .value()
+        .zip_with(b.value(), |x, y| if x <= y { 1.0 } else { 0.0 });
+    let take_b = take_a.map(|m| 1.0 - m);
+    a.mul(&g.constant(take_a)).add(&b.mul(&g.constant(take_b)))
+}
