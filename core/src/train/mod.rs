@@ -16,8 +16,8 @@ use serde::{Deserialize, Serialize};
 use crate::autograd::Param;
 use crate::autograd::{Graph, OpTime};
 use crate::checkpoint::{self, Checkpoint};
-use crate::components::{Encoder, RayTargets};
-use crate::data::{crop_window, Dataset, RayBatch, RaySampler, SamplerConfig, TargetView};
+use crate::components::Encoder;
+use crate::data::{crop_window, Dataset, RaySampler, SamplerConfig, TargetView};
 use crate::error::{Error, Result};
 use crate::model::{ConvEncoder, ModelConfig, RaySet, SnerlModel};
 use crate::optim::{Adam, AdamConfig, ExponentialDecay, ParamGroup};
@@ -127,6 +127,9 @@ pub struct Trainer {
     /// The model's plugin components: name -> `"{plugin} {version}"` (saved in checkpoints,
     /// checked on resume).
     plugins: BTreeMap<String, String>,
+    /// Where the heads' targets come from, and the keys the heads train on.
+    targets: TargetSources,
+    target_keys: std::collections::BTreeSet<String>,
 }
 
 /// The plugin (and its version) that provides each component of `model` in `registry`.
@@ -194,62 +197,6 @@ pub fn encoder_inputs(ds: &Dataset, scene: usize, views: &[usize]) -> Result<(Te
     Ok((images, Tensor::from_vec(poses, &[1, k, 4, 4])))
 }
 
-/// Targets of a batch: `rgb` always, `semantic` and `features` (teacher grid, bilinear at the
-/// ray's pixel) when the dataset has them.
-pub fn batch_targets(ds: &Dataset, batch: &RayBatch) -> Result<RayTargets> {
-    let n = batch.len();
-    let mut t = RayTargets::new();
-    t.insert("rgb".into(), Tensor::from_vec(batch.rgb.clone(), &[n, 3]));
-    if let Some(sem) = &batch.semantic {
-        t.insert(
-            "semantic".into(),
-            Tensor::from_vec(sem.iter().map(|&c| c as f32).collect(), &[n]),
-        );
-    }
-    if let Some((gh, gw, c)) = ds.features_shape() {
-        let feats = ds
-            .scene(batch.scene)?
-            .features_f32(batch.target_view)?
-            .expect("features_shape implies features");
-        let (h, w) = ds.image_size();
-        let mut out = Vec::with_capacity(n * c);
-        for &p in &batch.pixel_index {
-            let (v, u) = (p as usize / w, p as usize % w);
-            bilinear_feature(&feats, (gh, gw, c), (h, w), (u, v), &mut out);
-        }
-        t.insert("features".into(), Tensor::from_vec(out, &[n, c]));
-    }
-    Ok(t)
-}
-
-/// Appends the teacher feature of pixel `(u, v)` of an `h x w` image, read bilinearly from the
-/// `[gh, gw, c]` grid `feats` as the reference does (the grid resized to the image size,
-/// `F.interpolate(mode="bilinear", align_corners=False)`): grid coordinate
-/// `gx = (u + 0.5) * gw / w - 0.5` clamped to `[0, gw - 1]`, the same for `gy`.
-pub fn bilinear_feature(
-    feats: &[f32],
-    (gh, gw, c): (usize, usize, usize),
-    (h, w): (usize, usize),
-    (u, v): (usize, usize),
-    out: &mut Vec<f32>,
-) {
-    let coord = |p: usize, g: usize, n: usize| -> (usize, usize, f32) {
-        let x = ((p as f64 + 0.5) * g as f64 / n as f64 - 0.5).clamp(0.0, (g - 1) as f64);
-        let i0 = (x.floor() as usize).min(g - 1);
-        let i1 = (i0 + 1).min(g - 1);
-        (i0, i1, (x - i0 as f64) as f32)
-    };
-    let (x0, x1, fx) = coord(u, gw, w);
-    let (y0, y1, fy) = coord(v, gh, h);
-    let at = |y: usize, x: usize| &feats[(y * gw + x) * c..(y * gw + x + 1) * c];
-    let (a, b, cc, d) = (at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1));
-    for k in 0..c {
-        let top = a[k] * (1.0 - fx) + b[k] * fx;
-        let bot = cc[k] * (1.0 - fx) + d[k] * fx;
-        out.push(top * (1.0 - fy) + bot * fy);
-    }
-}
-
 impl Trainer {
     /// A fresh run with the built-in components. The encoder's image size is set from the dataset.
     pub fn new(model: ModelConfig, config: TrainConfig, dataset: Dataset) -> Result<Self> {
@@ -277,6 +224,15 @@ impl Trainer {
         let mut rng = Rng::new(config.seed);
         let plugins = plugin_versions(&model, registry);
         let model = SnerlModel::with_registry(&model, registry, &mut rng)?;
+        let wanted: Vec<(String, String)> = model
+            .coarse
+            .heads
+            .iter()
+            .map(|h| (h.name().to_string(), h.target_key().to_string()))
+            .collect();
+        let targets = TargetSources::builtin();
+        targets.check_data(&dataset, &wanted)?;
+        let target_keys = wanted.into_iter().map(|(_, k)| k).collect();
         let optimizer = optimizer(&model, &config);
         // Pixels drawn without replacement unless the smallest window (the crop, when there
         // is one) has fewer than a batch.
@@ -302,7 +258,15 @@ impl Trainer {
             step: 0,
             run_until: None,
             plugins,
+            targets,
+            target_keys,
         })
+    }
+
+    /// Adds a source of per-ray targets, for heads that train on something the dataset does
+    /// not hold as `rgb`, `semantic` or `features` (see [`TargetSource`]).
+    pub fn add_target_source(&mut self, source: Box<dyn TargetSource>) -> Result<()> {
+        self.targets.add(source)
     }
 
     /// Steps done so far.
@@ -337,7 +301,9 @@ impl Trainer {
             .set_centre_crop(precrop.then_some(self.config.precrop_fraction));
         let batch = self.sampler.sample(&self.dataset, &mut rng)?;
         let (images, poses) = encoder_inputs(&self.dataset, batch.scene, &batch.input_views)?;
-        let targets = batch_targets(&self.dataset, &batch)?;
+        let targets = self
+            .targets
+            .targets(&self.dataset, &batch, &self.target_keys)?;
         let rays = RaySet {
             origins: &batch.origins,
             directions: &batch.directions,
@@ -629,8 +595,13 @@ pub fn run_paths(dir: &Path) -> (PathBuf, PathBuf) {
     (dir.join("checkpoint.safetensors"), dir.join("log.jsonl"))
 }
 
+mod targets;
 #[cfg(test)]
 mod tests;
+
+pub use targets::{
+    bilinear_feature, FeatureTarget, RgbTarget, SemanticTarget, TargetSource, TargetSources,
+};
 
 /// Parses model and training configs from JSON text (missing keys take their defaults).
 pub fn parse_configs(model_json: &str, train_json: &str) -> Result<(ModelConfig, TrainConfig)> {

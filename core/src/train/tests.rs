@@ -149,7 +149,8 @@ fn same_seed_same_run_and_missing_targets_are_clear_errors() {
     };
     assert_eq!(run(1), run(1));
     assert_ne!(run(1), run(2));
-    let mut t = trainer(
+    // A head whose target the dataset lacks is refused before the first step.
+    let e = trainer(
         model(vec![
             json!({"name": "rgb"}),
             json!({"name": "feature", "dim": 5}),
@@ -157,9 +158,13 @@ fn same_seed_same_run_and_missing_targets_are_clear_errors() {
         train_cfg(),
         Dataset::open(&dir).unwrap(),
     )
-    .unwrap();
-    let e = t.step().err().unwrap().to_string();
-    assert!(e.contains("feature") && e.contains("features"), "{e}");
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(
+        e.contains("head feature trains on \"features\"") && e.contains("no teacher features"),
+        "{e}"
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }
 
@@ -203,7 +208,11 @@ fn batch_targets_interpolate_the_datasets_feature_grid() {
     });
     sampler.check(&ds).unwrap();
     let batch = sampler.sample(&ds, &mut rng).unwrap();
-    let t = batch_targets(&ds, &batch).unwrap();
+    let keys = ["rgb", "features"].map(String::from).into();
+    let t = TargetSources::builtin()
+        .targets(&ds, &batch, &keys)
+        .unwrap();
+    assert_eq!(t["rgb"].shape(), &[32, 3]);
     let feats = ds
         .scene(batch.scene)
         .unwrap()
@@ -376,4 +385,68 @@ fn the_encoder_can_learn_at_a_fraction_of_the_rate() {
     assert!(e.contains("encoder_lr_scale"), "{e}");
     std::fs::remove_dir_all(dir).unwrap();
     std::fs::remove_dir_all(dir2).unwrap();
+}
+
+/// A target source a head brings: a `depth` head (declared, not built in) trains through the
+/// trainer on per-ray targets from its own source; without the source, the step names what
+/// is missing.
+#[test]
+fn a_head_trains_on_targets_from_its_own_source() {
+    use crate::data::RayBatch;
+    use crate::registry::DeclarativeHeadSpec;
+
+    /// Each ray's target: its pixel row, scaled to [0, 1] (a stand-in for a depth map).
+    struct RowTarget;
+    impl TargetSource for RowTarget {
+        fn key(&self) -> &str {
+            "depth"
+        }
+        fn targets(&self, ds: &Dataset, batch: &RayBatch) -> Result<Tensor> {
+            let (h, w) = ds.image_size();
+            let rows = batch
+                .pixel_index
+                .iter()
+                .map(|&p| (p as usize / w) as f32 / h as f32)
+                .collect();
+            Ok(Tensor::from_vec(rows, &[batch.len()]))
+        }
+    }
+
+    let (dir, ds) = dataset("depth-source", false);
+    let mut reg = crate::testing::registry();
+    let spec = DeclarativeHeadSpec {
+        hidden: vec![16],
+        output_activation: crate::registry::HeadActivation::Sigmoid,
+        ..DeclarativeHeadSpec::new("depth", 1)
+    };
+    reg.register_declarative_head(spec).unwrap();
+    let cfg = || model(vec![json!({"name": "rgb"}), json!({"name": "depth"})]);
+    let train = TrainConfig {
+        lr: 3e-3,
+        precrop_steps: 0,
+        ..train_cfg()
+    };
+    let mut t = Trainer::with_registry(cfg(), train.clone(), ds, &reg).unwrap();
+    let e = t.step().err().unwrap().to_string();
+    assert!(
+        e.contains("\"depth\"") && e.contains("add_target_source"),
+        "{e}"
+    );
+    t.add_target_source(Box::new(RowTarget)).unwrap();
+    assert!(
+        t.add_target_source(Box::new(RowTarget)).is_err(),
+        "one source per key"
+    );
+    let losses: Vec<f32> = t
+        .train(60, None, 0)
+        .unwrap()
+        .iter()
+        .map(|s| s.losses["depth"])
+        .collect();
+    let (first, last) = (
+        losses[..10].iter().sum::<f32>() / 10.0,
+        losses[50..].iter().sum::<f32>() / 10.0,
+    );
+    assert!(last < 0.5 * first, "depth loss {first} -> {last}");
+    let _ = std::fs::remove_dir_all(dir);
 }
