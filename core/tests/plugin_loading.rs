@@ -260,6 +260,8 @@ fn self_predictive_plugin_gives_gradients_to_encodings_and_predictor() {
             &AuxInputs {
                 per_view: &per_view,
                 z: &z,
+                poses: &Tensor::zeros(&[4, 2, 4, 4]),
+                seed: 7,
             },
         )
         .unwrap();

@@ -117,6 +117,11 @@ pub struct AuxInputs<'a> {
     pub per_view: &'a Var,
     /// Latents [B, D].
     pub z: &'a Var,
+    /// Camera-to-world poses of the input views [B, V, 4, 4].
+    pub poses: &'a Tensor,
+    /// A seed for the step's random choices (e.g. which views to pair), derived from the
+    /// run's seed and step: the same on a resumed run.
+    pub seed: u64,
 }
 
 /// A loss on encoder outputs (the self-predictive loss is one).

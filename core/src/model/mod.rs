@@ -430,6 +430,8 @@ impl SnerlModel {
         let (zb, per_view) =
             self.encode(g, &g.constant(images.clone()), &g.constant(poses.clone()));
         let z = zb.reshape(&[self.config.encoder.latent_dim]);
+        // Forked, not drawn: the streams of rendering stay as they are with or without aux.
+        let aux_seed = rng.as_deref().map_or(0, |r| r.fork(AUX_STREAM).next_u64());
         let (coarse, fine) = self.render(g, &z, rays, rng)?;
         let mut parts = BTreeMap::new();
         let mut total: Option<Var> = None;
@@ -467,6 +469,8 @@ impl SnerlModel {
                 &AuxInputs {
                     per_view: &per_view,
                     z: &zb,
+                    poses,
+                    seed: aux_seed,
                 },
             )?;
             add(a.name().to_string(), l, a.weight(), &mut total);
@@ -476,6 +480,9 @@ impl SnerlModel {
         Ok(StepLoss { total, parts })
     }
 }
+
+/// The stream the auxiliary losses' per-step seed is forked from.
+const AUX_STREAM: u64 = 0xA0C5;
 
 /// The `name` of a component config in the model config's list `list`.
 fn component_name<'a>(config: &'a ComponentConfig, list: &str) -> Result<&'a str> {

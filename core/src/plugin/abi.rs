@@ -69,8 +69,27 @@ pub const OP_HEAD_HIDDEN: u32 = 3;
 /// Op of a field head with a linear tail: inputs `[composited hidden [R, H], acc [R, 1]]` ->
 /// composited output [R, out].
 pub const OP_HEAD_PROJECT: u32 = 4;
-/// Op of an aux loss: inputs `[per_view [B, V, M], z [B, D]]` -> unweighted loss [] (scalar).
+/// Op of an aux loss: inputs `[per_view [B, V, M], z [B, D], poses [B, V, 4, 4], seed [4]]`
+/// (the last two data, [`seed_to_tensor`]) -> unweighted loss [] (scalar).
 pub const OP_AUX_LOSS: u32 = 2;
+
+/// A u64 as the tensor an op input carries it in: four f32, 16 bits each, low first (f32
+/// holds integers below 2^24 exactly). The aux-loss op's input 3 is the step's seed.
+pub fn seed_to_tensor(seed: u64) -> crate::Tensor {
+    let parts = (0..4)
+        .map(|i| ((seed >> (16 * i)) & 0xFFFF) as f32)
+        .collect();
+    crate::Tensor::from_vec(parts, &[4])
+}
+
+/// The u64 of [`seed_to_tensor`].
+pub fn seed_from_tensor(t: &crate::Tensor) -> u64 {
+    t.to_vec()
+        .iter()
+        .take(4)
+        .enumerate()
+        .fold(0, |acc, (i, &x)| acc | ((x as u64 & 0xFFFF) << (16 * i)))
+}
 
 /// Signature of [`VERSION_SYMBOL`].
 pub type AbiVersionFn = unsafe extern "C" fn() -> u32;

@@ -680,7 +680,10 @@ impl PluginAuxLoss {
             g,
             OP_AUX_LOSS,
             &[inputs.per_view, inputs.z],
-            vec![],
+            vec![
+                Some(inputs.poses.clone()),
+                Some(super::abi::seed_to_tensor(inputs.seed)),
+            ],
             &self.params,
         )
     }

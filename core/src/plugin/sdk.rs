@@ -316,14 +316,19 @@ fn run(
         (Component::Aux(a), OP_AUX_LOSS) => {
             let per_view = g.input(required(inputs, 0, "per_view")?);
             let z = g.input(required(inputs, 1, "z")?);
+            let poses = required(inputs, 2, "poses")?;
+            let seed = super::abi::seed_from_tensor(&required(inputs, 3, "seed")?);
             let loss = a.loss(
                 g,
                 &AuxInputs {
                     per_view: &per_view,
                     z: &z,
+                    poses: &poses,
+                    seed,
                 },
             )?;
-            Ok((loss, vec![Some(per_view), Some(z)]))
+            // One slot per input (poses and seed are data): parameters' gradients follow.
+            Ok((loss, vec![Some(per_view), Some(z), None, None]))
         }
         (_, op) => Err(plugin_error(format!(
             "op {op} does not apply to this component"
