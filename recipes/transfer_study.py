@@ -92,7 +92,12 @@ def stage_data(cfg: dict, out: Path) -> None:
 
 
 def model_for(method: str, cfg: dict, dataset: Path) -> dict:
-    return pretrain.merged(pretrain.model_config(dataset, **PRETRAINED[method]), cfg["model"])
+    model = pretrain.merged(pretrain.model_config(dataset, **PRETRAINED[method]), cfg["model"])
+    if model.get("aux"):
+        # The study's SNeRL+aux encoder was pretrained with the loss over every ordered view
+        # pair; the default is now the paper's two random views (docs/results.md).
+        model["aux"] = [dict(a, pairs="all") if a["name"] == "self-predictive" else a for a in model["aux"]]
+    return model
 
 
 def checkpoint(out: Path, method: str) -> Path:
