@@ -121,7 +121,7 @@ def run_variant(name: str, dataset: Path, out: Path, steps: int, every: int, pro
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt = run_dir / "checkpoint.safetensors"
     if rows and ckpt.exists():
-        trainer = _snerl.Trainer.resume(str(ckpt), str(dataset), pretrain.plugin_search_dirs())
+        trainer = _snerl.Trainer.resume(str(ckpt), str(dataset))
     else:
         trainer, _ = pretrain.make_trainer(dataset, model, train)
         rows.clear()

@@ -81,35 +81,16 @@ def nerf_rl_config(dataset, size: str = "paper") -> dict:
     return model_config(dataset, semantic=False, features=False, aux=False, size=size)
 
 
-def plugin_search_dirs() -> list[str]:
-    """Where the trainer looks for plugin libraries: ``SNERL_PLUGIN_PATH``, then
-    :func:`snerl.plugins.plugin_dirs` (``snerl/plugin_libs/``, filled by scripting/setup.sh)."""
-    import os
-
-    from snerl import plugins
-
-    env = [d for d in os.environ.get("SNERL_PLUGIN_PATH", "").split(os.pathsep) if d]
-    return env + [str(d) for d in plugins.plugin_dirs()]
-
-
 def make_trainer(dataset, model: dict, train: dict):
     """A fresh trainer whose heads and auxiliary losses are found by name among the built-in
-    components, the declared heads and the installed plugins (:func:`plugin_search_dirs`);
+    components, the declared heads and the installed plugins (``SNERL_PLUGIN_PATH``, then
+    ``snerl/plugin_libs/``: the engine's plugin path, ``snerl_core::registry::plugin_path``);
     a name none provides is an :class:`snerl.errors.InputError` listing what is registered.
     Returns ``(trainer, model)``; ``trainer.components`` says where each component came from."""
-    from snerl import _snerl, plugins
+    from snerl import _snerl
 
-    trainer = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps(train),
-                             [str(d) for d in plugins.plugin_dirs()])
+    trainer = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps(train))
     return trainer, model
-
-
-def _pca_rgb(x: np.ndarray) -> np.ndarray:
-    x = x - x.mean(0, keepdims=True)
-    _, _, vt = np.linalg.svd(x, full_matrices=False)
-    y = x @ vt[:3].T
-    lo, hi = np.percentile(y, 1, axis=0), np.percentile(y, 99, axis=0)
-    return (np.clip((y - lo) / np.maximum(hi - lo, 1e-8), 0, 1) * 255).astype(np.uint8)
 
 
 def _tile(values: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -119,7 +100,9 @@ def _tile(values: np.ndarray, h: int, w: int) -> np.ndarray:
     if x.shape[1] == 3:
         return (np.clip(x, 0, 1).reshape(h, w, 3) * 255).astype(np.uint8)
     if x.shape[1] > 3:
-        return _pca_rgb(x).reshape(h, w, 3)
+        from snerl.preview import feature_pca
+
+        return feature_pca(x).reshape(h, w, 3)
     d = x[:, 0].reshape(h, w)
     d = (d - d.min()) / max(float(d.max() - d.min()), 1e-8)
     return (np.stack([d] * 3, -1) * 255).astype(np.uint8)
@@ -141,7 +124,7 @@ def render_panel(maps: dict, dataset, scene: int, view: int) -> np.ndarray:
             tiles.append(PALETTE[np.asarray(sem) % len(PALETTE)])
         tiles.append(PALETTE[maps["semantic"].argmax(-1).reshape(h, w) % len(PALETTE)])
     if "feature" in maps:
-        tiles.append(_pca_rgb(maps["feature"]).reshape(h, w, 3))
+        tiles.append(_tile(maps["feature"], h, w))
     for name in sorted(set(maps) - {"rgb", "semantic", "feature", "depth", "acc"}):
         tiles.append(_tile(maps[name], h, w))
     tiles.append(_tile(maps["depth"], h, w))
@@ -210,9 +193,7 @@ def run(dataset, out, *, model: dict | None = None, train: dict | None = None, s
     # The trainer is made (dataset, configs, plugins and checkpoint checked) before anything
     # in `out` is touched: a refused input leaves the run directory as it was.
     if resume and ckpt.exists():
-        from snerl import plugins
-
-        trainer = _snerl.Trainer.resume(str(ckpt), str(dataset), [str(d) for d in plugins.plugin_dirs()])
+        trainer = _snerl.Trainer.resume(str(ckpt), str(dataset))
         model = json.loads(trainer.model_config)
         runlog.truncate_after(log, trainer.step)  # steps past the checkpoint run again
         print(f"resumed {ckpt} at step {trainer.step}")

@@ -77,16 +77,10 @@ class StateEnv:
     :class:`snerl.envs.MultiViewMetaWorld`."""
 
     def __init__(self, task: str, action_repeat: int, seed: int):
-        from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
         from snerl.envs import metaworld_env as mwe
 
         self.task, self.env_id = mwe.resolve_task(task)
-        self._mw = ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{self.env_id}-goal-observable"](seed=seed)
-        # As MultiViewMetaWorld._configure_randomness: Meta-World's own seeded RNG, not numpy's global one.
-        self._mw.seeded_rand_vec = True
-        self._mw._freeze_rand_vec = self.task in mwe._FIXED_INIT
-        if self.task in mwe._FIXED_INIT:
-            self._mw._last_rand_vec = np.asarray(self._mw.init_config["obj_init_pos"], dtype=np.float64)
+        self._mw, _ = mwe.make_metaworld(self.task, self.env_id, seed)
         self.action_repeat = action_repeat
         self.action_dim = int(self._mw.action_space.shape[0])
         self.frame_dim = int(self._mw.observation_space.shape[0])
@@ -97,13 +91,10 @@ class StateEnv:
         return np.asarray(state, dtype=np.float32)
 
     def step(self, action):
-        total, info, terminated, truncated = 0.0, {}, False, False
-        for _ in range(self.action_repeat):
-            state, reward, terminated, truncated, info = self._mw.step(np.asarray(action, dtype=np.float32))
-            total += float(reward)
-            if terminated or truncated:
-                break
-        return np.asarray(state, dtype=np.float32), total, bool(terminated), bool(truncated), info
+        from snerl.envs.metaworld_env import repeat_action
+
+        state, total, terminated, truncated, info = repeat_action(self._mw, action, self.action_repeat)
+        return np.asarray(state, dtype=np.float32), total, terminated, truncated, info
 
     def close(self):
         self._mw.close()

@@ -23,8 +23,7 @@ def run(args) -> int:
     meta = _snerl.checkpoint_metadata(args.checkpoint)
     dataset = args.dataset or meta.get("dataset")
     # The checkpoint's plugin heads come from the same plugins the trainer used.
-    maps = _snerl.render_checkpoint(args.checkpoint, dataset, args.scene, args.view, args.chunk,
-                                    pretrain.plugin_search_dirs())
+    maps = _snerl.render_checkpoint(args.checkpoint, dataset, args.scene, args.view, args.chunk)
     out = Path(args.out or Path(args.checkpoint).with_name(f"render_s{args.scene}_v{args.view}_step{meta.get('step', 0)}.png"))
     pretrain.save_png(pretrain.render_panel(maps, dataset, args.scene, args.view), out)
     print(f"{out}  (step {meta.get('step')}; panels: GT RGB | RGB | "

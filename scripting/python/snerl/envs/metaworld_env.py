@@ -56,6 +56,36 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+def make_metaworld(task: str, env_id: str, seed: int | None, random_init: bool | None = None):
+    """The Meta-World v3 env of ``task`` (``env_id`` from :func:`resolve_task`), its object and
+    goal placement drawn from its own seeded RNG (Meta-World otherwise draws from the global
+    numpy one); ``random_init=None``: fixed for the tasks whose objects never move
+    (``_FIXED_INIT``), random otherwise. Returns ``(env, random_init)``. Every snerl
+    environment (the multi-view one, the state-only one of ``snerl.rl``) is made here."""
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
+
+    mw = ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{env_id}-goal-observable"](seed=seed)
+    if random_init is None:
+        random_init = task not in _FIXED_INIT
+    mw.seeded_rand_vec = True
+    mw._freeze_rand_vec = not random_init
+    if not random_init and task in _FIXED_INIT:
+        mw._last_rand_vec = np.asarray(mw.init_config["obj_init_pos"], dtype=np.float64)
+    return mw, bool(random_init)
+
+
+def repeat_action(mw, action, repeat: int):
+    """``action`` applied ``repeat`` times (stopping at the episode's end): the last state, the
+    summed reward, terminated, truncated and the last info."""
+    total, info, terminated, truncated, state = 0.0, {}, False, False, None
+    for _ in range(repeat):
+        state, reward, terminated, truncated, info = mw.step(np.asarray(action, dtype=np.float32))
+        total += float(reward)
+        if terminated or truncated:
+            break
+    return state, total, bool(terminated), bool(truncated), info
+
+
 class MultiViewMetaWorld(gym.Env):
     """A Meta-World task seen by V cameras.
 
@@ -72,8 +102,6 @@ class MultiViewMetaWorld(gym.Env):
                  white_background: bool = True, seed: int | None = None,
                  near: float | None = None, far: float | None = None,
                  random_init: bool | None = None, max_episode_steps: int | None = None):
-        from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
-
         if action_repeat < 1:
             raise InputError(f"action_repeat: expected >= 1, got {action_repeat}")
         self.task, self.env_id = resolve_task(task)
@@ -81,9 +109,7 @@ class MultiViewMetaWorld(gym.Env):
         self.action_repeat = int(action_repeat)
         self.white_background = bool(white_background)
         self.seed_value = seed
-        self._mw = ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{self.env_id}-goal-observable"](
-            seed=seed)
-        self._configure_randomness(random_init)
+        self._mw, self.random_init = make_metaworld(self.task, self.env_id, seed, random_init)
         # In agent steps: Meta-World ends an episode after max_path_length simulator steps,
         # which action repeat reaches sooner.
         limit = -(-self._mw.max_path_length // self.action_repeat)
@@ -117,13 +143,7 @@ class MultiViewMetaWorld(gym.Env):
 
     def step(self, action):
         """Apply ``action`` [4] ``action_repeat`` times. Returns (obs, reward, term, trunc, info)."""
-        total, info, terminated, truncated = 0.0, {}, False, False
-        for _ in range(self.action_repeat):
-            state, reward, terminated, truncated, info = self._mw.step(
-                np.asarray(action, dtype=np.float32))
-            total += float(reward)
-            if terminated or truncated:
-                break
+        state, total, terminated, truncated, info = repeat_action(self._mw, action, self.action_repeat)
         self._steps += 1
         truncated = bool(truncated or self._steps >= self.max_episode_steps)
         return self._observe(state), total, bool(terminated), truncated, dict(info)
@@ -167,17 +187,6 @@ class MultiViewMetaWorld(gym.Env):
         return {"layout": layout, "names": [c.name for c in self.cameras], "spec": spec}
 
     # -- internals -------------------------------------------------------------------------
-
-    def _configure_randomness(self, random_init: bool | None) -> None:
-        mw = self._mw
-        if random_init is None:
-            random_init = self.task not in _FIXED_INIT
-        self.random_init = bool(random_init)
-        # Meta-World otherwise draws from the *global* numpy RNG; use its seeded one instead.
-        mw.seeded_rand_vec = True
-        mw._freeze_rand_vec = not self.random_init
-        if not self.random_init and self.task in _FIXED_INIT:
-            mw._last_rand_vec = np.asarray(mw.init_config["obj_init_pos"], dtype=np.float64)
 
     def _hemisphere_centre(self) -> np.ndarray:
         mw = self._mw
