@@ -39,3 +39,14 @@ def test_docs_hold_no_development_history():
     hits = [f"{f.relative_to(ROOT)}:{i + 1}: {line.strip()}" for f in files
             for i, line in enumerate(f.read_text().splitlines()) if pattern.search(line)]
     assert hits == [], hits
+
+
+def test_the_architecture_picture_names_code_that_exists(tmp_path):
+    spec = importlib.util.spec_from_file_location("arch_fig", ROOT / "docs" / "figures" / "architecture.py")
+    fig = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fig)
+    missing = [m for m in fig.modules() if not (ROOT / m).exists()]
+    assert missing == [], missing
+    assert {a for a, *_ in fig.FLOW} | {b for _, b, *_ in fig.FLOW} <= set(fig.STAGES)
+    out = fig.draw(tmp_path / "a.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
