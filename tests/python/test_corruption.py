@@ -341,6 +341,52 @@ def test_train_sac_refuses_a_bad_encoder(bad_checkpoint, tmp_path, capsys):
     assert not (out / "log.jsonl").exists()
 
 
+# ------------------------------------------------------------------------------ calibration files
+
+def edit_calibration(fn):
+    def apply(path: Path):
+        c = json.loads(path.read_text())
+        fn(c)
+        path.write_text(json.dumps(c))
+    return apply
+
+
+def set_wrist(key, value):
+    return edit_calibration(lambda c: c["cameras"]["wrist"].__setitem__(key, value))
+
+
+def pose_entry(r, col, value):
+    def fn(c):
+        c["cameras"]["front"]["cam_to_world"][r][col] = value
+    return edit_calibration(fn)
+
+
+# (id, corruption, words of the refusal)
+CALIBRATION_CORRUPTIONS = [
+    ("not-json", lambda p: p.write_text("{cameras"), "not valid JSON"),
+    ("camera-missing", edit_calibration(lambda c: c["cameras"].pop("wrist")), "camera 'wrist'"),
+    ("nan-pose", pose_entry(0, 3, float("nan")), "non-finite"),
+    ("non-orthonormal-pose", pose_entry(0, 0, 1.5), "orthonormal"),
+    ("reflected-pose", pose_entry(2, 2, -1.0), "orthonormal"),
+    ("pose-last-row", pose_entry(3, 0, 0.5), "last row"),
+    ("negative-focal", set_wrist("intrinsics", [[-15.0, 0, 8.0], [0, 15.0, 6.0], [0, 0, 1]]), "fx, fy > 0"),
+    ("bad-image-size", set_wrist("image_size", [12]), "image_size"),
+    ("near-after-far", edit_calibration(lambda c: c.update(near=3.0)), "near"),
+]
+
+
+@pytest.mark.parametrize("name,apply,words", CALIBRATION_CORRUPTIONS, ids=[c[0] for c in CALIBRATION_CORRUPTIONS])
+def test_import_lerobot_refuses_a_bad_calibration(name, apply, words, foreign, tmp_path, capsys):
+    from conftest import calibration
+
+    calib = calibration(tmp_path / "calib.json")
+    apply(calib)
+    before, out = digest(foreign), tmp_path / "imported"
+    refused(["import-lerobot", "--root", str(foreign), "--calibration", str(calib), "--out", str(out),
+             "--quiet"], capsys, str(calib), words)
+    assert not out.exists() and digest(foreign) == before
+
+
 # ------------------------------------------------------------------------------ configs
 
 def test_model_config_unknown_keys_and_names(good, tmp_path, capsys):
@@ -383,4 +429,5 @@ def test_debug_shows_the_traceback(tmp_path):
 
 
 def test_the_suite_is_large_enough():
-    assert len(DATASET_CORRUPTIONS) + len(CHECKPOINT_CORRUPTIONS) + 9 >= 30
+    configs = 9  # the config and missing-input cases above
+    assert len(DATASET_CORRUPTIONS) + len(CHECKPOINT_CORRUPTIONS) + len(CALIBRATION_CORRUPTIONS) + configs >= 30
