@@ -17,7 +17,7 @@ import pytest
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-from conftest import calibration  # noqa: E402
+from conftest import _pose, calibration  # noqa: E402
 from snerl.cli import main  # noqa: E402
 from snerl.store import Dataset, validate  # noqa: E402
 
