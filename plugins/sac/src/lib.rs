@@ -14,9 +14,11 @@ pub mod pixel_replay;
 pub mod plugin;
 pub mod replay;
 pub mod sac;
+#[doc(hidden)]
+pub mod testing;
 
 pub use conv_cache::CachePrecision;
 pub use encoders::{EncoderMode, Encoders};
 pub use pixel_replay::{ConvBatch, FrameShape, PixelBatch, PixelReplay};
-pub use replay::{Batch, FrameStack, ReplayBuffer};
+pub use replay::{Batch, ReplayBuffer};
 pub use sac::{Critic, PolicyOutput, Replay, SacAgent, SacConfig};

@@ -7,7 +7,7 @@
 //! share frames (the next observation is the observation shifted by one frame), so each frame
 //! is stored once, in a ring of frame slots, and a transition holds the ids of its `k + 1`
 //! frames (the `k` observation frames, then the new one). An episode's first observation
-//! (every slot the same frame, as [`crate::FrameStack`] starts) costs one frame, every later
+//! (every slot the same frame, as a frame stack starts) costs one frame, every later
 //! transition one more. With episodes of at least `L` transitions (`min_episode_steps`), at
 //! most `capacity + ceil(capacity / L) + k` frames are alive, so a ring of one slot more never
 //! overwrites a frame a stored transition still needs (`L = 1`, any episodes: `2 * capacity +
@@ -387,7 +387,7 @@ impl PixelReplay {
             return Err(Error::invalid(
                 "pixel replay",
                 "next observation",
-                "not the observation shifted by one frame (stack frames with FrameStack)",
+                "not the observation shifted by one frame (stack frames as snerl.rl.FrameStack does)",
             ));
         }
         let continues = !self.last_next.is_empty()

@@ -15,63 +15,6 @@ use std::path::Path;
 use snerl_core::checkpoint::Checkpoint;
 use snerl_core::{Error, Result, Rng, Tensor};
 
-/// Stacks the last `k` frames of an episode.
-#[derive(Clone, Debug)]
-pub struct FrameStack {
-    k: usize,
-    frame_dim: usize,
-    /// The stacked observation [k * frame_dim], oldest frame first.
-    stacked: Vec<f32>,
-}
-
-impl FrameStack {
-    pub fn new(k: usize, frame_dim: usize) -> Self {
-        assert!(
-            k >= 1 && frame_dim >= 1,
-            "frame stack of {k} frames of width {frame_dim}"
-        );
-        FrameStack {
-            k,
-            frame_dim,
-            stacked: vec![0.0; k * frame_dim],
-        }
-    }
-
-    /// Starts an episode: every slot holds the first frame (as the reference's `FrameStack`
-    /// wrapper does on reset). Returns the stacked observation [k * frame_dim].
-    pub fn reset(&mut self, frame: &[f32]) -> &[f32] {
-        self.check(frame);
-        for slot in self.stacked.chunks_mut(self.frame_dim) {
-            slot.copy_from_slice(frame);
-        }
-        &self.stacked
-    }
-
-    /// Appends a frame, dropping the oldest. Returns the stacked observation.
-    pub fn push(&mut self, frame: &[f32]) -> &[f32] {
-        self.check(frame);
-        self.stacked.copy_within(self.frame_dim.., 0);
-        let start = (self.k - 1) * self.frame_dim;
-        self.stacked[start..].copy_from_slice(frame);
-        &self.stacked
-    }
-
-    /// The current stacked observation [k * frame_dim].
-    pub fn observation(&self) -> &[f32] {
-        &self.stacked
-    }
-
-    fn check(&self, frame: &[f32]) {
-        assert_eq!(
-            frame.len(),
-            self.frame_dim,
-            "frame of width {}, expected frame_dim = {}",
-            frame.len(),
-            self.frame_dim
-        );
-    }
-}
-
 /// A sampled batch; `B` is the batch size, `O = k * frame_dim`, `A` the action width.
 #[derive(Clone, Debug)]
 pub struct Batch {
@@ -143,7 +86,7 @@ impl ReplayBuffer {
     }
 
     /// Adds a transition, overwriting the oldest once full. `next_obs` must be `obs` shifted
-    /// by one frame plus a new frame (what [`FrameStack::push`] produces).
+    /// by one frame plus a new frame (what a frame stack's push produces).
     pub fn add(
         &mut self,
         obs: &[f32],
@@ -173,7 +116,7 @@ impl ReplayBuffer {
         );
         assert!(
             obs[d..] == next_obs[..o - d],
-            "replay buffer: the next observation is not the observation shifted by one frame (stack frames with FrameStack)"
+            "replay buffer: the next observation is not the observation shifted by one frame (stack frames as snerl.rl.FrameStack does)"
         );
         let new_frame = &next_obs[o - d..];
         if self.len < self.capacity {
@@ -340,6 +283,7 @@ impl ReplayBuffer {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testing::FrameStack;
 
     #[test]
     fn frame_stack_fills_on_reset_and_shifts_on_push() {

@@ -4,7 +4,8 @@
 
 use snerl_core::components::{Agent, Observation, Transition};
 use snerl_core::{Rng, Tensor};
-use snerl_sac::{FrameStack, SacAgent, SacConfig};
+use snerl_sac::testing::FrameStack;
+use snerl_sac::{SacAgent, SacConfig};
 
 /// A point in [-1, 1]^2 moved by `0.1 * action`; the goal is random. Frame: [pos, goal - pos].
 /// Reward `-|goal - pos|` per step; success: within 0.1 of the goal at the episode's end.

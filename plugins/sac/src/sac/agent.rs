@@ -818,7 +818,7 @@ impl Agent for SacAgent {
                     return Err(Error::invalid(
                         "sac observe",
                         "next_observation",
-                        "not the observation shifted by one frame (stack frames with FrameStack)",
+                        "not the observation shifted by one frame (stack frames as snerl.rl.FrameStack does)",
                     ));
                 }
                 r.add(obs, t.action, t.reward, next, t.terminal);

@@ -20,7 +20,7 @@
 //! 4. every `critic_target_update_every` updates: `target <- tau critic + (1 - tau) target`.
 //!
 //! Observations are vectors: Meta-World's state, or an encoder's z computed once per step
-//! (the `frozen` encoder mode), stacked over `frame_stack` frames by [`FrameStack`]. See
+//! (the `frozen` encoder mode), stacked over `frame_stack` frames by the environment loop (`snerl.rl.FrameStack`). See
 //! docs/sac.md for the encoder modes.
 //!
 //! Randomness: the core's [`Rng`] exposes no state to save, so every random draw comes from a
