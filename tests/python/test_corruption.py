@@ -423,6 +423,50 @@ def test_missing_inputs_name_the_path(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
+def command_names() -> list[str]:
+    from snerl.cli import _command_modules
+
+    return [m.NAME for m in _command_modules()]
+
+
+# Bad input for every command: (argv, words of the one-line refusal); `{tmp}` is a fresh
+# directory. A command added without a row here fails test_every_command_has_a_bad_input.
+BAD_INPUT = {
+    "bench": (["bench", "nope"], "invalid choice: 'nope'"),
+    "collect": (["collect", "--task", "no-such-task", "--out", "{tmp}/c", "--episodes", "1"], "unknown Meta-World task"),
+    "dataset": (["dataset", "preview", "{tmp}/none"], "{tmp}/none"),
+    "export-lerobot": (["export-lerobot", "{tmp}/none", "--out", "{tmp}/e"], "{tmp}/none"),
+    "import-lerobot": (["import-lerobot", "--root", "{tmp}/none", "--out", "{tmp}/i", "--quiet"], "{tmp}/none"),
+    "plugins": (["plugins", "--no-such-flag"], "unrecognized arguments"),
+    "pretrain": (["pretrain", "{tmp}/none", "--out", "{tmp}/p"], "{tmp}/none"),
+    "probe": (["probe", "random", "--dataset", "{tmp}/none", "--sizes", "0"], "--sizes"),
+    "render": (["render", "{tmp}/none.safetensors"], "{tmp}/none.safetensors"),
+    "teacher": (["teacher", "run", "{tmp}/none", "--arch", "nope"], "nope"),
+    "train-sac": (["train-sac", "--encoder-mode", "sideways"], "invalid choice: 'sideways'"),
+}
+
+
+def test_every_command_has_a_bad_input():
+    assert sorted(BAD_INPUT) == sorted(command_names())
+
+
+@pytest.mark.parametrize("command", sorted(BAD_INPUT))
+def test_every_command_refuses_bad_input_in_one_line(command, tmp_path, capsys):
+    argv, words = BAD_INPUT[command]
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    words = words.replace("{tmp}", str(tmp_path))
+    capsys.readouterr()
+    try:
+        rc = main(argv)
+    except SystemExit as e:  # argparse's refusals
+        rc = e.code
+    err = capsys.readouterr().err.strip()
+    assert rc == 2, f"{argv}: exit {rc}, stderr {err!r}"
+    assert len(err.splitlines()) == 1 and words in err, err
+    assert err.startswith("snerl"), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == [], "nothing written"
+
+
 def test_debug_shows_the_traceback(tmp_path):
     with pytest.raises(InputError):
         main(["--debug", "pretrain", str(tmp_path / "none"), "--out", str(tmp_path / "x")])

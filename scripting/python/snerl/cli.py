@@ -25,8 +25,16 @@ def _command_modules():
             yield importlib.import_module(f"{commands.__name__}.{info.name}")
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose refusals are one line too: what is wrong and where the
+    usage is (``-h``), exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (usage: {self.prog} -h)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="snerl", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="snerl", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true",
                         help="show the traceback of a refused input instead of one line")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
