@@ -317,6 +317,17 @@ def test_resume_refuses_and_keeps_the_run(bad_checkpoint, good, capsys):
     assert digest(ck.parent) == before
 
 
+def test_resume_without_the_plugin_is_refused(checkpoint, good, tmp_path, monkeypatch, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(checkpoint.parent, run)
+    monkeypatch.delenv("SNERL_PLUGIN_PATH", raising=False)
+    monkeypatch.setattr("snerl.plugins.plugin_dirs", lambda: [])
+    before = digest(run)
+    refused(["pretrain", str(good), "--out", str(run), "--resume", "--steps", "4"], capsys,
+            'unknown field_head "semantic"')
+    assert digest(run) == before
+
+
 # Rendering reads the weights only: a plugin's version matters to a resumed run.
 RENDER_CORRUPTIONS = [c for c in CHECKPOINT_CORRUPTIONS if c[0] != "plugin-of-another-version"]
 
