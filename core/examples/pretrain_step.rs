@@ -4,7 +4,8 @@
 //! (`snerl bench pretrain` times the same step against PyTorch; this splits it up).
 use snerl_core::data::Dataset;
 use snerl_core::model::ModelConfig;
-use snerl_core::registry::{plugin_path, Registry};
+use snerl_core::plugin::host::plugin_path;
+use snerl_core::registry::Registry;
 use snerl_core::train::{TrainConfig, Trainer};
 use std::time::Instant;
 

@@ -25,11 +25,13 @@ pub mod field;
 pub mod heads;
 pub mod model;
 pub mod nn;
+pub mod ops;
 pub mod optim;
 pub mod plugin;
 pub mod registry;
 pub mod render;
 pub mod rng;
+pub mod shape;
 pub mod teacher;
 pub mod tensor;
 #[doc(hidden)]

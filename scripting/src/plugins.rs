@@ -68,7 +68,7 @@ impl PyRegistry {
     fn load_plugins(&mut self, dirs: Vec<std::path::PathBuf>) -> Vec<(String, String)> {
         let report = self
             .inner
-            .load_plugins(&snerl_core::registry::plugin_path(&dirs));
+            .load_plugins(&snerl_core::plugin::host::plugin_path(&dirs));
         report
             .failed
             .into_iter()
@@ -192,7 +192,7 @@ pub fn registry_with(
             .filter(|d| !extra_dirs.contains(d))
             .collect::<Vec<_>>(),
     );
-    reg.load_plugins(&snerl_core::registry::plugin_path(&extra_dirs));
+    reg.load_plugins(&snerl_core::plugin::host::plugin_path(&extra_dirs));
     let specs: Vec<String> = module.call_method0("declared_head_specs")?.extract()?;
     for s in specs {
         let spec =

@@ -2,8 +2,11 @@
 
 A module is a source file (`core/src/data/rays.rs` is `data::rays`; a `mod.rs` is its
 directory's module). An edge `a -> b` means a names something in `b` (`use crate::b::..`,
-`crate::b::..` or `super::..` paths in code); edges into a module's own children or parent
-(`mod.rs` re-exports, tests) are not dependencies between concepts and are left out.
+`crate::b::..` or `super::..` paths in code, tests left out); edges into a module's own
+children or parent (`mod.rs` re-exports) are not dependencies between concepts and are left
+out. Cycles are looked for at two levels: among the files, and among the crate's top-level
+modules (`data`, `tensor`, `plugin`, ...: a file of one depending on another's, in both
+directions, is a cycle between them).
 
     python tests/architecture/module_graph.py [--dot FILE]
 
@@ -123,6 +126,16 @@ def cycles(edges: dict) -> list[list]:
     return out
 
 
+def top_level(edges: dict) -> dict:
+    """The graph of the crate's top-level modules (`data::rays` is `data`)."""
+    out = {m[:1]: set() for m in edges if m}
+    for a, targets in edges.items():
+        for b in targets:
+            if a[:1] and b[:1] and a[:1] != b[:1]:
+                out[a[:1]].add(b[:1])
+    return out
+
+
 def name(m: tuple) -> str:
     return "::".join(m) or "lib"
 
@@ -130,11 +143,12 @@ def name(m: tuple) -> str:
 def main(argv: list[str]) -> int:
     found = 0
     for crate, src in CRATES.items():
-        edges = graph(src)
-        for comp in cycles(edges):
-            found += 1
-            inner = [f"{name(a)} -> {name(b)}" for a in comp for b in sorted(edges[a]) if b in comp]
-            print(f"{crate}: cycle among {', '.join(name(m) for m in comp)}: {'; '.join(inner)}")
+        files = graph(src)
+        for level, edges in (("files", files), ("top-level modules", top_level(files))):
+            for comp in cycles(edges):
+                found += 1
+                inner = [f"{name(a)} -> {name(b)}" for a in comp for b in sorted(edges[a]) if b in comp]
+                print(f"{crate}: cycle among {level} {', '.join(name(m) for m in comp)}: {'; '.join(inner)}")
     if found == 0:
         print(f"no cycles among the modules of {', '.join(CRATES)}")
     return 1 if found else 0

@@ -31,6 +31,19 @@ def test_the_checker_finds_a_cycle(tmp_path):
     assert mg.cycles(mg.graph(tmp_path)) == [[("a",), ("b",), ("c",)]]
     (tmp_path / "c.rs").write_text("pub struct C;\n#[cfg(test)]\nmod tests { use crate::a::A; }\n")
     assert mg.cycles(mg.graph(tmp_path)) == []  # tests may use anything
+    # Between top-level modules: x/p.rs -> y, y.rs -> x/q.rs is no cycle among files, but one
+    # between x and y.
+    (tmp_path / "lib.rs").write_text("pub mod x;\npub mod y;\n")
+    for f in ("a.rs", "b.rs", "c.rs"):
+        (tmp_path / f).unlink()
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "mod.rs").write_text("pub mod p;\npub mod q;\n")
+    (tmp_path / "x" / "p.rs").write_text("use crate::y::Y;\n")
+    (tmp_path / "x" / "q.rs").write_text("pub struct Q;\n")
+    (tmp_path / "y.rs").write_text("use crate::x::q::Q;\npub struct Y;\n")
+    files = mg.graph(tmp_path)
+    assert mg.cycles(files) == []
+    assert mg.cycles(mg.top_level(files)) == [[("x",), ("y",)]]
 
 
 def test_docs_hold_no_development_history():

@@ -211,3 +211,24 @@ pub trait Agent {
     /// Restores what [`Agent::save`] wrote.
     fn load(&mut self, path: &Path) -> Result<()>;
 }
+
+/// Parses a component's JSON config into `T` (a `null` config is `{}`), with an error that
+/// names the component and the problem (use `#[serde(deny_unknown_fields)]` on `T` so that a
+/// misspelt key is reported rather than ignored).
+pub fn parse_config<T: serde::de::DeserializeOwned>(
+    config: &ComponentConfig,
+    component: &str,
+) -> Result<T> {
+    let value = if config.is_null() {
+        serde_json::json!({})
+    } else {
+        config.clone()
+    };
+    serde_json::from_value(value).map_err(|e| {
+        crate::Error::invalid(
+            format!("<{component} config>"),
+            component.to_string(),
+            e.to_string(),
+        )
+    })
+}

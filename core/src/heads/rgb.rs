@@ -7,10 +7,10 @@
 use serde::{Deserialize, Serialize};
 
 use crate::autograd::{Graph, Param, Var};
+use crate::components::parse_config;
 use crate::components::{ComponentConfig, FieldHead};
 use crate::error::Result;
 use crate::nn::{join, Linear, LinearConfig, Module, PositionalEncoding};
-use crate::plugin::sdk::parse_config;
 use crate::rng::Rng;
 use crate::tensor::{Activation, Tensor};
 

@@ -598,23 +598,4 @@ macro_rules! export_plugin {
     };
 }
 
-/// Parses a component's JSON config into `T` (a `null` config is `{}`), with an error that
-/// names the component and the problem (use `#[serde(deny_unknown_fields)]` on `T` so that a
-/// misspelt key is reported rather than ignored).
-pub fn parse_config<T: serde::de::DeserializeOwned>(
-    config: &ComponentConfig,
-    component: &str,
-) -> Result<T> {
-    let value = if config.is_null() {
-        serde_json::json!({})
-    } else {
-        config.clone()
-    };
-    serde_json::from_value(value).map_err(|e| {
-        crate::error::Error::invalid(
-            format!("<{component} config>"),
-            component.to_string(),
-            e.to_string(),
-        )
-    })
-}
+pub use crate::components::parse_config;

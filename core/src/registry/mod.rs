@@ -7,14 +7,14 @@
 //!
 //! ```text
 //! let mut reg = Registry::with_builtins();
-//! reg.load_plugins(&plugin_path(&[]));          // SNERL_PLUGIN_PATH + given directories
+//! reg.load_plugins(&plugin_path(&[]));          // snerl_core::plugin::host: SNERL_PLUGIN_PATH + given dirs
 //! let head = reg.field_head("semantic", &serde_json::json!({"classes": 5}), &mut rng)?;
 //! ```
 //!
 //! Names are unique across origins: registering a name twice is an error.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::rc::Rc;
 
 use crate::components::{Agent, AuxLoss, ComponentConfig, FieldHead};
@@ -22,7 +22,6 @@ use crate::error::{Error, Result};
 
 pub mod entry;
 pub use crate::heads::declarative::{DeclarativeHeadSpec, HeadActivation, HeadLossKind};
-pub use crate::plugin::host::{plugin_path, PluginLoadReport};
 use crate::rng::Rng;
 pub use entry::{AgentFactory, AuxLossFactory, Entry, FieldHeadFactory, Kind, Origin};
 
@@ -34,8 +33,8 @@ pub struct Registry {
     agents: BTreeMap<String, (Entry, AgentFactory)>,
     /// Directories [`Registry::load_plugins`] searched, and the libraries that failed there
     /// (named in the error for a component no one provides).
-    searched: Vec<PathBuf>,
-    failed: Vec<(PathBuf, String)>,
+    pub(crate) searched: Vec<PathBuf>,
+    pub(crate) failed: Vec<(PathBuf, String)>,
 }
 
 impl Registry {
@@ -116,46 +115,6 @@ impl Registry {
         self.register_field_head(entry, factory)
     }
 
-    /// Loads one plugin library and registers its components. The library stays loaded for
-    /// the life of the process (see [`crate::plugin`]).
-    pub fn load_plugin(&mut self, path: &Path) -> Result<Vec<Entry>> {
-        let plugin = crate::plugin::host::load(path)?;
-        let entries = plugin.entries();
-        // Check every name first so that a clash registers nothing of this plugin.
-        for e in &entries {
-            self.check_new(e, e.kind)?;
-        }
-        for e in &entries {
-            match e.kind {
-                Kind::FieldHead => {
-                    self.register_field_head(e.clone(), plugin.field_head_factory(&e.name))?
-                }
-                Kind::AuxLoss => {
-                    self.register_aux_loss(e.clone(), plugin.aux_loss_factory(&e.name))?
-                }
-                Kind::Agent => self.register_agent(e.clone(), plugin.agent_factory(&e.name))?,
-            }
-        }
-        Ok(entries)
-    }
-
-    /// Loads every plugin library found in `dirs` (see [`plugin_path`]); a library that
-    /// fails is reported, not fatal.
-    pub fn load_plugins(&mut self, dirs: &[PathBuf]) -> PluginLoadReport {
-        let mut report = PluginLoadReport::default();
-        self.searched.extend(dirs.iter().cloned());
-        for lib in crate::plugin::host::find_libraries(dirs) {
-            match self.load_plugin(&lib) {
-                Ok(entries) => report.loaded.push((lib, entries)),
-                Err(e) => {
-                    self.failed.push((lib.clone(), e.to_string()));
-                    report.failed.push((lib, e))
-                }
-            }
-        }
-        report
-    }
-
     /// Creates field head `name` from `config`.
     pub fn field_head(
         &self,
@@ -220,7 +179,7 @@ impl Registry {
         }
     }
 
-    fn check_new(&self, entry: &Entry, kind: Kind) -> Result<()> {
+    pub(crate) fn check_new(&self, entry: &Entry, kind: Kind) -> Result<()> {
         if entry.kind != kind {
             return Err(Error::Unsupported(format!(
                 "registry entry {} has kind {} but was registered as {}",

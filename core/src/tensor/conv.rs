@@ -4,8 +4,9 @@
 use faer::Par;
 use rayon::prelude::*;
 
-use super::matmul::{gemm, Transpose};
+use super::matmul::gemm;
 use super::Tensor;
+use crate::ops::Transpose;
 
 /// Stride and zero padding of a convolution (the same along both spatial axes).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

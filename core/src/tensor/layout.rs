@@ -1,8 +1,8 @@
 //! Ops that move data without arithmetic: reshape, permute, concat, slice, index-select,
 //! gather, and the scatter-adds their gradients need.
 
-use super::shape::{self, numel, split_at_axis, strides};
 use super::Tensor;
+use crate::shape::{self, numel, split_at_axis, strides};
 
 impl Tensor {
     /// The same data with another shape of equal size (no copy).

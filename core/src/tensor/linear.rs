@@ -12,8 +12,9 @@ use rayon::prelude::*;
 
 use std::mem::MaybeUninit;
 
-use super::matmul::{assume_init, gemm, gemm_init, par_for, uninit_buffer, Transpose};
+use super::matmul::{assume_init, gemm, gemm_init, par_for, uninit_buffer};
 use super::Tensor;
+use crate::ops::Transpose;
 
 /// The activation fused into a linear layer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

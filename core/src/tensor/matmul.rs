@@ -6,25 +6,9 @@ use std::mem::MaybeUninit;
 
 use faer::{Accum, MatMut, MatRef, Par};
 
-use super::shape::numel;
 use super::{Storage, Tensor};
-
-/// Whether an operand of a product is read as stored or transposed.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Transpose {
-    No,
-    Yes,
-}
-
-impl Transpose {
-    /// The shape `(rows, cols)` of an operand stored as `stored`, read this way.
-    pub(crate) fn dims(self, stored: (usize, usize)) -> (usize, usize) {
-        match self {
-            Transpose::No => stored,
-            Transpose::Yes => (stored.1, stored.0),
-        }
-    }
-}
+use crate::ops::Transpose;
+use crate::shape::numel;
 
 /// A row-major `rows x cols` view of `data`, transposed when asked.
 fn view(data: &[f32], rows: usize, cols: usize, t: Transpose) -> MatRef<'_, f32> {

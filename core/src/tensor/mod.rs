@@ -11,17 +11,16 @@ mod matmul;
 mod nn;
 mod reduce;
 mod scan;
-pub mod shape;
 
+pub use crate::ops::{BinaryOp, Transpose, UnaryOp};
 pub use conv::Conv2dGeometry;
-pub use elementwise::{BinaryOp, UnaryOp};
 pub use linear::{Activation, LinearGrads};
 pub(crate) use matmul::faer_gemm;
-pub use matmul::Transpose;
 
 use std::sync::Arc;
 
 use crate::device::Device;
+use crate::shape;
 
 /// The data behind a tensor.
 #[derive(Clone, Debug)]

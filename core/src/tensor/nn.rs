@@ -3,8 +3,8 @@
 
 use rayon::prelude::*;
 
-use super::shape::{self, split_at_axis};
 use super::Tensor;
+use crate::shape::{self, split_at_axis};
 
 /// Visits every 1-D line along `axis` of a row-major tensor: `f(line_start, stride, len)`.
 fn lines(shape: &[usize], axis: usize) -> impl Iterator<Item = (usize, usize, usize)> {

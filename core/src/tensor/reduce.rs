@@ -2,8 +2,8 @@
 
 use rayon::prelude::*;
 
-use super::shape::{self, split_at_axis};
 use super::{Tensor, PARALLEL_THRESHOLD};
+use crate::shape::{self, split_at_axis};
 
 impl Tensor {
     /// Sum over `axis`; the axis is kept with size 1 when `keepdim`.

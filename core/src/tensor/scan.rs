@@ -1,8 +1,8 @@
 //! Cumulative sums and products along an axis (volume rendering's transmittance is an
 //! exclusive cumulative product), with the kernels their gradients need.
 
-use super::shape::{self, split_at_axis};
 use super::Tensor;
+use crate::shape::{self, split_at_axis};
 
 /// Runs `f` over every 1-D slice along `axis`: `f(src_slice_iter_positions)`, where a slice is
 /// `len` elements spaced `inner` apart.

@@ -84,7 +84,7 @@ def nerf_rl_config(dataset, size: str = "paper") -> dict:
 def make_trainer(dataset, model: dict, train: dict):
     """A fresh trainer whose heads and auxiliary losses are found by name among the built-in
     components, the declared heads and the installed plugins (``SNERL_PLUGIN_PATH``, then
-    ``snerl/plugin_libs/``: the engine's plugin path, ``snerl_core::registry::plugin_path``);
+    ``snerl/plugin_libs/``: the engine's plugin path, ``snerl_core::plugin::host::plugin_path``);
     a name none provides is an :class:`snerl.errors.InputError` listing what is registered.
     Returns ``(trainer, model)``; ``trainer.components`` says where each component came from."""
     from snerl import _snerl

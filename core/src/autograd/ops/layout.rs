@@ -1,7 +1,7 @@
 //! Shape and indexing ops.
 
 use crate::autograd::Var;
-use crate::tensor::shape;
+use crate::shape;
 use crate::tensor::Tensor;
 
 impl Var {

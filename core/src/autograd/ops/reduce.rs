@@ -1,7 +1,7 @@
 //! Reductions.
 
 use crate::autograd::Var;
-use crate::tensor::shape;
+use crate::shape;
 use crate::tensor::Tensor;
 
 /// Expands a reduced gradient back over the reduced axis (as if keepdim) and broadcasts it.

@@ -7,8 +7,8 @@ use ::wgpu::util::DeviceExt;
 
 use super::device::WgpuDevice;
 use super::kernels::Kernel;
-use crate::tensor::shape::{broadcast_strides, numel};
-use crate::tensor::{BinaryOp, Transpose, UnaryOp};
+use crate::ops::{BinaryOp, Transpose, UnaryOp};
+use crate::shape::{broadcast_strides, numel};
 
 /// An immutable buffer of f32 on a [`WgpuDevice`], row-major. Cheap to clone (shared); the
 /// memory is freed when the last clone is dropped.

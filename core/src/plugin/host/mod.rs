@@ -19,6 +19,7 @@ use crate::components::{Agent, AuxLoss, ComponentConfig, FieldHead};
 use crate::device::Device;
 use crate::error::{Error, Result};
 use crate::registry::entry::{AgentFactory, AuxLossFactory, Entry, FieldHeadFactory, Kind, Origin};
+use crate::registry::Registry;
 use crate::rng::Rng;
 use crate::tensor::Tensor;
 
@@ -504,4 +505,48 @@ fn run_op(
             })
             .collect()
     }))
+}
+
+/// Loading plugins into a registry (here, beside the loader, so that the registry does not
+/// depend on the plugin host).
+impl Registry {
+    /// Loads one plugin library and registers its components. The library stays loaded for
+    /// the life of the process (see [`crate::plugin`]).
+    pub fn load_plugin(&mut self, path: &Path) -> Result<Vec<Entry>> {
+        let plugin = load(path)?;
+        let entries = plugin.entries();
+        // Check every name first so that a clash registers nothing of this plugin.
+        for e in &entries {
+            self.check_new(e, e.kind)?;
+        }
+        for e in &entries {
+            match e.kind {
+                Kind::FieldHead => {
+                    self.register_field_head(e.clone(), plugin.field_head_factory(&e.name))?
+                }
+                Kind::AuxLoss => {
+                    self.register_aux_loss(e.clone(), plugin.aux_loss_factory(&e.name))?
+                }
+                Kind::Agent => self.register_agent(e.clone(), plugin.agent_factory(&e.name))?,
+            }
+        }
+        Ok(entries)
+    }
+
+    /// Loads every plugin library found in `dirs` (see [`plugin_path`]); a library that
+    /// fails is reported, not fatal.
+    pub fn load_plugins(&mut self, dirs: &[PathBuf]) -> PluginLoadReport {
+        let mut report = PluginLoadReport::default();
+        self.searched.extend(dirs.iter().cloned());
+        for lib in find_libraries(dirs) {
+            match self.load_plugin(&lib) {
+                Ok(entries) => report.loaded.push((lib, entries)),
+                Err(e) => {
+                    self.failed.push((lib.clone(), e.to_string()));
+                    report.failed.push((lib, e))
+                }
+            }
+        }
+        report
+    }
 }
