@@ -240,6 +240,16 @@ def test_pretrain_refuses_and_writes_nothing(corrupt, tmp_path, capsys):
     assert digest(out) == before and digest(root) == data
 
 
+def test_a_nan_pose_is_named_by_shard_scene_view_and_field(good, tmp_path, capsys):
+    root = tmp_path / "ds"
+    shutil.copytree(good, root)
+    at("cam_to_world", (2, 1, 0, 3), np.nan)(root)
+    line = refused(["pretrain", str(root), "--out", str(tmp_path / "run"), "--size", "tiny", "--nerf-rl"],
+                   capsys, str(root / SHARD), "cam_to_world[scene 2 (dataset scene 5), view 1]",
+                   "expected finite values, found NaN at [0][3]")
+    assert not (tmp_path / "run").exists(), line
+
+
 @pytest.mark.parametrize("corrupt", **by_id(DATASET_CORRUPTIONS), indirect=True)
 def test_teacher_refuses_and_rewrites_no_shard(corrupt, capsys):
     root, field = corrupt

@@ -133,7 +133,7 @@ def test_index_and_open_errors(ds, tmp_path):
         with pytest.raises(IndexError, match="out of range"):
             call()
     assert issubclass(_snerl.DatasetError, ValueError)
-    with pytest.raises(_snerl.DatasetError, match="meta.json"):
+    with pytest.raises(_snerl.DatasetError, match="nowhere: dataset directory: does not exist"):
         _snerl.Dataset(str(tmp_path / "nowhere"))
     (tmp_path / "meta.json").write_text("{not json")
     with pytest.raises(_snerl.DatasetError, match="meta.json"):

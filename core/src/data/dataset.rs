@@ -60,7 +60,15 @@ impl Dataset {
     pub fn open_unchecked(dir: impl AsRef<Path>) -> Result<Dataset> {
         let dir = dir.as_ref().to_path_buf();
         let meta_path = dir.join("meta.json");
-        if !meta_path.is_file() && dir.is_dir() {
+        if !dir.is_dir() {
+            let why = if dir.exists() {
+                "not a directory"
+            } else {
+                "does not exist"
+            };
+            return Err(Error::invalid(&dir, "dataset directory", why));
+        }
+        if !meta_path.is_file() {
             return Err(Error::invalid(
                 &meta_path,
                 "meta.json",
