@@ -16,7 +16,7 @@ use numpy::{Element, IntoPyArray, PyArray, PyArray1, PyArray2, PyArray3, PyArray
 use pyo3::exceptions::{PyIndexError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
-use snerl_core::data::{Dataset, Problem, RayBatch, RaySampler, SamplerConfig, TargetView};
+use snerl_core::data::{Dataset, Problem, RayBatch, RaySampler, Report, SamplerConfig, TargetView};
 use snerl_core::Rng;
 
 use crate::errors::dataset_to_py as to_py;
@@ -361,12 +361,7 @@ impl PyDataset {
     /// text (the one-line form); empty when the dataset is good.
     fn validate<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
         let report = py.detach(|| self.0.validate());
-        let items = report
-            .problems
-            .iter()
-            .map(|p| problem_dict(py, p))
-            .collect::<PyResult<Vec<_>>>()?;
-        PyList::new(py, items)
+        problem_list(py, &report)
     }
 
     /// `validate()`, raising `DatasetError` (every problem in the message) unless it is clean.
@@ -566,6 +561,20 @@ fn validate_dataset<'py>(
     path: std::path::PathBuf,
 ) -> PyResult<Bound<'py, PyList>> {
     let report = py.detach(|| snerl_core::data::check_dir(&path));
+    problem_list(py, &report)
+}
+
+/// Every problem of the dataset directory `path`, raised as one `DatasetError`: the first
+/// problem, how many more there are and the command that lists them (what `Dataset(path)`
+/// raises for its own checks). For writers that must not touch a corrupt dataset.
+#[pyfunction]
+fn check_dataset(py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
+    py.detach(|| snerl_core::data::check_dir(&path).into_first_error())
+        .map_err(to_py)
+}
+
+/// A report's problems as a list of dicts (see `Dataset.validate`).
+fn problem_list<'py>(py: Python<'py>, report: &Report) -> PyResult<Bound<'py, PyList>> {
     let items = report
         .problems
         .iter()
@@ -576,6 +585,7 @@ fn validate_dataset<'py>(
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(validate_dataset, m)?)?;
+    m.add_function(wrap_pyfunction!(check_dataset, m)?)?;
     m.add_class::<PyDataset>()?;
     m.add_class::<PySampler>()?;
     m.add_class::<PyRng>()?;

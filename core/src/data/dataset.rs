@@ -201,10 +201,7 @@ impl Dataset {
 
     /// `(Gh, Gw, C)` of the teacher features, if present.
     pub fn features_shape(&self) -> Option<(usize, usize, usize)> {
-        self.meta
-            .features
-            .as_ref()
-            .map(|f| (f.grid[0], f.grid[1], f.dim))
+        self.meta.features_shape()
     }
 
     pub fn near(&self) -> f32 {

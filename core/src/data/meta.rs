@@ -99,6 +99,13 @@ pub struct Meta {
 }
 
 impl Meta {
+    /// `(Gh, Gw, C)` of the teacher features, when the dataset has them.
+    pub fn features_shape(&self) -> Option<(usize, usize, usize)> {
+        self.features
+            .as_ref()
+            .map(|f| (f.grid[0], f.grid[1], f.dim))
+    }
+
     /// Reads and checks `path` (a `meta.json`).
     pub fn read(path: &Path) -> Result<Meta> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 use sha2::{Digest, Sha256};
 
-use super::meta::Meta;
+use super::meta::{Meta, ShardEntry};
 use super::shard::Dtype;
 use super::shard::{f16_is_finite, Shard};
 use crate::{Error, Result};
@@ -250,9 +250,6 @@ impl Contents<'_> {
     fn shards(&self) -> &[Shard] {
         self.shards
     }
-    fn shard_starts(&self) -> &[usize] {
-        self.starts
-    }
     fn num_scenes(&self) -> usize {
         *self.starts.last().unwrap_or(&0)
     }
@@ -275,10 +272,19 @@ impl Contents<'_> {
         self.meta.action_dim
     }
     fn features_shape(&self) -> Option<(usize, usize, usize)> {
-        self.meta
-            .features
-            .as_ref()
-            .map(|f| (f.grid[0], f.grid[1], f.dim))
+        self.meta.features_shape()
+    }
+
+    /// Shard `i`, its meta.json entry, and a collector for its problems.
+    fn shard_and_collector(&self, i: usize) -> (&Shard, &ShardEntry, Collector<'_>) {
+        let shard = &self.shards[i];
+        let collector = Collector {
+            path: shard.path(),
+            start: self.starts[i],
+            out: Vec::new(),
+            counts: Vec::new(),
+        };
+        (shard, &self.meta.shards[i], collector)
     }
 }
 
@@ -379,14 +385,7 @@ impl Contents<'_> {
     /// [`Dataset::index_report`]'s problems of shard `i`, and its episode index when it has a
     /// single one.
     fn index_problems(&self, i: usize) -> (Vec<Problem>, Option<i32>) {
-        let shard = &self.shards()[i];
-        let entry = &self.meta().shards[i];
-        let mut c = Collector {
-            path: shard.path(),
-            start: self.shard_starts()[i],
-            out: Vec::new(),
-            counts: Vec::new(),
-        };
+        let (shard, entry, mut c) = self.shard_and_collector(i);
         let n = entry.scenes;
         let v = self.num_views();
         let (h, w) = self.image_size();
@@ -485,14 +484,7 @@ impl Contents<'_> {
     /// sha256 against `meta.json` (streamed from the mapping); `semantic` class ids
     /// `< classes.len()`; `features` finite.
     pub fn content_problems(&self, i: usize) -> Vec<Problem> {
-        let shard = &self.shards()[i];
-        let entry = &self.meta().shards[i];
-        let mut c = Collector {
-            path: shard.path(),
-            start: self.shard_starts()[i],
-            out: Vec::new(),
-            counts: Vec::new(),
-        };
+        let (shard, entry, mut c) = self.shard_and_collector(i);
         let n = entry.scenes;
         let v = self.num_views();
         let (h, w) = self.image_size();

@@ -17,10 +17,11 @@ def read(path) -> list[dict]:
     """Every complete line of the log at ``path`` (none when it does not exist); a torn last
     line (a write cut by a kill) is left out."""
     p = Path(path)
-    if not p.exists():
-        return []
+    return _parse(p.read_text().splitlines()) if p.exists() else []
+
+
+def _parse(lines: list[str]) -> list[dict]:
     rows = []
-    lines = p.read_text().splitlines()
     for i, line in enumerate(lines):
         if not line.strip():
             continue
@@ -39,9 +40,9 @@ def truncate_after(path, step: int) -> int:
     p = Path(path)
     if not p.exists():
         return 0
-    rows = read(p)
-    kept = [r for r in rows if r.get("step", 0) <= step]
-    dropped = len(p.read_text().splitlines()) - len(kept)
+    lines = p.read_text().splitlines()
+    kept = [r for r in _parse(lines) if r.get("step", 0) <= step]
+    dropped = len(lines) - len(kept)
     if dropped:
         atomic_write_bytes(p, "".join(json.dumps(r) + "\n" for r in kept).encode())
     return dropped

@@ -191,12 +191,9 @@ def run(root, teacher, pca: int | None = None, batch: int = 8, force: bool = Fal
 def _refuse_invalid(root: Path) -> None:
     """The teacher rewrites every shard (and its checksum): it first checks the whole dataset,
     so that it never stamps a valid checksum on corrupt data."""
-    from snerl.store import validate
+    from snerl import _snerl
 
-    problems = validate(root)
-    if problems:
-        more = f" (and {len(problems) - 1} more: `snerl dataset check {root}` lists them)" if len(problems) > 1 else ""
-        raise DatasetError(f"{root}/{problems[0]}{more}")
+    _snerl.check_dataset(str(root))
 
 
 def _commit(root: Path, meta: dict, staged: list[Path], entry: dict) -> None:
