@@ -126,3 +126,11 @@ def test_the_paper_grid_is_the_papers(tmp_path):
     assert cfg.tasks == ["window-open", "hammer", "drawer-open", "soccer"]
     assert {"snerl", "nerf-rl", "cnn-ae", "snerl-semantic", "snerl-feature", "snerl+aux"} <= set(cfg.methods)
     assert len(cfg.seeds) >= 3 and cfg.data["image_size"] == 128 and cfg.pretrain["size"] == "paper"
+
+
+def test_rl_runs_go_method_by_method_with_every_seed():
+    cfg = {"tasks": ["window-open"], "methods": ["state", "snerl"], "seeds": [0, 1]}
+    keys = [j.key for j in experiment.jobs.plan(cfg)]
+    assert keys == ["data/window-open", "pretrain/window-open/snerl",
+                    "rl/window-open/state/s0", "rl/window-open/state/s1",
+                    "rl/window-open/snerl/s0", "rl/window-open/snerl/s1"]

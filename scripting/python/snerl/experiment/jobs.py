@@ -38,7 +38,9 @@ class Job:
 def plan(cfg: dict) -> list[Job]:
     """Every job of the grid, each after the jobs it depends on: one dataset per task, one
     pretraining per pretrained method and task (shared by the seeds), one RL run per
-    method, task and seed. Within a seed, methods run in the config's order."""
+    method, task and seed. RL runs go method by method in the config's order, every seed
+    of a method before the next method, so that a sequential run completes comparisons
+    (a method with all its seeds) as it goes and the slow methods listed last wait."""
     jobs = []
     for task in cfg["tasks"]:
         data = Job("data", task)
@@ -46,9 +48,9 @@ def plan(cfg: dict) -> list[Job]:
         for name in cfg["methods"]:
             if METHODS[name].pretrain:
                 jobs.append(Job("pretrain", task, name, deps=(data.key,)))
-    for seed in cfg["seeds"]:
+    for name in cfg["methods"]:
         for task in cfg["tasks"]:
-            for name in cfg["methods"]:
+            for seed in cfg["seeds"]:
                 deps = (f"pretrain/{task}/{name}",) if METHODS[name].pretrain else ()
                 jobs.append(Job("rl", task, name, seed, deps=deps))
     return jobs
