@@ -84,6 +84,17 @@ pub struct Mlp {
 }
 
 impl Mlp {
+    /// A copy with fresh parameters (same values) named `{name}.layers.{i}.*` (a target
+    /// network's copy of its online network).
+    pub fn renamed(&self, name: &str) -> Mlp {
+        Mlp {
+            layers: (self.layers.iter().enumerate())
+                .map(|(i, l)| l.renamed(&join(name, &format!("layers.{i}"))))
+                .collect(),
+            activation: self.activation,
+        }
+    }
+
     pub fn forward(&self, g: &Graph, x: &Var) -> Var {
         let last = self.layers.len() - 1;
         self.layers
@@ -126,5 +137,15 @@ mod tests {
         let g = Graph::no_grad();
         let y = mlp.forward(&g, &g.constant(Tensor::ones(&[5, 3])));
         assert_eq!(y.shape(), &[5, 2]);
+
+        let copy = mlp.renamed("target");
+        assert_eq!(copy.params()[3].name(), "target.layers.1.bias");
+        let same = copy.forward(&g, &g.constant(Tensor::ones(&[5, 3])));
+        assert_eq!(same.value().data(), y.value().data());
+        copy.layers[0].weight.set_value(Tensor::zeros(&[8, 3]));
+        assert_ne!(
+            mlp.layers[0].weight.value().data(),
+            copy.layers[0].weight.value().data()
+        );
     }
 }

@@ -1,4 +1,6 @@
-//! snerl-sac: Soft Actor-Critic for SNeRL's downstream RL (see docs/sac.md).
+//! snerl-sac: the off-policy pixel agents of SNeRL's downstream RL (docs/sac.md): Soft
+//! Actor-Critic (`sac`), CURL (`curl`) and DrQ-v2 (`drqv2`, [`drqv2`]), which share the frame
+//! replay ([`pixel_replay`]) and the critic helpers.
 //!
 //! [`sac`] holds the algorithm (its settings, networks, losses, and the agent whose update
 //! reads top to bottom); [`replay`] the replay buffer and the
@@ -10,16 +12,18 @@
 
 pub mod conv_cache;
 pub mod crop;
+pub mod drqv2;
 pub mod encoders;
 pub mod pixel_replay;
 pub mod plugin;
 pub mod replay;
+pub mod replay_memory;
 pub mod sac;
 #[doc(hidden)]
 pub mod testing;
 
 pub use conv_cache::CachePrecision;
 pub use encoders::{EncoderMode, Encoders};
-pub use pixel_replay::{ConvBatch, FrameShape, PixelBatch, PixelReplay};
+pub use pixel_replay::{ConvBatch, FrameShape, NStepBatch, PixelBatch, PixelReplay};
 pub use replay::{Batch, ReplayBuffer};
 pub use sac::{Critic, PolicyOutput, Replay, SacAgent, SacConfig};

@@ -119,6 +119,23 @@ pub struct PixelBatch {
     pub not_done: Tensor,
 }
 
+/// A sampled batch of `n`-step transitions (DrQ-v2's replay, Yarats et al. 2021): from the
+/// observation of step `t`, its action, the discounted rewards of steps `t..t + n` and the
+/// observation `n` steps later, every window inside one episode.
+#[derive(Clone, Debug)]
+pub struct NStepBatch {
+    /// The observations' `k` frames, every view: images [B * k * V, 3, H, W] in [0, 1].
+    pub obs_images: Tensor,
+    /// The observations `n` steps later, [B * k * V, 3, H, W].
+    pub next_images: Tensor,
+    /// The first step's action [B, A].
+    pub action: Tensor,
+    /// `sum_j gamma^j r_{t+j}`, j < n, [B, 1].
+    pub reward: Tensor,
+    /// `gamma^n`, 0 where the window ends in a terminal state, [B, 1].
+    pub discount: Tensor,
+}
+
 /// A fixed-capacity ring of pixel transitions, sampled uniformly with replacement.
 #[derive(Clone, Debug)]
 pub struct PixelReplay {
@@ -475,6 +492,113 @@ impl PixelReplay {
             Tensor::from_vec(indices.iter().map(|&i| self.reward[i]).collect(), &[n, 1]),
             Tensor::from_vec(indices.iter().map(|&i| self.not_done[i]).collect(), &[n, 1]),
         )
+    }
+
+    /// Whether the `n` transitions from ring index `i` on are stored and are consecutive
+    /// steps of one episode (each one's observation is the previous one's next observation,
+    /// none but the last terminal).
+    pub fn starts_nstep_window(&self, i: usize, n: usize) -> bool {
+        let oldest = if self.len < self.capacity {
+            0
+        } else {
+            self.position
+        };
+        let age = (i + self.capacity - oldest) % self.capacity;
+        if n == 0 || i >= self.len || age + n > self.len {
+            return false;
+        }
+        let (k, k1) = (self.frame_stack, self.frame_stack + 1);
+        (0..n - 1).all(|j| {
+            let (a, b) = ((i + j) % self.capacity, (i + j + 1) % self.capacity);
+            self.not_done[a] == 1.0
+                && self.frame_ids[b * k1..b * k1 + k] == self.frame_ids[a * k1 + 1..(a + 1) * k1]
+        })
+    }
+
+    /// `batch` starts of `n`-step windows, uniform over the transitions that start one
+    /// ([`PixelReplay::starts_nstep_window`]; DrQ-v2 samples only windows inside an
+    /// episode), by redrawing the starts that do not. An error when no start turns up in
+    /// 1,000 draws per sample (too few stored steps for `n`).
+    pub fn sample_nstep_indices(
+        &self,
+        batch: usize,
+        n: usize,
+        rng: &mut Rng,
+    ) -> Result<Vec<usize>> {
+        let mut starts = Vec::with_capacity(batch);
+        let mut draws = 0;
+        while starts.len() < batch {
+            if self.is_empty() || draws == 1_000 * batch {
+                return Err(Error::invalid(
+                    "pixel replay",
+                    "n-step window",
+                    format!(
+                        "no {n} consecutive steps of one episode among the {} stored transitions",
+                        self.len
+                    ),
+                ));
+            }
+            draws += 1;
+            let i = rng.below(self.len);
+            if self.starts_nstep_window(i, n) {
+                starts.push(i);
+            }
+        }
+        Ok(starts)
+    }
+
+    /// The `n`-step transitions starting at `indices` (each must start a window): the
+    /// rewards and discounts accumulated as DrQ-v2's replay does (`R += d r_j; d *= gamma
+    /// not_done_j`, in f32).
+    pub fn gather_nstep(&self, indices: &[usize], n: usize, gamma: f32) -> NStepBatch {
+        let (k, k1, cap) = (self.frame_stack, self.frame_stack + 1, self.capacity);
+        let obs: Vec<u64> = (indices.iter())
+            .flat_map(|&i| self.frame_ids[i * k1..i * k1 + k].iter().copied())
+            .collect();
+        let next: Vec<u64> = (indices.iter())
+            .flat_map(|&i| {
+                let last = (i + n - 1) % cap;
+                self.frame_ids[last * k1 + 1..(last + 1) * k1]
+                    .iter()
+                    .copied()
+            })
+            .collect();
+        let (mut reward, mut discount) = (Vec::new(), Vec::new());
+        for &i in indices {
+            let (mut r, mut d) = (0.0f32, 1.0f32);
+            for j in 0..n {
+                let t = (i + j) % cap;
+                r += d * self.reward[t];
+                d *= self.not_done[t] * gamma;
+            }
+            reward.push(r);
+            discount.push(d);
+        }
+        let (a, b) = (self.action_dim, indices.len());
+        let action: Vec<f32> = (indices.iter())
+            .flat_map(|&i| self.action[i * a..(i + 1) * a].iter().copied())
+            .collect();
+        NStepBatch {
+            obs_images: self.images_of(&obs),
+            next_images: self.images_of(&next),
+            action: Tensor::from_vec(action, &[b, a]),
+            reward: Tensor::from_vec(reward, &[b, 1]),
+            discount: Tensor::from_vec(discount, &[b, 1]),
+        }
+    }
+
+    /// The frames `ids`, every view, as [ids * V, 3, H, W] floats in [0, 1].
+    fn images_of(&self, ids: &[u64]) -> Tensor {
+        let FrameShape {
+            views,
+            height: h,
+            width: w,
+        } = self.shape;
+        let mut images = Vec::with_capacity(ids.len() * views * 3 * h * w);
+        for &id in ids {
+            push_chw(self.frame(id).0, h * w, &mut images);
+        }
+        Tensor::from_vec(images, &[ids.len() * views, 3, h, w])
     }
 
     /// The transitions at `indices` as cached convolution features (`None` without a cache).

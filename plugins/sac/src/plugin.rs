@@ -1,4 +1,4 @@
-//! SAC as a dynamic plugin: the agent `sac`, created from a JSON config through the plugin
+//! The agents as a dynamic plugin: `sac`, `curl` and `drqv2`, each created from a JSON config through the plugin
 //! C ABI (`snerl_core::plugin`).
 //!
 //! The config is a [`SacConfig`] object plus, for the pixel encoder modes, `"encoder"`: the
@@ -10,6 +10,7 @@ use snerl_core::components::{Agent, ComponentConfig};
 use snerl_core::encoder_source::EncoderSource;
 use snerl_core::Result;
 
+use crate::drqv2::{DrqV2Agent, DrqV2Config};
 use crate::sac::{SacAgent, SacConfig};
 
 /// Makes CURL (Laskin et al. 2020): SAC in the `finetune` mode with the contrastive loss on
@@ -39,6 +40,12 @@ pub fn make_sac(config: &ComponentConfig) -> Result<Box<dyn Agent>> {
     Ok(Box::new(agent))
 }
 
+/// Makes DrQ-v2 from its config (a [`DrqV2Config`] object).
+pub fn make_drqv2(config: &ComponentConfig) -> Result<Box<dyn Agent>> {
+    let config = DrqV2Config::from_json(&config.to_string(), "drqv2 config")?;
+    Ok(Box::new(DrqV2Agent::new(config)?))
+}
+
 snerl_core::export_plugin! {
     name: "snerl-sac",
     version: env!("CARGO_PKG_VERSION"),
@@ -47,5 +54,6 @@ snerl_core::export_plugin! {
     agents: [
         "sac" => make_sac: "Soft Actor-Critic (SNeRL's downstream agent): vectors, or frames through its own copies of a pretrained encoder (reference / finetune)",
         "curl" => make_curl: "CURL: SAC trained end to end on random crops with a contrastive loss (bilinear, momentum encoder)",
+        "drqv2" => make_drqv2: "DrQ-v2: DDPG on randomly shifted frames with n-step returns and scheduled exploration noise, its own encoder trained by the critic",
     ],
 }

@@ -5,8 +5,9 @@
 
 #[path = "../../../core/tests/plugin_support/mod.rs"]
 mod plugin_support;
+mod support;
 
-use snerl_core::components::{Agent, Frames, Observation, Transition};
+use snerl_core::components::{Agent, Frames, Observation};
 use snerl_core::model::{ConvEncoder, EncoderConfig};
 use snerl_core::{Param, Rng, Tensor};
 use snerl_sac::{CachePrecision, EncoderMode, FrameShape, PixelReplay, SacAgent, SacConfig};
@@ -46,38 +47,15 @@ fn config(mode: EncoderMode) -> SacConfig {
 
 /// One frame: V images [S, S, 3] whose bytes encode (episode, step), and poses.
 fn frame(episode: u64, t: u64) -> (Vec<u8>, Vec<f32>) {
-    frame_at(episode, t, S)
+    support::frame_at(episode, t, V, S)
 }
 
-/// [`frame`] at `size` x `size`.
-fn frame_at(episode: u64, t: u64, size: usize) -> (Vec<u8>, Vec<f32>) {
-    let mut rng = Rng::new(episode * 1000 + t);
-    let images: Vec<u8> = (0..V * size * size * 3)
-        .map(|_| rng.uniform(0.0, 255.0) as u8)
-        .collect();
-    let poses: Vec<f32> = (0..V * 16)
-        .map(|i| (i as f32 * 0.1 + t as f32).sin())
-        .collect();
-    (images, poses)
-}
-
-/// Stacks the last K frames (the episode's first repeated at the start).
-struct Stack(Vec<(Vec<u8>, Vec<f32>)>);
+/// The last K frames (the episode's first repeated at the start).
+struct Stack;
 
 impl Stack {
-    fn reset(f: (Vec<u8>, Vec<f32>)) -> Stack {
-        Stack(vec![f; K])
-    }
-    fn push(&self, f: (Vec<u8>, Vec<f32>)) -> Stack {
-        let mut v = self.0[1..].to_vec();
-        v.push(f);
-        Stack(v)
-    }
-    fn images(&self) -> Vec<u8> {
-        self.0.iter().flat_map(|f| f.0.clone()).collect()
-    }
-    fn poses(&self) -> Vec<f32> {
-        self.0.iter().flat_map(|f| f.1.clone()).collect()
+    fn reset(f: (Vec<u8>, Vec<f32>)) -> support::Stack {
+        support::Stack::reset(f, K)
     }
 }
 
@@ -88,39 +66,12 @@ fn run(agent: &mut SacAgent, first: u64, episodes: u64, steps: u64) {
 
 /// [`run`] on frames of `size` x `size`.
 fn run_at(agent: &mut SacAgent, first: u64, episodes: u64, steps: u64, size: usize) {
-    for ep in first..first + episodes {
-        let mut stack = Stack::reset(frame_at(ep, 0, size));
-        for t in 1..=steps {
-            let (im, po) = (stack.images(), stack.poses());
-            let obs = Observation::Frames(Frames {
-                images: &im,
-                poses: &po,
-                shape: [1, K, V, size, size],
-            });
-            let action = agent.act(&obs, false).unwrap();
-            for _ in 0..agent.updates_due() {
-                agent.update().unwrap();
-            }
-            let next = stack.push(frame_at(ep, t, size));
-            let (nim, npo) = (next.images(), next.poses());
-            let next_obs = Observation::Frames(Frames {
-                images: &nim,
-                poses: &npo,
-                shape: [1, K, V, size, size],
-            });
-            let reward = action.data()[0];
-            agent
-                .observe(&Transition {
-                    observation: obs,
-                    action: action.data(),
-                    reward,
-                    next_observation: next_obs,
-                    terminal: t == steps,
-                })
-                .unwrap();
-            stack = next;
-        }
+    support::Episodes {
+        k: K,
+        views: V,
+        size,
     }
+    .run(agent, first, episodes, steps);
 }
 
 fn values(params: &[Param]) -> Vec<Vec<f32>> {
@@ -183,7 +134,7 @@ fn frames_are_stored_once_and_batches_rebuild_the_observations() {
     assert_eq!(batch.action.to_vec(), vec![1.0, 4.0]);
 
     // Observations that do not continue the last transition or start an episode are refused.
-    let a = Stack(vec![frame(1, 0), frame(1, 1)]);
+    let a = support::Stack(vec![frame(1, 0), frame(1, 1)]);
     let e = rb
         .add(
             &a.images(),
@@ -214,6 +165,85 @@ fn frames_are_stored_once_and_batches_rebuild_the_observations() {
         e.contains("not the observation shifted by one frame"),
         "{e}"
     );
+}
+
+/// Adds an episode of `steps` transitions (rewards `first_reward + t`), the last terminal
+/// when `terminal`.
+fn add_episode(rb: &mut PixelReplay, episode: u64, steps: u64, first_reward: f32, terminal: bool) {
+    let mut stack = Stack::reset(frame(episode, 0));
+    for t in 1..=steps {
+        let next = stack.push(frame(episode, t));
+        let (im, po, nim, npo) = (stack.images(), stack.poses(), next.images(), next.poses());
+        let reward = first_reward + t as f32;
+        rb.add(
+            &im,
+            &po,
+            &[reward],
+            reward,
+            &nim,
+            &npo,
+            terminal && t == steps,
+        )
+        .unwrap();
+        stack = next;
+    }
+}
+
+#[test]
+fn n_step_windows_stay_inside_episodes_and_discount_their_rewards() {
+    let shape = FrameShape {
+        views: V,
+        height: S,
+        width: S,
+    };
+    let mut rb = PixelReplay::new(12, K, 1, shape);
+    add_episode(&mut rb, 0, 5, 0.0, false); // transitions 0..5, rewards 1..=5
+    add_episode(&mut rb, 1, 4, 10.0, true); // transitions 5..9, rewards 11..=14, last terminal
+    let starts: Vec<usize> = (0..rb.len())
+        .filter(|&i| rb.starts_nstep_window(i, 3))
+        .collect();
+    assert_eq!(starts, [0, 1, 2, 5, 6]);
+
+    let batch = rb.gather_nstep(&[1, 6], 3, 0.5);
+    let (r0, r1) = (
+        2.0 + 0.5 * 3.0 + 0.25 * 4.0,
+        12.0 + 0.5 * 13.0 + 0.25 * 14.0,
+    );
+    assert_eq!(batch.reward.to_vec(), vec![r0, r1]);
+    // gamma^3, and 0 for the window that ends in the terminal state.
+    assert_eq!(batch.discount.to_vec(), vec![0.125, 0.0]);
+    assert_eq!(batch.action.to_vec(), vec![2.0, 12.0]);
+    // The next observation is the one 3 steps on: that of transition 1 + 2 (its next frames).
+    let full = rb.gather(&[3, 8]);
+    let per = V * 3 * S * S;
+    let frames = |t: &Tensor, row: usize, n: usize| t.data()[row * per..(row + n) * per].to_vec();
+    assert_eq!(frames(&batch.next_images, 0, K), frames(&full.images, 1, K));
+    assert_eq!(
+        frames(&batch.next_images, K, K),
+        frames(&full.images, (K + 1) + 1, K)
+    );
+    assert_eq!(
+        frames(&batch.obs_images, 0, K),
+        frames(&rb.gather(&[1]).images, 0, K)
+    );
+
+    // Sampling draws only window starts; with none left it is an error, not a hang.
+    let mut rng = Rng::new(3);
+    let drawn = rb.sample_nstep_indices(200, 3, &mut rng).unwrap();
+    assert!(drawn.iter().all(|i| starts.contains(i)));
+    assert!(starts.iter().all(|i| drawn.contains(i)));
+    let e = rb
+        .sample_nstep_indices(1, 6, &mut rng)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no 6 consecutive steps"), "{e}");
+
+    // A full ring: the oldest transitions are overwritten and windows never wrap past the newest.
+    add_episode(&mut rb, 2, 6, 20.0, false); // overwrites 9, 10, 11, 0, 1, 2
+    let starts: Vec<usize> = (0..rb.len())
+        .filter(|&i| rb.starts_nstep_window(i, 3))
+        .collect();
+    assert_eq!(starts, [0, 5, 6, 9, 10, 11]);
 }
 
 #[test]

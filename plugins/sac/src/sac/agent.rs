@@ -15,10 +15,10 @@ use crate::crop::{self, Crops};
 use crate::encoders::{self, EncoderMode, Encoders, Reader};
 use crate::pixel_replay::{self, ConvBatch, FrameShape, PixelBatch, PixelReplay};
 use crate::replay::{Batch, ReplayBuffer};
+use crate::replay_memory::{check_replay_memory, ReplaySize};
 
 use super::config::SacConfig;
 use super::losses;
-use super::memory::check_replay_memory;
 use super::networks::{self, Critic, PolicyOutput};
 
 /// Random streams: each consumer derives its generator from the seed and its own counter.
@@ -180,22 +180,9 @@ impl SacAgent {
             q1: q.init("critic.q1", &mut rng),
             q2: q.init("critic.q2", &mut rng),
         };
-        let copy = |m: &Mlp, name: &str| -> Mlp {
-            let mut t = m.clone();
-            for (i, layer) in t.layers.iter_mut().enumerate() {
-                layer.weight = Param::new(
-                    format!("critic_target.{name}.layers.{i}.weight"),
-                    layer.weight.value(),
-                );
-                layer.bias = layer.bias.as_ref().map(|b| {
-                    Param::new(format!("critic_target.{name}.layers.{i}.bias"), b.value())
-                });
-            }
-            t
-        };
         let critic_target = Critic {
-            q1: copy(&critic.q1, "q1"),
-            q2: copy(&critic.q2, "q2"),
+            q1: critic.q1.renamed("critic_target.q1"),
+            q2: critic.q2.renamed("critic_target.q2"),
         };
         let log_alpha = Param::new(
             "log_alpha",
@@ -233,7 +220,15 @@ impl SacAgent {
                     },
                     config.min_episode_steps,
                 );
-                check_replay_memory(&config, &replay, e.critic.as_ref())?;
+                let size = ReplaySize {
+                    capacity: config.replay_capacity,
+                    frame_stack: config.frame_stack,
+                    min_episode_steps: config.min_episode_steps,
+                    shape: replay.shape(),
+                    features: e.critic.feature_width(),
+                    memory_gb: config.replay_memory_gb,
+                };
+                check_replay_memory(&size, config.cache_precision(), "sac config")?;
                 Replay::Frames(replay.with_conv_cache(&e.critic, config.cache_precision())?)
             }
         };

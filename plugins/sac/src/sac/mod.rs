@@ -34,7 +34,6 @@ mod agent;
 mod config;
 pub mod curl;
 pub mod losses;
-mod memory;
 pub mod networks;
 
 pub use agent::{Replay, SacAgent};

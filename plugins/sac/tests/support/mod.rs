@@ -1,0 +1,86 @@
+//! Synthetic episodes of frames for the pixel agents' tests: frames whose bytes encode
+//! (episode, step), stacked as the environment loop stacks them, fed to any [`Agent`].
+
+use snerl_core::components::{Agent, Frames, Observation, Transition};
+use snerl_core::Rng;
+
+/// One frame: `views` images [size, size, 3] whose bytes encode (episode, step), and poses.
+pub fn frame_at(episode: u64, t: u64, views: usize, size: usize) -> (Vec<u8>, Vec<f32>) {
+    let mut rng = Rng::new(episode * 1000 + t);
+    let images: Vec<u8> = (0..views * size * size * 3)
+        .map(|_| rng.uniform(0.0, 255.0) as u8)
+        .collect();
+    let poses: Vec<f32> = (0..views * 16)
+        .map(|i| (i as f32 * 0.1 + t as f32).sin())
+        .collect();
+    (images, poses)
+}
+
+/// The last `k` frames (the episode's first repeated at the start).
+pub struct Stack(pub Vec<(Vec<u8>, Vec<f32>)>);
+
+impl Stack {
+    pub fn reset(f: (Vec<u8>, Vec<f32>), k: usize) -> Stack {
+        Stack(vec![f; k])
+    }
+    pub fn push(&self, f: (Vec<u8>, Vec<f32>)) -> Stack {
+        let mut v = self.0[1..].to_vec();
+        v.push(f);
+        Stack(v)
+    }
+    pub fn images(&self) -> Vec<u8> {
+        self.0.iter().flat_map(|f| f.0.clone()).collect()
+    }
+    pub fn poses(&self) -> Vec<f32> {
+        self.0.iter().flat_map(|f| f.1.clone()).collect()
+    }
+}
+
+/// Frames of `views` views of `size` x `size`, stacked `k` deep.
+#[derive(Clone, Copy)]
+pub struct Episodes {
+    pub k: usize,
+    pub views: usize,
+    pub size: usize,
+}
+
+impl Episodes {
+    /// Runs episodes `first..first + episodes` of `steps` steps (the last terminal), acting,
+    /// updating whenever due and observing as the environment loop does; the reward is the
+    /// action's first component.
+    pub fn run(&self, agent: &mut dyn Agent, first: u64, episodes: u64, steps: u64) {
+        let shape = [1, self.k, self.views, self.size, self.size];
+        for ep in first..first + episodes {
+            let mut stack = Stack::reset(frame_at(ep, 0, self.views, self.size), self.k);
+            for t in 1..=steps {
+                let (im, po) = (stack.images(), stack.poses());
+                let obs = Observation::Frames(Frames {
+                    images: &im,
+                    poses: &po,
+                    shape,
+                });
+                let action = agent.act(&obs, false).unwrap();
+                for _ in 0..agent.updates_due() {
+                    agent.update().unwrap();
+                }
+                let next = stack.push(frame_at(ep, t, self.views, self.size));
+                let (nim, npo) = (next.images(), next.poses());
+                let next_obs = Observation::Frames(Frames {
+                    images: &nim,
+                    poses: &npo,
+                    shape,
+                });
+                agent
+                    .observe(&Transition {
+                        observation: obs,
+                        action: action.data(),
+                        reward: action.data()[0],
+                        next_observation: next_obs,
+                        terminal: t == steps,
+                    })
+                    .unwrap();
+                stack = next;
+            }
+        }
+    }
+}
