@@ -56,6 +56,10 @@ def test_smoke_writes_results_for_every_method(smoke):
     # CURL rendered its frames larger (32 * 100 / 84) and cropped them to the encoder's 32.
     run = json.loads((smoke / "rl" / "window-open" / "curl-s0" / "run.json").read_text())["config"]
     assert run["agent"] == "curl" and run["sac"]["frame_size"] == [38, 38] and run["cameras"] == "hemi-14-2"
+    drq = json.loads((smoke / "rl" / "window-open" / "drqv2-s0" / "run.json").read_text())["config"]
+    assert drq["agent"] == "drqv2" and drq["encoder"] == "pixels" and drq["cameras"] == "hemi-14-2"
+    assert drq["sac"] == {"replay_capacity": 100, "action_repeat": 50, "hidden": [32, 32], "feature_dim": 16,
+                          "batch_size": 16, "seed_steps": 20, "exploration_steps": 20}
     # Pretraining ran once per pretrained method; CNN-AE's loss is its decoder's.
     assert sorted(p.name for p in (smoke / "pretrain" / "window-open").iterdir()) == sorted(
         ["snerl", "nerf-rl", "cnn-ae", "snerl-semantic", "snerl-feature", "snerl+aux"])
@@ -69,9 +73,9 @@ def test_a_rerun_redoes_only_what_is_missing(smoke, tmp_path, capsys):
     kept = (out / "rl" / "window-open" / "snerl-s0" / "run.json").stat().st_mtime_ns
     shutil.rmtree(out / "rl" / "window-open" / "state-s0")
     summary = experiment.run(SMOKE, out, sequential=True)
-    assert summary["failed"] == [] and summary["jobs"] == 18
+    assert summary["failed"] == [] and summary["jobs"] == 19
     assert (out / "rl" / "window-open" / "snerl-s0" / "run.json").stat().st_mtime_ns == kept
-    assert "== SAC state on window-open" in capsys.readouterr().out
+    assert "== sac state on window-open" in capsys.readouterr().out
     assert {r["method"] for r in _csv(out / "results.csv")} >= {"state", "snerl"}
     # Another experiment in the same directory is refused; a grown one (more seeds) is not.
     other = tmp_path / "other.toml"
@@ -102,7 +106,7 @@ def test_without_ray_the_grid_runs_sequentially_and_says_so(tmp_path, monkeypatc
 
 @pytest.mark.parametrize("change, message", [
     (("[rl]", "[rl]\nepisodes = 3"), "rl.episodes: unknown key"),
-    (('"curl-multiview"]', '"curl-multiview", "dreamer"]'), "methods: 'dreamer', expected one of"),
+    (('"drqv2"]', '"drqv2", "dreamer"]'), "methods: 'dreamer', expected one of"),
     (('tasks = ["window-open"]', 'tasks = ["door-open"]'), "tasks: 'door-open'"),
     (('weights = "../../core/tests/fixtures/tiny_vit.safetensors"', 'weights = "nope.safetensors"'),
      "teacher.weights:"),
@@ -124,7 +128,8 @@ def test_bad_configs_are_refused_in_one_line(tmp_path, change, message):
 def test_the_paper_grid_is_the_papers(tmp_path):
     cfg = config_mod.load(PAPER)
     assert cfg.tasks == ["window-open", "hammer", "drawer-open", "soccer"]
-    assert {"snerl", "nerf-rl", "cnn-ae", "snerl-semantic", "snerl-feature", "snerl+aux"} <= set(cfg.methods)
+    assert {"snerl", "nerf-rl", "cnn-ae", "snerl-semantic", "snerl-feature", "snerl+aux", "curl", "curl-multiview",
+            "drqv2"} <= set(cfg.methods)
     assert len(cfg.seeds) >= 3 and cfg.data["image_size"] == 128 and cfg.pretrain["size"] == "paper"
 
 

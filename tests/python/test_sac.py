@@ -249,3 +249,32 @@ def test_train_sac_command_takes_cameras_image_size_and_the_curl_agent(tmp_path)
     assert (config["agent"], config["cameras"], config["image_size"]) == ("curl", "hemi-14-2", 32)
     lines = [json.loads(l) for l in open(out / "log.jsonl")]
     assert any("curl_loss" in l for l in lines if l["type"] == "train"), lines[-3:]
+
+
+DRQ = {"hidden": [16, 16], "feature_dim": 8, "batch_size": 4, "seed_steps": 10, "exploration_steps": 10,
+       "replay_capacity": 60, "action_repeat": 50}
+
+
+def _drq(steps: int) -> rl.RunConfig:
+    return rl.RunConfig(task="window-open", encoder="pixels", agent="drqv2", cameras="hemi-14-2", image_size=24,
+                        steps=steps, eval_every=20, eval_episodes=1, log_every=10, checkpoint_every=20, sac=DRQ)
+
+
+def test_drqv2_trains_on_one_camera_and_resumes_bitwise(tmp_path):
+    """DrQ-v2 on the frames of one camera (its own encoder), stopped and resumed."""
+    whole = rl.train(_drq(40), tmp_path / "whole", quiet=True)
+    rl.train(_drq(20), tmp_path / "split", quiet=True)
+    split = rl.train(_drq(40), tmp_path / "split", resume=True, quiet=True)
+    assert split == {**whole, "eval_seconds": split["eval_seconds"]}
+    lines = [json.loads(l) for l in open(tmp_path / "whole" / "log.jsonl")]
+    train = [l for l in lines if l["type"] == "train" and "critic_loss" in l]
+    assert train and all(0.0 < l["stddev"] <= 1.0 for l in train), lines
+    config = json.loads((tmp_path / "whole" / "run.json").read_text())["config"]
+    assert (config["agent"], config["encoder"]) == ("drqv2", "pixels")
+
+
+@pytest.mark.parametrize("encoder, agent", [("state", "drqv2"), ("pixels", "sac")])
+def test_drqv2_and_pixels_go_together(encoder, agent, tmp_path):
+    cfg = rl.RunConfig(task="window-open", encoder=encoder, agent=agent, steps=5)
+    with pytest.raises(ValueError, match="--agent drqv2 --encoder pixels"):
+        rl.train(cfg, tmp_path / "run", quiet=True)

@@ -47,8 +47,9 @@ class RunConfig:
     task: str = "window-open"
     encoder: str = "state"
     """``state``, ``random`` (a fresh multi-view encoder), ``random:NAME`` (a fresh encoder
-    of the registry, e.g. ``random:pixel``), or the path of a pretraining checkpoint (its
-    encoder)."""
+    of the registry, e.g. ``random:pixel``), the path of a pretraining checkpoint (its
+    encoder), or ``pixels`` (the frames themselves, for an agent with its own encoder:
+    ``drqv2``)."""
     encoder_mode: str = "reference"
     """How a pixel encoder is used: reference (the paper's and the reference code's: only the
     convolutions carry over frozen, the layers after them train with the agent), frozen or
@@ -72,9 +73,16 @@ class RunConfig:
     trainable layers can rescale but a frozen encoder cannot. 0: off (as the paper)."""
     sac: dict = field(default_factory=dict)
     agent: str = "sac"
-    """The agent of the registry: ``sac``, or ``curl`` (SAC with CURL's contrastive loss on
+    """The agent of the registry: ``sac``; ``curl`` (SAC with CURL's contrastive loss on
     random crops: the frames are rendered at ``sac['frame_size']`` and cropped to the
-    encoder's size; ``finetune`` mode)."""
+    encoder's size; ``finetune`` mode); or ``drqv2`` (DrQ-v2 on ``pixels`` at
+    ``image_size``; ``sac`` then holds DrqV2Config fields)."""
+
+
+AGENTS = ("sac", "curl", "drqv2")
+# The action repeat of each agent's own defaults (SacConfig: 1, the reference's effective
+# value; DrqV2Config: 2, DrQ-v2's).
+DEFAULT_ACTION_REPEAT = {"sac": 1, "curl": 1, "drqv2": 2}
 
 
 class StateEnv:
@@ -109,8 +117,9 @@ class StateEnv:
 class PixelEnv:
     """Meta-World seen by the SNeRL cameras (:class:`snerl.envs.MultiViewMetaWorld`, at the
     encoder's image size). A frame is z of the frozen ``encoder`` (``frame_dim`` wide) or,
-    when the agent trains its own encoder copies (``raw=True``), the views themselves:
-    (images uint8 [V, H, W, 3], cam_to_world float32 [V, 4, 4])."""
+    when the agent trains its own encoder copies or its own encoder (``raw=True``; then
+    ``encoder`` may be None and ``frame_size`` is needed), the views themselves: (images
+    uint8 [V, H, W, 3], cam_to_world float32 [V, 4, 4])."""
 
     def __init__(self, task: str, action_repeat: int, seed: int, encoder, raw: bool, cameras=None,
                  frame_size=None):
@@ -123,7 +132,7 @@ class PixelEnv:
         self.encoder, self.raw = encoder, raw
         self.z_mean, self.z_std = None, None
         self.action_dim = int(self._env.action_space.shape[0])
-        self.frame_dim = encoder.latent_dim
+        self.frame_dim = encoder.latent_dim if encoder is not None else None
         self.views = self._env.num_views
         self.max_episode_steps = self._env.max_episode_steps
 
@@ -182,9 +191,18 @@ def load_encoder(name: str, seed: int, image_size: int = 128):
 
 
 def action_repeat(cfg: RunConfig) -> int:
-    """The run's action repeat: ``sac['action_repeat']``, else SacConfig's default (1, the
-    reference's effective value)."""
-    return int(cfg.sac.get("action_repeat", 1))
+    """The run's action repeat: ``sac['action_repeat']``, else the agent config's default
+    (:data:`DEFAULT_ACTION_REPEAT`)."""
+    return int(cfg.sac.get("action_repeat", DEFAULT_ACTION_REPEAT[cfg.agent]))
+
+
+def check_agent(cfg: RunConfig) -> None:
+    """An agent and an observation that do not go together are an error naming both."""
+    if cfg.agent not in AGENTS:
+        raise InputError(f"agent: expected one of {AGENTS}, got {cfg.agent!r}")
+    if (cfg.agent == "drqv2") != (cfg.encoder == "pixels"):
+        raise InputError(f"encoder: {cfg.encoder!r} with agent {cfg.agent!r}: DrQ-v2 trains its own encoder on "
+                         "the frames (--agent drqv2 --encoder pixels), and only DrQ-v2 does")
 
 
 def make_env(cfg: RunConfig, seed: int, encoder=None):
@@ -193,6 +211,9 @@ def make_env(cfg: RunConfig, seed: int, encoder=None):
     repeat = action_repeat(cfg)
     if cfg.encoder == "state":
         return StateEnv(cfg.task, repeat, seed)
+    if cfg.encoder == "pixels":
+        size = cfg.sac.get("image_size", [cfg.image_size, cfg.image_size])
+        return PixelEnv(cfg.task, repeat, seed, None, raw=True, cameras=cfg.cameras, frame_size=size)
     if cfg.encoder_mode not in ENCODER_MODES:
         raise InputError(f"encoder_mode: expected one of {ENCODER_MODES}, got {cfg.encoder_mode!r}")
     return PixelEnv(cfg.task, repeat, seed, encoder, raw=cfg.encoder_mode != "frozen", cameras=cfg.cameras,
@@ -269,8 +290,12 @@ class AgentIO:
 
 
 def sac_config(cfg: RunConfig, env) -> dict:
-    """The agent's SacConfig for this run: the problem's widths, the run's seed, the encoder
-    mode, overrides."""
+    """The agent's config for this run: the problem's widths, the run's seed, the encoder
+    mode (SacConfig) or the frames (DrqV2Config), overrides."""
+    if cfg.agent == "drqv2":
+        return {"action_dim": env.action_dim, "seed": cfg.seed, "views": env.views,
+                "image_size": [cfg.image_size, cfg.image_size], "min_episode_steps": env.max_episode_steps,
+                "action_repeat": action_repeat(cfg), **cfg.sac}
     extra = {}
     if isinstance(env, PixelEnv) and env.raw:
         # Every episode runs to the time limit (Meta-World never terminates), so the frame
@@ -326,7 +351,8 @@ def plot_curve(log_path: Path, png_path: Path, title: str) -> None:
 def make_agent(cfg: RunConfig):
     """A fresh agent for ``cfg``, its training environment and the pixel encoder (None for
     ``state``)."""
-    encoder = None if cfg.encoder == "state" else load_encoder(cfg.encoder, cfg.seed, cfg.image_size)
+    check_agent(cfg)
+    encoder = None if cfg.encoder in ("state", "pixels") else load_encoder(cfg.encoder, cfg.seed, cfg.image_size)
     env = make_env(cfg, cfg.seed, encoder)
     if cfg.z_norm_episodes > 0 and isinstance(env, PixelEnv) and not env.raw:
         stats_env = make_env(cfg, cfg.seed + 2, encoder)
@@ -335,6 +361,13 @@ def make_agent(cfg: RunConfig):
     config = sac_config(cfg, env)
     agent = make_sac(config, encoder if config.get("encoder_mode", "none") != "none" else None, name=cfg.agent)
     return agent, env, encoder
+
+
+def exploration(agent) -> dict:
+    """What sets the agent's exploration now: SAC's temperature ``alpha``, DrQ-v2's noise
+    ``stddev``."""
+    info = agent.info
+    return {k: info[k] for k in ("alpha", "stddev") if k in info}
 
 
 def _due(step: int, every: int, last: int) -> bool:
@@ -404,7 +437,7 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
             result = evaluate(io, cfg, eval_env)
             state["last_eval"] = step
             entry = {"type": "eval", "step": step, "episode": state["episode"], **result,
-                     "alpha": agent.alpha, "eval_seconds": round(time.perf_counter() - t0, 2)}
+                     **exploration(agent), "eval_seconds": round(time.perf_counter() - t0, 2)}
             log(entry)
             plot_curve(log_path, out / "curve.png", f"SAC {cfg.task} ({encoder_label(cfg)})")
             summary = entry
@@ -442,9 +475,10 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
                 if not quiet:
                     loss = f"{entry['critic_loss']:.4f}" if "critic_loss" in entry else "- (random steps)"
                     eta = max(0, cfg.steps - step) / max(entry["env_steps_per_s"], 1e-9)
+                    knob = ", ".join(f"{k} {v:.4f}" for k, v in exploration(agent).items())
                     print(f"step {step}/{cfg.steps}: {entry['env_steps_per_s']:.1f} env steps/s, "
                           f"{entry['updates_per_s']:.1f} updates/s, critic loss {loss}, "
-                          f"alpha {agent.alpha:.4f}, ETA {eta / 60:.0f} min (evaluations not included)", flush=True)
+                          f"{knob}, ETA {eta / 60:.0f} min (evaluations not included)", flush=True)
                 window = {"t": time.perf_counter(), "steps": 0, "updates": 0, "metrics": {}}
             if terminated or truncated:
                 break
@@ -459,6 +493,8 @@ def encoder_label(cfg: RunConfig) -> str:
     """``state``, or the encoder's name and mode (``snerl frozen``)."""
     if cfg.encoder == "state":
         return "state"
+    if cfg.encoder == "pixels":
+        return cfg.agent
     random = cfg.encoder == "random" or cfg.encoder.startswith("random:")
     name = cfg.encoder if random else Path(cfg.encoder).parent.name or Path(cfg.encoder).stem
     return f"{name} {cfg.encoder_mode}"
@@ -471,7 +507,8 @@ def add_arguments(p) -> None:
     p.add_argument("--encoder", default=d.encoder,
                    help="state (Meta-World's state vector), random (a randomly initialised "
                         "multi-view encoder), random:ENCODER (a fresh encoder of the registry, e.g. "
-                        "random:pixel), or the path of a pretraining checkpoint (SNeRL or NeRF-RL)")
+                        "random:pixel), the path of a pretraining checkpoint (SNeRL or NeRF-RL), or pixels "
+                        "(the frames, for --agent drqv2)")
     p.add_argument("--encoder-mode", default=d.encoder_mode, choices=ENCODER_MODES,
                    help="pixel encoders: frozen (z once per step), reference (as the reference "
                         "code: convolutions frozen, the rest trains with the agent), finetune")
@@ -486,15 +523,17 @@ def add_arguments(p) -> None:
                    help="frozen mode: standardise z by its statistics over this many random episodes (0: off)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--sac", default="{}",
-                   help='SacConfig overrides as JSON, e.g. \'{"hidden": [256, 256], "batch_size": 64}\'')
+                   help='the agent config\'s overrides (SacConfig, or DrqV2Config for drqv2) as JSON, e.g. '
+                        '\'{"hidden": [256, 256], "batch_size": 64}\'')
     p.add_argument("--cameras", default=d.cameras,
                    help="camera views, comma-separated (default: the three SNeRL views; one, e.g. hemi-14-2, "
                         "for single-view methods)")
     p.add_argument("--image-size", type=int, default=d.image_size,
                    help="the encoder's image size for random encoders (a checkpoint's encoder sets its own)")
-    p.add_argument("--agent", default=d.agent, choices=["sac", "curl"],
+    p.add_argument("--agent", default=d.agent, choices=AGENTS,
                    help="curl: SAC with CURL's contrastive loss on random crops (needs --encoder-mode finetune and "
-                        "--sac '{\"frame_size\": [H, W]}', the frames' size before the crops)")
+                        "--sac '{\"frame_size\": [H, W]}', the frames' size before the crops); drqv2: DrQ-v2 on "
+                        "--encoder pixels at --image-size (--sac then takes DrqV2Config fields)")
 
 
 def run_from_args(args) -> int:

@@ -27,8 +27,10 @@ steps = 60
 eval_every = 30
 eval_episodes = 1
 checkpoint_every = 30
-[rl.sac]      # SacConfig fields
+[rl.sac]      # SacConfig fields (replay_capacity and action_repeat: every agent's)
 hidden = [32, 32]
+[rl.drqv2]    # DrqV2Config fields, for the drqv2 method
+batch_size = 16
 ```
 
 Unknown keys, methods and tasks are refused naming the file and the key.
@@ -47,7 +49,7 @@ DATA_KEYS = {"episodes", "steps", "image_size", "policy", "expert_noise", "camer
 TEACHER_KEYS = {"arch", "weights", "stride", "facet", "layer", "pca", "batch"}
 PRETRAIN_KEYS = {"steps", "size", "rays", "lr", "precrop_steps", "precrop_fraction", "encoder_lr_scale",
                  "input_views", "model"}
-RL_KEYS = {"steps", "eval_every", "eval_episodes", "checkpoint_every", "log_every", "sac"}
+RL_KEYS = {"steps", "eval_every", "eval_episodes", "checkpoint_every", "log_every", "sac", "drqv2"}
 TASKS = ("window-open", "hammer", "drawer-open", "soccer")
 
 

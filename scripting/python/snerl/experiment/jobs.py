@@ -116,6 +116,10 @@ def pretrain(cfg: dict, out: Path, task: str, method: str, dataset: str) -> str:
     return str(ckpt)
 
 
+# The [rl.sac] settings that are the comparison's budget, not SAC's: every agent gets them.
+SHARED_BUDGET = ("replay_capacity", "action_repeat")
+
+
 def rl_dir(out: Path, task: str, method: str, seed: int) -> Path:
     return out / "rl" / task / f"{method}-s{seed}"
 
@@ -134,6 +138,9 @@ def rl(cfg: dict, out: Path, task: str, method: str, seed: int, checkpoint: str 
     sac = dict(r.get("sac", {}))
     if m.agent == "curl":
         sac.setdefault("frame_size", frame_size(cfg["data"].get("image_size", 128)))
+    if m.agent == "drqv2":
+        # DrQ-v2 keeps its own settings ([rl.drqv2]); the budget's are every method's.
+        sac = {**{k: sac[k] for k in SHARED_BUDGET if k in sac}, **r.get("drqv2", {})}
     run = rl_mod.RunConfig(task=task, encoder=encoder, encoder_mode=m.encoder_mode, steps=r["steps"], seed=seed,
                            eval_every=r.get("eval_every", 5000), eval_episodes=r.get("eval_episodes", 10),
                            log_every=r.get("log_every", 1000), checkpoint_every=r.get("checkpoint_every", 10000),
@@ -143,6 +150,6 @@ def rl(cfg: dict, out: Path, task: str, method: str, seed: int, checkpoint: str 
     with claim(run_dir) as mine:
         if not mine:
             raise RuntimeError(f"{run_dir}: being trained by another process")
-        print(f"== SAC {method} on {task}, seed {seed}", flush=True)
+        print(f"== {m.agent} {method} on {task}, seed {seed}", flush=True)
         rl_mod.train(run, run_dir, resume=state.exists())
     return str(run_dir)

@@ -16,15 +16,16 @@ class Method:
     """The pretraining method (a key of :data:`snerl.pretrain.METHODS`), or None."""
     encoder: str = "checkpoint"
     """``checkpoint`` (the pretrained one), ``state`` (Meta-World's state vector), ``random``
-    or ``random:NAME`` (a fresh encoder of the registry): ``snerl train-sac --encoder``."""
+    or ``random:NAME`` (a fresh encoder of the registry), ``pixels`` (the frames, to an agent
+    with its own encoder): ``snerl train-sac --encoder``."""
     encoder_mode: str = "reference"
     """``snerl train-sac --encoder-mode``: the paper's downstream mode for pretrained
     encoders (convolutions frozen, the layers after them train with the agent)."""
     single_view: bool = False
     """Sees one camera, the task's :data:`SINGLE_VIEW_CAMERA` (paper section 5)."""
     agent: str = "sac"
-    """The agent of the registry: ``sac`` or ``curl`` (frames rendered larger by
-    :data:`CROP_SCALE` and cropped to the encoder's size)."""
+    """The agent of the registry: ``sac``, ``curl`` (frames rendered larger by
+    :data:`CROP_SCALE` and cropped to the encoder's size) or ``drqv2``."""
 
 
 METHODS: dict[str, Method] = {
@@ -38,6 +39,9 @@ METHODS: dict[str, Method] = {
                    encoder_mode="finetune", single_view=True, agent="curl"),
     "curl-multiview": Method("curl-multiview", "CURL on the three cameras through SNeRL's multi-view encoder "
                              "structure, trained end to end", encoder="random", encoder_mode="finetune", agent="curl"),
+    "drqv2": Method("drqv2", "DrQ-v2 (Yarats et al. 2021): DDPG on randomly shifted frames of one camera with "
+                    "n-step returns and scheduled exploration noise, its encoder trained end to end",
+                    encoder="pixels", encoder_mode="finetune", single_view=True, agent="drqv2"),
     "pixel-sac": Method("pixel-sac", "SAC end to end on one camera through the CURL/SAC-AE pixel encoder, "
                         "no auxiliary loss", encoder="random:pixel", encoder_mode="finetune", single_view=True),
 }
