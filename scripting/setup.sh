@@ -57,17 +57,7 @@ PY
   echo "$want" > "$stamp"
 fi
 
-step "the plugins (semantic field, feature field, self-predictive, SAC, pixel encoder, CNN-AE) into snerl/plugin_libs/"
-cargo build --release -q -p snerl-semantic-field -p snerl-feature-field -p snerl-self-predictive -p snerl-sac -p snerl-pixel-encoder -p snerl-cnn-ae
-mkdir -p scripting/python/snerl/plugin_libs
-# Copy then rename: a process that has the old library loaded keeps its (unlinked) file
-# instead of seeing it overwritten in place.
-for lib in snerl_semantic_field snerl_feature_field snerl_self_predictive snerl_sac snerl_pixel_encoder snerl_cnn_ae; do
-  dst="scripting/python/snerl/plugin_libs/lib$lib.so"
-  cp -f "target/release/lib$lib.so" "$dst.tmp" && mv -f "$dst.tmp" "$dst"
-done
-
-step "Rust extension (maturin develop --release)"
+step "Rust extension and the plugins (maturin develop --release; build.rs puts the plugins in snerl/plugin_libs/)"
 # Unlink the installed extension first: a running process keeps its copy instead of seeing
 # the file overwritten in place (which crashes it).
 rm -f scripting/python/snerl/_snerl*.so
