@@ -44,9 +44,9 @@ fn main() {
         // The outer build's flags are the extension's (maturin's), not the plugins'.
         .env_remove("CARGO_ENCODED_RUSTFLAGS")
         .env_remove("RUSTFLAGS");
-    if profile == "release" {
-        cargo.arg("--release");
-    }
+    // Always optimised: these are the libraries users run (a debug build of the extension
+    // still loads release plugins; debug plugins would be ~30x slower).
+    cargo.arg("--release");
     for (package, _) in PLUGINS {
         cargo.args(["-p", package]);
     }
@@ -58,7 +58,7 @@ fn main() {
     let (prefix, suffix) = (env::consts::DLL_PREFIX, env::consts::DLL_SUFFIX);
     for (_, lib) in PLUGINS {
         let file = format!("{prefix}{lib}{suffix}");
-        let built = target.join(&profile).join(&file);
+        let built = target.join("release").join(&file);
         // Copy, then rename over the old file: a process that has the old library loaded
         // keeps its (unlinked) copy instead of seeing it overwritten in place.
         let tmp = libs.join(format!("{file}.tmp"));
