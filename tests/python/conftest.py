@@ -84,6 +84,20 @@ def calibration(path, cameras=("front", "wrist")):
     return path
 
 
+@pytest.fixture(scope="session")
+def pretrained(tmp_path_factory):
+    """A SNeRL checkpoint of a tiny model pretrained briefly on 32 px window-open views."""
+    from snerl import pretrain
+    from snerl.collect import collect
+
+    root = tmp_path_factory.mktemp("sac-pixels")
+    collect("window-open", root / "ds", episodes=1, steps=3, policy="random", seed=1, image_size=32, progress=False)
+    model = pretrain.model_config(root / "ds", size="tiny", aux=False)
+    pretrain.run(root / "ds", root / "pre", model=model, train={"rays": 64, "seed": 0}, steps=2,
+                 render_every=0, checkpoint_every=2, progress_every=0)
+    return root / "pre" / "checkpoint.safetensors"
+
+
 # CI runs every test: with SNERL_FAIL_ON_SKIP=1 (set by tests/run_all.sh) a skipped test —
 # a missing extra, an extension built without a component, a plugin not built — fails the
 # run instead of passing silently.

@@ -29,6 +29,19 @@ def test_gymnasiums_env_checker_passes():
     env.close()
 
 
+def test_without_pixels_the_observation_is_the_state_and_the_same_as_with_them():
+    plain = gymnasium.make("snerl/window-open-v0", pixels=False, action_repeat=5)
+    full = gymnasium.make("snerl/window-open-v0", image_size=16, action_repeat=5)
+    check_env(plain.unwrapped)
+    (a, _), (b, _) = plain.reset(seed=4), full.reset(seed=4)
+    assert list(a) == ["state"] and list(plain.observation_space.spaces) == ["state"]
+    for _ in range(3):
+        action = np.array([0.3, -0.2, 0.1, 0.5], np.float32)
+        (a, ra, *_), (b, rb, *_) = plain.step(action), full.step(action)
+        np.testing.assert_array_equal(a["state"], b["state"])
+        assert ra == rb
+
+
 def test_rgb_array_render_tiles_the_views_and_fps_follows_the_action_repeat():
     env = gymnasium.make("snerl/hammer-v0", image_size=(16, 20), action_repeat=4, render_mode="rgb_array")
     obs, _ = env.reset(seed=3)

@@ -115,20 +115,6 @@ def test_training_run_resumes_bitwise(tmp_path):
         rl.train(rl.RunConfig(**{**_cfg(300).__dict__, "seed": 4}), split, resume=True, quiet=True)
 
 
-@pytest.fixture(scope="module")
-def pretrained(tmp_path_factory):
-    """A SNeRL checkpoint of a tiny model pretrained briefly on 32 px window-open views."""
-    from snerl import pretrain
-    from snerl.collect import collect
-
-    root = tmp_path_factory.mktemp("sac-pixels")
-    collect("window-open", root / "ds", episodes=1, steps=3, policy="random", seed=1, image_size=32, progress=False)
-    model = pretrain.model_config(root / "ds", size="tiny", aux=False)
-    pretrain.run(root / "ds", root / "pre", model=model, train={"rays": 64, "seed": 0}, steps=2,
-                 render_every=0, checkpoint_every=2, progress_every=0)
-    return root / "pre" / "checkpoint.safetensors"
-
-
 def test_pixel_encoder_loads_a_pretraining_checkpoint(pretrained, tmp_path):
     enc = _snerl.PixelEncoder.load(str(pretrained))
     assert enc.image_size == (32, 32) and enc.latent_dim == 16

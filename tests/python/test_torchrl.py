@@ -4,6 +4,8 @@ the encoder's on the raw observation, frozen or trainable, and on a replay batch
 
 from __future__ import annotations
 
+import json
+
 import gymnasium
 import numpy as np
 import pytest
@@ -64,3 +66,25 @@ def test_frozen_by_default_trainable_on_request():
     with pytest.raises(ValueError, match="in_keys"):
         SNeRLTransform(MultiViewEncoder(SMALL), in_keys=["rgb"])
     np.testing.assert_equal(frozen.encoder.latent_dim, 16)
+
+
+@pytest.mark.parametrize("observation", ["state", "z"])
+def test_the_torchrl_sac_recipe_trains_resumes_and_draws_the_comparison(recipe, pretrained, tmp_path, observation):
+    """recipes/torchrl_sac.py at toy sizes: TorchRL's SACLoss on the state or on the frozen
+    SNeRL z, stopped and resumed from its checkpoint, then the side-by-side figure."""
+    mod = recipe("torchrl_sac")
+    out = tmp_path / observation
+    small = ["--out", str(out), "--observation", observation, "--encoder", str(pretrained), "--image-size", "32",
+             "--action-repeat", "50", "--eval-every", "20", "--eval-episodes", "1", "--log-every", "10",
+             "--checkpoint-every", "10", "--hidden", "16", "--batch-size", "8", "--initial-random-steps", "10"]
+    assert mod.main(small + ["--steps", "20"]) == 0
+    assert (out / "checkpoint.pt").exists() and (out / "curve.png").exists()
+    assert mod.main(small + ["--steps", "40"]) == 0
+    lines = [json.loads(l) for l in open(out / "log.jsonl")]
+    evals = [l["step"] for l in lines if l["type"] == "eval"]
+    assert evals == [0, 20, 40], lines
+    train = [l for l in lines if l["type"] == "train" and "critic_loss" in l]
+    assert train and all(np.isfinite(l["critic_loss"]) and l["alpha"] > 0 for l in train), train
+    figure = tmp_path / "cmp.png"
+    assert mod.main(small + ["--stage", "figure", "--compare", str(out / "log.jsonl"), "--figure", str(figure)]) == 0
+    assert figure.stat().st_size > 0

@@ -100,7 +100,8 @@ class MultiViewMetaWorld(gym.Env):
     names in ``self.classes``), ``cam_to_world`` float32 [V,4,4], ``intrinsics`` float32 [V,3,3],
     ``state`` float32 [39] (Meta-World's observation). Reward and ``info["success"]`` are
     Meta-World's; with ``action_repeat`` k the rewards of the k steps are summed and the info is
-    the last one's.
+    the last one's. With ``pixels=False`` the observation is ``state`` alone and a step
+    renders nothing (state baselines, e.g. ``recipes/torchrl_sac.py``).
 
     Registered with gymnasium as ``snerl/TASK-v0`` (:mod:`snerl.envs.registration`);
     ``render_mode="rgb_array"`` makes :meth:`render` return the views tiled side by side.
@@ -113,12 +114,15 @@ class MultiViewMetaWorld(gym.Env):
                  white_background: bool = True, seed: int | None = None,
                  near: float | None = None, far: float | None = None,
                  random_init: bool | None = None, max_episode_steps: int | None = None,
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, pixels: bool = True):
         if action_repeat < 1:
             raise InputError(f"action_repeat: expected >= 1, got {action_repeat}")
         if render_mode not in (None, "rgb_array"):
             raise InputError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
+        # Without pixels the observation is the state alone and steps render nothing (state
+        # baselines); render() still draws the views.
+        self.pixels = bool(pixels)
         self.metadata = {**type(self).metadata, "render_fps": 80 / action_repeat}
         self.task, self.env_id = resolve_task(task)
         self.height, self.width = _size(image_size)
@@ -259,6 +263,8 @@ class MultiViewMetaWorld(gym.Env):
 
     def _observe(self, state) -> dict:
         self.last_state = np.asarray(state, dtype=np.float64)  # exact input for expert policies
+        if not self.pixels:
+            return {"state": np.asarray(state, dtype=np.float32)}
         rgb, semantic, poses, fovys = self._render_views()
         k = np.stack([intrinsics(f, self.height, self.width) for f in fovys])
         return {"rgb": rgb, "semantic": semantic, "cam_to_world": poses.astype(np.float32),
@@ -269,12 +275,15 @@ class MultiViewMetaWorld(gym.Env):
         v, h, w = self.num_views, self.height, self.width
         s = self._mw.observation_space
         # Meta-World's own bounds do not hold its goal entries (declared [0, 0]): no bounds.
+        state = gym.spaces.Box(-np.inf, np.inf, s.shape, np.float32)
+        if not self.pixels:
+            return gym.spaces.Dict({"state": state})
         return gym.spaces.Dict({
             "rgb": gym.spaces.Box(0, 255, (v, h, w, 3), np.uint8),
             "semantic": gym.spaces.Box(0, len(self.classes) - 1, (v, h, w), np.uint8),
             "cam_to_world": gym.spaces.Box(-np.inf, np.inf, (v, 4, 4), np.float32),
             "intrinsics": gym.spaces.Box(0, np.inf, (v, 3, 3), np.float32),
-            "state": gym.spaces.Box(-np.inf, np.inf, s.shape, np.float32),
+            "state": state,
         })
 
 
