@@ -88,3 +88,46 @@ def test_the_torchrl_sac_recipe_trains_resumes_and_draws_the_comparison(recipe, 
     figure = tmp_path / "cmp.png"
     assert mod.main(small + ["--stage", "figure", "--compare", str(out / "log.jsonl"), "--figure", str(figure)]) == 0
     assert figure.stat().st_size > 0
+
+
+def test_a_dataset_is_a_memory_mapped_replay_buffer_of_transitions(tmp_path):
+    from snerl.collect import collect
+    from snerl.store.dataset import Dataset
+    from snerl.torchrl import dataset_replay_buffer
+
+    root = tmp_path / "ds"
+    collect("window-open", root, episodes=2, steps=4, policy="random", seed=1, image_size=16, progress=False)
+    rb = dataset_replay_buffer(root, batch_size=5)
+    assert len(rb) == 2 * 3  # each episode's last scene starts no transition
+    assert all(isinstance(a, np.memmap) for a in rb.storage.episodes[1].values())
+    ds = Dataset(root)
+    ep = ds.episode(1)
+    t = rb.storage.get([3 + 1])  # episode 1, scene 1
+    np.testing.assert_array_equal(t["rgb"][0].numpy(), ep["rgb"][1])
+    np.testing.assert_array_equal(t["next", "rgb"][0].numpy(), ep["rgb"][2])
+    np.testing.assert_array_equal(t["next", "state"][0].numpy(), ep["state"][2])
+    assert t["action"][0].tolist() == ep["action"][1].tolist() and float(t["next", "reward"]) == ep["reward"][1]
+    flags = rb.storage.get(list(range(6)))
+    assert flags["next", "truncated"].flatten().tolist() == [False, False, True] * 2
+    assert not flags["next", "terminated"].any() and (flags["next", "done"] == flags["next", "truncated"]).all()
+    batch = rb.sample()
+    assert batch.batch_size == (5,) and batch["rgb"].dtype == torch.uint8 and batch["next", "rgb"].shape == (5, 3, 16, 16, 3)
+    with pytest.raises(RuntimeError, match="read-only"):
+        rb.extend(batch)
+    # A frozen SNeRL encoder on the sampled batch, as a replay-buffer transform.
+    enc = MultiViewEncoder(EncoderConfig(image_size=(16, 16), filters=8, feature_dim=16, mid_dim=16, latent_dim=16))
+    encoded = dataset_replay_buffer(root, batch_size=4, transform=SNeRLTransform(enc, del_keys=False)).sample()
+    assert encoded["z"].shape == (4, 16)
+
+
+def test_a_truncated_shard_is_refused_naming_it(tmp_path):
+    from snerl.collect import collect
+    from snerl.errors import DatasetError
+    from snerl.torchrl import dataset_replay_buffer
+
+    root = tmp_path / "ds"
+    collect("window-open", root, episodes=1, steps=3, policy="random", seed=1, image_size=16, progress=False)
+    shard = next((root / "shards").glob("*.safetensors"))
+    shard.write_bytes(shard.read_bytes()[:-100])
+    with pytest.raises(DatasetError, match=rf"{shard.name}: tensor \w+: bytes .* \(truncated\?\)"):
+        dataset_replay_buffer(root, batch_size=2)

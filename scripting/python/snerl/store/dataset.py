@@ -35,6 +35,42 @@ def canonical_safetensors(data: bytes) -> bytes:
     return n.to_bytes(8, "little") + text + data[8 + n:]
 
 
+# safetensors dtype codes -> numpy (those snerl shards use).
+_NUMPY_DTYPES = {"U8": np.uint8, "I32": np.int32, "I64": np.int64, "F16": np.float16, "F32": np.float32,
+                 "F64": np.float64, "BOOL": np.bool_}
+
+
+def mapped_safetensors(path: Path) -> dict[str, np.memmap]:
+    """Every tensor of the safetensors file ``path`` as a copy-on-write memory map (the format:
+    an 8-byte little-endian header length, a JSON header of dtypes, shapes and byte ranges,
+    then the data). safetensors' numpy API reads tensors into memory; this maps them."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        n = int.from_bytes(f.read(8), "little")
+        try:
+            header = json.loads(f.read(n)) if 8 + n <= size else None
+        except ValueError:
+            header = None
+    if not isinstance(header, dict):
+        raise DatasetError(f"{path}: not a safetensors file (header of {n} bytes in a file of {size})")
+    out = {}
+    for name, t in header.items():
+        if name == "__metadata__":
+            continue
+        if t["dtype"] not in _NUMPY_DTYPES:
+            raise DatasetError(f"{path}: tensor {name}: dtype {t['dtype']}, expected one of {sorted(_NUMPY_DTYPES)}")
+        begin, end = t["data_offsets"]
+        shape = tuple(t["shape"])
+        if 8 + n + end > size:
+            raise DatasetError(f"{path}: tensor {name}: bytes {begin}..{end} of the data, but the file holds "
+                               f"{size - 8 - n} (truncated?)")
+        if end == begin:  # numpy cannot map zero bytes
+            out[name] = np.zeros(shape, _NUMPY_DTYPES[t["dtype"]])
+            continue
+        out[name] = np.memmap(path, dtype=_NUMPY_DTYPES[t["dtype"]], mode="c", offset=8 + n + begin, shape=shape)
+    return out
+
+
 def read_meta(root: Path) -> dict:
     """Parse ``root/meta.json``; raises :class:`DatasetError` when missing or not JSON."""
     path = Path(root) / META_FILE
@@ -159,6 +195,12 @@ class Dataset:
         if verify and sha256_bytes(data) != entry["sha256"]:
             raise DatasetError(f"{path}: sha256 mismatch with meta.json")
         return st_load(data)
+
+    def episode_mapped(self, index: int) -> dict[str, np.memmap]:
+        """Tensors of the ``index``-th listed shard, memory-mapped from its file (copy on write:
+        pages are read when used, nothing is loaded whole; writes stay private)."""
+        path = self.root / self.shards[index]["file"]
+        return mapped_safetensors(path)
 
     def __iter__(self):
         for i in range(len(self)):
