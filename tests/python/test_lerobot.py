@@ -225,3 +225,65 @@ def test_opencv_convention_calibration_is_converted(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps(calib))
     with pytest.raises(CalibrationError, match="bad.json: field 'convention'"):
         load_calibration(tmp_path / "bad.json", ["front"])
+
+
+def _quat_xyzw(angle: float, axis) -> np.ndarray:
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    return np.array([*(np.sin(angle / 2) * axis), np.cos(angle / 2)])
+
+
+@needs_lerobot
+def test_a_moving_camera_takes_its_pose_per_frame_from_the_end_effector(tmp_path):
+    """A wrist camera: its pose per frame is the end effector's (position and xyzw quaternion
+    in observation.state[0:7]) times a fixed hand-eye transform; the fixed camera keeps its
+    matrix. Bad pose sources are refused naming the file, camera and field."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from snerl.lerobot_io import CalibrationError, import_lerobot
+
+    feats = {"observation.images.front": {"dtype": "image", "shape": (8, 8, 3), "names": ["height", "width", "channels"]},
+             "observation.images.wrist": {"dtype": "image", "shape": (8, 8, 3), "names": ["height", "width", "channels"]},
+             "observation.state": {"dtype": "float32", "shape": (9,), "names": None},
+             "action": {"dtype": "float32", "shape": (2,), "names": None}}
+    root = tmp_path / "arm"
+    lds = LeRobotDataset.create("test/arm", 10, feats, root=root, use_videos=False)
+    rng = np.random.default_rng(1)
+    states = []
+    for t in range(4):
+        state = np.concatenate([[0.1 * t, 0.2, 0.5 - 0.05 * t], _quat_xyzw(0.3 * t, [0, 0, 1]), [0.0, 1.0]])
+        states.append(state)
+        lds.add_frame({"task": "reach", "observation.images.front": rng.integers(0, 256, (8, 8, 3), dtype=np.uint8),
+                       "observation.images.wrist": rng.integers(0, 256, (8, 8, 3), dtype=np.uint8),
+                       "observation.state": state.astype(np.float32), "action": np.zeros(2, np.float32)})
+    lds.save_episode()
+    lds.finalize()
+
+    hand_eye = np.eye(4)
+    hand_eye[:3, 3] = [0.0, 0.0, 0.05]
+    calib = json.loads(calibration(tmp_path / "calib.json").read_text())
+    del calib["cameras"]["wrist"]["cam_to_world"]
+    calib["cameras"]["wrist"].update(pose={"feature": "observation.state", "format": "xyz_xyzw", "slice": [0, 7],
+                                           "hand_eye": hand_eye.tolist()}, image_size=[8, 8])
+    calib["cameras"]["front"]["image_size"] = [8, 8]
+    (tmp_path / "moving.json").write_text(json.dumps(calib))
+    import_lerobot(root, tmp_path / "out", calibration=tmp_path / "moving.json", log=lambda m: None)
+    ep = Dataset(tmp_path / "out").episode(0)
+    for t, state in enumerate(states):
+        c, s = np.cos(0.3 * t), np.sin(0.3 * t)
+        ee = np.array([[c, -s, 0, state[0]], [s, c, 0, state[1]], [0, 0, 1, state[2]], [0, 0, 0, 1]])
+        np.testing.assert_allclose(ep["cam_to_world"][t, 1], ee @ hand_eye, atol=1e-6)
+        np.testing.assert_array_equal(ep["cam_to_world"][t, 0], np.asarray(_pose([0, 0, 1]), np.float32))
+    assert "pose_feature" in Dataset(tmp_path / "out").meta["cameras"]["spec"]["views"][1]
+
+    def refused(change, message):
+        bad = json.loads(json.dumps(calib))
+        change(bad["cameras"]["wrist"])
+        (tmp_path / "bad.json").write_text(json.dumps(bad))
+        with pytest.raises(CalibrationError, match=message):
+            import_lerobot(root, tmp_path / f"bad-{len(os.listdir(tmp_path))}", calibration=tmp_path / "bad.json")
+
+    refused(lambda w: w["pose"].update(feature="observation.ee"), r"bad.json: camera 'wrist': pose: feature 'observation.ee'")
+    refused(lambda w: w["pose"].update(slice=[0, 6]), r"camera 'wrist': pose: slice: expected \[start, start \+ 7\]")
+    refused(lambda w: w["pose"].update(format="euler"), r"camera 'wrist': pose: format")
+    refused(lambda w: w.update(cam_to_world=np.eye(4).tolist()), "exactly one of 'cam_to_world'")
+    refused(lambda w: w["pose"].update(slice=[2, 9]), r"frame 0: quaternion .* is not a unit quaternion")

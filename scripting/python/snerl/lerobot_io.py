@@ -55,7 +55,12 @@ CALIBRATION_SCHEMA = (
     '{"near": float, "far": float, "scene_bounds": [[x0, y0, z0], [x1, y1, z1]], '
     '"convention": "opengl" (camera looks along -z, +y up; default) or "opencv" (+z forward, +y down), '
     '"cameras": {"<name>": {"intrinsics": {"fx", "fy", "cx", "cy"} or a 3x3 matrix, '
-    '"cam_to_world": 4x4 in that convention, "image_size": [H, W] (optional)}}}')
+    '"cam_to_world": 4x4 in that convention (a fixed camera) or "pose": {"feature": KEY, "format": '
+    '"matrix" | "xyz_wxyz" | "xyz_xyzw", "slice": [start, stop] (optional), "hand_eye": 4x4 (optional)} '
+    '(a moving camera), "image_size": [H, W] (optional)}}}')
+# How a moving camera's per-frame pose is read from a feature: a 4x4 (or 16) matrix, or a
+# position and a unit quaternion in either order of its scalar part.
+POSE_FORMATS = {"matrix": 16, "xyz_wxyz": 7, "xyz_xyzw": 7}
 # OpenCV's camera axes (+x right, +y down, +z forward) -> snerl's (+x right, +y up, looking
 # along -z): cam_to_world @ diag(1, -1, -1, 1).
 OPENCV_TO_SNERL = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -209,20 +214,77 @@ def load_calibration(path, cameras: list[str]) -> dict:
                                    f"expected cameras.{name} = {{\"intrinsics\": {{fx, fy, cx, "
                                    f"cy}} or 3x3, \"cam_to_world\": 4x4, \"image_size\": [H, W] "
                                    f"(optional)}} (the file has cameras: {have})")
-        for key in ("intrinsics", "cam_to_world"):
-            if key not in cam:
-                raise CalibrationError(f"{where}: field {key!r} missing; expected "
-                                       + ("{fx, fy, cx, cy} in pixels or a 3x3 matrix"
-                                          if key == "intrinsics" else
-                                          "a 4x4 camera-to-world matrix (camera looks along -z, "
-                                          "+y up; docs/datasets.md)"))
-        pose = parse_pose(cam["cam_to_world"], f"{where}: cam_to_world")
-        out["cameras"][name] = {
-            "intrinsics": parse_intrinsics(cam["intrinsics"], f"{where}: intrinsics"),
-            "cam_to_world": pose @ OPENCV_TO_SNERL if convention == "opencv" else pose,
-            "image_size": _image_size(cam.get("image_size"), f"{where}: image_size"),
-        }
+        if "intrinsics" not in cam:
+            raise CalibrationError(f"{where}: field 'intrinsics' missing; expected {{fx, fy, cx, cy}} in "
+                                   "pixels or a 3x3 matrix")
+        if ("cam_to_world" in cam) == ("pose" in cam):
+            raise CalibrationError(f"{where}: expected exactly one of 'cam_to_world' (a fixed camera: a 4x4 "
+                                   "camera-to-world matrix, camera looking along -z, +y up; docs/datasets.md) "
+                                   "and 'pose' (a moving camera: its pose per frame from a feature)")
+        entry = {"intrinsics": parse_intrinsics(cam["intrinsics"], f"{where}: intrinsics"),
+                 "image_size": _image_size(cam.get("image_size"), f"{where}: image_size"),
+                 "convention": convention, "cam_to_world": None, "pose": None}
+        if "cam_to_world" in cam:
+            pose = parse_pose(cam["cam_to_world"], f"{where}: cam_to_world")
+            entry["cam_to_world"] = pose @ OPENCV_TO_SNERL if convention == "opencv" else pose
+        else:
+            entry["pose"] = parse_pose_source(cam["pose"], f"{where}: pose")
+        out["cameras"][name] = entry
     return out
+
+
+def parse_pose_source(value, where: str) -> dict:
+    """A moving camera's ``pose`` entry: ``{"feature", "format", "slice", "hand_eye"}``."""
+    if not isinstance(value, dict) or not isinstance(value.get("feature"), str):
+        raise CalibrationError(f"{where}: expected {{\"feature\": KEY, \"format\": one of "
+                               f"{sorted(POSE_FORMATS)}, \"slice\": [start, stop] (optional), \"hand_eye\": 4x4 "
+                               f"(optional)}}, got {value!r}")
+    unknown = sorted(set(value) - {"feature", "format", "slice", "hand_eye"})
+    if unknown:
+        raise CalibrationError(f"{where}: unknown field {unknown[0]!r}; expected feature, format, slice, hand_eye")
+    fmt = value.get("format", "matrix")
+    if fmt not in POSE_FORMATS:
+        raise CalibrationError(f"{where}: format: expected one of {sorted(POSE_FORMATS)}, got {fmt!r}")
+    sl = value.get("slice")
+    if sl is not None and not (isinstance(sl, list) and len(sl) == 2 and all(isinstance(i, int) for i in sl)
+                               and 0 <= sl[0] and sl[1] - sl[0] == POSE_FORMATS[fmt]):
+        raise CalibrationError(f"{where}: slice: expected [start, start + {POSE_FORMATS[fmt]}] (the {fmt} values "
+                               f"in the feature), got {sl!r}")
+    hand_eye = parse_pose(value.get("hand_eye", np.eye(4).tolist()), f"{where}: hand_eye")
+    return {"feature": value["feature"], "format": fmt, "slice": sl, "hand_eye": hand_eye}
+
+
+def poses_from_feature(values: np.ndarray, source: dict, convention: str, where: str) -> np.ndarray:
+    """Per-frame cam_to_world [n, 4, 4] in snerl's convention from a moving camera's feature
+    rows ``values`` [n, ...]: each row's pose (``source["format"]``, at ``source["slice"]``),
+    times ``hand_eye`` (the camera in the frame the feature gives, e.g. the end effector's),
+    converted from ``convention``."""
+    rows = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
+    if source["slice"] is not None:
+        rows = rows[:, source["slice"][0]:source["slice"][1]]
+    need = POSE_FORMATS[source["format"]]
+    if rows.shape[1] != need:
+        raise CalibrationError(f"{where}: feature {source['feature']!r} has {rows.shape[1]} values per frame, "
+                               f"expected {need} for format {source['format']!r} (set slice)")
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    if source["format"] == "matrix":
+        poses = rows.reshape(-1, 4, 4).copy()
+    else:
+        import mujoco
+
+        quat = rows[:, 3:] if source["format"] == "xyz_wxyz" else rows[:, [6, 3, 4, 5]]
+        for i, q in enumerate(quat):
+            norm = np.linalg.norm(q)
+            if not np.isfinite(norm) or abs(norm - 1) > 1e-3:
+                raise CalibrationError(f"{where}: frame {i}: quaternion {q.tolist()} is not a unit quaternion")
+            r = np.empty(9)
+            mujoco.mju_quat2Mat(r, q / norm)
+            poses[i, :3, :3] = r.reshape(3, 3)
+        poses[:, :3, 3] = rows[:, :3]
+    poses = poses @ source["hand_eye"]
+    for i, p in enumerate(poses):
+        parse_pose(p.tolist(), f"{where}: frame {i}")
+    return poses @ OPENCV_TO_SNERL if convention == "opencv" else poses
 
 
 def calibration_dict(meta: dict, names: list[str], poses: np.ndarray, intrinsics: np.ndarray
@@ -558,6 +620,10 @@ def _cameras_for_import(root, features, names, calibration, source_meta):
     """(scene fields, per-camera calibration or None for embedded, description of the source)."""
     if calibration is not None:
         calib = load_calibration(calibration, names)
+        for name, cam in calib["cameras"].items():
+            if cam["pose"] is not None and cam["pose"]["feature"] not in features:
+                raise CalibrationError(f"{calibration}: camera {name!r}: pose: feature {cam['pose']['feature']!r} "
+                                       f"is not in {root / 'meta/info.json'} (it has {', '.join(sorted(features))})")
         scene = {k: calib[k] for k in ("near", "far", "scene_bounds", "white_background")}
         return scene, calib["cameras"], str(calibration)
     embedded = all(POSE_KEY.format(n) in features and INTRINSICS_KEY.format(n) in features
@@ -587,7 +653,10 @@ def _import_meta(root, info, lds, names, size, scene, cams, calib_source, source
         views = [{"kind": "pose", "name": n} for n in names]
         if cams is not None:
             for v, n in zip(views, names):
-                v["cam_to_world"] = cams[n]["cam_to_world"].tolist()
+                if cams[n]["pose"] is None:
+                    v["cam_to_world"] = cams[n]["cam_to_world"].tolist()
+                else:  # a moving camera: the poses are in the shards, per scene
+                    v["pose_feature"] = cams[n]["pose"]["feature"]
         cameras = {"layout": "explicit", "names": names,
                    "spec": {"views": views, "source": "lerobot", "calibration": calib_source}}
     tasks = list(lds.meta.tasks.index) if lds.meta.tasks is not None else []
@@ -643,7 +712,12 @@ def _episode_arrays(lds, hf, ep_row, rows, names, native, size, cams, has_semant
             ks[:, v] = [_scale_intrinsics(k, native[name], size) for k in k_src]
         else:
             cam = cams[name]
-            poses[:, v] = cam["cam_to_world"].astype(np.float32)
+            if cam["pose"] is None:
+                poses[:, v] = cam["cam_to_world"].astype(np.float32)
+            else:
+                where = f"{lds.root}: episode {int(ep_row['episode_index'])}: camera {name!r}"
+                values = np.asarray(part[cam["pose"]["feature"]])[order]
+                poses[:, v] = poses_from_feature(values, cam["pose"], cam["convention"], where).astype(np.float32)
             ks[:, v] = _scale_intrinsics(cam["intrinsics"], cam["image_size"] or native[name],
                                          size)
     out = {"rgb": rgb, "cam_to_world": poses, "intrinsics": ks,
