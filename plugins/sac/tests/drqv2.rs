@@ -15,22 +15,7 @@ use snerl_core::nn::Module;
 use snerl_core::Tensor;
 use snerl_sac::drqv2::{DrqV2Agent, DrqV2Config, UpdateDraws};
 use snerl_sac::NStepBatch;
-
-fn get(ck: &Checkpoint, name: &str) -> Tensor {
-    ck.get(name)
-        .unwrap_or_else(|| panic!("{}: missing tensor {name}", ck.path().display()))
-}
-
-/// `|a - b| <= atol + rtol |b|` everywhere, with a message naming the quantity.
-fn close(what: &str, a: &Tensor, b: &Tensor, atol: f32, rtol: f32) {
-    assert_eq!(a.shape(), b.shape(), "{what}: shape");
-    for (i, (x, y)) in a.data().iter().zip(b.data()).enumerate() {
-        assert!(
-            (x - y).abs() <= atol + rtol * y.abs(),
-            "{what}[{i}]: snerl {x}, torch {y}"
-        );
-    }
-}
+use support::{check_after, check_grads, close, get};
 
 fn shifts(t: &Tensor) -> Vec<(usize, usize)> {
     t.data()
@@ -84,33 +69,12 @@ fn one_update_matches_pytorch() {
     );
     // Gradients stay on the parameters after the steps: the critic loss's on the encoder and
     // the critic, the actor loss's on the actor (none into the critic: a constant there).
-    let trained = agent
-        .encoder
-        .params()
-        .into_iter()
+    let trained: Vec<_> = (agent.encoder.params().into_iter())
         .chain(agent.critic.params())
-        .chain(agent.actor.params());
-    for p in trained {
-        let grad = p
-            .grad()
-            .unwrap_or_else(|| panic!("{}: no gradient", p.name()));
-        close(
-            &format!("grad {}", p.name()),
-            &grad,
-            &get(&ck, &format!("grad.{}", p.name())),
-            1e-6,
-            1e-4,
-        );
-    }
-    for p in agent.all_params() {
-        close(
-            &format!("after {}", p.name()),
-            &p.value(),
-            &get(&ck, &format!("after.{}", p.name())),
-            1e-6,
-            1e-5,
-        );
-    }
+        .chain(agent.actor.params())
+        .collect();
+    check_grads(&trained, &ck);
+    check_after(&agent.all_params(), &ck);
     assert_eq!(agent.updates(), 1);
 }
 

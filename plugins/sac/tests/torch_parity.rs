@@ -1,32 +1,19 @@
 //! One SAC update against PyTorch on the same weights, batch and noise
 //! (fixture: tests/fixtures/make_sac_fixture.py, which documents every tensor).
 
+mod support;
+
 use std::path::PathBuf;
 
 use snerl_core::checkpoint::Checkpoint;
 use snerl_core::{Graph, Tensor};
 use snerl_sac::{Batch, SacAgent, SacConfig};
+use support::{check_after, check_grads, close, get};
 
 fn fixture() -> Checkpoint {
     let path =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/sac_update.safetensors");
     Checkpoint::load(&path).expect("run tests/fixtures/make_sac_fixture.py")
-}
-
-fn get(ck: &Checkpoint, name: &str) -> Tensor {
-    ck.get(name)
-        .unwrap_or_else(|| panic!("{}: missing tensor {name}", ck.path().display()))
-}
-
-/// `|a - b| <= atol + rtol |b|` everywhere, with a message naming the quantity.
-fn close(what: &str, a: &Tensor, b: &Tensor, atol: f32, rtol: f32) {
-    assert_eq!(a.shape(), b.shape(), "{what}: shape");
-    for (i, (x, y)) in a.data().iter().zip(b.data()).enumerate() {
-        assert!(
-            (x - y).abs() <= atol + rtol * y.abs(),
-            "{what}[{i}]: snerl {x}, torch {y}"
-        );
-    }
 }
 
 #[test]
@@ -84,27 +71,8 @@ fn one_update_matches_pytorch() {
         .into_iter()
         .filter(|p| !p.name().starts_with("critic_target."))
         .collect();
-    for p in &trained {
-        let grad = p
-            .grad()
-            .unwrap_or_else(|| panic!("{}: no gradient", p.name()));
-        close(
-            &format!("grad {}", p.name()),
-            &grad,
-            &get(&ck, &format!("grad.{}", p.name())),
-            1e-6,
-            1e-4,
-        );
-    }
-    for p in agent.all_params() {
-        close(
-            &format!("after {}", p.name()),
-            &p.value(),
-            &get(&ck, &format!("after.{}", p.name())),
-            1e-6,
-            1e-5,
-        );
-    }
+    check_grads(&trained, &ck);
+    check_after(&agent.all_params(), &ck);
     assert_eq!(agent.updates(), 1);
 }
 

@@ -1,8 +1,57 @@
-//! Synthetic episodes of frames for the pixel agents' tests: frames whose bytes encode
-//! (episode, step), stacked as the environment loop stacks them, fed to any [`Agent`].
+//! Shared by the agents' tests: synthetic episodes of frames (bytes that encode (episode,
+//! step), stacked as the environment loop stacks them, fed to any [`Agent`]) and the checks
+//! against PyTorch fixtures.
+#![allow(dead_code)] // each test crate uses its own part
 
+use snerl_core::checkpoint::Checkpoint;
 use snerl_core::components::{Agent, Frames, Observation, Transition};
-use snerl_core::Rng;
+use snerl_core::{Param, Rng, Tensor};
+
+/// Tensor `name` of a fixture.
+pub fn get(ck: &Checkpoint, name: &str) -> Tensor {
+    ck.get(name)
+        .unwrap_or_else(|| panic!("{}: missing tensor {name}", ck.path().display()))
+}
+
+/// `|a - b| <= atol + rtol |b|` everywhere, with a message naming the quantity.
+pub fn close(what: &str, a: &Tensor, b: &Tensor, atol: f32, rtol: f32) {
+    assert_eq!(a.shape(), b.shape(), "{what}: shape");
+    for (i, (x, y)) in a.data().iter().zip(b.data()).enumerate() {
+        assert!(
+            (x - y).abs() <= atol + rtol * y.abs(),
+            "{what}[{i}]: snerl {x}, torch {y}"
+        );
+    }
+}
+
+/// Each parameter's gradient against the fixture's `grad.<name>` (to 1e-6 + 1e-4 relative).
+pub fn check_grads(params: &[Param], ck: &Checkpoint) {
+    for p in params {
+        let grad = p
+            .grad()
+            .unwrap_or_else(|| panic!("{}: no gradient", p.name()));
+        close(
+            &format!("grad {}", p.name()),
+            &grad,
+            &get(ck, &format!("grad.{}", p.name())),
+            1e-6,
+            1e-4,
+        );
+    }
+}
+
+/// Each parameter's value against the fixture's `after.<name>` (to 1e-6 + 1e-5 relative).
+pub fn check_after(params: &[Param], ck: &Checkpoint) {
+    for p in params {
+        close(
+            &format!("after {}", p.name()),
+            &p.value(),
+            &get(ck, &format!("after.{}", p.name())),
+            1e-6,
+            1e-5,
+        );
+    }
+}
 
 /// One frame: `views` images [size, size, 3] whose bytes encode (episode, step), and poses.
 pub fn frame_at(episode: u64, t: u64, views: usize, size: usize) -> (Vec<u8>, Vec<f32>) {
