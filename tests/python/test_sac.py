@@ -5,6 +5,7 @@ and the pixel encoder modes on a briefly pretrained checkpoint."""
 
 import json
 
+import gymnasium
 import numpy as np
 import pytest
 
@@ -44,25 +45,40 @@ def test_config_errors_name_the_field():
     assert (cfg["init_temperature"], cfg["log_std_min"], cfg["log_std_max"]) == (0.1, -10.0, 2.0)
 
 
+class _Counting(gymnasium.Env):
+    """Frames [t, t + 1, t + 2] at step t (t = 1 after reset), to check the stack."""
+
+    observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (3,), np.float32)
+    action_space = gymnasium.spaces.Box(-1, 1, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        self.t = 1
+        return np.arange(1, 4, dtype=np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.arange(3 * self.t - 2, 3 * self.t + 1, dtype=np.float32), 1.0, False, False, {}
+
+
 def test_frame_stack_and_agent_round_trip(tmp_path):
-    fs = rl.FrameStack(2, 3)
-    np.testing.assert_array_equal(fs.reset(np.array([1, 2, 3], np.float32)), [1, 2, 3, 1, 2, 3])
-    np.testing.assert_array_equal(fs.push(np.array([4, 5, 6], np.float32)), [1, 2, 3, 4, 5, 6])
-    with pytest.raises(ValueError, match=r"frame of shape \(2,\), expected \(3,\)"):
-        fs.push(np.zeros(2, np.float32))
+    env = rl.stacked(_Counting(), 2)
+    obs, _ = env.reset()
+    np.testing.assert_array_equal(obs.reshape(-1), [1, 2, 3, 1, 2, 3])  # the first frame repeated
+    np.testing.assert_array_equal(env.step(None)[0].reshape(-1), [1, 2, 3, 4, 5, 6])  # oldest first
+    io = rl.AgentIO(None, frames=False)
 
     agent = Sac(json.dumps({"frame_dim": 3, "action_dim": 2, **SMALL, "initial_random_steps": 4}))
-    rng = np.random.default_rng(0)
-    obs = fs.reset(rng.standard_normal(3).astype(np.float32))
+    io.agent = agent
+    obs, _ = env.reset()
     assert agent.updates_due() == 0
     for _ in range(6):
-        a = agent.act(obs[None])[0]
+        a = io.act(obs)
         assert a.shape == (2,) and np.all(np.abs(a) <= 1)
-        nxt = fs.push(rng.standard_normal(3).astype(np.float32))
-        agent.observe(obs, a, 1.0, nxt, False)
+        nxt = env.step(a)[0]
+        io.observe(obs, a, 1.0, nxt, False)
         obs = nxt
     with pytest.raises(ValueError, match="not the observation shifted by one frame"):
-        agent.observe(obs, a, 1.0, np.zeros(6, np.float32), False)
+        agent.observe(obs.reshape(-1), a, 1.0, np.zeros(6, np.float32), False)
     assert agent.updates_due() == 1
     metrics = agent.update()
     assert {"critic_loss", "actor_loss", "alpha_loss", "alpha"} <= set(metrics)
@@ -73,7 +89,8 @@ def test_frame_stack_and_agent_round_trip(tmp_path):
     ta, tb = agent.state(), other.state()
     assert agent.info == other.info and ta.keys() == tb.keys()
     assert all(np.array_equal(ta[k], tb[k]) for k in ta)
-    np.testing.assert_array_equal(agent.act(obs[None], deterministic=True), other.act(obs[None], deterministic=True))
+    flat = obs.reshape(1, -1)
+    np.testing.assert_array_equal(agent.act(flat, deterministic=True), other.act(flat, deterministic=True))
 
 
 def _cfg(steps):
@@ -148,8 +165,8 @@ def test_pixel_encoder_modes_train_from_the_recipe_loop(pretrained, tmp_path, mo
     train = [l for l in lines if l["type"] == "train"]
     assert train[-1]["updates_per_s"] > 0 and np.isfinite(train[-1]["critic_loss"])
     assert (tmp_path / mode / "curve.png").exists()
-    agent, env, _ = rl.make_agent(cfg)
-    env.close()
+    agent, env, eval_env, _ = rl.make_agent(cfg)
+    env.close(), eval_env.close()
     agent.load(str(tmp_path / mode / "checkpoint-100.safetensors"))
     tensors = agent.state()
     saved = {n for n in tensors if "encoder" in n}
@@ -169,8 +186,8 @@ def test_an_encoder_of_another_plugin_trains_end_to_end(tmp_path):
                        sac=small)
     summary = rl.train(cfg, tmp_path / "pixel", quiet=True)
     assert summary["step"] == 100
-    agent, env, _ = rl.make_agent(cfg)
-    env.close()
+    agent, env, eval_env, _ = rl.make_agent(cfg)
+    env.close(), eval_env.close()
     agent.load(str(tmp_path / "pixel" / "checkpoint-100.safetensors"))
     tensors = agent.state()
     assert tensors["critic.encoder.fc.weight"].shape == (50, 32 * 9 * 9)  # CURL's 50-wide latent
@@ -186,16 +203,18 @@ def test_frozen_z_can_be_standardised(pretrained, tmp_path):
                        eval_every=100, eval_episodes=1, log_every=50, checkpoint_every=100,
                        z_norm_episodes=1, sac=small)
     rl.train(cfg, tmp_path / "norm", quiet=True)
-    agent, env, _ = rl.make_agent(cfg)
-    assert env.z_mean.shape == (16,) and np.all(env.z_std > 0)
-    env.close()
+    encoder = rl.load_encoder(cfg.encoder, 2)
+    raw_env = rl.frame_env(cfg, 2, encoder)  # z as the encoder gives it
+    mean, std = rl.z_statistics(raw_env, 1, 4)
+    assert mean.shape == (16,) and np.all(std > 0)
+    agent, env, eval_env, _ = rl.make_agent(cfg)
+    env.close(), eval_env.close()
     agent.load(str(tmp_path / "norm" / "checkpoint-100.safetensors"))
     z = agent.state()["replay.obs"][:, :16]
     # Standardised by the statistics of another (random-action) episode: of order one,
     # where the raw z of this encoder moves far less between scenes.
-    raw_env = rl.make_env(cfg, 2, rl.load_encoder(cfg.encoder, 2))
     rng = np.random.default_rng(0)
-    raw = [raw_env.reset(seed=5)] + [raw_env.step(rng.uniform(-1, 1, 4))[0] for _ in range(30)]
+    raw = [raw_env.reset(seed=5)[0]] + [raw_env.step(rng.uniform(-1, 1, 4))[0] for _ in range(30)]
     raw_env.close()
     assert 0.1 < z.std(0).mean() < 10 and z.std(0).mean() > 10 * np.std(raw, 0).mean(), (z.std(0), np.std(raw, 0))
 

@@ -425,7 +425,7 @@ impl PixelReplay {
             return Err(Error::invalid(
                 "pixel replay",
                 "next observation",
-                "not the observation shifted by one frame (stack frames as snerl.rl.FrameStack does)",
+                "not the observation shifted by one frame (stack frames as snerl.rl.stacked does)",
             ));
         }
         let continues = !self.last_next.is_empty()

@@ -116,7 +116,7 @@ impl ReplayBuffer {
         );
         assert!(
             obs[d..] == next_obs[..o - d],
-            "replay buffer: the next observation is not the observation shifted by one frame (stack frames as snerl.rl.FrameStack does)"
+            "replay buffer: the next observation is not the observation shifted by one frame (stack frames as snerl.rl.stacked does)"
         );
         let new_frame = &next_obs[o - d..];
         if self.len < self.capacity {

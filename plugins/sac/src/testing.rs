@@ -1,5 +1,5 @@
 //! Test support (not part of the API): a vector frame stack for the Rust tests that run
-//! episodes. The product stacks frames in the environment loop (`snerl.rl.FrameStack`), the
+//! episodes. The product stacks frames in the environment loop (`snerl.rl.stacked`, gymnasium's `FrameStackObservation`), the
 //! one implementation the agent is fed by.
 
 /// Stacks the last `k` frames of an episode.

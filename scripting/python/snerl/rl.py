@@ -12,6 +12,11 @@ Shared by ``snerl train-sac`` and ``recipes/train_sac.py``. A run directory hold
   written after the checkpoint it names, both atomically, so a crash at any point leaves a
   consistent pair; ``--resume`` continues from it and reproduces the uninterrupted run exactly.
 
+The environment is the registered gymnasium task ``snerl/TASK-v0`` (which repeats each action
+``action_repeat`` times) under gymnasium's wrappers: ``TransformObservation`` turns its
+observation into the frame the agent sees (:func:`frame_env`) and ``FrameStackObservation``
+stacks the frames (:func:`stacked`).
+
 Exactness: checkpoints are taken at episode boundaries, and training episode ``k`` is reset
 with seed ``seed * 1_000_003 + k``, so the environment needs no saved state. Evaluation uses
 its own environment and seeds, so it never disturbs training.
@@ -85,90 +90,79 @@ AGENTS = ("sac", "curl", "drqv2")
 DEFAULT_ACTION_REPEAT = {"sac": 1, "curl": 1, "drqv2": 2}
 
 
-class StateEnv:
-    """Meta-World with its state vector as the observation and no rendering (the ``state``
-    encoder needs no images). Same task resolution, randomness and action repeat as
-    :class:`snerl.envs.MultiViewMetaWorld`."""
+def frame_env(cfg: RunConfig, seed: int, encoder=None, z_stats=None):
+    """The run's environment, one frame per step: ``snerl/TASK-v0`` through gymnasium, its
+    observation turned by ``TransformObservation`` into the frame the agent sees:
 
-    def __init__(self, task: str, action_repeat: int, seed: int):
-        from snerl.envs import metaworld_env as mwe
+    * ``state``: Meta-World's state vector (the environment renders nothing);
+    * a frozen encoder: its z of the views, standardised by ``z_stats`` (mean, std) if given;
+    * ``reference`` / ``finetune`` / ``pixels``: the views and their poses, a Dict of ``rgb``
+      uint8 [V, H, W, 3] and ``cam_to_world`` [V, 4, 4], for agents that encode frames
+      themselves, at the encoder's size (CURL's ``frame_size``, DrQ-v2's ``image_size``).
 
-        self.task, self.env_id = mwe.resolve_task(task)
-        self._mw, _ = mwe.make_metaworld(self.task, self.env_id, seed)
-        self.action_repeat = action_repeat
-        self.action_dim = int(self._mw.action_space.shape[0])
-        self.frame_dim = int(self._mw.observation_space.shape[0])
+    The environment repeats each action (``action_repeat``); :func:`stacked` adds the frame
+    stack. Both are gymnasium's and the environment's own: the loop keeps no copy."""
+    import gymnasium
+    from gymnasium.wrappers import TransformObservation
 
-    def reset(self, seed: int) -> np.ndarray:
-        self._mw.seed(int(seed))
-        state, _ = self._mw.reset()
-        return np.asarray(state, dtype=np.float32)
+    from snerl.envs import env_id
 
-    def step(self, action):
-        from snerl.envs.metaworld_env import repeat_action
+    kw = {"action_repeat": action_repeat(cfg), "seed": seed, "disable_env_checker": True}
+    if cfg.encoder == "state":
+        env = gymnasium.make(env_id(cfg.task), pixels=False, **kw)
+        return TransformObservation(env, lambda o: o["state"], env.observation_space["state"])
+    if cfg.encoder != "pixels" and cfg.encoder_mode not in ENCODER_MODES:
+        raise InputError(f"encoder_mode: expected one of {ENCODER_MODES}, got {cfg.encoder_mode!r}")
+    if cfg.encoder == "pixels":
+        size = cfg.sac.get("image_size", [cfg.image_size, cfg.image_size])
+    else:
+        size = cfg.sac.get("frame_size") or encoder.image_size
+    env = gymnasium.make(env_id(cfg.task), cameras=cfg.cameras, image_size=tuple(size), **kw)
+    if cfg.encoder == "pixels" or cfg.encoder_mode != "frozen":
+        keys = ("rgb", "cam_to_world")
+        space = gymnasium.spaces.Dict({k: env.observation_space[k] for k in keys})
+        return TransformObservation(env, lambda o: {k: o[k] for k in keys}, space)
+    mean, std = z_stats if z_stats is not None else (None, None)
 
-        state, total, terminated, truncated, info = repeat_action(self._mw, action, self.action_repeat)
-        return np.asarray(state, dtype=np.float32), total, terminated, truncated, info
+    def encode(o):
+        z = encoder.encode(o["rgb"][None], o["cam_to_world"][None])[0]
+        return z if mean is None else ((z - mean) / std).astype(np.float32)
 
-    def close(self):
-        self._mw.close()
+    space = gymnasium.spaces.Box(-np.inf, np.inf, (encoder.latent_dim,), np.float32)
+    return TransformObservation(env, encode, space)
 
 
-class PixelEnv:
-    """Meta-World seen by the SNeRL cameras (:class:`snerl.envs.MultiViewMetaWorld`, at the
-    encoder's image size). A frame is z of the frozen ``encoder`` (``frame_dim`` wide) or,
-    when the agent trains its own encoder copies or its own encoder (``raw=True``; then
-    ``encoder`` may be None and ``frame_size`` is needed), the views themselves: (images
-    uint8 [V, H, W, 3], cam_to_world float32 [V, 4, 4])."""
+def stacked(env, k: int):
+    """``env`` with its last ``k`` frames as the observation, oldest first, an episode's first
+    frame repeated at its start (as the reference's ``FrameStack``): gymnasium's
+    ``FrameStackObservation``."""
+    from gymnasium.wrappers import FrameStackObservation
 
-    def __init__(self, task: str, action_repeat: int, seed: int, encoder, raw: bool, cameras=None,
-                 frame_size=None):
-        from snerl.envs import make_env as make_multiview
+    return FrameStackObservation(env, k, padding_type="reset")
 
-        # Agents that crop (CURL) see frames larger than the encoder's input.
-        h, w = frame_size or encoder.image_size
-        self._env = make_multiview(task, cameras=cameras, image_size=(h, w),
-                                   action_repeat=action_repeat, seed=seed)
-        self.encoder, self.raw = encoder, raw
-        self.z_mean, self.z_std = None, None
-        self.action_dim = int(self._env.action_space.shape[0])
-        self.frame_dim = encoder.latent_dim if encoder is not None else None
-        self.views = self._env.num_views
-        self.max_episode_steps = self._env.max_episode_steps
 
-    def _frame(self, obs):
-        if self.raw:
-            return obs["rgb"], obs["cam_to_world"]
-        z = self.encoder.encode(obs["rgb"][None], obs["cam_to_world"][None])[0]
-        if self.z_mean is not None:
-            z = ((z - self.z_mean) / self.z_std).astype(np.float32)
-        return z
+def takes_frames(env) -> bool:
+    """Whether the environment's frames are views and poses (not vectors)."""
+    import gymnasium
 
-    def z_statistics(self, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-        """Per-dimension mean and std of z over ``episodes`` episodes of uniformly random
-        actions (seeded), on this environment."""
-        rng = np.random.default_rng(seed)
-        zs = []
-        for i in range(episodes):
-            zs.append(self.reset(seed=seed * 1_000 + i))
-            while True:
-                z, _, terminated, truncated, _ = self.step(rng.uniform(-1, 1, self.action_dim))
-                zs.append(z)
-                if terminated or truncated:
-                    break
-        zs = np.stack(zs)
-        return zs.mean(0), np.maximum(zs.std(0), 1e-6)
+    return isinstance(env.observation_space, gymnasium.spaces.Dict)
 
-    def reset(self, seed: int):
-        obs, _ = self._env.reset(seed=int(seed))
-        return self._frame(obs)
 
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self._env.step(np.asarray(action, dtype=np.float32))
-        return self._frame(obs), reward, terminated, truncated, info
-
-    def close(self):
-        self._env.close()
+def z_statistics(env, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-dimension mean and std of the frames (z) of ``env`` over ``episodes`` episodes of
+    uniformly random actions (seeded)."""
+    rng = np.random.default_rng(seed)
+    zs = []
+    for i in range(episodes):
+        z, _ = env.reset(seed=seed * 1_000 + i)
+        zs.append(z)
+        while True:
+            z, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, env.action_space.shape[0]))
+            zs.append(z)
+            if terminated or truncated:
+                break
+    zs = np.stack(zs)
+    return zs.mean(0), np.maximum(zs.std(0), 1e-6)
 
 
 def load_encoder(name: str, seed: int, image_size: int = 128):
@@ -205,55 +199,6 @@ def check_agent(cfg: RunConfig) -> None:
                          "the frames (--agent drqv2 --encoder pixels), and only DrQ-v2 does")
 
 
-def make_env(cfg: RunConfig, seed: int, encoder=None):
-    """The training or evaluation environment of ``cfg.encoder`` (``encoder``: the loaded
-    pixel encoder, unless the state is observed)."""
-    repeat = action_repeat(cfg)
-    if cfg.encoder == "state":
-        return StateEnv(cfg.task, repeat, seed)
-    if cfg.encoder == "pixels":
-        size = cfg.sac.get("image_size", [cfg.image_size, cfg.image_size])
-        return PixelEnv(cfg.task, repeat, seed, None, raw=True, cameras=cfg.cameras, frame_size=size)
-    if cfg.encoder_mode not in ENCODER_MODES:
-        raise InputError(f"encoder_mode: expected one of {ENCODER_MODES}, got {cfg.encoder_mode!r}")
-    return PixelEnv(cfg.task, repeat, seed, encoder, raw=cfg.encoder_mode != "frozen", cameras=cfg.cameras,
-                    frame_size=cfg.sac.get("frame_size"))
-
-
-class FrameStack:
-    """The last ``k`` frames of an episode, oldest first; ``reset(frame)`` fills every slot
-    with the first frame (as the reference's ``FrameStack`` wrapper), ``push(frame)`` drops
-    the oldest. A frame is a vector [frame_dim] (stacked: [k * frame_dim]) or a pair
-    (images uint8 [V, H, W, 3], poses float32 [V, 4, 4]) (stacked: images [k, V, H, W, 3],
-    poses [k, V, 4, 4])."""
-
-    def __init__(self, k: int, frame_dim: int | None = None):
-        if k < 1 or (frame_dim is not None and frame_dim < 1):
-            raise InputError(f"FrameStack: expected k >= 1 and frame_dim >= 1, got {k} and {frame_dim}")
-        self.k, self.frame_dim = k, frame_dim
-
-    def _check(self, frame):
-        if self.frame_dim is not None and np.shape(frame) != (self.frame_dim,):
-            raise InputError(f"FrameStack: frame of shape {np.shape(frame)}, expected ({self.frame_dim},)")
-
-    def reset(self, frame):
-        self._check(frame)
-        parts = frame if isinstance(frame, tuple) else (frame,)
-        self.stacked = tuple(np.repeat(np.asarray(p)[None], self.k, axis=0) for p in parts)
-        return self.observation()
-
-    def push(self, frame):
-        self._check(frame)
-        parts = frame if isinstance(frame, tuple) else (frame,)
-        self.stacked = tuple(np.concatenate([s[1:], np.asarray(p)[None]]) for s, p in zip(self.stacked, parts))
-        return self.observation()
-
-    def observation(self):
-        if len(self.stacked) == 1:
-            return np.ascontiguousarray(self.stacked[0].reshape(-1), dtype=np.float32)
-        return self.stacked
-
-
 def make_sac(config: dict, encoder=None, name: str = "sac"):
     """Agent ``name`` (``sac`` or ``curl``) of the ``snerl-sac`` plugin
     (:class:`snerl._snerl.Agent`) from ``SacConfig`` fields; ``encoder`` (a
@@ -266,57 +211,60 @@ def make_sac(config: dict, encoder=None, name: str = "sac"):
 
 
 class AgentIO:
-    """How the loop talks to the agent: stacked vectors (``act`` / ``observe``) or stacked
-    frames (``act_frames`` / ``observe_frames``)."""
+    """How the loop talks to the agent about a stacked observation: vectors [k, D] (``act``
+    / ``observe`` on the flattened stack) or frames (``act_frames`` / ``observe_frames`` on
+    the stacked views and poses)."""
 
-    def __init__(self, agent, env, frame_stack: int):
-        self.agent, self.k = agent, frame_stack
-        self.frames = isinstance(env, PixelEnv) and env.raw
-        self.frame_dim = env.frame_dim
-
-    def stack(self) -> FrameStack:
-        return FrameStack(self.k, None if self.frames else self.frame_dim)
+    def __init__(self, agent, frames: bool):
+        self.agent, self.frames = agent, frames
 
     def act(self, obs, deterministic: bool = False):
         if self.frames:
-            return self.agent.act_frames(obs[0][None], obs[1][None], deterministic=deterministic)[0]
-        return self.agent.act(obs[None], deterministic=deterministic)[0]
+            return self.agent.act_frames(obs["rgb"][None], obs["cam_to_world"][None], deterministic=deterministic)[0]
+        return self.agent.act(_flat(obs)[None], deterministic=deterministic)[0]
 
     def observe(self, obs, action, reward, next_obs, terminal: bool) -> None:
         if self.frames:
-            self.agent.observe_frames(obs[0], obs[1], action, reward, next_obs[0], next_obs[1], terminal)
+            self.agent.observe_frames(obs["rgb"], obs["cam_to_world"], action, reward, next_obs["rgb"],
+                                      next_obs["cam_to_world"], terminal)
         else:
-            self.agent.observe(obs, action, reward, next_obs, terminal)
+            self.agent.observe(_flat(obs), action, reward, _flat(next_obs), terminal)
 
 
-def sac_config(cfg: RunConfig, env) -> dict:
-    """The agent's config for this run: the problem's widths, the run's seed, the encoder
-    mode (SacConfig) or the frames (DrqV2Config), overrides."""
+def _flat(obs) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(obs, dtype=np.float32).reshape(-1))
+
+
+def sac_config(cfg: RunConfig, env, encoder=None) -> dict:
+    """The agent's config for this run (``env``: the run's :func:`frame_env`, ``encoder``
+    the pixel encoder): the problem's widths, the run's seed, the encoder mode (SacConfig) or
+    the frames (DrqV2Config), overrides."""
+    base = env.unwrapped
+    action_dim = int(env.action_space.shape[0])
     if cfg.agent == "drqv2":
-        return {"action_dim": env.action_dim, "seed": cfg.seed, "views": env.views,
-                "image_size": [cfg.image_size, cfg.image_size], "min_episode_steps": env.max_episode_steps,
+        return {"action_dim": action_dim, "seed": cfg.seed, "views": base.num_views,
+                "image_size": [cfg.image_size, cfg.image_size], "min_episode_steps": base.max_episode_steps,
                 "action_repeat": action_repeat(cfg), **cfg.sac}
-    extra = {}
-    if isinstance(env, PixelEnv) and env.raw:
+    if takes_frames(env):
         # Every episode runs to the time limit (Meta-World never terminates), so the frame
         # buffer needs only one extra frame slot per episode.
-        extra = {"encoder_mode": cfg.encoder_mode, "views": env.views,
-                 "min_episode_steps": env.max_episode_steps}
-    return {"frame_dim": env.frame_dim, "action_dim": env.action_dim, "seed": cfg.seed, **extra, **cfg.sac}
+        extra = {"encoder_mode": cfg.encoder_mode, "views": base.num_views,
+                 "min_episode_steps": base.max_episode_steps}
+        frame_dim = encoder.latent_dim
+    else:
+        extra, frame_dim = {}, int(env.observation_space.shape[0])
+    return {"frame_dim": frame_dim, "action_dim": action_dim, "seed": cfg.seed, **extra, **cfg.sac}
 
 
 def evaluate(io: AgentIO, cfg: RunConfig, env) -> dict:
-    """Deterministic episodes: success rate (Meta-World's ``success`` at the episode's last
-    step, as the reference's evaluation) and mean return."""
+    """Deterministic episodes on the stacked ``env``: success rate (Meta-World's ``success``
+    at the episode's last step, as the reference's evaluation) and mean return."""
     returns, successes = [], []
     for i in range(cfg.eval_episodes):
-        fs = io.stack()
-        obs = fs.reset(env.reset(seed=10**9 + cfg.seed * 1_000 + i))
+        obs, _ = env.reset(seed=10**9 + cfg.seed * 1_000 + i)
         ret, info = 0.0, {}
         while True:
-            action = io.act(obs, deterministic=True)
-            frame, reward, terminated, truncated, info = env.step(action)
-            obs = fs.push(frame)
+            obs, reward, terminated, truncated, info = env.step(io.act(obs, deterministic=True))
             ret += reward
             if terminated or truncated:
                 break
@@ -349,18 +297,23 @@ def plot_curve(log_path: Path, png_path: Path, title: str) -> None:
 
 
 def make_agent(cfg: RunConfig):
-    """A fresh agent for ``cfg``, its training environment and the pixel encoder (None for
-    ``state``)."""
+    """A fresh agent for ``cfg``, its training and evaluation environments (stacked) and the
+    pixel encoder (None for ``state`` and ``pixels``)."""
     check_agent(cfg)
     encoder = None if cfg.encoder in ("state", "pixels") else load_encoder(cfg.encoder, cfg.seed, cfg.image_size)
-    env = make_env(cfg, cfg.seed, encoder)
-    if cfg.z_norm_episodes > 0 and isinstance(env, PixelEnv) and not env.raw:
-        stats_env = make_env(cfg, cfg.seed + 2, encoder)
-        env.z_mean, env.z_std = stats_env.z_statistics(cfg.z_norm_episodes, cfg.seed + 2)
+    stats = None
+    env = frame_env(cfg, cfg.seed, encoder)
+    if cfg.z_norm_episodes > 0 and encoder is not None and not takes_frames(env):
+        stats_env = frame_env(cfg, cfg.seed + 2, encoder)
+        stats = z_statistics(stats_env, cfg.z_norm_episodes, cfg.seed + 2)
         stats_env.close()
-    config = sac_config(cfg, env)
+        env.close()
+        env = frame_env(cfg, cfg.seed, encoder, stats)
+    config = sac_config(cfg, env, encoder)
     agent = make_sac(config, encoder if config.get("encoder_mode", "none") != "none" else None, name=cfg.agent)
-    return agent, env, encoder
+    k = json.loads(agent.config_json)["frame_stack"]
+    eval_env = frame_env(cfg, cfg.seed + 1, encoder, stats)
+    return agent, stacked(env, k), stacked(eval_env, k), encoder
 
 
 def exploration(agent) -> dict:
@@ -386,11 +339,8 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
     """Runs (or resumes) SAC training; returns the final summary (last evaluation, rates)."""
     out.mkdir(parents=True, exist_ok=True)
     log_path, run_path = out / "log.jsonl", out / "run.json"
-    agent, env, encoder = make_agent(cfg)
-    eval_env = make_env(cfg, cfg.seed + 1, encoder)
-    if isinstance(env, PixelEnv):
-        eval_env.z_mean, eval_env.z_std = env.z_mean, env.z_std
-    io = AgentIO(agent, env, json.loads(agent.config_json)["frame_stack"])
+    agent, env, eval_env, encoder = make_agent(cfg)
+    io = AgentIO(agent, takes_frames(env))
     replay = agent.info.get("replay") or {}
     if replay and not quiet:
         cache = " with cached convolution features" if replay["conv_cache"] else ""
@@ -451,16 +401,14 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
         if _due(step, cfg.checkpoint_every, state["last_checkpoint"]) and step > 0:
             checkpoint()
 
-        fs = io.stack()
-        obs = fs.reset(env.reset(seed=cfg.seed * 1_000_003 + state["episode"]))
+        obs, _ = env.reset(seed=cfg.seed * 1_000_003 + state["episode"])
         while True:
             action = io.act(obs)
             for _ in range(agent.updates_due()):
                 for key, v in agent.update().items():
                     window["metrics"].setdefault(key, []).append(v)
                 window["updates"] += 1
-            frame, reward, terminated, truncated, info = env.step(action)
-            next_obs = fs.push(frame)
+            next_obs, reward, terminated, truncated, info = env.step(action)
             # A time limit is not a terminal state: the critic bootstraps through it (as the reference).
             io.observe(obs, action, reward, next_obs, terminated)
             obs, step = next_obs, step + 1

@@ -963,7 +963,7 @@ impl Agent for SacAgent {
                     return Err(Error::invalid(
                         "sac observe",
                         "next_observation",
-                        "not the observation shifted by one frame (stack frames as snerl.rl.FrameStack does)",
+                        "not the observation shifted by one frame (stack frames as snerl.rl.stacked does)",
                     ));
                 }
                 r.add(obs, t.action, t.reward, next, t.terminal);

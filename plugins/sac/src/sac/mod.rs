@@ -22,7 +22,7 @@
 //!    observations ([`curl`]).
 //!
 //! Observations are vectors: Meta-World's state, or an encoder's z computed once per step
-//! (the `frozen` encoder mode), stacked over `frame_stack` frames by the environment loop (`snerl.rl.FrameStack`). See
+//! (the `frozen` encoder mode), stacked over `frame_stack` frames by the environment loop (`snerl.rl.stacked`: gymnasium's `FrameStackObservation`). See
 //! docs/sac.md for the encoder modes.
 //!
 //! Randomness: the core's [`Rng`] exposes no state to save, so every random draw comes from a

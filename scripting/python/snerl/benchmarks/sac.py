@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import time
 
+import gymnasium
 import numpy as np
 
 NAME = "sac"
@@ -34,35 +35,47 @@ def _agent(frame_dim: int, action_dim: int, overrides: dict, encoder=None, mode:
     return make_sac(cfg, encoder)
 
 
-def _fill_frames(agent, n: int, views: int, size: int, rng) -> None:
-    """n transitions of random frames (one episode, stacked consistently)."""
-    from snerl.rl import FrameStack
+class _RandomFrames(gymnasium.Env):
+    """A stand-in environment whose every frame is random (a vector of ``frame_dim``, or
+    ``views`` views of ``size`` px and their poses), so that the agents' buffers fill through
+    the training loop's own frame stack (:func:`snerl.rl.stacked`)."""
+
+    action_space = gymnasium.spaces.Box(-1, 1, (4,), np.float32)
+
+    def __init__(self, rng, frame_dim: int | None = None, views: int = 0, size: int = 0):
+        self.rng, self.frame_dim, self.views, self.size = rng, frame_dim, views, size
+        if frame_dim is not None:
+            self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (frame_dim,), np.float32)
+        else:
+            self.observation_space = gymnasium.spaces.Dict({
+                "rgb": gymnasium.spaces.Box(0, 255, (views, size, size, 3), np.uint8),
+                "cam_to_world": gymnasium.spaces.Box(-np.inf, np.inf, (views, 4, 4), np.float32)})
+
+    def _frame(self):
+        if self.frame_dim is not None:
+            return self.rng.standard_normal(self.frame_dim).astype(np.float32)
+        return {"rgb": self.rng.integers(0, 256, (self.views, self.size, self.size, 3), dtype=np.uint8),
+                "cam_to_world": np.tile(np.eye(4, dtype=np.float32), (self.views, 1, 1))}
+
+    def reset(self, *, seed=None, options=None):
+        return self._frame(), {}
+
+    def step(self, action):
+        return self._frame(), float(self.rng.standard_normal()), False, False, {}
+
+
+def _fill(agent, n: int, rng, frame_dim: int | None = None, views: int = 0, size: int = 0) -> None:
+    """n transitions of random frames (vectors of ``frame_dim``, else ``views`` views of
+    ``size`` px), stacked as the training loop stacks them, and random actions."""
+    from snerl.rl import AgentIO, stacked
 
     cfg = json.loads(agent.config_json)
-    pose = np.tile(np.eye(4, dtype=np.float32), (views, 1, 1))
-
-    def frame():
-        return rng.integers(0, 256, (views, size, size, 3), dtype=np.uint8), pose
-
-    fs = FrameStack(cfg["frame_stack"])
-    images, poses = fs.reset(frame())
+    env = stacked(_RandomFrames(rng, frame_dim, views, size), cfg["frame_stack"])
+    io = AgentIO(agent, frame_dim is None)
+    obs, _ = env.reset()
     for _ in range(n):
-        nxt_images, nxt_poses = fs.push(frame())
-        agent.observe_frames(images, poses, rng.uniform(-1, 1, cfg["action_dim"]).astype(np.float32),
-                             float(rng.standard_normal()), nxt_images, nxt_poses, False)
-        images, poses = nxt_images, nxt_poses
-
-
-def _fill(agent, frame_dim: int, n: int, rng) -> None:
-    """n transitions of random frames (stacked consistently) and actions."""
-    from snerl.rl import FrameStack
-
-    cfg = json.loads(agent.config_json)
-    fs = FrameStack(cfg["frame_stack"], frame_dim)
-    obs = fs.reset(rng.standard_normal(frame_dim).astype(np.float32))
-    for _ in range(n):
-        nxt = fs.push(rng.standard_normal(frame_dim).astype(np.float32))
-        agent.observe(obs, rng.uniform(-1, 1, cfg["action_dim"]).astype(np.float32), float(rng.standard_normal()), nxt, False)
+        nxt, reward, *_ = env.step(None)
+        io.observe(obs, rng.uniform(-1, 1, cfg["action_dim"]).astype(np.float32), reward, nxt, False)
         obs = nxt
 
 
@@ -80,7 +93,7 @@ def run(args) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from snerl import _snerl
     from snerl.envs import make_env
-    from snerl.rl import StateEnv
+    from snerl.rl import RunConfig, frame_env
 
     overrides = json.loads(args.sac)
     rng = np.random.default_rng(0)
@@ -96,7 +109,7 @@ def run(args) -> int:
     env = make_env(args.task, image_size=args.image_size, action_repeat=repeat, seed=0)
     views = env.num_views
     zagent = _agent(d, 4, overrides)
-    _fill(zagent, d, 1, rng)  # leaves the initial random steps: act runs the actor
+    _fill(zagent, 1, rng, frame_dim=d)  # leaves the initial random steps: act runs the actor
 
     def steps_per_s(encode: bool) -> float:
         env.reset(seed=0)
@@ -114,9 +127,9 @@ def run(args) -> int:
     rendered, frozen = steps_per_s(False), steps_per_s(True)
     env.close()
 
-    senv = StateEnv(args.task, repeat, 0)
-    s = np.zeros(k * senv.frame_dim, np.float32)
-    _fill(agent, 39, 1, rng)
+    senv = frame_env(RunConfig(task=args.task, encoder="state", sac={"action_repeat": repeat}), 0)
+    s = np.zeros(k * senv.observation_space.shape[0], np.float32)
+    _fill(agent, 1, rng, frame_dim=39)
     senv.reset(seed=0)
     t = time.perf_counter()
     for i in range(args.env_steps):
@@ -134,8 +147,8 @@ def run(args) -> int:
         print(f"  {label:44s} {rate:8.1f}")
 
     n_fill = max(cfg["batch_size"], 1000)
-    _fill(agent, 39, n_fill, rng)
-    _fill(zagent, d, n_fill, rng)
+    _fill(agent, n_fill, rng, frame_dim=39)
+    _fill(zagent, n_fill, rng, frame_dim=d)
     rows = [(f"state      obs {k}x39 = {k * 39}", _updates_per_s(agent, args.updates)),
             (f"frozen     obs {k}x{d} = {k * d} (z stored)", _updates_per_s(zagent, args.updates))]
     # Pixel modes: a small buffer is enough to time updates; the memory of the paper's
@@ -146,7 +159,7 @@ def run(args) -> int:
     memory = {}
     for mode, cache in (("reference", "none"), ("reference", "f32"), ("reference", "f16"), ("finetune", "none")):
         pagent = _agent(d, 4, {**pixel, "conv_cache": cache}, encoder, mode)
-        _fill_frames(pagent, cfg["batch_size"] + 1, views, args.image_size, rng)
+        _fill(pagent, cfg["batch_size"] + 1, rng, views=views, size=args.image_size)
         memory[(mode, cache)] = pagent.info["replay"]["bytes_per_frame"]
         label = f"{mode:10s} frames {k}x{views}x{args.image_size}px" + (f", {cache} conv cache" if cache != "none" else "")
         rows.append((label, _updates_per_s(pagent, args.pixel_updates)))

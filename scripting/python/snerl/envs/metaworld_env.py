@@ -140,9 +140,8 @@ class MultiViewMetaWorld(gym.Env):
         self.near, self.far = _near_far(self.cameras, near, far)
         self.classes, self._geom_class = build_class_map(model, self.task)
         self.num_views = len(self.cameras)
-        self._renderer = MultiViewRenderer(model, self.num_views, self.height, self.width,
-                                           self.near, self.far,
-                                           skybox=not self.white_background)
+        # Made on first use: an environment without pixels may never render.
+        self._renderer: MultiViewRenderer | None = None
         self._lut_key, self._lut = None, None
         self._centre = np.zeros(3)
         self.action_space = self._mw.action_space
@@ -177,7 +176,8 @@ class MultiViewMetaWorld(gym.Env):
         return np.ascontiguousarray(np.concatenate(list(views), axis=1))
 
     def close(self):
-        self._renderer.close()
+        if self._renderer is not None:
+            self._renderer.close()
         self._mw.close()
 
     # -- properties ------------------------------------------------------------------------
@@ -239,6 +239,9 @@ class MultiViewMetaWorld(gym.Env):
         return upright(pose)[0], float(model.cam_fovy[cid])
 
     def _render_views(self):
+        if self._renderer is None:
+            self._renderer = MultiViewRenderer(self._mw.model, self.num_views, self.height, self.width,
+                                               self.near, self.far, skybox=not self.white_background)
         poses, fovys = self.camera_poses()
         rgb, seg = self._renderer.render(self._mw.data, poses, fovys)
         semantic = self._class_lut()[seg]
