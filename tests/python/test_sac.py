@@ -283,3 +283,18 @@ def test_drqv2_and_pixels_go_together(encoder, agent, tmp_path):
     cfg = rl.RunConfig(task="window-open", encoder=encoder, agent=agent, steps=5)
     with pytest.raises(ValueError, match="--agent drqv2 --encoder pixels"):
         rl.train(cfg, tmp_path / "run", quiet=True)
+
+
+def test_the_sac_benchmark_runs_every_mode_and_drqv2(capsys):
+    """``snerl bench sac`` at toy sizes: every row is printed with a positive rate."""
+    from snerl.cli import main
+
+    assert main(["bench", "sac", "--image-size", "24", "--env-steps", "5", "--updates", "2", "--pixel-updates", "1",
+                 "--sac", json.dumps({"hidden": [16, 16], "batch_size": 8}),
+                 "--drqv2", json.dumps({"hidden": [16, 16], "batch_size": 8, "feature_dim": 8, "filters": 4,
+                                        "replay_capacity": 40})]) == 0
+    out = capsys.readouterr().out
+    rows = [line.split() for line in out.splitlines() if line.startswith("  ") and line.split()[0] in
+            ("state", "frozen", "reference", "finetune", "drqv2")]
+    assert {r[0] for r in rows} == {"state", "frozen", "reference", "finetune", "drqv2"}, out
+    assert all(float(r[-1]) > 0 for r in rows), out

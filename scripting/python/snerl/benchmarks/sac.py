@@ -1,7 +1,7 @@
 """``snerl bench sac``: SAC throughput: env steps/s (with and without rendering, with the
 frozen encoder's z) and updates/s of the Rust agent for every encoder mode: ``state``,
 ``frozen`` (z stored), ``reference`` and ``finetune`` (frames stored, the agent's encoder
-copies run in every update). Paper sizes by default: hidden 1024, batch 128, 3 views of
+copies run in every update), and DrQ-v2's update (the end-to-end baseline). Paper sizes by default: hidden 1024, batch 128, 3 views of
 128 px, the paper's encoder (randomly initialised: the weights do not change the cost)."""
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--pixel-updates", type=int, default=3,
                         help="timed updates of the reference and finetune modes (seconds each at paper sizes)")
     parser.add_argument("--sac", default="{}", help="SacConfig overrides as JSON (default: the paper's)")
+    parser.add_argument("--drqv2", default='{"replay_capacity": 1000}',
+                        help="DrqV2Config overrides as JSON (default: DrQ-v2's, a small replay)")
 
 
 def _agent(frame_dim: int, action_dim: int, overrides: dict, encoder=None, mode: str = "none"):
@@ -164,11 +166,27 @@ def run(args) -> int:
         label = f"{mode:10s} frames {k}x{views}x{args.image_size}px" + (f", {cache} conv cache" if cache != "none" else "")
         rows.append((label, _updates_per_s(pagent, args.pixel_updates)))
         del pagent
-    print("updates/s (critic every update, actor + temperature + targets every 2nd):")
+    rows.append(_drqv2_row(args, rng))
+    print("updates/s (SAC: critic every update, actor + temperature + targets every 2nd; DrQ-v2: all every update):")
     for label, rate in rows:
         print(f"  {label:56s} {rate:8.2f}")
     _print_replay_memory(memory, d, encoder, {**pixel, "replay_capacity": cfg["replay_capacity"]})
     return 0
+
+
+def _drqv2_row(args, rng) -> tuple[str, float]:
+    """DrQ-v2 at its own defaults (batch 256, frame stack 3, one view, its encoder, hidden
+    1024) on frames of ``--image-size``: the end-to-end baseline's update."""
+    from snerl.rl import make_sac
+
+    overrides = json.loads(args.drqv2)
+    size = args.image_size
+    agent = make_sac({"action_dim": 4, "image_size": [size, size], "seed_steps": 0, **overrides}, name="drqv2")
+    cfg = json.loads(agent.config_json)
+    # Enough transitions for an n-step window at every sampled start.
+    _fill(agent, cfg["batch_size"] + cfg["n_step"], rng, views=cfg["views"], size=size)
+    label = f"drqv2      frames {cfg['frame_stack']}x{cfg['views']}x{size}px, batch {cfg['batch_size']}"
+    return label, _updates_per_s(agent, args.pixel_updates)
 
 
 def _print_replay_memory(bytes_per_frame: dict, d: int, encoder, config: dict) -> None:
