@@ -19,6 +19,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
+use crate::agent_meta::{AgentFormat, Counters};
 use crate::pixel_replay::push_chw;
 use crate::replay_memory::{check_replay_memory, ReplaySize};
 use crate::sac::networks::minimum;
@@ -36,7 +37,12 @@ use super::shift;
 const STREAM_INIT: u64 = 1;
 const STREAM_ACT: u64 = 2;
 const STREAM_UPDATE: u64 = 3;
-const FORMAT: &str = "snerl-drqv2-v1";
+/// What identifies a DrQ-v2 checkpoint.
+const FORMAT: AgentFormat = AgentFormat {
+    format: "snerl-drqv2-v1",
+    prefix: "drqv2",
+    name: "DrQ-v2",
+};
 
 /// Actions are kept this far inside [-1, 1] (DrQ-v2's `TruncatedNormal` clamp).
 const ACTION_EPS: f32 = 1e-6;
@@ -122,6 +128,15 @@ impl DrqV2Agent {
 
     fn rng(&self, stream: u64, counter: u64) -> Rng {
         Rng::new(self.config.seed).fork(stream).fork(counter)
+    }
+
+    /// The random streams' counters (what a checkpoint saves of the random state).
+    fn counters(&self) -> Counters {
+        Counters {
+            acts: self.acts,
+            updates: self.updates,
+            observed: self.observed,
+        }
     }
 
     /// The exploration noise's standard deviation now.
@@ -337,11 +352,7 @@ impl DrqV2Agent {
         tensors.extend(self.critic_opt.state_tensors("optim.critic."));
         let (replay, bytes, mut meta) = self.replay.state("replay.");
         tensors.extend(replay);
-        meta.insert("format".into(), FORMAT.into());
-        meta.insert("drqv2.config".into(), self.config.to_json());
-        meta.insert("drqv2.acts".into(), self.acts.to_string());
-        meta.insert("drqv2.updates".into(), self.updates.to_string());
-        meta.insert("drqv2.observed".into(), self.observed.to_string());
+        FORMAT.write(&mut meta, &self.config, self.counters());
         (tensors, bytes, meta)
     }
 }
@@ -446,43 +457,7 @@ impl Agent for DrqV2Agent {
 
     fn load(&mut self, path: &Path) -> Result<()> {
         let ck = Checkpoint::load(path)?;
-        let meta = ck.metadata();
-        let get = |key: &str| {
-            meta.get(key).ok_or_else(|| {
-                Error::invalid(
-                    path,
-                    key,
-                    "missing metadata (not a snerl DrQ-v2 checkpoint?)",
-                )
-            })
-        };
-        let format = get("format")?;
-        if format != FORMAT {
-            return Err(Error::invalid(
-                path,
-                "format",
-                format!("{format:?}, expected {FORMAT:?}"),
-            ));
-        }
-        let saved = DrqV2Config::from_json(get("drqv2.config")?, &path.display().to_string())?;
-        if saved != self.config {
-            return Err(Error::invalid(
-                path,
-                "drqv2.config",
-                format!("{}, this agent {}", saved.to_json(), self.config.to_json()),
-            ));
-        }
-        let counter = |key: &str| -> Result<u64> {
-            let v = get(key)?;
-            v.parse().map_err(|_| {
-                Error::invalid(path, key, format!("{v:?} is not a non-negative integer"))
-            })
-        };
-        let (acts, updates, observed) = (
-            counter("drqv2.acts")?,
-            counter("drqv2.updates")?,
-            counter("drqv2.observed")?,
-        );
+        let counters = FORMAT.read(&ck, path, &self.config)?;
         ck.load_params(&self.all_params())?;
         self.encoder_opt
             .load_state("optim.encoder.", |n| ck.get(n), path)?;
@@ -491,7 +466,11 @@ impl Agent for DrqV2Agent {
         self.critic_opt
             .load_state("optim.critic.", |n| ck.get(n), path)?;
         self.replay.load_state("replay.", &ck)?;
-        (self.acts, self.updates, self.observed) = (acts, updates, observed);
+        Counters {
+            acts: self.acts,
+            updates: self.updates,
+            observed: self.observed,
+        } = counters;
         Ok(())
     }
 }

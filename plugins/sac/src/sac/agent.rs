@@ -11,6 +11,7 @@ use snerl_core::optim::{polyak, Adam, AdamConfig};
 use snerl_core::{Error, Graph, Param, Result, Rng, Tensor, Var};
 
 use super::curl::Curl;
+use crate::agent_meta::{AgentFormat, Counters};
 use crate::crop::{self, Crops};
 use crate::encoders::{self, EncoderMode, Encoders, Reader};
 use crate::pixel_replay::{self, ConvBatch, FrameShape, PixelBatch, PixelReplay};
@@ -27,6 +28,13 @@ const STREAM_ACT: u64 = 2;
 const STREAM_UPDATE: u64 = 3;
 const STREAM_CROP: u64 = 4;
 const STREAM_CURL_INIT: u64 = 5;
+
+/// What identifies a SAC checkpoint.
+const FORMAT: AgentFormat = AgentFormat {
+    format: "snerl-sac-v1",
+    prefix: "sac",
+    name: "SAC",
+};
 
 /// Where the agent keeps its transitions.
 #[derive(Clone, Debug)]
@@ -257,6 +265,15 @@ impl SacAgent {
             updates: 0,
             observed: 0,
         })
+    }
+
+    /// The random streams' counters (what a checkpoint saves of the random state).
+    fn counters(&self) -> Counters {
+        Counters {
+            acts: self.acts,
+            updates: self.updates,
+            observed: self.observed,
+        }
     }
 
     /// The generator of `stream` at `counter`.
@@ -777,14 +794,7 @@ impl SacAgent {
             }
         };
         tensors.extend(replay);
-        meta.insert("format".into(), "snerl-sac-v1".into());
-        meta.insert(
-            "sac.config".into(),
-            serde_json::to_string(&self.config).expect("config serialises"),
-        );
-        meta.insert("sac.acts".into(), self.acts.to_string());
-        meta.insert("sac.updates".into(), self.updates.to_string());
-        meta.insert("sac.observed".into(), self.observed.to_string());
+        FORMAT.write(&mut meta, &self.config, self.counters());
         (tensors, meta, bytes)
     }
 
@@ -1072,51 +1082,7 @@ impl Agent for SacAgent {
 
     fn load(&mut self, path: &Path) -> Result<()> {
         let ck = Checkpoint::load(path)?;
-        let meta = ck.metadata();
-        let get = |key: &str| {
-            meta.get(key).ok_or_else(|| {
-                Error::invalid(path, key, "missing metadata (not a snerl SAC checkpoint?)")
-            })
-        };
-        let format = get("format")?;
-        if format != "snerl-sac-v1" {
-            return Err(Error::invalid(
-                path,
-                "format",
-                format!("{format:?}, expected \"snerl-sac-v1\""),
-            ));
-        }
-        let saved: SacConfig = serde_json::from_str(get("sac.config")?)
-            .map_err(|e| Error::invalid(path, "sac.config", e.to_string()))?;
-        if saved != self.config {
-            // Name the first differing field: resuming under other settings is not a resume.
-            let (s, c) = (
-                serde_json::to_value(&saved).unwrap(),
-                serde_json::to_value(&self.config).unwrap(),
-            );
-            let field = c
-                .as_object()
-                .unwrap()
-                .iter()
-                .find(|(k, v)| s.get(k.as_str()) != Some(v))
-                .map(|(k, v)| format!("{k}: checkpoint has {}, this agent {v}", s[k.as_str()]));
-            return Err(Error::invalid(
-                path,
-                "sac.config",
-                field.unwrap_or_else(|| "differs".into()),
-            ));
-        }
-        let counter = |key: &str| -> Result<u64> {
-            let v = get(key)?;
-            v.parse().map_err(|_| {
-                Error::invalid(path, key, format!("{v:?} is not a non-negative integer"))
-            })
-        };
-        let (acts, updates, observed) = (
-            counter("sac.acts")?,
-            counter("sac.updates")?,
-            counter("sac.observed")?,
-        );
+        let counters = FORMAT.read(&ck, path, &self.config)?;
         self.load_weights(&ck)?;
         self.actor_opt
             .load_state("optim.actor.", |n| ck.get(n), path)?;
@@ -1133,7 +1099,11 @@ impl Agent for SacAgent {
             Replay::Vectors(r) => r.load_state("replay.", &ck)?,
             Replay::Frames(r) => r.load_state("replay.", &ck)?,
         }
-        (self.acts, self.updates, self.observed) = (acts, updates, observed);
+        Counters {
+            acts: self.acts,
+            updates: self.updates,
+            observed: self.observed,
+        } = counters;
         Ok(())
     }
 }

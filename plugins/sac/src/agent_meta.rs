@@ -1,0 +1,102 @@
+//! The metadata every agent checkpoint of this plugin holds besides its tensors: its format,
+//! its config (a resume under other settings is refused, naming the first setting that
+//! differs) and the counters of its random streams.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use snerl_core::checkpoint::Checkpoint;
+use snerl_core::{Error, Result};
+
+/// How many draws each random stream has made: `act` calls that drew, updates, transitions
+/// observed. Saving them saves the random state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Counters {
+    pub acts: u64,
+    pub updates: u64,
+    pub observed: u64,
+}
+
+/// One agent's checkpoint identity: its `format` string, the prefix of its metadata keys
+/// (`sac` -> `sac.config`, `sac.acts`, ...) and its name in errors.
+#[derive(Clone, Copy, Debug)]
+pub struct AgentFormat {
+    pub format: &'static str,
+    pub prefix: &'static str,
+    pub name: &'static str,
+}
+
+impl AgentFormat {
+    /// Adds the format, `config` and `counters` to a checkpoint's metadata.
+    pub fn write<C: Serialize>(
+        &self,
+        meta: &mut HashMap<String, String>,
+        config: &C,
+        counters: Counters,
+    ) {
+        let p = self.prefix;
+        meta.insert("format".into(), self.format.into());
+        meta.insert(
+            format!("{p}.config"),
+            serde_json::to_string(config).expect("a config serialises"),
+        );
+        meta.insert(format!("{p}.acts"), counters.acts.to_string());
+        meta.insert(format!("{p}.updates"), counters.updates.to_string());
+        meta.insert(format!("{p}.observed"), counters.observed.to_string());
+    }
+
+    /// The counters of the checkpoint at `path`, after checking its format and that its
+    /// config is `config`; errors name the file and the key.
+    pub fn read<C>(&self, ck: &Checkpoint, path: &Path, config: &C) -> Result<Counters>
+    where
+        C: Serialize + DeserializeOwned + PartialEq,
+    {
+        let (p, meta) = (self.prefix, ck.metadata());
+        let get = |key: &str| {
+            let missing = format!("missing metadata (not a snerl {} checkpoint?)", self.name);
+            meta.get(key)
+                .ok_or_else(|| Error::invalid(path, key, missing))
+        };
+        let format = get("format")?;
+        if format != self.format {
+            return Err(Error::invalid(
+                path,
+                "format",
+                format!("{format:?}, expected {:?}", self.format),
+            ));
+        }
+        let key = format!("{p}.config");
+        let saved: C = serde_json::from_str(get(&key)?)
+            .map_err(|e| Error::invalid(path, &key, e.to_string()))?;
+        if &saved != config {
+            return Err(Error::invalid(path, &key, first_difference(&saved, config)));
+        }
+        let counter = |name: &str| -> Result<u64> {
+            let key = format!("{p}.{name}");
+            let v = get(&key)?;
+            v.parse().map_err(|_| {
+                Error::invalid(path, &key, format!("{v:?} is not a non-negative integer"))
+            })
+        };
+        Ok(Counters {
+            acts: counter("acts")?,
+            updates: counter("updates")?,
+            observed: counter("observed")?,
+        })
+    }
+}
+
+/// The first field in which two configs differ: resuming under other settings is not a
+/// resume, and the error says which setting.
+fn first_difference<C: Serialize>(saved: &C, current: &C) -> String {
+    let (s, c) = (
+        serde_json::to_value(saved).expect("a config serialises"),
+        serde_json::to_value(current).expect("a config serialises"),
+    );
+    (c.as_object().into_iter().flatten())
+        .find(|(k, v)| s.get(k.as_str()) != Some(v))
+        .map(|(k, v)| format!("{k}: checkpoint has {}, this agent {v}", s[k.as_str()]))
+        .unwrap_or_else(|| "differs".into())
+}
