@@ -9,19 +9,7 @@ import pytest
 torch = pytest.importorskip("torch")
 _snerl = pytest.importorskip("snerl._snerl")
 
-from snerl import pretrain  # noqa: E402
-from snerl.collect import collect  # noqa: E402
 from snerl.torch import MultiViewEncoder  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    root = tmp_path_factory.mktemp("torch_encoder")
-    collect("window-open", root / "ds", episodes=1, steps=3, policy="random", seed=2, image_size=32, progress=False)
-    model = pretrain.model_config(root / "ds", size="tiny", aux=False)
-    pretrain.run(root / "ds", root / "pre", model=model, train={"rays": 64, "seed": 0}, steps=3,
-                 render_every=0, checkpoint_every=3, progress_every=0)
-    return root / "pre" / "checkpoint.safetensors"
 
 
 def _inputs(b=3, v=3, size=32, seed=0):
@@ -31,9 +19,9 @@ def _inputs(b=3, v=3, size=32, seed=0):
     return images, poses
 
 
-def test_the_torch_encoder_equals_the_rust_encoder(checkpoint):
-    ours = _snerl.PixelEncoder.load(str(checkpoint))
-    enc = MultiViewEncoder.from_checkpoint(checkpoint)
+def test_the_torch_encoder_equals_the_rust_encoder(pretrained):
+    ours = _snerl.PixelEncoder.load(str(pretrained))
+    enc = MultiViewEncoder.from_checkpoint(pretrained)
     assert enc.latent_dim == ours.latent_dim == 16
     images, poses = _inputs()
     z_rust = ours.encode(images, poses)
@@ -45,8 +33,8 @@ def test_the_torch_encoder_equals_the_rust_encoder(checkpoint):
     assert {"convs.0.weight", "fc.weight", "mlp1.weight", "mlp2.weight", "ln.weight"} <= names
 
 
-def test_it_trains_under_a_torch_optimiser_and_freezes(checkpoint):
-    enc = MultiViewEncoder.from_checkpoint(checkpoint)
+def test_it_trains_under_a_torch_optimiser_and_freezes(pretrained):
+    enc = MultiViewEncoder.from_checkpoint(pretrained)
     images, poses = (torch.from_numpy(a) for a in _inputs(b=2, seed=1))
     opt = torch.optim.Adam(enc.parameters(), lr=1e-3)
     before = enc.convs[0].weight.detach().clone()
@@ -58,8 +46,8 @@ def test_it_trains_under_a_torch_optimiser_and_freezes(checkpoint):
     assert not any(p.requires_grad for p in enc.parameters()) and not enc.training
 
 
-def test_bad_input_is_refused_naming_what(checkpoint, tmp_path):
-    enc = MultiViewEncoder.from_checkpoint(checkpoint)
+def test_bad_input_is_refused_naming_what(pretrained, tmp_path):
+    enc = MultiViewEncoder.from_checkpoint(pretrained)
     images, poses = (torch.from_numpy(a) for a in _inputs(b=1))
     with pytest.raises(ValueError, match=r"expected \[B, V, 32, 32, 3\]"):
         enc(images[:, :, :16], poses)
