@@ -314,6 +314,18 @@ impl DrqV2Agent {
 
     /// Frames u8 [B, K, V, H, W, 3] -> the encoder's input [B, 3 K V, H, W] in [0, 1].
     fn frames_input(&self, f: &Frames<'_>, what: &str) -> Result<Tensor> {
+        self.check_frames(f, what)?;
+        let [h, w] = self.config.image_size;
+        let mut images = Vec::with_capacity(f.images.len());
+        push_chw(f.images, h * w, &mut images);
+        Ok(Tensor::from_vec(
+            images,
+            &[f.shape[0], self.config.channels(), h, w],
+        ))
+    }
+
+    /// An error unless `f` holds frames of this agent's shape [B, K, V, H, W].
+    fn check_frames(&self, f: &Frames<'_>, what: &str) -> Result<()> {
         let [h, w] = self.config.image_size;
         let want = [f.shape[0], self.config.frame_stack, self.config.views, h, w];
         if f.shape != want || f.images.len() != want.iter().product::<usize>() * 3 {
@@ -327,12 +339,7 @@ impl DrqV2Agent {
                 ),
             ));
         }
-        let mut images = Vec::with_capacity(f.images.len());
-        push_chw(f.images, h * w, &mut images);
-        Ok(Tensor::from_vec(
-            images,
-            &[f.shape[0], self.config.channels(), h, w],
-        ))
+        Ok(())
     }
 
     fn state(
@@ -406,7 +413,7 @@ impl Agent for DrqV2Agent {
             ));
         };
         for f in [obs, next] {
-            self.frames_input(f, "drqv2 observe")?;
+            self.check_frames(f, "drqv2 observe")?;
         }
         self.replay.add(
             obs.images,
