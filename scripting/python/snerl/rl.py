@@ -302,13 +302,11 @@ def make_agent(cfg: RunConfig):
     check_agent(cfg)
     encoder = None if cfg.encoder in ("state", "pixels") else load_encoder(cfg.encoder, cfg.seed, cfg.image_size)
     stats = None
-    env = frame_env(cfg, cfg.seed, encoder)
-    if cfg.z_norm_episodes > 0 and encoder is not None and not takes_frames(env):
+    if cfg.z_norm_episodes > 0 and encoder is not None and cfg.encoder_mode == "frozen":
         stats_env = frame_env(cfg, cfg.seed + 2, encoder)
         stats = z_statistics(stats_env, cfg.z_norm_episodes, cfg.seed + 2)
         stats_env.close()
-        env.close()
-        env = frame_env(cfg, cfg.seed, encoder, stats)
+    env = frame_env(cfg, cfg.seed, encoder, stats)
     config = sac_config(cfg, env, encoder)
     agent = make_sac(config, encoder if config.get("encoder_mode", "none") != "none" else None, name=cfg.agent)
     k = json.loads(agent.config_json)["frame_stack"]
