@@ -230,7 +230,7 @@ def evaluate(run: Run, args, env) -> dict:
 
 def train(args) -> None:
     import torch
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
+    from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
     torch.set_num_threads(args.threads)
     out = Path(args.out)
@@ -297,8 +297,6 @@ def train(args) -> None:
                 print(f"step {s['step']}/{args.steps}: {rate:.1f} steps/s, ETA {eta:.0f} min (evaluations not "
                       "included)", flush=True)
                 window = {"t": time.perf_counter(), "steps": 0, "metrics": {}}
-            from torchrl.envs.utils import step_mdp
-
             td = step_mdp(td)
             if done:
                 break

@@ -266,12 +266,12 @@ def poses_from_feature(values: np.ndarray, source: dict, convention: str, where:
     if rows.shape[1] != need:
         raise CalibrationError(f"{where}: feature {source['feature']!r} has {rows.shape[1]} values per frame, "
                                f"expected {need} for format {source['format']!r} (set slice)")
-    poses = np.tile(np.eye(4), (len(rows), 1, 1))
     if source["format"] == "matrix":
-        poses = rows.reshape(-1, 4, 4).copy()
+        poses = rows.reshape(-1, 4, 4)
     else:
         import mujoco
 
+        poses = np.tile(np.eye(4), (len(rows), 1, 1))
         quat = rows[:, 3:] if source["format"] == "xyz_wxyz" else rows[:, [6, 3, 4, 5]]
         for i, q in enumerate(quat):
             norm = np.linalg.norm(q)
