@@ -73,7 +73,7 @@ def test_a_rerun_redoes_only_what_is_missing(smoke, tmp_path, capsys):
     kept = (out / "rl" / "window-open" / "snerl-s0" / "run.json").stat().st_mtime_ns
     shutil.rmtree(out / "rl" / "window-open" / "state-s0")
     summary = experiment.run(SMOKE, out, sequential=True)
-    assert summary["failed"] == [] and summary["jobs"] == 19
+    assert summary["failed"] == [] and summary["jobs"] == 1  # state's run: no dataset, no pretraining
     assert (out / "rl" / "window-open" / "snerl-s0" / "run.json").stat().st_mtime_ns == kept
     assert "== sac state on window-open" in capsys.readouterr().out
     assert {r["method"] for r in _csv(out / "results.csv")} >= {"state", "snerl"}
@@ -86,10 +86,10 @@ def test_a_rerun_redoes_only_what_is_missing(smoke, tmp_path, capsys):
     other.write_text(text.replace('tasks = ["window-open"]', 'tasks = ["hammer"]'))
     with pytest.raises(ValueError, match="drops tasks 'window-open'"):
         experiment.run(other, out, sequential=True)
-    from snerl.experiment import _check_growth
+    from snerl.experiment import check_growth
 
     spec = config_mod.load(SMOKE).to_json()
-    _check_growth(out / "experiment.json", spec, {**spec, "seeds": [0, 1]})  # growing is allowed
+    check_growth(out / "experiment.json", spec, {**spec, "seeds": [0, 1]})  # growing is allowed
 
 
 def test_without_ray_the_grid_runs_sequentially_and_says_so(tmp_path, monkeypatch, capsys):
@@ -101,7 +101,75 @@ def test_without_ray_the_grid_runs_sequentially_and_says_so(tmp_path, monkeypatc
     cfg.write_text(text.replace('weights = "../../core', f'weights = "{ROOT}/core'))
     summary = experiment.run(cfg, tmp_path / "out")
     assert "ray is not installed: running the jobs one after the other" in capsys.readouterr().out
-    assert summary["failed"] == [] and summary["jobs"] == 2
+    assert summary["failed"] == [] and summary["jobs"] == 1  # the state agent needs no dataset
+
+
+def _smoke_with_record(tmp_path: Path, record: Path) -> Path:
+    cfg = tmp_path / "recorded.toml"
+    text = SMOKE.read_text().replace('weights = "../../core', f'weights = "{ROOT}/core')
+    cfg.write_text(text.replace('name = "smoke"', f'name = "smoke"\nrecord = "{record}"'))
+    return cfg
+
+
+def test_a_record_carries_finished_jobs_to_a_fresh_run_directory(smoke, tmp_path, capsys):
+    record = tmp_path / "record"
+    cfg = _smoke_with_record(tmp_path, record)
+    first = tmp_path / "first"
+    shutil.copytree(smoke, first)
+    # The run directory had finished everything without a record: the record takes it all.
+    assert experiment.run(cfg, first, sequential=True)["jobs"] == 0
+    assert "0 finished jobs restored, 18 recorded" in capsys.readouterr().out
+    held = sorted(str(p.relative_to(record)) for p in record.rglob("*") if p.is_file())
+    assert "rl/window-open/state-s0/log.jsonl" in held and not any(p.startswith("data") for p in held)
+    assert not any("replay" in p or "checkpoint-" in p for p in held)  # no resumable RL state
+    # The pretraining checkpoint is kept without its optimiser state, and still loads.
+    from safetensors import safe_open
+
+    from snerl.rl import load_encoder
+
+    kept = record / "pretrain" / "window-open" / "snerl" / "checkpoint.safetensors"
+    with safe_open(str(kept), "np") as f:
+        assert not any(k.startswith("optim.") for k in f.keys()) and any(k.startswith("encoder.") for k in f.keys())
+    assert kept.stat().st_size < (first / "pretrain" / "window-open" / "snerl" / "checkpoint.safetensors").stat().st_size
+    load_encoder(str(kept), 0, image_size=32)
+    # A fresh run directory (another machine) starts from the record: nothing runs again,
+    # no dataset is collected, and the results are the same.
+    fresh = tmp_path / "fresh"
+    summary = experiment.run(cfg, fresh, sequential=True)
+    assert summary["jobs"] == 0 and summary["failed"] == []
+    assert "18 finished jobs restored, 0 recorded" in capsys.readouterr().out
+    assert not (fresh / "data").exists()
+    assert _csv(fresh / "results.csv") == _csv(first / "results.csv")
+    # A lost RL run is trained again from its recorded pretraining, without a dataset.
+    shutil.rmtree(fresh / "rl" / "window-open" / "snerl-s0")
+    shutil.rmtree(record / "rl" / "window-open" / "snerl-s0")
+    summary = experiment.run(cfg, fresh, sequential=True)
+    assert summary["jobs"] == 2 and summary["failed"] == []  # the pretraining (done) and the run
+    assert (record / "rl" / "window-open" / "snerl-s0" / "run.json").exists() and not (fresh / "data").exists()
+
+
+def test_a_record_of_other_settings_is_refused(tmp_path):
+    record = tmp_path / "record"
+    record.mkdir()
+    spec = config_mod.load(SMOKE).to_json()
+    (record / "experiment.json").write_text(json.dumps({**spec, "rl": {**spec["rl"], "steps": 90}}))
+    with pytest.raises(ValueError, match=r"record/experiment.json: this directory holds an experiment with other"):
+        experiment.run(_smoke_with_record(tmp_path, record), tmp_path / "b", sequential=True)
+
+
+def test_finished_jobs_are_planned_without_what_they_needed():
+    cfg = {"tasks": ["window-open"], "methods": ["state", "snerl", "nerf-rl"], "seeds": [0, 1]}
+    finished = {"pretrain/window-open/snerl", "rl/window-open/state/s0", "rl/window-open/snerl/s0",
+                "rl/window-open/snerl/s1"}
+    plan = experiment.jobs.plan(cfg, done=lambda j: j.key in finished)
+    assert [j.key for j in plan] == ["data/window-open", "pretrain/window-open/nerf-rl", "rl/window-open/state/s1",
+                                     "rl/window-open/nerf-rl/s0", "rl/window-open/nerf-rl/s1"]
+    # Only nerf-rl's pretraining needs the dataset; with it done too, nothing does.
+    finished |= {"pretrain/window-open/nerf-rl"}
+    plan = experiment.jobs.plan(cfg, done=lambda j: j.key in finished)
+    assert [j.key for j in plan] == ["pretrain/window-open/nerf-rl", "rl/window-open/state/s1",
+                                     "rl/window-open/nerf-rl/s0", "rl/window-open/nerf-rl/s1"]
+    assert plan[0].deps == ()
 
 
 @pytest.mark.parametrize("change, message", [

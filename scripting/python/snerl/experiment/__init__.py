@@ -5,7 +5,9 @@
 run per method, task and seed), runs them on Ray or one after the other
 (:mod:`snerl.experiment.schedule`), and writes results.csv, summary.csv and figure.png
 (:mod:`snerl.experiment.results`). Every job resumes: run the same command again after an
-interruption and only what is missing runs.
+interruption and only what is missing runs. A config with a ``record`` directory keeps its
+finished jobs there (:mod:`snerl.experiment.record`), so another machine's run directory
+starts from them.
 """
 
 from __future__ import annotations
@@ -16,13 +18,14 @@ from pathlib import Path
 from snerl.errors import InputError
 from snerl.experiment import config as config_mod
 from snerl.experiment import jobs, results, schedule
+from snerl.experiment.record import Record
 from snerl.store.io import atomic_write_bytes
 
 
 GRID = ("methods", "tasks", "seeds")
 
 
-def _check_growth(path, old: dict, new: dict) -> None:
+def check_growth(path, old: dict, new: dict) -> None:
     """An experiment may grow (more methods, tasks or seeds: their runs are added) but not
     change: every other setting, and every method, task and seed it had, must stay."""
     changed = [k for k in sorted(set(old) | set(new)) if k not in GRID and old.get(k) != new.get(k)]
@@ -42,13 +45,22 @@ def run(config_path, out, *, address: str | None = None, sequential: bool = Fals
     spec = cfg.to_json()
     saved = out / "experiment.json"
     if saved.exists():
-        _check_growth(saved, json.loads(saved.read_text()), spec)
+        check_growth(saved, json.loads(saved.read_text()), spec)
     atomic_write_bytes(saved, json.dumps(spec, indent=1).encode())
-    plan = jobs.plan(spec)
+    record = Record(cfg.record, spec) if cfg.record else None
+    if record:
+        record.check()
+        grid = jobs.plan(spec)
+        restored, recorded = record.restore(grid, out), record.save_finished(grid, out)
+        print(f"[experiment] record {cfg.record}: {len(restored)} finished jobs restored, {len(recorded)} recorded",
+              flush=True)
+    plan = jobs.plan(spec, done=lambda job: jobs.is_done(job, spec, out))
     print(f"[experiment] {cfg.name}: {len(cfg.methods)} methods x {len(cfg.tasks)} tasks x {len(cfg.seeds)} seeds, "
           f"{len(plan)} jobs", flush=True)
 
     def on_done(job: jobs.Job) -> None:
+        if record:
+            record.save(job, out)
         if job.kind == "rl":  # a partial experiment shows what it has
             results.write(spec, out)
 

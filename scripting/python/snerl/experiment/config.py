@@ -2,6 +2,7 @@
 
 ```toml
 name = "smoke"
+record = "records/smoke"   # optional: finished jobs kept here (relative to this file)
 tasks = ["window-open"]
 methods = ["snerl", "nerf-rl", "cnn-ae", "state"]
 seeds = [0]
@@ -64,6 +65,7 @@ class ExperimentConfig:
     teacher: dict | None = None
     pretrain: dict = field(default_factory=dict)
     rl: dict = field(default_factory=dict)
+    record: Path | None = None
 
     def to_json(self) -> dict:
         """Everything that defines the experiment's results (what a resume must match)."""
@@ -93,7 +95,8 @@ def load(path) -> ExperimentConfig:
         raise InputError(f"{path}: no such experiment config") from None
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{path}: not valid TOML: {e}") from None
-    _check_keys(path, "<top level>", raw, {"name", "tasks", "methods", "seeds", "data", "teacher", "pretrain", "rl"})
+    _check_keys(path, "<top level>", raw, {"name", "tasks", "methods", "seeds", "data", "teacher", "pretrain", "rl",
+                                             "record"})
     tasks, methods = _list(path, raw, "tasks", str), _list(path, raw, "methods", str)
     seeds = _list(path, raw, "seeds", int)
     for t in tasks:
@@ -115,6 +118,9 @@ def load(path) -> ExperimentConfig:
         if not weights.is_file():
             raise InputError(f"{path}: teacher.weights: {weights} does not exist")
         teacher["weights"] = str(weights)
+    record = raw.get("record")
+    if record is not None and not (isinstance(record, str) and record):
+        raise InputError(f"{path}: record: expected a directory (relative to the config), got {record!r}")
     for key in ("steps",):
         for table in ("pretrain", "rl"):
             v = tables[table].get(key)
@@ -122,4 +128,4 @@ def load(path) -> ExperimentConfig:
                 raise InputError(f"{path}: {table}.{key}: expected a positive integer, got {v!r}")
     return ExperimentConfig(path=path, name=str(raw.get("name", path.stem)), tasks=tasks, methods=methods,
                             seeds=seeds, data=tables["data"], teacher=teacher, pretrain=tables["pretrain"],
-                            rl=tables["rl"])
+                            rl=tables["rl"], record=(path.parent / record).resolve() if record else None)

@@ -35,25 +35,52 @@ class Job:
         return "/".join(parts)
 
 
-def plan(cfg: dict) -> list[Job]:
+def plan(cfg: dict, done=lambda job: False) -> list[Job]:
     """Every job of the grid, each after the jobs it depends on: one dataset per task, one
     pretraining per pretrained method and task (shared by the seeds), one RL run per
     method, task and seed. RL runs go method by method in the config's order, every seed
     of a method before the next method, so that a sequential run completes comparisons
-    (a method with all its seeds) as it goes and the slow methods listed last wait."""
-    jobs = []
+    (a method with all its seeds) as it goes and the slow methods listed last wait.
+
+    A job for which ``done(job)`` holds (finished in the run directory) needs nothing: it is
+    planned without dependencies, finished RL runs not at all, and a dataset only when a
+    job that is not done needs it."""
+    pretrains, rls = [], []
     for task in cfg["tasks"]:
-        data = Job("data", task)
-        jobs.append(data)
         for name in cfg["methods"]:
             if METHODS[name].pretrain:
-                jobs.append(Job("pretrain", task, name, deps=(data.key,)))
+                pretrains.append(Job("pretrain", task, name, deps=(f"data/{task}",)))
     for name in cfg["methods"]:
         for task in cfg["tasks"]:
             for seed in cfg["seeds"]:
                 deps = (f"pretrain/{task}/{name}",) if METHODS[name].pretrain else ()
-                jobs.append(Job("rl", task, name, seed, deps=deps))
-    return jobs
+                rls.append(Job("rl", task, name, seed, deps=deps))
+    rls = [j for j in rls if not done(j)]
+    needed = {d for j in rls for d in j.deps}
+    pretrains = [j if not done(j) else Job(j.kind, j.task, j.method) for j in pretrains if j.key in needed]
+    needed |= {d for j in pretrains for d in j.deps}
+    data = [Job("data", task) for task in cfg["tasks"] if f"data/{task}" in needed]
+    by_task = {j.task: [j] for j in data}
+    for j in pretrains:
+        by_task.setdefault(j.task, []).append(j)
+    return [j for task in cfg["tasks"] for j in by_task.get(task, [])] + rls
+
+
+def job_dir(out: Path, job: Job) -> Path:
+    """Where ``job`` writes under the run directory ``out``."""
+    if job.kind == "rl":
+        return rl_dir(out, job.task, job.method, job.seed)
+    return Path(out, job.kind, job.task, *([job.method] if job.method else []))
+
+
+def is_done(job: Job, cfg: dict, out: Path) -> bool:
+    """Whether ``job`` finished in ``out`` at the experiment's budget (datasets: never said:
+    collection resumes or returns at once by itself)."""
+    marker = {"pretrain": "summary.json", "rl": "run.json"}.get(job.kind)
+    path = job_dir(out, job) / marker if marker else None
+    if path is None or not path.exists():
+        return False
+    return json.loads(path.read_text()).get("step" if job.kind == "rl" else "steps", 0) >= cfg[job.kind]["steps"]
 
 
 def run_job(job: Job, cfg: dict, out: str, *deps) -> str:
@@ -62,7 +89,7 @@ def run_job(job: Job, cfg: dict, out: str, *deps) -> str:
     if job.kind == "data":
         return data(cfg, out, job.task)
     if job.kind == "pretrain":
-        return pretrain(cfg, out, job.task, job.method, deps[0])
+        return pretrain(cfg, out, job.task, job.method, deps[0] if deps else None)
     return rl(cfg, out, job.task, job.method, job.seed, deps[0] if deps else None)
 
 
@@ -90,17 +117,17 @@ def data(cfg: dict, out: Path, task: str) -> str:
     return str(root)
 
 
-def pretrain(cfg: dict, out: Path, task: str, method: str, dataset: str) -> str:
+def pretrain(cfg: dict, out: Path, task: str, method: str, dataset: str | None) -> str:
     """The method's pretraining on the task's dataset (or its resumption); returns the
-    checkpoint."""
+    checkpoint (``dataset`` is None when it is finished: planned without its dataset)."""
     from snerl import pretrain as pre
 
     p = dict(cfg["pretrain"])
     steps, size, model_changes = p.pop("steps"), p.pop("size", "paper"), p.pop("model", {})
-    run_dir = out / "pretrain" / task / method
+    run_dir = job_dir(out, Job("pretrain", task, method))
     ckpt = run_dir / "checkpoint.safetensors"
     summary = run_dir / "summary.json"
-    if summary.exists() and json.loads(summary.read_text()).get("steps", 0) >= steps:
+    if is_done(Job("pretrain", task, method), cfg, out):
         return str(ckpt)
     model = pre.merged(pre.method_config(dataset, METHODS[method].pretrain, size=size), model_changes)
     with claim(run_dir) as mine:
@@ -132,7 +159,7 @@ def rl(cfg: dict, out: Path, task: str, method: str, seed: int, checkpoint: str 
     r, m = dict(cfg["rl"]), METHODS[method]
     run_dir = rl_dir(out, task, method, seed)
     state = run_dir / "run.json"
-    if state.exists() and json.loads(state.read_text())["step"] >= r["steps"]:
+    if is_done(Job("rl", task, method, seed), cfg, out):
         return str(run_dir)
     encoder = checkpoint if m.encoder == "checkpoint" else m.encoder
     sac = dict(r.get("sac", {}))
