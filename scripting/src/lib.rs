@@ -9,6 +9,7 @@ mod data;
 mod errors;
 mod plugins;
 mod pretrain;
+mod scene_source;
 mod teacher;
 
 /// Version of the Rust core linked into this extension.

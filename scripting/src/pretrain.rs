@@ -9,11 +9,12 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use crate::errors::to_py;
+use crate::scene_source::PyScenes;
 
 use numpy::{IntoPyArray, PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use snerl_core::data::Dataset;
+use snerl_core::data::{Dataset, SceneSource};
 use snerl_core::registry::Registry;
 use snerl_core::tensor::Tensor;
 use snerl_core::train::{self, Trainer};
@@ -22,6 +23,18 @@ use snerl_core::train::{self, Trainer};
 /// the heads declared with `snerl.plugins.register_head`.
 fn registry(py: Python<'_>, plugin_dirs: Vec<PathBuf>) -> PyResult<Registry> {
     crate::plugins::registry_with(py, plugin_dirs)
+}
+
+/// The scenes `dataset` names: a snerl dataset path (opened, its shards verified) or a
+/// Python scene source (`snerl.scene_sources`).
+fn scenes(dataset: &Bound<'_, PyAny>) -> PyResult<Box<dyn SceneSource>> {
+    if PyScenes::is_source(dataset) {
+        return Ok(Box::new(PyScenes::new(dataset)?));
+    }
+    let path: PathBuf = dataset.extract()?;
+    let ds = Dataset::open(&path).map_err(to_py)?;
+    ds.verify_all().map_err(to_py)?;
+    Ok(Box::new(ds))
 }
 
 fn maps_to_dict<'py>(
@@ -46,21 +59,22 @@ pub struct PyTrainer {
 
 #[pymethods]
 impl PyTrainer {
-    /// A fresh run on the dataset at `dataset` with the model and training configs as JSON
-    /// strings (missing keys take their defaults).
+    /// A fresh run on `dataset` (a snerl dataset path or a scene source,
+    /// `snerl.scene_sources`) with the model and training configs as JSON strings (missing
+    /// keys take their defaults).
     #[new]
     #[pyo3(signature = (dataset, model_config="{}", train_config="{}", plugin_dirs=vec![]))]
     fn new(
         py: Python<'_>,
-        dataset: PathBuf,
+        dataset: &Bound<'_, PyAny>,
         model_config: &str,
         train_config: &str,
         plugin_dirs: Vec<PathBuf>,
     ) -> PyResult<Self> {
         let (model, config) = train::parse_configs(model_config, train_config).map_err(to_py)?;
-        let ds = Dataset::open(&dataset).map_err(to_py)?;
+        let scenes = scenes(dataset)?;
         let reg = registry(py, plugin_dirs)?;
-        let trainer = Trainer::with_registry(model, config, ds, &reg).map_err(to_py)?;
+        let trainer = Trainer::with_source(model, config, scenes, &reg).map_err(to_py)?;
         Ok(PyTrainer {
             trainer,
             _registry: reg,
@@ -105,18 +119,18 @@ impl PyTrainer {
         out
     }
 
-    /// Resumes the run saved in `checkpoint` on `dataset`.
+    /// Resumes the run saved in `checkpoint` on `dataset` (a path or a scene source).
     #[staticmethod]
     #[pyo3(signature = (checkpoint, dataset, plugin_dirs=vec![]))]
     fn resume(
         py: Python<'_>,
         checkpoint: PathBuf,
-        dataset: PathBuf,
+        dataset: &Bound<'_, PyAny>,
         plugin_dirs: Vec<PathBuf>,
     ) -> PyResult<Self> {
-        let ds = Dataset::open(&dataset).map_err(to_py)?;
+        let scenes = scenes(dataset)?;
         let reg = registry(py, plugin_dirs)?;
-        let trainer = Trainer::resume_with_registry(&checkpoint, ds, &reg).map_err(to_py)?;
+        let trainer = Trainer::resume_with_source(&checkpoint, scenes, &reg).map_err(to_py)?;
         Ok(PyTrainer {
             trainer,
             _registry: reg,

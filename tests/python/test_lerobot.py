@@ -287,3 +287,66 @@ def test_a_moving_camera_takes_its_pose_per_frame_from_the_end_effector(tmp_path
     refused(lambda w: w["pose"].update(format="euler"), r"camera 'wrist': pose: format")
     refused(lambda w: w.update(cam_to_world=np.eye(4).tolist()), "exactly one of 'cam_to_world'")
     refused(lambda w: w["pose"].update(slice=[2, 9]), r"frame 0: quaternion .* is not a unit quaternion")
+
+
+# ---------------------------------------------------------------------------------------------
+# Pretraining on a LeRobot dataset directly (lerobot:ROOT, snerl.scene_sources)
+
+TINY = ["--size", "tiny", "--rays", "64", "--render-every", "3", "--progress-every", "3",
+        "--precrop-steps", "0"]
+
+
+def _losses(run: Path) -> list[dict]:
+    rows = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in r.items() if k.startswith("loss/")} for r in rows]
+
+
+@needs_lerobot
+def test_pretraining_on_a_lerobot_dataset_equals_pretraining_on_its_import(collected, exported, tmp_path):
+    """The same scenes, in the same order, with the same poses and masks: the run on
+    lerobot:ROOT (frames through LeRobot's loader) is the run on the converted dataset, loss
+    for loss; and it resumes."""
+    back = tmp_path / "back"
+    assert main(["import-lerobot", "--root", str(exported), "--out", str(back), "--quiet"]) == 0
+    direct, converted = tmp_path / "direct", tmp_path / "converted"
+    assert main(["pretrain", f"lerobot:{exported}", "--out", str(direct), "--steps", "3", *TINY]) == 0
+    assert main(["pretrain", str(back), "--out", str(converted), "--steps", "3", *TINY]) == 0
+    assert _losses(direct) == _losses(converted)
+    assert "loss/semantic" in _losses(direct)[0]  # the masks snerl exported are read too
+    summary = json.loads((direct / "summary.json").read_text())
+    assert summary["dataset"] == f"lerobot:{exported}" and (direct / "renders" / "step_000003.png").exists()
+    assert main(["pretrain", f"lerobot:{exported}", "--out", str(direct), "--steps", "5", "--resume", *TINY]) == 0
+    assert main(["pretrain", str(back), "--out", str(converted), "--steps", "5", "--resume", *TINY]) == 0
+    assert _losses(direct) == _losses(converted) and len(_losses(direct)) == 5
+
+
+@needs_lerobot
+def test_a_foreign_lerobot_dataset_pretrains_with_a_calibration_file(foreign, tmp_path, capsys):
+    from snerl.lerobot_io import import_lerobot
+    from snerl.scene_sources import open_scenes
+
+    calib = calibration(tmp_path / "calib.json")
+    scenes = open_scenes(f"lerobot:{foreign}", cameras="front,wrist", calibration=calib)
+    imported = import_lerobot(foreign, tmp_path / "imported", cameras="front,wrist", calibration=calib,
+                              log=lambda m: None)
+    ds = Dataset(imported["out"])
+    assert len(scenes) == 6 and scenes.meta["has_semantic"] is False
+    for i, e, t in ((0, 0, 0), (4, 1, 1)):  # scenes are frames in order: episode 1 starts at 3
+        s, ep = scenes.scene(i), ds.episode(e)
+        np.testing.assert_array_equal(s["rgb"], ep["rgb"][t])  # the wrist camera resized alike
+        np.testing.assert_array_equal(s["cam_to_world"], ep["cam_to_world"][t])
+        np.testing.assert_allclose(s["intrinsics"], ep["intrinsics"][t], rtol=1e-6)
+    direct, converted = tmp_path / "direct", tmp_path / "converted"
+    args = ["--steps", "3", "--no-semantic", *TINY]
+    assert main(["pretrain", f"lerobot:{foreign}", "--cameras", "front,wrist", "--calibration", str(calib),
+                 "--out", str(direct), *args]) == 0
+    assert main(["pretrain", imported["out"], "--out", str(converted), *args]) == 0
+    assert _losses(direct) == _losses(converted)
+    # Without a calibration the error is import-lerobot's; the LeRobot options are refused
+    # for a snerl dataset.
+    capsys.readouterr()
+    assert main(["pretrain", f"lerobot:{foreign}", "--out", str(tmp_path / "x"), *args]) == 2
+    assert "no camera calibration" in capsys.readouterr().err
+    assert main(["pretrain", imported["out"], "--calibration", str(calib), "--out", str(tmp_path / "y"), *args]) == 2
+    err = capsys.readouterr().err
+    assert "--calibration: only for a lerobot:ROOT dataset" in err and imported["out"] in err

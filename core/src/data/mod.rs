@@ -11,6 +11,8 @@
 //! - [`rays`]: the camera convention ([`Camera`], [`camera_ray`], [`project`]) and the
 //!   pretraining [`RaySampler`] producing [`RayBatch`]es, drawing from the engine's
 //!   [`crate::Rng`] (through the [`RandomSource`] trait).
+//! - [`source`]: [`SceneSource`], what pretraining reads scenes from: a [`Dataset`], or a
+//!   source a front end brings (frames decoded by another library's loader).
 //! - [`synth`]: small valid synthetic datasets (tests, examples).
 
 pub mod dataset;
@@ -18,6 +20,7 @@ pub mod meta;
 pub mod pixels;
 pub mod rays;
 pub mod shard;
+pub mod source;
 pub mod synth;
 pub mod validate;
 
@@ -28,4 +31,5 @@ pub use rays::{
     RaySampler, Rays, SamplerConfig, SplitMix64, TargetView,
 };
 pub use shard::{f16_to_f32, f32_to_f16, Dtype, Shard, TensorInfo};
+pub use source::{SceneSource, SourceView};
 pub use validate::{Contents, Problem, Report};

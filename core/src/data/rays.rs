@@ -13,6 +13,7 @@
 //! Arithmetic is done in f64 and stored as f32.
 
 use super::dataset::{Dataset, Mat3, Mat4, Scene};
+use super::source::SceneSource;
 use crate::{Error, Result, Rng};
 
 /// A ray in world space; `direction` has unit length.
@@ -340,7 +341,7 @@ pub fn crop_window(
     }
 }
 
-/// Draws pretraining batches from a [`Dataset`]: a scene (uniform over all scenes or over a
+/// Draws pretraining batches from a [`SceneSource`]: a scene (uniform over all scenes or over a
 /// given subset), input views, a target view, and `N` pixels of the target view.
 /// The sampler holds no reference to the dataset, so it can live next to it anywhere.
 #[derive(Debug, Clone)]
@@ -369,7 +370,7 @@ impl RaySampler {
     }
 
     /// Checks the configuration against `ds` without drawing.
-    pub fn check(&self, ds: &Dataset) -> Result<()> {
+    pub fn check(&self, ds: &dyn SceneSource) -> Result<()> {
         let v = ds.num_views();
         let bad = |m: String| Err(Error::Unsupported(format!("ray sampler: {m}")));
         let k = self.config.input_views.unwrap_or(v);
@@ -412,7 +413,7 @@ impl RaySampler {
     }
 
     /// Draws a batch: scene, input views, target view, then pixels.
-    pub fn sample(&self, ds: &Dataset, rng: &mut impl RandomSource) -> Result<RayBatch> {
+    pub fn sample(&self, ds: &dyn SceneSource, rng: &mut impl RandomSource) -> Result<RayBatch> {
         self.check(ds)?;
         let scene = match &self.scenes {
             Some(s) => s[rng.below(s.len() as u64) as usize],
@@ -452,7 +453,7 @@ impl RaySampler {
 /// `centre_crop` (without replacement unless `with_replacement`). `input_views` of the result
 /// is empty.
 pub fn sample_pixels(
-    ds: &Dataset,
+    ds: &dyn SceneSource,
     scene: usize,
     view: usize,
     n: usize,
@@ -460,10 +461,10 @@ pub fn sample_pixels(
     with_replacement: bool,
     rng: &mut impl RandomSource,
 ) -> Result<RayBatch> {
-    let sc = ds.scene(scene)?;
-    let cam = sc.camera(view)?;
-    let rgb = sc.rgb(view)?;
-    let sem = sc.semantic(view)?;
+    let src = ds.view(scene, view)?;
+    let cam = src.camera;
+    let rgb: &[u8] = &src.rgb;
+    let sem: Option<&[u8]> = src.semantic.as_deref();
     let (h, w) = (cam.height, cam.width);
     let (v0, v1, u0, u1) = crop_window(h, w, centre_crop);
     let cw = u1 - u0;

@@ -17,7 +17,7 @@ use crate::autograd::Param;
 use crate::autograd::{Graph, OpTime};
 use crate::checkpoint::{self, Checkpoint};
 use crate::components::Encoder;
-use crate::data::{crop_window, Dataset, RaySampler, SamplerConfig, TargetView};
+use crate::data::{crop_window, Dataset, RaySampler, SamplerConfig, SceneSource, TargetView};
 use crate::error::{Error, Result};
 use crate::model::{ModelConfig, RaySet, SnerlModel};
 use crate::optim::{Adam, AdamConfig, ExponentialDecay, ParamGroup};
@@ -113,11 +113,12 @@ pub struct StepStats {
     pub seconds: f64,
 }
 
-/// One pretraining run over a dataset.
+/// One pretraining run over a dataset (or any other [`SceneSource`]).
 pub struct Trainer {
     pub model: SnerlModel,
     pub config: TrainConfig,
-    pub dataset: Dataset,
+    /// The scenes it trains on.
+    pub scenes: Box<dyn SceneSource>,
     optimizer: Adam,
     sampler: RaySampler,
     step: u64,
@@ -184,14 +185,18 @@ fn optimizer(model: &SnerlModel, config: &TrainConfig) -> Adam {
 }
 
 /// Encoder input of a scene: images `[1, V, 3, H, W]` and poses `[1, V, 4, 4]`.
-pub fn encoder_inputs(ds: &Dataset, scene: usize, views: &[usize]) -> Result<(Tensor, Tensor)> {
+pub fn encoder_inputs(
+    ds: &dyn SceneSource,
+    scene: usize,
+    views: &[usize],
+) -> Result<(Tensor, Tensor)> {
     let (h, w) = ds.image_size();
     let k = views.len();
     let hwc = Tensor::from_vec(ds.images_f32(scene, views)?, &[k, h, w, 3]);
     let images = hwc.permute(&[0, 3, 1, 2]).reshape(&[1, k, 3, h, w]);
     let mut poses = Vec::with_capacity(k * 16);
     for &v in views {
-        let m = ds.cam_to_world(scene, v)?;
+        let m = ds.view(scene, v)?.camera.cam_to_world;
         m.iter().for_each(|row| poses.extend_from_slice(row));
     }
     Ok((images, Tensor::from_vec(poses, &[1, k, 4, 4])))
@@ -203,11 +208,23 @@ impl Trainer {
         Self::with_registry(model, config, dataset, &Registry::with_builtins())
     }
 
-    /// A fresh run whose heads and auxiliary losses come from `registry`.
+    /// A fresh run whose heads and auxiliary losses come from `registry`; the dataset's
+    /// shards are verified first ([`Dataset::verify_all`]).
     pub fn with_registry(
-        mut model: ModelConfig,
+        model: ModelConfig,
         config: TrainConfig,
         dataset: Dataset,
+        registry: &Registry,
+    ) -> Result<Self> {
+        dataset.verify_all()?;
+        Self::with_source(model, config, Box::new(dataset), registry)
+    }
+
+    /// A fresh run on `scenes`, its components from `registry`.
+    pub fn with_source(
+        mut model: ModelConfig,
+        config: TrainConfig,
+        scenes: Box<dyn SceneSource>,
         registry: &Registry,
     ) -> Result<Self> {
         let scale = config.encoder_lr_scale;
@@ -218,8 +235,7 @@ impl Trainer {
                 format!("{scale}, expected a positive number"),
             ));
         }
-        dataset.verify_all()?;
-        let (h, w) = dataset.image_size();
+        let (h, w) = scenes.image_size();
         model.set_image_size([h, w]);
         let mut rng = Rng::new(config.seed);
         let plugins = plugin_versions(&model, registry);
@@ -231,7 +247,7 @@ impl Trainer {
             .map(|h| (h.name().to_string(), h.target_key().to_string()))
             .collect();
         let targets = TargetSources::builtin();
-        targets.check_data(&dataset, &wanted)?;
+        targets.check_data(scenes.as_ref(), &wanted)?;
         let target_keys = wanted.into_iter().map(|(_, k)| k).collect();
         let optimizer = optimizer(&model, &config);
         // Pixels drawn without replacement unless the smallest window (the crop, when there
@@ -248,11 +264,11 @@ impl Trainer {
         if let Some(s) = &config.scenes {
             sampler = sampler.with_scenes(s.clone());
         }
-        sampler.check(&dataset)?;
+        sampler.check(scenes.as_ref())?;
         Ok(Trainer {
             model,
             config,
-            dataset,
+            scenes,
             optimizer,
             sampler,
             step: 0,
@@ -299,11 +315,12 @@ impl Trainer {
         let precrop = self.step < self.config.precrop_steps;
         self.sampler
             .set_centre_crop(precrop.then_some(self.config.precrop_fraction));
-        let batch = self.sampler.sample(&self.dataset, &mut rng)?;
-        let (images, poses) = encoder_inputs(&self.dataset, batch.scene, &batch.input_views)?;
+        let batch = self.sampler.sample(self.scenes.as_ref(), &mut rng)?;
+        let (images, poses) =
+            encoder_inputs(self.scenes.as_ref(), batch.scene, &batch.input_views)?;
         let targets = self
             .targets
-            .targets(&self.dataset, &batch, &self.target_keys)?;
+            .targets(self.scenes.as_ref(), &batch, &self.target_keys)?;
         let rays = RaySet {
             origins: &batch.origins,
             directions: &batch.directions,
@@ -425,10 +442,7 @@ impl Trainer {
                 "train_config".to_string(),
                 serde_json::to_string(&self.config).expect("config serialises"),
             ),
-            (
-                "dataset".to_string(),
-                self.dataset.dir().display().to_string(),
-            ),
+            ("dataset".to_string(), self.scenes.name()),
             (
                 "plugins".to_string(),
                 serde_json::to_string(&self.plugins).expect("a map of strings"),
@@ -456,9 +470,19 @@ impl Trainer {
         dataset: Dataset,
         registry: &Registry,
     ) -> Result<Self> {
+        dataset.verify_all()?;
+        Self::resume_with_source(path, Box::new(dataset), registry)
+    }
+
+    /// Resumes the run saved at `path` on `scenes`, its components from `registry`.
+    pub fn resume_with_source(
+        path: &Path,
+        scenes: Box<dyn SceneSource>,
+        registry: &Registry,
+    ) -> Result<Self> {
         let ck = Checkpoint::load(path)?;
         let (model, config) = checkpoint_configs(&ck)?;
-        let mut t = Self::with_registry(model, config, dataset, registry)?;
+        let mut t = Self::with_source(model, config, scenes, registry)?;
         check_plugins(&ck, &t.plugins)?;
         ck.load_params(&t.model.params())?;
         t.optimizer.load_state("optim.", |n| ck.get(n), path)?;
@@ -479,7 +503,7 @@ impl Trainer {
     ) -> Result<BTreeMap<String, Tensor>> {
         render_view(
             &self.model,
-            &self.dataset,
+            self.scenes.as_ref(),
             scene,
             view,
             self.config.input_views,
@@ -560,7 +584,7 @@ pub fn checkpoint_encoder(ck: &Checkpoint, registry: &Registry) -> Result<Box<dy
 /// See [`Trainer::render_view`].
 pub fn render_view(
     model: &SnerlModel,
-    ds: &Dataset,
+    ds: &dyn SceneSource,
     scene: usize,
     view: usize,
     input_views: Option<usize>,
@@ -574,7 +598,7 @@ pub fn render_view(
         .encoder
         .encode(&g, &g.constant(images), &g.constant(poses))?
         .reshape(&[model.encoder.latent_dim()]);
-    let rays = ds.view_rays(scene, view)?;
+    let rays = ds.view(scene, view)?.camera.rays();
     let n = rays.len();
     let mut parts: BTreeMap<String, Vec<Tensor>> = BTreeMap::new();
     for start in (0..n).step_by(chunk.max(1)) {

@@ -9,7 +9,7 @@
 use std::collections::BTreeSet;
 
 use crate::components::RayTargets;
-use crate::data::{Dataset, RayBatch};
+use crate::data::{f16_to_f32, RayBatch, SceneSource};
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
 
@@ -18,11 +18,11 @@ pub trait TargetSource {
     /// The key heads name (`rgb`, `semantic`, `features`, ...).
     fn key(&self) -> &str;
     /// Why `ds` cannot give this target (no labels, no teacher features), if it cannot.
-    fn unavailable(&self, _ds: &Dataset) -> Option<String> {
+    fn unavailable(&self, _ds: &dyn SceneSource) -> Option<String> {
         None
     }
     /// The targets of the batch's rays: [R, C] (or [R]), in the rays' order.
-    fn targets(&self, ds: &Dataset, batch: &RayBatch) -> Result<Tensor>;
+    fn targets(&self, ds: &dyn SceneSource, batch: &RayBatch) -> Result<Tensor>;
 }
 
 /// `rgb` [R, 3]: the target pixels' colours in [0, 1].
@@ -32,7 +32,7 @@ impl TargetSource for RgbTarget {
     fn key(&self) -> &str {
         "rgb"
     }
-    fn targets(&self, _ds: &Dataset, batch: &RayBatch) -> Result<Tensor> {
+    fn targets(&self, _ds: &dyn SceneSource, batch: &RayBatch) -> Result<Tensor> {
         Ok(Tensor::from_vec(batch.rgb.clone(), &[batch.len(), 3]))
     }
 }
@@ -44,11 +44,13 @@ impl TargetSource for SemanticTarget {
     fn key(&self) -> &str {
         "semantic"
     }
-    fn unavailable(&self, ds: &Dataset) -> Option<String> {
-        (!ds.has_semantic())
-            .then(|| "the dataset has no semantic labels (meta.json has_semantic is false)".into())
+    fn unavailable(&self, ds: &dyn SceneSource) -> Option<String> {
+        (!ds.has_semantic()).then(|| {
+            "the scenes have no semantic labels (a dataset's meta.json has_semantic is false)"
+                .into()
+        })
     }
-    fn targets(&self, _ds: &Dataset, batch: &RayBatch) -> Result<Tensor> {
+    fn targets(&self, _ds: &dyn SceneSource, batch: &RayBatch) -> Result<Tensor> {
         let sem = batch.semantic.as_ref().ok_or_else(|| {
             Error::Unsupported("semantic targets: the batch has no labels".into())
         })?;
@@ -67,18 +69,20 @@ impl TargetSource for FeatureTarget {
     fn key(&self) -> &str {
         "features"
     }
-    fn unavailable(&self, ds: &Dataset) -> Option<String> {
-        (!ds.has_features())
+    fn unavailable(&self, ds: &dyn SceneSource) -> Option<String> {
+        ds.features_shape()
+            .is_none()
             .then(|| "the dataset has no teacher features (run `snerl teacher run DATASET`)".into())
     }
-    fn targets(&self, ds: &Dataset, batch: &RayBatch) -> Result<Tensor> {
+    fn targets(&self, ds: &dyn SceneSource, batch: &RayBatch) -> Result<Tensor> {
         let (gh, gw, c) = ds.features_shape().ok_or_else(|| {
             Error::Unsupported("features targets: the dataset has no teacher features".into())
         })?;
-        let feats = ds
-            .scene(batch.scene)?
-            .features_f32(batch.target_view)?
+        let view = ds.view(batch.scene, batch.target_view)?;
+        let bits = view
+            .features
             .ok_or_else(|| Error::Unsupported("features targets: none stored".into()))?;
+        let feats: Vec<f32> = bits.iter().map(|&b| f16_to_f32(b)).collect();
         let (h, w) = ds.image_size();
         let mut out = Vec::with_capacity(batch.len() * c);
         for &p in &batch.pixel_index {
@@ -125,14 +129,14 @@ impl TargetSources {
 
     /// Checks that `ds` can feed every `(head, key)` whose key has a source (a key without
     /// one may get it later, [`TargetSources::add`]; a step then names it).
-    pub fn check_data(&self, ds: &Dataset, wanted: &[(String, String)]) -> Result<()> {
+    pub fn check_data(&self, ds: &dyn SceneSource, wanted: &[(String, String)]) -> Result<()> {
         for (head, key) in wanted {
             let Some(source) = self.get(key) else {
                 continue;
             };
             if let Some(why) = source.unavailable(ds) {
                 return Err(Error::invalid(
-                    ds.dir(),
+                    ds.name(),
                     key.as_str(),
                     format!("head {head} trains on {key:?}, but {why}"),
                 ));
@@ -144,7 +148,7 @@ impl TargetSources {
     /// The targets of `keys` for the rays of `batch`.
     pub fn targets(
         &self,
-        ds: &Dataset,
+        ds: &dyn SceneSource,
         batch: &RayBatch,
         keys: &BTreeSet<String>,
     ) -> Result<RayTargets> {

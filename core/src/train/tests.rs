@@ -310,7 +310,7 @@ fn the_first_steps_draw_rays_from_the_centre_crop_only() {
         let mut rng = Rng::new(t.config.seed).fork(STEP_STREAM + t.step);
         let mut s = t.sampler.clone();
         s.set_centre_crop((t.step < t.config.precrop_steps).then_some(t.config.precrop_fraction));
-        s.sample(&t.dataset, &mut rng).unwrap().pixel_index
+        s.sample(t.scenes.as_ref(), &mut rng).unwrap().pixel_index
     };
     let inside = |p: &u32| {
         let (v, u) = (*p as usize / 16, *p as usize % 16);
@@ -402,7 +402,7 @@ fn a_head_trains_on_targets_from_its_own_source() {
         fn key(&self) -> &str {
             "depth"
         }
-        fn targets(&self, ds: &Dataset, batch: &RayBatch) -> Result<Tensor> {
+        fn targets(&self, ds: &dyn SceneSource, batch: &RayBatch) -> Result<Tensor> {
             let (h, w) = ds.image_size();
             let rows = batch
                 .pixel_index
@@ -449,5 +449,87 @@ fn a_head_trains_on_targets_from_its_own_source() {
         losses[50..].iter().sum::<f32>() / 10.0,
     );
     assert!(last < 0.5 * first, "depth loss {first} -> {last}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// A source that owns copies of a dataset's views, as a front end's decoded frames are.
+struct CopiedScenes(Dataset);
+
+impl SceneSource for CopiedScenes {
+    fn name(&self) -> String {
+        "copied".into()
+    }
+    fn num_scenes(&self) -> usize {
+        self.0.num_scenes()
+    }
+    fn num_views(&self) -> usize {
+        self.0.num_views()
+    }
+    fn image_size(&self) -> (usize, usize) {
+        self.0.image_size()
+    }
+    fn near(&self) -> f32 {
+        self.0.near()
+    }
+    fn far(&self) -> f32 {
+        self.0.far()
+    }
+    fn has_semantic(&self) -> bool {
+        self.0.has_semantic()
+    }
+    fn features_shape(&self) -> Option<(usize, usize, usize)> {
+        self.0.features_shape()
+    }
+    fn view(&self, scene: usize, view: usize) -> Result<crate::data::SourceView<'_>> {
+        use std::borrow::Cow;
+        let v = SceneSource::view(&self.0, scene, view)?;
+        Ok(crate::data::SourceView {
+            rgb: Cow::Owned(v.rgb.into_owned()),
+            semantic: v.semantic.map(|s| Cow::Owned(s.into_owned())),
+            features: v.features.map(|f| Cow::Owned(f.into_owned())),
+            camera: v.camera,
+        })
+    }
+}
+
+#[test]
+fn any_scene_source_trains_as_the_dataset_it_copies() {
+    let (dir, _) = dataset("source", true);
+    let heads = vec![
+        json!({"name": "rgb"}),
+        json!({"name": "semantic", "classes": 3}),
+        json!({"name": "feature", "dim": 5}),
+    ];
+    let reg = crate::testing::registry();
+    let mut on_dataset = trainer(
+        model(heads.clone()),
+        train_cfg(),
+        Dataset::open(&dir).unwrap(),
+    )
+    .unwrap();
+    let copied = Box::new(CopiedScenes(Dataset::open(&dir).unwrap()));
+    let mut on_source = Trainer::with_source(model(heads), train_cfg(), copied, &reg).unwrap();
+    let (a, b) = (
+        on_dataset.train(4, None, 0).unwrap(),
+        on_source.train(4, None, 0).unwrap(),
+    );
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.losses, y.losses, "step {}", x.step);
+    }
+    // The checkpoint names the source; a resumed run continues on a source too.
+    let ck = dir.join("source.safetensors");
+    on_source.save(&ck).unwrap();
+    let meta = crate::checkpoint::Checkpoint::load(&ck)
+        .unwrap()
+        .metadata()
+        .clone();
+    assert_eq!(meta["dataset"], "copied");
+    let copied = Box::new(CopiedScenes(Dataset::open(&dir).unwrap()));
+    let mut resumed = Trainer::resume_with_source(&ck, copied, &reg).unwrap();
+    assert_eq!(resumed.step_count(), 4);
+    assert_eq!(
+        resumed.train(1, None, 0).unwrap()[0].losses,
+        on_dataset.train(1, None, 0).unwrap()[0].losses
+    );
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -16,6 +16,7 @@ import numpy as np
 
 from snerl import runlog
 from snerl.errors import InputError
+from snerl.scene_sources import open_scenes, source_name
 
 # Semantic palette (class id -> RGB): background white, then distinct colours.
 PALETTE = np.array([
@@ -25,11 +26,10 @@ PALETTE = np.array([
 
 
 def dataset_meta(dataset) -> dict:
-    """``meta.json`` of ``dataset``, after the engine's checks of opening it (an
-    :class:`snerl.errors.DatasetError` naming the file and field when it is not valid)."""
-    from snerl import _snerl
-
-    return _snerl.Dataset(str(dataset)).meta
+    """``meta.json`` of ``dataset`` (a path, after the engine's checks of opening it: an
+    :class:`snerl.errors.DatasetError` naming the file and field when it is not valid), or
+    the ``meta`` of a scene source (:mod:`snerl.scene_sources`)."""
+    return open_scenes(dataset).meta
 
 
 def model_config(dataset, *, semantic: bool = True, features: bool = True, aux: bool = False,
@@ -72,8 +72,8 @@ def merged(base: dict, changes: dict) -> dict:
 
 def feature_head_off_note(dataset) -> str:
     """Why SNeRL's feature head is left out for ``dataset`` (no teacher features stored)."""
-    return (f"note: feature head off: dataset {dataset} has no teacher features; "
-            f"run `snerl teacher run {dataset}` first to distil DINO features into the feature head")
+    return (f"note: feature head off: dataset {source_name(dataset)} has no teacher features; "
+            f"run `snerl teacher run {source_name(dataset)}` first to distil DINO features into the feature head")
 
 
 def nerf_rl_config(dataset, size: str = "paper") -> dict:
@@ -128,8 +128,14 @@ def make_trainer(dataset, model: dict, train: dict):
     Returns ``(trainer, model)``; ``trainer.components`` says where each component came from."""
     from snerl import _snerl
 
-    trainer = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps(train))
+    trainer = _snerl.Trainer(_engine_scenes(dataset), json.dumps(model), json.dumps(train))
     return trainer, model
+
+
+def _engine_scenes(dataset):
+    """What the engine's ``Trainer`` takes: a scene source as it is, a dataset as its path
+    (the engine maps it itself)."""
+    return dataset if hasattr(dataset, "scene") else str(dataset)
 
 
 def _tile(values: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -151,9 +157,7 @@ def render_panel(maps: dict, dataset, scene: int, view: int) -> np.ndarray:
     """One image: ground-truth RGB | rendered RGB | (GT semantic | rendered semantic) |
     (rendered features, PCA) | (other heads, in order: 3 channels as RGB in [0, 1], 1 as
     grey, more by PCA) | depth."""
-    from snerl import _snerl
-
-    ds = _snerl.Dataset(str(dataset))
+    ds = open_scenes(dataset)
     gt = np.asarray(ds.rgb(scene, view))
     h, w, _ = gt.shape
     tiles = [gt, (np.clip(maps["rgb"], 0, 1).reshape(h, w, 3) * 255).astype(np.uint8)]
@@ -222,17 +226,21 @@ def plot_losses(log_path, png_path) -> Path | None:
 def run(dataset, out, *, model: dict | None = None, train: dict | None = None, steps: int = 1000,
         render_every: int = 200, checkpoint_every: int = 500, scene: int = 0, view: int = 0,
         resume: bool = False, progress_every: int = 10, chunk: int = 4096) -> dict:
-    """Pretrains for ``steps`` steps in total (resuming from ``out/checkpoint.safetensors`` when
-    ``resume`` and it exists), rendering (scene, view) at step 0 and every ``render_every``
-    steps, checkpointing every ``checkpoint_every`` and at the end. Returns a summary."""
+    """Pretrains on ``dataset`` (a snerl dataset's path, ``lerobot:ROOT`` or a scene source,
+    :mod:`snerl.scene_sources`) for ``steps`` steps in total (resuming from
+    ``out/checkpoint.safetensors`` when ``resume`` and it exists), rendering (scene, view) at
+    step 0 and every ``render_every`` steps, checkpointing every ``checkpoint_every`` and at
+    the end. Returns a summary."""
     from snerl import _snerl
 
+    if isinstance(dataset, str) and dataset.startswith("lerobot:"):
+        dataset = open_scenes(dataset)
     out = Path(out)
     ckpt, log = out / "checkpoint.safetensors", out / "log.jsonl"
     # The trainer is made (dataset, configs, plugins and checkpoint checked) before anything
     # in `out` is touched: a refused input leaves the run directory as it was.
     if resume and ckpt.exists():
-        trainer = _snerl.Trainer.resume(str(ckpt), str(dataset))
+        trainer = _snerl.Trainer.resume(str(ckpt), _engine_scenes(dataset))
         model = json.loads(trainer.model_config)
         runlog.truncate_after(log, trainer.step)  # steps past the checkpoint run again
         print(f"resumed {ckpt} at step {trainer.step}")
@@ -249,7 +257,7 @@ def run(dataset, out, *, model: dict | None = None, train: dict | None = None, s
             return
         maps = trainer.render_view(scene, view, chunk)
         path = save_png(render_panel(maps, dataset, scene, view), out / "renders" / f"step_{trainer.step:06d}.png")
-        gt = np.asarray(_snerl.Dataset(str(dataset)).rgb(scene, view)).astype(np.float32) / 255.0
+        gt = np.asarray(open_scenes(dataset).rgb(scene, view)).astype(np.float32) / 255.0
         mse = float(np.mean((np.clip(maps["rgb"], 0, 1).reshape(gt.shape) - gt) ** 2))
         renders.append({"step": trainer.step, "path": str(path), "view_mse": mse, "view_psnr": -10 * np.log10(max(mse, 1e-10))})
         print(f"render: {path} (view PSNR {renders[-1]['view_psnr']:.2f} dB)")
@@ -276,7 +284,7 @@ def run(dataset, out, *, model: dict | None = None, train: dict | None = None, s
     rows = read_log(log)
     tail = rows[-max(1, len(rows) // 10):] if rows else []
     summary = {
-        "dataset": str(dataset), "steps": trainer.step, "steps_this_run": trainer.step - start_step,
+        "dataset": source_name(dataset), "steps": trainer.step, "steps_this_run": trainer.step - start_step,
         "seconds": round(seconds, 1), "parameters": trainer.num_parameters,
         "rays_per_step": json.loads(trainer.train_config)["rays"],
         "rays_per_s": round((trainer.step - start_step) * json.loads(trainer.train_config)["rays"] / max(seconds, 1e-9), 1),

@@ -10,7 +10,12 @@ HELP = "pretrain the SNeRL encoder and field on a dataset (resumable; --nerf-rl:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("dataset", help="dataset directory (snerl collect)")
+    parser.add_argument("dataset", help="dataset directory (snerl collect), or lerobot:ROOT: a local LeRobot "
+                                        "dataset read through LeRobot's loader, without conversion")
+    lerobot = parser.add_argument_group("a lerobot:ROOT dataset (as for snerl import-lerobot)")
+    lerobot.add_argument("--cameras", help="comma-separated camera names (default: every image stream)")
+    lerobot.add_argument("--calibration", help="calibration file (default: the cameras snerl's export embeds)")
+    lerobot.add_argument("--image-size", type=int, help="square image size (default: the first camera's)")
     parser.add_argument("--out", required=True, help="run directory (checkpoint, log, renders, plots)")
     parser.add_argument("--steps", type=int, default=100_000, help="total steps (a resumed run continues to this)")
     parser.add_argument("--nerf-rl", action="store_true", help="RGB head only (the NeRF-RL baseline)")
@@ -74,9 +79,26 @@ def build_configs(args) -> tuple[dict, dict]:
     return model, train
 
 
+def scenes(args):
+    """The dataset argument: a path, or the scenes of a ``lerobot:ROOT`` dataset."""
+    from snerl.scene_sources import LEROBOT_PREFIX, open_scenes
+
+    if args.dataset.startswith(LEROBOT_PREFIX):
+        return open_scenes(args.dataset, cameras=args.cameras, calibration=args.calibration,
+                           image_size=args.image_size)
+    given = [f"--{k.replace('_', '-')}" for k in ("cameras", "calibration", "image_size") if getattr(args, k)]
+    if given:
+        from snerl.errors import InputError
+
+        raise InputError(f"{', '.join(given)}: only for a lerobot:ROOT dataset; {args.dataset} is a snerl "
+                         "dataset, whose cameras are in its meta.json")
+    return args.dataset
+
+
 def run(args) -> int:
     from snerl import pretrain
 
+    args.dataset = scenes(args)
     model, train = build_configs(args)
     summary = pretrain.run(args.dataset, args.out, model=model, train=train, steps=args.steps,
                            render_every=args.render_every, checkpoint_every=args.checkpoint_every,
