@@ -350,3 +350,16 @@ def test_a_foreign_lerobot_dataset_pretrains_with_a_calibration_file(foreign, tm
     assert main(["pretrain", imported["out"], "--calibration", str(calib), "--out", str(tmp_path / "y"), *args]) == 2
     err = capsys.readouterr().err
     assert "--calibration: only for a lerobot:ROOT dataset" in err and imported["out"] in err
+
+
+@needs_lerobot
+def test_bench_lerobot_measures_both_paths(tmp_path, capsys):
+    figures = tmp_path / "bench.json"
+    assert main(["bench", "lerobot", "--episodes", "1", "--steps", "4", "--image-size", "32", "--size", "tiny",
+                 "--rays", "32", "--reads", "4", "--train-steps", "2", "--json", str(figures)]) == 0
+    out = capsys.readouterr().out
+    assert "lerobot-png (png): 4 scenes x 3 views at 32x32" in out and "lerobot-video (video)" in out
+    assert out.count("converting pays off after") == 2
+    f = json.loads(figures.read_text())
+    for kind in ("png", "video"):
+        assert f[kind]["convert_s"] > 0 and f[kind]["reads_per_s_direct"] > 0 and f[kind]["steps_per_s_converted"] > 0
