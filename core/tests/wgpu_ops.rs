@@ -319,3 +319,66 @@ fn tensor_api_on_the_gpu_matches_the_cpu() {
     assert_close(&got.to_device(&Device::Cpu), &want, 1e-5);
     assert!(got.max_abs_diff(&want) < 1e-5);
 }
+
+#[test]
+fn sums_over_every_axis_match_the_cpu() {
+    let g = gpu();
+    for shape in [
+        vec![0, 3],
+        vec![1],
+        vec![7],
+        vec![5, 3],
+        vec![3, 1, 4],
+        vec![4, 37, 3, 5],
+    ] {
+        let x = tensor(&shape, 0.4);
+        for axis in 0..shape.len() as isize {
+            for keepdim in [false, true] {
+                let got = x.to_device(&g).sum_axis(axis, keepdim);
+                assert_eq!(got.device(), g);
+                assert_close(&got, &x.sum_axis(axis, keepdim), 1e-6);
+            }
+        }
+        // What reductions are built from: means, and gradients summed back to a broadcast
+        // operand's shape.
+        assert_close(
+            &x.to_device(&g).mean_axis(-1, true),
+            &x.mean_axis(-1, true),
+            1e-6,
+        );
+    }
+    let big = tensor(&[64, 33, 65], 1.7);
+    assert_close(
+        &big.to_device(&g).sum_to_shape(&[1, 33, 1]),
+        &big.sum_to_shape(&[1, 33, 1]),
+        1e-5,
+    );
+}
+
+#[test]
+fn softmax_and_its_backwards_match_the_cpu_along_any_axis() {
+    let g = gpu();
+    let x = tensor(&[6, 9, 4], 0.9).mul_scalar(6.0); // logits up to +-12
+    let grad = tensor(&[6, 9, 4], 2.3);
+    for axis in [0isize, 1, -1] {
+        let (want_lsm, got_lsm) = (x.log_softmax(axis), x.to_device(&g).log_softmax(axis));
+        assert_close(&got_lsm, &want_lsm, 1e-5);
+        assert_close(&x.to_device(&g).softmax(axis), &x.softmax(axis), 1e-5);
+        let want = want_lsm.log_softmax_backward(axis, &grad);
+        let got = want_lsm
+            .to_device(&g)
+            .log_softmax_backward(axis, &grad.to_device(&g));
+        assert_close(&got, &want, 1e-5);
+        let y = x.softmax(axis);
+        let want = y.softmax_backward(axis, &grad);
+        let got = y.to_device(&g).softmax_backward(axis, &grad.to_device(&g));
+        assert_close(&got, &want, 1e-5);
+    }
+    // Large logits stay finite: the max is subtracted first.
+    let huge = Tensor::from_vec(vec![1000.0, 0.0, -1000.0, 999.0], &[1, 4]);
+    assert_close(
+        &huge.to_device(&g).log_softmax(-1),
+        &huge.log_softmax(-1),
+        1e-6,
+    );
+}

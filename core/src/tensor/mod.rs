@@ -22,6 +22,18 @@ use std::sync::Arc;
 use crate::device::Device;
 use crate::shape;
 
+/// Ops along an axis that the wgpu backend runs (a stand-in type without the feature).
+#[cfg(feature = "wgpu")]
+pub(crate) use crate::backend::wgpu::LineOp as GpuLineOp;
+#[cfg(not(feature = "wgpu"))]
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum GpuLineOp {
+    Sum,
+    LogSoftmax,
+    LogSoftmaxBackward,
+    SoftmaxBackward,
+}
+
 /// The data behind a tensor.
 #[derive(Clone, Debug)]
 pub enum Storage {
@@ -192,6 +204,33 @@ impl Tensor {
     }
 
     /// Panics unless `self` and `other` live on the same device (ops never move data silently).
+    /// `op` along `axis` by the wgpu kernel when `self` lives on a GPU (`grad`: the upstream
+    /// gradient of the backward ops, on the same device), with output shape `out_shape`;
+    /// `None` for a CPU tensor, whose caller runs its own loop.
+    #[allow(unused_variables)]
+    fn on_gpu_along(
+        &self,
+        op: GpuLineOp,
+        axis: usize,
+        grad: Option<&Tensor>,
+        out_shape: &[usize],
+    ) -> Option<Tensor> {
+        #[cfg(feature = "wgpu")]
+        if let Storage::Wgpu(b) = self.storage() {
+            let g = grad.map(|g| {
+                self.assert_same_device(g, "a backward op");
+                match g.storage() {
+                    Storage::Wgpu(g) => g.clone(),
+                    Storage::Cpu(_) => unreachable!("checked by assert_same_device"),
+                }
+            });
+            let dims = shape::split_at_axis(self.shape(), axis);
+            let out = b.lines(op, dims, g.as_ref());
+            return Some(Tensor::from_storage(Storage::Wgpu(out), out_shape));
+        }
+        None
+    }
+
     fn assert_same_device(&self, other: &Tensor, op: &str) {
         let (a, b) = (self.device(), other.device());
         assert!(a == b, "{op}: operands on different devices ({a} and {b})");

@@ -3,7 +3,7 @@
 
 use rayon::prelude::*;
 
-use super::Tensor;
+use super::{GpuLineOp, Tensor};
 use crate::shape::{self, split_at_axis};
 
 /// Visits every 1-D line along `axis` of a row-major tensor: `f(line_start, stride, len)`.
@@ -21,6 +21,9 @@ impl Tensor {
     /// Log-softmax along `axis`, stable (max subtracted).
     pub fn log_softmax(&self, axis: isize) -> Tensor {
         let ax = shape::axis(axis, self.rank());
+        if let Some(t) = self.on_gpu_along(GpuLineOp::LogSoftmax, ax, None, self.shape()) {
+            return t;
+        }
         let x = self.data();
         let mut out = vec![0.0; x.len()];
         for (start, stride, len) in lines(self.shape(), ax) {
@@ -37,6 +40,10 @@ impl Tensor {
     /// log-softmax output.
     pub fn log_softmax_backward(&self, axis: isize, grad: &Tensor) -> Tensor {
         let ax = shape::axis(axis, self.rank());
+        let op = GpuLineOp::LogSoftmaxBackward;
+        if let Some(t) = self.on_gpu_along(op, ax, Some(grad), self.shape()) {
+            return t;
+        }
         let (y, g) = (self.data(), grad.data());
         let mut out = vec![0.0; y.len()];
         for (start, stride, len) in lines(self.shape(), ax) {
@@ -50,6 +57,10 @@ impl Tensor {
     /// Gradient of softmax along `axis`: `y * (g - sum(g * y))`, where `self` is the output.
     pub fn softmax_backward(&self, axis: isize, grad: &Tensor) -> Tensor {
         let ax = shape::axis(axis, self.rank());
+        let op = GpuLineOp::SoftmaxBackward;
+        if let Some(t) = self.on_gpu_along(op, ax, Some(grad), self.shape()) {
+            return t;
+        }
         let (y, g) = (self.data(), grad.data());
         let mut out = vec![0.0; y.len()];
         for (start, stride, len) in lines(self.shape(), ax) {

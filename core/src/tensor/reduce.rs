@@ -2,13 +2,17 @@
 
 use rayon::prelude::*;
 
-use super::{Tensor, PARALLEL_THRESHOLD};
+use super::{GpuLineOp, Tensor, PARALLEL_THRESHOLD};
 use crate::shape::{self, split_at_axis};
 
 impl Tensor {
     /// Sum over `axis`; the axis is kept with size 1 when `keepdim`.
     pub fn sum_axis(&self, axis: isize, keepdim: bool) -> Tensor {
         let ax = shape::axis(axis, self.rank());
+        let out_shape = reduced_shape(self.shape(), ax, keepdim);
+        if let Some(t) = self.on_gpu_along(GpuLineOp::Sum, ax, None, &out_shape) {
+            return t;
+        }
         let (outer, len, inner) = split_at_axis(self.shape(), ax);
         let x = self.data();
         let mut out = vec![0.0f32; outer * inner];
@@ -28,7 +32,7 @@ impl Tensor {
                 .enumerate()
                 .for_each(|(o, d)| reduce_block(o, d));
         }
-        Tensor::from_vec(out, &reduced_shape(self.shape(), ax, keepdim))
+        Tensor::from_vec(out, &out_shape)
     }
 
     /// Mean over `axis`.

@@ -259,6 +259,69 @@ impl GpuBuffer {
     }
 }
 
+/// An op along one axis (see `lines.wgsl`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LineOp {
+    /// Sum over the axis: the output has `outer * inner` elements.
+    Sum,
+    /// Log-softmax (max subtracted).
+    LogSoftmax,
+    /// Log-softmax backward: `self` the forward output, `g` the upstream gradient.
+    LogSoftmaxBackward,
+    /// Softmax backward: `self` the forward output, `g` the upstream gradient.
+    SoftmaxBackward,
+}
+
+impl GpuBuffer {
+    /// `op` along the middle axis of `self` seen as `[outer, len, inner]`; `g` (same length)
+    /// is the upstream gradient of the backward ops and unused by the others.
+    pub fn lines(
+        &self,
+        op: LineOp,
+        (outer, len, inner): (usize, usize, usize),
+        g: Option<&GpuBuffer>,
+    ) -> GpuBuffer {
+        let dev = self.device();
+        assert_eq!(
+            self.len(),
+            outer * len * inner,
+            "wgpu {op:?}: {} f32 for [{outer}, {len}, {inner}]",
+            self.len()
+        );
+        let g = match (op, g) {
+            (LineOp::LogSoftmaxBackward | LineOp::SoftmaxBackward, Some(g)) => {
+                assert!(
+                    g.device() == dev && g.len() == self.len(),
+                    "wgpu {op:?}: gradient of another size or device"
+                );
+                g
+            }
+            (LineOp::LogSoftmaxBackward | LineOp::SoftmaxBackward, None) => {
+                panic!("wgpu {op:?} needs the gradient")
+            }
+            _ => self,
+        };
+        let lines = outer * inner;
+        let out = dev.alloc(
+            if op == LineOp::Sum { lines } else { self.len() },
+            "line op",
+        );
+        let code = op as u32;
+        let params = dev.uniform(&[
+            u32_of(outer, "outer size"),
+            u32_of(len, "axis size"),
+            u32_of(inner, "inner size"),
+            code,
+        ]);
+        dev.dispatch(
+            Kernel::Lines,
+            &[self.raw(), g.raw(), out.raw(), &params],
+            dev.elementwise_groups(lines),
+        );
+        out
+    }
+}
+
 /// Buffers are made here, next to the type, so that the device does not depend on it.
 impl WgpuDevice {
     /// Copies `data` to a new buffer on this device. Panics when it exceeds the device's

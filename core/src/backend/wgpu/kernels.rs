@@ -11,6 +11,9 @@ pub(crate) enum Kernel {
     Binary,
     /// Tiled batched `op(a) op(b)`; bindings: a, b, out, params (uniform).
     Matmul,
+    /// Along one axis, a thread per line: sum, log-softmax and the softmax backwards;
+    /// bindings: x, g, out, params (uniform).
+    Lines,
 }
 
 impl Kernel {
@@ -19,6 +22,7 @@ impl Kernel {
             Kernel::Unary => "snerl unary",
             Kernel::Binary => "snerl binary",
             Kernel::Matmul => "snerl matmul",
+            Kernel::Lines => "snerl lines",
         }
     }
 
@@ -27,6 +31,7 @@ impl Kernel {
             Kernel::Unary => include_str!("unary.wgsl"),
             Kernel::Binary => include_str!("binary.wgsl"),
             Kernel::Matmul => include_str!("matmul.wgsl"),
+            Kernel::Lines => include_str!("lines.wgsl"),
         }
     }
 }

@@ -2,7 +2,8 @@
 //!
 //! - [`WgpuDevice`]: an adapter, its logical device and queue, and a cache of compiled kernels;
 //! - [`GpuBuffer`]: an immutable f32 buffer on a device, with the kernels the tensor ops call
-//!   (elementwise unary, broadcasting binary, batched matmul with optional transposes).
+//!   (elementwise unary, broadcasting binary, batched matmul with optional transposes, and
+//!   [`LineOp`]s along an axis: sum, log-softmax and the softmax backwards).
 //!
 //! Kernels are WGSL files next to this module, compiled once per device on first use.
 
@@ -10,5 +11,5 @@ mod buffer;
 mod device;
 mod kernels;
 
-pub use buffer::GpuBuffer;
+pub use buffer::{GpuBuffer, LineOp};
 pub use device::WgpuDevice;
