@@ -12,7 +12,7 @@ compare step for step:
 
     .venv/bin/python recipes/torchrl_sac.py --out runs/torchrl-sac
     .venv/bin/python recipes/torchrl_sac.py --out runs/torchrl-sac --stage figure \\
-        --compare runs/transfer/rl/state-s0/log.jsonl --figure docs/figures/torchrl_vs_snerl_sac.png
+        --compare runs/window-open/rl/window-open/state-s0/log.jsonl --figure docs/figures/torchrl_vs_snerl_sac.png
 
 Writes ``OUT/log.jsonl`` (snerl's run-log format: train and eval lines), ``OUT/curve.png``
 and ``OUT/checkpoint.pt`` (every ``--checkpoint-every`` steps, at an episode boundary;

@@ -1,23 +1,27 @@
 """The transfer study: does a pretrained SNeRL encoder help SAC? One command, resumable.
 
-Stages (each skips what is already done, so rerunning the command resumes it):
-1. data      window-open, full-length episodes (half expert, half random, as the paper), and a
-             task whose objects move between episodes (hammer) for the probes;
-2. pretrain  SNeRL (RGB + semantic; + the DINO feature head when the dataset has teacher
-             features), NeRF-RL (RGB) and SNeRL+aux (+ the self-predictive loss), the same
-             number of steps each (one fixed CPU budget);
-3. probe     `snerl probe` of every checkpoint and of a random encoder on both datasets;
-4. rl        SAC in the `reference` encoder mode for every encoder and the random encoder, and
-             SAC on the state vector: same seeds, same env-step budget; seed by seed so that a
-             partial study has every method;
-5. report    OUT/results.json and OUT/results.md (probe R^2, final success and return, area
-             under the success and return curves), OUT/figure.png (return and success vs env
-             steps, one line per method, mean and range over seeds, the paper's style).
+The study is the window-open experiment's first five methods (recipes/experiments/
+window_open.toml: its data, budgets and record) plus probes and a report, in the
+experiment's run directory:
 
-    .venv/bin/python recipes/transfer_study.py --out runs/transfer [--preset default|smoke]
-        [--stage all|data|pretrain|probe|rl|report]
+1. train     `snerl experiment` on the study's methods: data (window-open, full-length
+             episodes, half expert, half random, as the paper), pretraining of SNeRL (RGB +
+             semantic; + the DINO feature head when the dataset has teacher features), NeRF-RL
+             (RGB) and SNeRL+aux (+ the self-predictive loss) at one fixed CPU budget, and SAC
+             in the `reference` encoder mode from every encoder, from a random encoder and on
+             the state vector: same seeds, same env-step budget. Finished jobs come from the
+             experiment's committed record, so the study goes on from any clone;
+2. probe     `snerl probe` of every checkpoint and of a random encoder on window-open and on a
+             task whose objects move between episodes (hammer);
+3. report    OUT/transfer/results.json and results.md (probe R^2, final success and return,
+             area under the success and return curves), OUT/transfer/figure.png (return and
+             success vs env steps, one line per method, mean and range over seeds).
 
-`--preset smoke` runs every stage at toy sizes in a few minutes (tests use it).
+    .venv/bin/python recipes/transfer_study.py --out runs/window-open [--preset default|smoke]
+        [--stage all|train|probe|report]
+
+`--preset smoke` runs every stage on recipes/experiments/smoke.toml in a few minutes (tests
+use it).
 """
 
 from __future__ import annotations
@@ -26,141 +30,78 @@ import argparse
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from snerl import pretrain, probe, rl  # noqa: E402
+from snerl import experiment, probe  # noqa: E402
 from snerl.collect import collect  # noqa: E402
+from snerl.experiment import config as config_mod  # noqa: E402
+from snerl.experiment import jobs  # noqa: E402
 from snerl.figures import save_figure  # noqa: E402
-from snerl.runlock import claim  # noqa: E402
 from snerl.store.io import atomic_write_bytes  # noqa: E402
 
-# Every setting of the study, by preset. Model: the paper's encoder (z 63) with a CPU-sized
-# field (trunk 6 x 64, 64 samples); no fine network.
+EXPERIMENTS = Path(__file__).resolve().parent / "experiments"
+# Every setting of the study, by preset: the experiment whose runs it reports, and the probe
+# task's data (collected with the experiment's image size and policy mix).
 PRESETS = {
-    "default": {
-        "task": "window-open", "probe_task": "hammer", "seed": 0,
-        # window-open starts every episode alike: noise keeps its expert episodes apart.
-        "data": {"episodes": 20, "steps": 500, "image_size": 128, "expert_noise": 0.1},
-        "probe_data": {"episodes": 10, "steps": 100},
-        "model": {"field": {"width": 64, "depth": 6, "skips": [3], "latent_dim": 63}, "samples": 64},
-        "pretrain": {"steps": 3000, "rays": 1024, "lr": 5e-4},
-        # Action repeat 5 (the reference passes 5 but never applies it: its effective repeat is
-        # 1): 20,000 agent steps are then 100,000 simulator steps, within which the state agent
-        # solves window-open; at repeat 1 no method would be seen learning in this budget.
-        "rl": {"seeds": [0, 1], "steps": 20000, "eval_every": 2000, "eval_episodes": 10,
-               "checkpoint_every": 2000, "sac": {"replay_capacity": 20000, "action_repeat": 5}},
-    },
-    "smoke": {
-        "task": "window-open", "probe_task": "hammer", "seed": 0,
-        "data": {"episodes": 4, "steps": 12, "image_size": 32, "expert_noise": 0.1},
-        "probe_data": {"episodes": 4, "steps": 8},
-        "model": {"encoder": {"filters": 8, "feature_dim": 16, "mid_dim": 16, "latent_dim": 16},
-                  "field": {"width": 32, "depth": 4, "skips": [2], "latent_dim": 16}, "samples": 16},
-        "pretrain": {"steps": 20, "rays": 128, "lr": 5e-4, "precrop_steps": 0},
-        "rl": {"seeds": [0], "steps": 60, "eval_every": 30, "eval_episodes": 1, "checkpoint_every": 30,
-               "sac": {"hidden": [32, 32], "batch_size": 16, "initial_random_steps": 20,
-                       "replay_capacity": 100, "action_repeat": 50}},
-    },
+    "default": {"experiment": "window_open.toml", "probe_task": "hammer", "seed": 0,
+                "probe_data": {"episodes": 10, "steps": 100}},
+    "smoke": {"experiment": "smoke.toml", "probe_task": "hammer", "seed": 0,
+              "probe_data": {"episodes": 4, "steps": 8}},
 }
 
-PRETRAINED = {
-    "snerl": {"semantic": True, "features": True, "aux": False},
-    "nerf-rl": {"semantic": False, "features": False, "aux": False},
-    "snerl+aux": {"semantic": True, "features": True, "aux": True},
-}
-METHODS = [*PRETRAINED, "random", "state"]
-# RL order within a seed: the fast state baseline first, then SNeRL against the random encoder.
-RL_ORDER = ["state", "snerl", "random", "nerf-rl", "snerl+aux"]
+PRETRAINED = ["snerl", "nerf-rl", "snerl+aux"]
+METHODS = ["state", "snerl", "random", "nerf-rl", "snerl+aux"]
+TASK = "window-open"
 
 
-def dataset_dirs(out: Path) -> tuple[Path, Path]:
-    return out / "data" / "window-open", out / "data" / "probe"
+def experiment_spec(cfg: dict) -> dict:
+    return config_mod.load(EXPERIMENTS / cfg["experiment"]).to_json()
 
 
-def stage_data(cfg: dict, out: Path) -> None:
-    main, extra = dataset_dirs(out)
-    d, p = cfg["data"], cfg["probe_data"]
-    collect(cfg["task"], main, episodes=d["episodes"], steps=d["steps"], policy="mixed", seed=cfg["seed"],
-            image_size=d["image_size"], expert_noise=d["expert_noise"])
-    collect(cfg["probe_task"], extra, episodes=p["episodes"], steps=p["steps"], policy="mixed",
-            seed=cfg["seed"], image_size=d["image_size"], expert_noise=d["expert_noise"])
-
-
-def model_for(method: str, cfg: dict, dataset: Path) -> dict:
-    model = pretrain.merged(pretrain.model_config(dataset, **PRETRAINED[method]), cfg["model"])
-    if model.get("aux"):
-        # The study's SNeRL+aux encoder was pretrained with the loss over every ordered view
-        # pair; the default is now the paper's two random views (docs/results.md).
-        model["aux"] = [dict(a, pairs="all") if a["name"] == "self-predictive" else a for a in model["aux"]]
-    return model
+def stage_train(cfg: dict, out: Path) -> None:
+    summary = experiment.run(EXPERIMENTS / cfg["experiment"], out, sequential=True, methods=METHODS)
+    if summary["failed"]:
+        raise SystemExit(f"transfer study: jobs failed: {', '.join(summary['failed'])}")
 
 
 def checkpoint(out: Path, method: str) -> Path:
-    return out / "pretrain" / method / "checkpoint.safetensors"
+    return jobs.job_dir(out, jobs.Job("pretrain", TASK, method)) / "checkpoint.safetensors"
 
 
-def stage_pretrain(cfg: dict, out: Path) -> None:
-    dataset, _ = dataset_dirs(out)
-    p = cfg["pretrain"]
-    for method in PRETRAINED:
-        run_dir = checkpoint(out, method).parent
-        summary = run_dir / "summary.json"
-        if summary.exists() and json.loads(summary.read_text()).get("steps", 0) >= p["steps"]:
-            continue
-        t0 = time.perf_counter()
-        train = {"seed": cfg["seed"], **{k: v for k, v in p.items() if k != "steps"}}
-        pretrain.run(dataset, run_dir, model=model_for(method, cfg, dataset), train=train, steps=p["steps"],
-                     render_every=max(1, p["steps"] // 3), checkpoint_every=max(1, p["steps"] // 10),
-                     resume=checkpoint(out, method).exists(), progress_every=50)
-        wall = json.loads(summary.read_text()) if summary.exists() else {}
-        wall["study_seconds"] = round(time.perf_counter() - t0, 1) + wall.get("study_seconds", 0)
-        atomic_write_bytes(summary, json.dumps(wall, indent=1).encode())
-
-
-def encoder_spec(out: Path, method: str) -> str:
-    return "random" if method == "random" else str(checkpoint(out, method))
+def dataset_dirs(cfg: dict, out: Path) -> tuple[Path, Path]:
+    """The window-open dataset (the experiment's; collected again when its pretraining came
+    from the record) and the probe task's."""
+    spec = experiment_spec(cfg)
+    main = Path(jobs.data(spec, out, TASK))
+    extra = out / "data" / f"{cfg['probe_task']}-probe"
+    d, p = spec["data"], cfg["probe_data"]
+    collect(cfg["probe_task"], extra, episodes=p["episodes"], steps=p["steps"], policy=d.get("policy", "mixed"),
+            seed=cfg["seed"], image_size=d.get("image_size", 128), expert_noise=d.get("expert_noise", 0.0),
+            progress=False)
+    return main, extra
 
 
 def stage_probe(cfg: dict, out: Path) -> None:
-    for name, dataset in zip(("window-open", cfg["probe_task"]), dataset_dirs(out)):
-        for method in [*PRETRAINED, "random"]:
-            dest = out / "probe" / name / method
-            if (dest / "probe.json").exists():
-                continue
-            enc = probe.load_encoder(encoder_spec(out, method), dataset, seed=cfg["seed"])
-            report = probe.probe(enc, dataset, seed=cfg["seed"])
-            probe.write_outputs(report, dest)
-            print(f"probe {name} / {method}:\n{probe.format_table(report)}", flush=True)
+    todo = [(name, m) for name in (TASK, cfg["probe_task"]) for m in [*PRETRAINED, "random"]
+            if not (out / "probe" / name / m / "probe.json").exists()]
+    if not todo:
+        return
+    datasets = dict(zip((TASK, cfg["probe_task"]), dataset_dirs(cfg, out)))
+    for name, method in todo:
+        dataset = datasets[name]
+        enc = probe.load_encoder("random" if method == "random" else str(checkpoint(out, method)), dataset,
+                                 seed=cfg["seed"])
+        report = probe.probe(enc, dataset, seed=cfg["seed"])
+        probe.write_outputs(report, out / "probe" / name / method)
+        print(f"probe {name} / {method}:\n{probe.format_table(report)}", flush=True)
 
 
 def rl_dir(out: Path, method: str, seed: int) -> Path:
-    return out / "rl" / f"{method}-s{seed}"
-
-
-def stage_rl(cfg: dict, out: Path, only: list[str] | None = None) -> None:
-    r = cfg["rl"]
-    for seed in r["seeds"]:
-        for method in (m for m in RL_ORDER if not only or m in only):
-            run_dir = rl_dir(out, method, seed)
-            state_file = run_dir / "run.json"
-            if state_file.exists() and json.loads(state_file.read_text())["step"] >= r["steps"]:
-                continue
-            run = rl.RunConfig(task=cfg["task"], encoder="state" if method == "state" else encoder_spec(out, method),
-                               encoder_mode="reference", steps=r["steps"], seed=seed, eval_every=r["eval_every"],
-                               eval_episodes=r["eval_episodes"], checkpoint_every=r["checkpoint_every"],
-                               image_size=cfg["data"]["image_size"], sac=dict(r["sac"]))
-            with claim(run_dir) as mine:
-                if not mine:
-                    print(f"== SAC {method} seed {seed}: running in another process, skipped", flush=True)
-                    continue
-                print(f"== SAC {method} seed {seed}", flush=True)
-                rl.train(run, run_dir, resume=state_file.exists())
-            stage_report(cfg, out)  # a partial study shows what it has
+    return jobs.rl_dir(out, TASK, method, seed)
 
 
 def evals(out: Path, method: str, seed: int) -> list[dict]:
@@ -178,10 +119,11 @@ def area(steps: list[int], values: list[float]) -> float | None:
 
 
 def stage_report(cfg: dict, out: Path) -> dict:
-    table = {"preset": cfg, "methods": {}}
+    spec = experiment_spec(cfg)
+    table = {"preset": cfg, "experiment": spec, "methods": {}}
     for method in METHODS:
         row = {"runs": []}
-        for seed in cfg["rl"]["seeds"]:
+        for seed in spec["seeds"]:
             e = evals(out, method, seed)
             if not e:
                 continue
@@ -193,11 +135,11 @@ def stage_report(cfg: dict, out: Path) -> dict:
                 "auc_return": area(steps, [x["mean_return"] for x in e]),
                 "curve": [[x["step"], x["success_rate"], x["mean_return"]] for x in e],
             })
-        summary = out / "pretrain" / method / "summary.json"
+        summary = checkpoint(out, method).parent / "summary.json"
         if method in PRETRAINED and summary.exists():
             sm = json.loads(summary.read_text())
             psnr = [r["view_psnr"] for r in sm.get("renders", [])]
-            row["pretrain"] = {"steps": sm.get("steps"), "minutes": round(sm.get("study_seconds", 0) / 60, 1),
+            row["pretrain"] = {"steps": sm.get("steps"), "minutes": round(sm.get("wall_seconds", 0) / 60, 1),
                                "view_psnr_first": psnr[0] if psnr else None,
                                "view_psnr_last": psnr[-1] if psnr else None}
         for name in ("window-open", cfg["probe_task"]):
@@ -207,9 +149,11 @@ def stage_report(cfg: dict, out: Path) -> dict:
                 row[f"probe_{name}"] = {r: {t: v.get("all") for t, v in rep["r2"][r].items()} for r in rep["r2"]}
                 row[f"spread_{name}"] = rep["spread"]
         table["methods"][method] = row
-    atomic_write_bytes(out / "results.json", json.dumps(table, indent=1).encode())
-    write_markdown(table, out / "results.md")
-    plot(table, out / "figure.png")
+    report = out / "transfer"
+    report.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(report / "results.json", json.dumps(table, indent=1).encode())
+    write_markdown(table, report / "results.md")
+    plot(table, report / "figure.png")
     return table
 
 
@@ -269,9 +213,9 @@ def plot(table: dict, path: Path) -> None:
                     label=f"{method} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
             if len(curves) > 1:
                 ax.fill_between(steps, c[:, :, j].min(0), c[:, :, j].max(0), alpha=0.2)
-    repeat = table["preset"]["rl"]["sac"].get("action_repeat", 1)
+    repeat = table["experiment"]["rl"].get("sac", {}).get("action_repeat", 1)
     xlabel = "agent steps" + (f" (x{repeat} simulator steps)" if repeat > 1 else "")
-    a1.set(xlabel=xlabel, ylabel="mean return", title=f"SAC on {table['preset']['task']} (reference encoder mode)")
+    a1.set(xlabel=xlabel, ylabel="mean return", title=f"SAC on {TASK} (reference encoder mode)")
     a2.set(xlabel=xlabel, ylabel="success rate", ylim=(-0.05, 1.05), title="success")
     for a in (a1, a2):
         a.grid(alpha=0.3)
@@ -279,32 +223,28 @@ def plot(table: dict, path: Path) -> None:
     save_figure(fig, path)
 
 
-STAGES = {"data": stage_data, "pretrain": stage_pretrain, "probe": stage_probe, "rl": stage_rl,
-          "report": stage_report}
+STAGES = {"train": stage_train, "probe": stage_probe, "report": stage_report}
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="runs/transfer")
+    p.add_argument("--out", default="runs/window-open", help="the experiment's run directory (shared with it)")
     p.add_argument("--preset", choices=sorted(PRESETS), default="default")
     p.add_argument("--stage", choices=["all", *STAGES], default="all")
-    p.add_argument("--only", help="rl stage: these methods only (comma-separated), e.g. state while pretraining runs")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = PRESETS[args.preset]
-    saved = out / "study.json"
+    saved = out / "transfer" / "study.json"
     if saved.exists() and json.loads(saved.read_text()) != cfg:
         raise SystemExit(f"{saved}: this study ran with other settings; use another --out")
+    saved.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(saved, json.dumps(cfg, indent=1).encode())
     for name, stage in STAGES.items():
         if args.stage in ("all", name):
             print(f"== stage {name}", flush=True)
-            if name == "rl" and args.only:
-                stage_rl(cfg, out, args.only.split(","))
-            else:
-                stage(cfg, out)
-    print(f"wrote {out / 'results.md'} and {out / 'figure.png'}")
+            stage(cfg, out)
+    print(f"wrote {out / 'transfer' / 'results.md'} and {out / 'transfer' / 'figure.png'}")
     return 0
 
 

@@ -1,5 +1,6 @@
-"""recipes/transfer_study.py end to end at its smoke preset: every stage runs, every method
-gets its probe and RL rows, the figure is written, and a rerun resumes instead of redoing."""
+"""recipes/transfer_study.py end to end at its smoke preset: every stage runs (the smoke
+experiment's study methods, probes, report), every method gets its probe and RL rows, the
+figure is written, and a rerun resumes instead of redoing."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ def test_smoke_study_runs_every_stage_and_resumes(tmp_path, recipe):
     study = recipe("transfer_study")
     out = tmp_path / "study"
     assert study.main(["--out", str(out), "--preset", "smoke"]) == 0
-    table = json.loads((out / "results.json").read_text())
+    table = json.loads((out / "transfer" / "results.json").read_text())
     assert set(table["methods"]) == set(study.METHODS)
     for method, row in table["methods"].items():
         assert [r["seed"] for r in row["runs"]] == [0], method
@@ -24,9 +25,12 @@ def test_smoke_study_runs_every_stage_and_resumes(tmp_path, recipe):
         if method != "state":
             for name in ("window-open", "hammer"):
                 assert "z" in row[f"probe_{name}"] and "conv" in row[f"probe_{name}"], (method, name)
-    md = (out / "results.md").read_text()
+    md = (out / "transfer" / "results.md").read_text()
     assert all(f"| {m} |" in md for m in study.METHODS)
-    assert (out / "figure.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "transfer" / "figure.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The runs are the experiment's: its directory layout, and only the study's methods ran.
+    assert sorted(p.name for p in (out / "rl" / "window-open").iterdir()) == sorted(f"{m}-s0" for m in study.METHODS)
+    assert json.loads((out / "experiment.json").read_text())["name"] == "smoke"
 
     # Rerun: everything is done, nothing is retrained (the checkpoints stay as they are).
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("checkpoint*.safetensors")}

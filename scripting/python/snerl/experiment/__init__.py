@@ -36,10 +36,15 @@ def check_growth(path, old: dict, new: dict) -> None:
                          "use another --out, or the same config (more methods, tasks or seeds may be added)")
 
 
-def run(config_path, out, *, address: str | None = None, sequential: bool = False, cpus_per_job: int = 1) -> dict:
-    """Runs (or resumes) the experiment of ``config_path`` in ``out``; returns the paths of
-    the results and the jobs that failed."""
+def run(config_path, out, *, address: str | None = None, sequential: bool = False, cpus_per_job: int = 1,
+        methods: list[str] | None = None) -> dict:
+    """Runs (or resumes) the experiment of ``config_path`` in ``out`` (only ``methods`` of
+    its grid, when given); returns the paths of the results and the jobs that failed."""
     cfg = config_mod.load(config_path)
+    unknown = sorted(set(methods or []) - set(cfg.methods))
+    if unknown:
+        raise InputError(f"{config_path}: methods: {unknown[0]!r} is not in the experiment's grid "
+                         f"({', '.join(cfg.methods)})")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     spec = cfg.to_json()
@@ -54,7 +59,7 @@ def run(config_path, out, *, address: str | None = None, sequential: bool = Fals
         restored, recorded = record.restore(grid, out), record.save_finished(grid, out)
         print(f"[experiment] record {cfg.record}: {len(restored)} finished jobs restored, {len(recorded)} recorded",
               flush=True)
-    plan = jobs.plan(spec, done=lambda job: jobs.is_done(job, spec, out))
+    plan = jobs.plan(spec, done=lambda job: jobs.is_done(job, spec, out), methods=methods)
     print(f"[experiment] {cfg.name}: {len(cfg.methods)} methods x {len(cfg.tasks)} tasks x {len(cfg.seeds)} seeds, "
           f"{len(plan)} jobs", flush=True)
 
