@@ -207,3 +207,14 @@ def test_rl_runs_go_method_by_method_with_every_seed():
     assert keys == ["data/window-open", "pretrain/window-open/snerl",
                     "rl/window-open/state/s0", "rl/window-open/state/s1",
                     "rl/window-open/snerl/s0", "rl/window-open/snerl/s1"]
+
+
+def test_methods_outside_the_grid_are_refused(tmp_path, capsys):
+    from snerl.cli import main
+
+    assert main(["experiment", str(SMOKE), "--out", str(tmp_path / "o"), "--methods", "state,dreamer"]) == 2
+    err = capsys.readouterr().err
+    assert "methods: 'dreamer' is not in the experiment's grid" in err and str(SMOKE) in err
+    assert not (tmp_path / "o").exists()
+    plan = experiment.jobs.plan(config_mod.load(SMOKE).to_json(), methods=["state"])
+    assert [j.key for j in plan] == ["rl/window-open/state/s0"]
