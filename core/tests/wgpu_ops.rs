@@ -382,3 +382,24 @@ fn softmax_and_its_backwards_match_the_cpu_along_any_axis() {
         1e-6,
     );
 }
+
+#[test]
+fn layer_norm_and_its_gradients_match_the_cpu() {
+    let g = gpu();
+    for (rows, d) in [(1, 1), (7, 63), (300, 5), (3, 1024)] {
+        let x = tensor(&[rows, d], 0.2).mul_scalar(3.0).add_scalar(1.5);
+        let (w, b) = (tensor(&[d], 1.3), tensor(&[d], 2.9));
+        let grad = tensor(&[rows, d], 4.1);
+        let (want, want_stats) = x.layer_norm(&w, &b, 1e-5);
+        let on = |t: &Tensor| t.to_device(&g);
+        let (got, got_stats) = on(&x).layer_norm(&on(&w), &on(&b), 1e-5);
+        assert_eq!(got.device(), g);
+        assert_close(&got, &want, 1e-5);
+        assert_close(&got_stats, &want_stats, 1e-5);
+        let want = x.layer_norm_backward(&w, &want_stats, &grad);
+        let got = on(&x).layer_norm_backward(&on(&w), &got_stats, &on(&grad));
+        assert_close(&got.0, &want.0, 1e-4);
+        assert_close(&got.1, &want.1, 1e-5);
+        assert_close(&got.2, &want.2, 1e-5);
+    }
+}

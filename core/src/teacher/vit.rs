@@ -348,7 +348,7 @@ impl Vit {
         let out = match facet.qkv_index() {
             None => self.block(last, &tokens, b, t),
             Some(which) => {
-                let (n1, _, _) = tokens.layer_norm(&last.norm1.0, &last.norm1.1, LN_EPS);
+                let (n1, _) = tokens.layer_norm(&last.norm1.0, &last.norm1.1, LN_EPS);
                 let qkv = Tensor::linear(
                     &[&n1],
                     &[&last.qkv.0],
@@ -416,7 +416,7 @@ impl Vit {
 
     /// One pre-norm block: `x + attn(norm1 x)`, then `+ mlp(norm2 .)`, on tokens [B*T, D].
     fn block(&self, blk: &Block, x: &Tensor, b: usize, t: usize) -> Tensor {
-        let (n1, _, _) = x.layer_norm(&blk.norm1.0, &blk.norm1.1, LN_EPS);
+        let (n1, _) = x.layer_norm(&blk.norm1.0, &blk.norm1.1, LN_EPS);
         let qkv = Tensor::linear(
             &[&n1],
             &[&blk.qkv.0],
@@ -431,7 +431,7 @@ impl Vit {
             Some(&blk.proj.1),
             Activation::Identity,
         ));
-        let (n2, _, _) = x.layer_norm(&blk.norm2.0, &blk.norm2.1, LN_EPS);
+        let (n2, _) = x.layer_norm(&blk.norm2.0, &blk.norm2.1, LN_EPS);
         let hidden = gelu(&Tensor::linear(
             &[&n2],
             &[&blk.fc1.0],

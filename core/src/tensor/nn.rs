@@ -3,7 +3,18 @@
 
 use rayon::prelude::*;
 
+#[cfg(feature = "wgpu")]
+use super::Storage;
 use super::{GpuLineOp, Tensor};
+
+/// The GPU buffer of a tensor already checked to be on the GPU.
+#[cfg(feature = "wgpu")]
+fn gpu(t: &Tensor) -> &crate::backend::wgpu::GpuBuffer {
+    match t.storage() {
+        Storage::Wgpu(b) => b,
+        Storage::Cpu(_) => unreachable!("checked by assert_same_device"),
+    }
+}
 use crate::shape::{self, split_at_axis};
 
 /// Visits every 1-D line along `axis` of a row-major tensor: `f(line_start, stride, len)`.
@@ -72,13 +83,9 @@ impl Tensor {
     }
 
     /// Layer normalisation over the last axis with affine `weight`, `bias` (both [D]):
-    /// returns (output, mean [rows], reciprocal std [rows]); the last two feed backward.
-    pub fn layer_norm(
-        &self,
-        weight: &Tensor,
-        bias: &Tensor,
-        eps: f32,
-    ) -> (Tensor, Vec<f32>, Vec<f32>) {
+    /// returns (output, stats), stats `[2, rows]`: each row's mean, then its reciprocal
+    /// standard deviation, which backward needs.
+    pub fn layer_norm(&self, weight: &Tensor, bias: &Tensor, eps: f32) -> (Tensor, Tensor) {
         let d = self.dim(-1);
         assert!(
             weight.shape() == [d] && bias.shape() == [d],
@@ -86,11 +93,21 @@ impl Tensor {
             weight.shape(),
             bias.shape()
         );
-        let (x, w, b) = (self.data(), weight.data(), bias.data());
         let rows = self.numel() / d;
+        #[cfg(feature = "wgpu")]
+        if let Storage::Wgpu(x) = self.storage() {
+            self.assert_same_device(weight, "layer_norm");
+            self.assert_same_device(bias, "layer_norm");
+            let (out, stats) = x.layer_norm(gpu(weight), gpu(bias), rows, d, eps);
+            return (
+                Tensor::from_storage(Storage::Wgpu(out), self.shape()),
+                Tensor::from_storage(Storage::Wgpu(stats), &[2, rows]),
+            );
+        }
+        let (x, w, b) = (self.data(), weight.data(), bias.data());
         let mut out = vec![0.0; x.len()];
-        let mut mean = vec![0.0; rows];
-        let mut rstd = vec![0.0; rows];
+        let mut stats = vec![0.0; 2 * rows];
+        let (mean, rstd) = stats.split_at_mut(rows);
         out.par_chunks_mut(d)
             .zip(mean.par_iter_mut().zip(rstd.par_iter_mut()))
             .zip(x.par_chunks(d))
@@ -103,19 +120,41 @@ impl Tensor {
                     .for_each(|(i, o)| *o = (x[i] - mu) * rs * w[i] + b[i]);
                 (*m, *r) = (mu, rs);
             });
-        (Tensor::from_vec(out, self.shape()), mean, rstd)
+        (
+            Tensor::from_vec(out, self.shape()),
+            Tensor::from_vec(stats, &[2, rows]),
+        )
     }
 
-    /// Gradients of [`Tensor::layer_norm`] (self is the forward input): (dx, dweight, dbias).
+    /// Gradients of [`Tensor::layer_norm`] (self is the forward input, `stats` its second
+    /// output): (dx, dweight, dbias).
     pub fn layer_norm_backward(
         &self,
         weight: &Tensor,
-        mean: &[f32],
-        rstd: &[f32],
+        stats: &Tensor,
         grad: &Tensor,
     ) -> (Tensor, Tensor, Tensor) {
         let d = self.dim(-1);
+        let rows = self.numel() / d;
+        assert_eq!(
+            stats.shape(),
+            [2, rows],
+            "layer_norm_backward: stats of another input"
+        );
+        #[cfg(feature = "wgpu")]
+        if let Storage::Wgpu(x) = self.storage() {
+            for other in [weight, stats, grad] {
+                self.assert_same_device(other, "layer_norm_backward");
+            }
+            let (dx, dw, db) = x.layer_norm_backward(gpu(weight), gpu(stats), gpu(grad), rows, d);
+            return (
+                Tensor::from_storage(Storage::Wgpu(dx), self.shape()),
+                Tensor::from_storage(Storage::Wgpu(dw), &[d]),
+                Tensor::from_storage(Storage::Wgpu(db), &[d]),
+            );
+        }
         let (x, w, g) = (self.data(), weight.data(), grad.data());
+        let (mean, rstd) = stats.data().split_at(rows);
         let mut dx = vec![0.0; x.len()];
         let mut dw = vec![0.0; d];
         let mut db = vec![0.0; d];
@@ -211,7 +250,7 @@ mod tests {
     #[test]
     fn layer_norm_standardises_rows() {
         let t = Tensor::from_vec(vec![1., 2., 3., 4.], &[1, 4]);
-        let (y, _, _) = t.layer_norm(&Tensor::ones(&[4]), &Tensor::zeros(&[4]), 1e-5);
+        let (y, _) = t.layer_norm(&Tensor::ones(&[4]), &Tensor::zeros(&[4]), 1e-5);
         assert!(y.data().iter().sum::<f32>().abs() < 1e-5);
         assert!((y.data().iter().map(|v| v * v).sum::<f32>() / 4.0 - 1.0).abs() < 1e-3);
     }

@@ -25,10 +25,10 @@ impl Var {
     pub fn layer_norm(&self, weight: &Var, bias: &Var, eps: f32) -> Var {
         let x = self.value.clone();
         let w = weight.value.clone();
-        let (y, mean, rstd) = x.layer_norm(&w, &bias.value, eps);
+        let (y, stats) = x.layer_norm(&w, &bias.value, eps);
         self.graph
             .record(y, &[self, weight, bias], move |g, needs| {
-                let (dx, dw, db) = x.layer_norm_backward(&w, &mean, &rstd, g);
+                let (dx, dw, db) = x.layer_norm_backward(&w, &stats, g);
                 vec![
                     needs[0].then_some(dx),
                     needs[1].then_some(dw),

@@ -322,6 +322,89 @@ impl GpuBuffer {
     }
 }
 
+impl GpuBuffer {
+    /// Layer norm of `self` `[rows, d]` over its last axis with `w`, `b` `[d]`: (output,
+    /// stats `[2, rows]`: means, then reciprocal standard deviations).
+    pub fn layer_norm(
+        &self,
+        w: &GpuBuffer,
+        b: &GpuBuffer,
+        rows: usize,
+        d: usize,
+        eps: f32,
+    ) -> (GpuBuffer, GpuBuffer) {
+        let dev = self.device();
+        assert!(
+            self.len() == rows * d && w.len() == d && b.len() == d,
+            "wgpu layer_norm: sizes"
+        );
+        let (out, stats) = (
+            dev.alloc(rows * d, "layer norm"),
+            dev.alloc(2 * rows, "layer norm stats"),
+        );
+        let params = dev.uniform(&[
+            u32_of(rows, "rows"),
+            u32_of(d, "features"),
+            eps.to_bits(),
+            0,
+        ]);
+        dev.dispatch(
+            Kernel::LayerNorm,
+            &[
+                self.raw(),
+                w.raw(),
+                b.raw(),
+                out.raw(),
+                stats.raw(),
+                &params,
+            ],
+            dev.elementwise_groups(rows),
+        );
+        (out, stats)
+    }
+
+    /// Gradients of [`GpuBuffer::layer_norm`] (`self` its input, `g` the upstream gradient):
+    /// (dx, dw, db).
+    pub fn layer_norm_backward(
+        &self,
+        w: &GpuBuffer,
+        stats: &GpuBuffer,
+        g: &GpuBuffer,
+        rows: usize,
+        d: usize,
+    ) -> (GpuBuffer, GpuBuffer, GpuBuffer) {
+        let dev = self.device();
+        assert!(
+            self.len() == rows * d
+                && g.len() == rows * d
+                && w.len() == d
+                && stats.len() == 2 * rows,
+            "wgpu layer_norm_backward: sizes"
+        );
+        let dx = dev.alloc(rows * d, "layer norm gradient");
+        let (dw, db) = (
+            dev.alloc(d, "layer norm gradient"),
+            dev.alloc(d, "layer norm gradient"),
+        );
+        let params = dev.uniform(&[u32_of(rows, "rows"), u32_of(d, "features"), 0, 0]);
+        dev.dispatch(
+            Kernel::LayerNormBackward,
+            &[
+                self.raw(),
+                w.raw(),
+                stats.raw(),
+                g.raw(),
+                dx.raw(),
+                dw.raw(),
+                db.raw(),
+                &params,
+            ],
+            dev.elementwise_groups(rows + d),
+        );
+        (dx, dw, db)
+    }
+}
+
 /// Buffers are made here, next to the type, so that the device does not depend on it.
 impl WgpuDevice {
     /// Copies `data` to a new buffer on this device. Panics when it exceeds the device's

@@ -14,6 +14,11 @@ pub(crate) enum Kernel {
     /// Along one axis, a thread per line: sum, log-softmax and the softmax backwards;
     /// bindings: x, g, out, params (uniform).
     Lines,
+    /// Layer norm over the last axis, a thread per row; bindings: x, w, b, out, stats, params.
+    LayerNorm,
+    /// Its gradients, a thread per row (dx) or feature (dw, db); bindings: x, w, stats, g,
+    /// dx, dw, db, params.
+    LayerNormBackward,
 }
 
 impl Kernel {
@@ -23,6 +28,8 @@ impl Kernel {
             Kernel::Binary => "snerl binary",
             Kernel::Matmul => "snerl matmul",
             Kernel::Lines => "snerl lines",
+            Kernel::LayerNorm => "snerl layer norm",
+            Kernel::LayerNormBackward => "snerl layer norm backward",
         }
     }
 
@@ -32,6 +39,8 @@ impl Kernel {
             Kernel::Binary => include_str!("binary.wgsl"),
             Kernel::Matmul => include_str!("matmul.wgsl"),
             Kernel::Lines => include_str!("lines.wgsl"),
+            Kernel::LayerNorm => include_str!("layer_norm.wgsl"),
+            Kernel::LayerNormBackward => include_str!("layer_norm_backward.wgsl"),
         }
     }
 }
