@@ -64,11 +64,12 @@ pub struct ParamGroup {
     pub config: AdamConfig,
 }
 
-/// Per-parameter state: moment estimates and step count (as PyTorch keeps them).
+/// Per-parameter state: moment estimates and step count (as PyTorch keeps them). The
+/// moments live on the parameter's device (moved there at its first update).
 #[derive(Clone, Debug)]
 struct Moments {
-    exp_avg: Vec<f32>,
-    exp_avg_sq: Vec<f32>,
+    exp_avg: Tensor,
+    exp_avg_sq: Tensor,
     step: u64,
 }
 
@@ -100,10 +101,10 @@ impl Adam {
                     .params
                     .iter()
                     .map(|p| {
-                        let n = p.value().numel();
+                        let shape = p.shape();
                         Moments {
-                            exp_avg: vec![0.0; n],
-                            exp_avg_sq: vec![0.0; n],
+                            exp_avg: Tensor::zeros(&shape),
+                            exp_avg_sq: Tensor::zeros(&shape),
                             step: 0,
                         }
                     })
@@ -145,9 +146,7 @@ impl Adam {
             for (p, s) in group.params.iter().zip(&mut group.state) {
                 let Some(grad) = p.grad() else { continue };
                 s.step += 1;
-                let mut w = p.value().into_vec();
-                update(&mut w, grad.data(), s, &c);
-                p.set_value(Tensor::from_vec(w, &p.shape()));
+                p.set_value(update(p.value(), &grad, s, &c));
             }
         }
     }
@@ -165,14 +164,9 @@ impl Adam {
             for (p, s) in g.params.iter().zip(&g.state) {
                 let shape = p.shape();
                 let name = format!("{prefix}{}", p.name());
-                out.push((
-                    format!("{name}.exp_avg"),
-                    Tensor::from_slice(&s.exp_avg, &shape),
-                ));
-                out.push((
-                    format!("{name}.exp_avg_sq"),
-                    Tensor::from_slice(&s.exp_avg_sq, &shape),
-                ));
+                let host = |t: &Tensor| t.to_device(&crate::Device::Cpu).reshape(&shape);
+                out.push((format!("{name}.exp_avg"), host(&s.exp_avg)));
+                out.push((format!("{name}.exp_avg_sq"), host(&s.exp_avg_sq)));
                 // f32 holds integers exactly up to 2^24 steps; split the count to stay exact beyond.
                 let step = [(s.step >> 24) as f32, (s.step & 0xFF_FFFF) as f32];
                 out.push((format!("{name}.step"), Tensor::from_slice(&step, &[2])));
@@ -205,9 +199,9 @@ impl Adam {
                     }
                     Ok(t)
                 };
-                let shape = p.shape();
-                s.exp_avg = get("exp_avg", &shape)?.to_vec();
-                s.exp_avg_sq = get("exp_avg_sq", &shape)?.to_vec();
+                let (shape, device) = (p.shape(), p.value().device());
+                s.exp_avg = get("exp_avg", &shape)?.to_device(&device);
+                s.exp_avg_sq = get("exp_avg_sq", &shape)?.to_device(&device);
                 let step = get("step", &[2])?.to_vec();
                 s.step = ((step[0] as u64) << 24) | step[1] as u64;
             }
@@ -216,45 +210,88 @@ impl Adam {
     }
 }
 
-/// One Adam(W) update of `w` in place, PyTorch's arithmetic:
-/// `denom = sqrt(v) / sqrt(1 - b2^t) + eps; w -= lr / (1 - b1^t) * m / denom`.
-fn update(w: &mut [f32], g: &[f32], s: &mut Moments, c: &AdamConfig) {
-    let t = s.step as i32;
-    let bc1 = 1.0 - c.beta1.powi(t);
-    let bc2_sqrt = (1.0 - c.beta2.powi(t)).sqrt();
-    let step_size = c.lr / bc1;
-    let decay = if c.decoupled {
-        1.0 - c.lr * c.weight_decay
-    } else {
-        1.0
-    };
-    let l2 = if c.decoupled { 0.0 } else { c.weight_decay };
+/// The scalars of one Adam(W) update at step `s.step` (PyTorch's arithmetic, see [`update`]).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct AdamStep {
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+    /// `lr / (1 - beta1^t)`.
+    pub step_size: f32,
+    /// `sqrt(1 - beta2^t)`.
+    pub bc2_sqrt: f32,
+    /// The factor on `w` before the update (AdamW's decoupled decay; 1 for Adam).
+    pub decay: f32,
+    /// The L2 term added to the gradient (Adam's weight decay; 0 for AdamW).
+    pub l2: f32,
+}
+
+impl AdamStep {
+    fn new(c: &AdamConfig, step: u64) -> Self {
+        let t = step as i32;
+        let (decay, l2) = if c.decoupled {
+            (1.0 - c.lr * c.weight_decay, 0.0)
+        } else {
+            (1.0, c.weight_decay)
+        };
+        AdamStep {
+            beta1: c.beta1,
+            beta2: c.beta2,
+            eps: c.eps,
+            step_size: c.lr / (1.0 - c.beta1.powi(t)),
+            bc2_sqrt: (1.0 - c.beta2.powi(t)).sqrt(),
+            decay,
+            l2,
+        }
+    }
+}
+
+/// One Adam(W) update of `w` with gradient `g`, PyTorch's arithmetic:
+/// `denom = sqrt(v) / sqrt(1 - b2^t) + eps; w -= lr / (1 - b1^t) * m / denom`. Runs where `w`
+/// lives (the moments are moved there first); returns the new `w`.
+fn update(w: Tensor, g: &Tensor, s: &mut Moments, c: &AdamConfig) -> Tensor {
+    let k = AdamStep::new(c, s.step);
+    let device = w.device();
+    if s.exp_avg.device() != device {
+        s.exp_avg = s.exp_avg.to_device(&device);
+        s.exp_avg_sq = s.exp_avg_sq.to_device(&device);
+    }
+    #[cfg(feature = "wgpu")]
+    if let crate::tensor::Storage::Wgpu(wb) = w.storage() {
+        let buf = |t: &Tensor| match t.to_device(&device).storage() {
+            crate::tensor::Storage::Wgpu(b) => b.clone(),
+            crate::tensor::Storage::Cpu(_) => unreachable!("moved to the device"),
+        };
+        let (m, v) = (buf(&s.exp_avg), buf(&s.exp_avg_sq));
+        let (w2, m2, v2) = wb.adam(&buf(g), &m, &v, k);
+        let on = |b| Tensor::from_storage(crate::tensor::Storage::Wgpu(b), w.shape());
+        (s.exp_avg, s.exp_avg_sq) = (on(m2), on(v2));
+        return on(w2);
+    }
+    let shape = w.shape().to_vec();
+    let mut w = w.into_vec();
+    let mut m = std::mem::replace(&mut s.exp_avg, Tensor::scalar(0.0)).into_vec();
+    let mut v = std::mem::replace(&mut s.exp_avg_sq, Tensor::scalar(0.0)).into_vec();
     let kernel = |(w, ((m, v), &g)): (&mut f32, ((&mut f32, &mut f32), &f32))| {
-        *w *= decay;
-        let g = g + l2 * *w;
-        *m = c.beta1 * *m + (1.0 - c.beta1) * g;
-        *v = c.beta2 * *v + (1.0 - c.beta2) * g * g;
-        *w -= step_size * *m / (v.sqrt() / bc2_sqrt + c.eps);
+        *w *= k.decay;
+        let g = g + k.l2 * *w;
+        *m = k.beta1 * *m + (1.0 - k.beta1) * g;
+        *v = k.beta2 * *v + (1.0 - k.beta2) * g * g;
+        *w -= k.step_size * *m / (v.sqrt() / k.bc2_sqrt + k.eps);
     };
+    let g = g.data();
     if w.len() >= 1 << 16 {
         w.par_iter_mut()
-            .zip(
-                s.exp_avg
-                    .par_iter_mut()
-                    .zip(s.exp_avg_sq.par_iter_mut())
-                    .zip(g.par_iter()),
-            )
+            .zip(m.par_iter_mut().zip(v.par_iter_mut()).zip(g.par_iter()))
             .for_each(kernel);
     } else {
         w.iter_mut()
-            .zip(
-                s.exp_avg
-                    .iter_mut()
-                    .zip(s.exp_avg_sq.iter_mut())
-                    .zip(g.iter()),
-            )
+            .zip(m.iter_mut().zip(v.iter_mut()).zip(g.iter()))
             .for_each(kernel);
     }
+    s.exp_avg = Tensor::from_vec(m, &shape);
+    s.exp_avg_sq = Tensor::from_vec(v, &shape);
+    Tensor::from_vec(w, &shape)
 }
 
 #[cfg(test)]

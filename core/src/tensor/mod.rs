@@ -203,7 +203,6 @@ impl Tensor {
         }
     }
 
-    /// Panics unless `self` and `other` live on the same device (ops never move data silently).
     /// `op` along `axis` by the wgpu kernel when `self` lives on a GPU (`grad`: the upstream
     /// gradient of the backward ops, on the same device), with output shape `out_shape`;
     /// `None` for a CPU tensor, whose caller runs its own loop.
@@ -231,6 +230,7 @@ impl Tensor {
         None
     }
 
+    /// Panics unless `self` and `other` live on the same device (ops never move data silently).
     fn assert_same_device(&self, other: &Tensor, op: &str) {
         let (a, b) = (self.device(), other.device());
         assert!(a == b, "{op}: operands on different devices ({a} and {b})");

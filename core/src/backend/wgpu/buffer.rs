@@ -405,6 +405,54 @@ impl GpuBuffer {
     }
 }
 
+impl GpuBuffer {
+    /// One Adam(W) update of the weights `self` with gradient `g` and moments `m`, `v`:
+    /// (new weights, new `m`, new `v`); `k` holds the step's scalars.
+    pub(crate) fn adam(
+        &self,
+        g: &GpuBuffer,
+        m: &GpuBuffer,
+        v: &GpuBuffer,
+        k: crate::optim::AdamStep,
+    ) -> (GpuBuffer, GpuBuffer, GpuBuffer) {
+        let dev = self.device();
+        let n = self.len();
+        assert!(
+            [g, m, v].iter().all(|b| b.len() == n && b.device() == dev),
+            "wgpu adam: gradient and moments of another size or device"
+        );
+        let out = || dev.alloc(n, "adam update");
+        let (w2, m2, v2) = (out(), out(), out());
+        let words = [
+            k.beta1,
+            k.beta2,
+            k.eps,
+            k.step_size,
+            k.bc2_sqrt,
+            k.decay,
+            k.l2,
+        ];
+        let mut params = vec![u32_of(n, "elements")];
+        params.extend(words.iter().map(|x| x.to_bits()));
+        let params = dev.uniform(&params);
+        dev.dispatch(
+            Kernel::Adam,
+            &[
+                self.raw(),
+                g.raw(),
+                m.raw(),
+                v.raw(),
+                w2.raw(),
+                m2.raw(),
+                v2.raw(),
+                &params,
+            ],
+            dev.elementwise_groups(n),
+        );
+        (w2, m2, v2)
+    }
+}
+
 /// Buffers are made here, next to the type, so that the device does not depend on it.
 impl WgpuDevice {
     /// Copies `data` to a new buffer on this device. Panics when it exceeds the device's

@@ -19,6 +19,8 @@ pub(crate) enum Kernel {
     /// Its gradients, a thread per row (dx) or feature (dw, db); bindings: x, w, stats, g,
     /// dx, dw, db, params.
     LayerNormBackward,
+    /// One Adam(W) update; bindings: w, g, m, v, w', m', v', params (uniform).
+    Adam,
 }
 
 impl Kernel {
@@ -30,6 +32,7 @@ impl Kernel {
             Kernel::Lines => "snerl lines",
             Kernel::LayerNorm => "snerl layer norm",
             Kernel::LayerNormBackward => "snerl layer norm backward",
+            Kernel::Adam => "snerl adam",
         }
     }
 
@@ -41,6 +44,7 @@ impl Kernel {
             Kernel::Lines => include_str!("lines.wgsl"),
             Kernel::LayerNorm => include_str!("layer_norm.wgsl"),
             Kernel::LayerNormBackward => include_str!("layer_norm_backward.wgsl"),
+            Kernel::Adam => include_str!("adam.wgsl"),
         }
     }
 }
