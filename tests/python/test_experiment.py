@@ -218,3 +218,15 @@ def test_methods_outside_the_grid_are_refused(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
     plan = experiment.jobs.plan(config_mod.load(SMOKE).to_json(), methods=["state"])
     assert [j.key for j in plan] == ["rl/window-open/state/s0"]
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "recipes" / "experiments").glob("*.toml")), ids=lambda p: p.name)
+def test_a_committed_record_matches_its_config(path):
+    """A config's committed record is of that config's settings (a changed setting would make
+    the experiment refuse its record): change both together, or start a new record."""
+    from snerl.experiment.record import Record
+
+    cfg = config_mod.load(path)
+    if cfg.record is not None:
+        Record(cfg.record, cfg.to_json()).check()
+        assert cfg.record.is_relative_to(ROOT / "recipes" / "experiments" / "records")
