@@ -410,9 +410,15 @@ fn adam_and_adamw_steps_on_the_gpu_match_the_cpu() {
     use snerl_core::optim::{Adam, AdamConfig};
 
     let g = gpu();
-    for config in [AdamConfig::adam(1e-2).with_weight_decay(0.1), AdamConfig::adamw(3e-3)] {
+    for config in [
+        AdamConfig::adam(1e-2).with_weight_decay(0.1),
+        AdamConfig::adamw(3e-3),
+    ] {
         let w0 = tensor(&[257, 3], 0.6);
-        let (cpu, gpu_p) = (Param::new("w", w0.clone()), Param::new("w", w0.to_device(&g)));
+        let (cpu, gpu_p) = (
+            Param::new("w", w0.clone()),
+            Param::new("w", w0.to_device(&g)),
+        );
         let mut on_cpu = Adam::new(vec![cpu.clone()], config.clone());
         let mut on_gpu = Adam::new(vec![gpu_p.clone()], config.clone());
         for step in 0..5 {
@@ -427,7 +433,11 @@ fn adam_and_adamw_steps_on_the_gpu_match_the_cpu() {
         assert_eq!(gpu_p.value().device(), g, "the weights stay on the device");
         assert_close(&gpu_p.value(), &cpu.value(), 1e-5);
         // The moments (on the device) come back for checkpoints like the CPU's.
-        for ((name, a), (_, b)) in on_gpu.state_tensors("").iter().zip(on_cpu.state_tensors("")) {
+        for ((name, a), (_, b)) in on_gpu
+            .state_tensors("")
+            .iter()
+            .zip(on_cpu.state_tensors(""))
+        {
             assert_close(a, &b, 1e-5);
             assert!(!name.is_empty());
         }

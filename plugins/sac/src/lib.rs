@@ -11,6 +11,7 @@
 //! ABI in `snerl_core::plugin` exists).
 
 pub mod agent_meta;
+pub mod config_checks;
 pub mod conv_cache;
 pub mod crop;
 pub mod drqv2;

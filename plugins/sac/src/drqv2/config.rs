@@ -5,6 +5,8 @@
 use serde::{Deserialize, Serialize};
 use snerl_core::{Error, Result};
 
+use crate::config_checks;
+
 /// The exploration noise's standard deviation against agent steps: `linear(init, final,
 /// duration)` of DrQ-v2's `stddev_schedule` (`init` at step 0, `final` from `duration` on).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -120,8 +122,7 @@ impl DrqV2Config {
     /// Parses a JSON object (unknown fields are an error naming them); `source` names where
     /// it came from in errors.
     pub fn from_json(json: &str, source: &str) -> Result<DrqV2Config> {
-        let c: DrqV2Config = serde_json::from_str(json)
-            .map_err(|e| Error::invalid(source, "drqv2 config", e.to_string()))?;
+        let c: DrqV2Config = config_checks::parse(json, source, "drqv2 config")?;
         c.validate(source)?;
         Ok(c)
     }
@@ -131,30 +132,23 @@ impl DrqV2Config {
     #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn validate(&self, source: &str) -> Result<()> {
         let bad = |field: &str, msg: String| Err(Error::invalid(source, field, msg));
-        let positive = [
-            ("action_dim", self.action_dim),
-            ("frame_stack", self.frame_stack),
-            ("views", self.views),
-            ("filters", self.filters),
-            ("feature_dim", self.feature_dim),
-            ("batch_size", self.batch_size),
-            ("n_step", self.n_step),
-            ("update_every_steps", self.update_every_steps),
-            ("replay_capacity", self.replay_capacity),
-            ("min_episode_steps", self.min_episode_steps),
-            ("action_repeat", self.action_repeat),
-        ];
-        for (field, v) in positive {
-            if v == 0 {
-                return bad(field, "expected >= 1, got 0".into());
-            }
-        }
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad(
-                "hidden",
-                format!("expected widths >= 1, got {:?}", self.hidden),
-            );
-        }
+        config_checks::positive(
+            source,
+            &[
+                ("action_dim", self.action_dim),
+                ("frame_stack", self.frame_stack),
+                ("views", self.views),
+                ("filters", self.filters),
+                ("feature_dim", self.feature_dim),
+                ("batch_size", self.batch_size),
+                ("n_step", self.n_step),
+                ("update_every_steps", self.update_every_steps),
+                ("replay_capacity", self.replay_capacity),
+                ("min_episode_steps", self.min_episode_steps),
+                ("action_repeat", self.action_repeat),
+            ],
+        )?;
+        config_checks::widths(source, "hidden", &self.hidden, false)?;
         // Four 3 x 3 convolutions, the first of stride 2, leave (s - 3) / 2 + 1 - 6 pixels.
         if self.image_size.iter().any(|&s| s < 11) {
             return bad(

@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 use snerl_core::{Error, Result};
 
+use crate::config_checks;
 use crate::conv_cache::CachePrecision;
 use crate::encoders::EncoderMode;
 
@@ -144,8 +145,7 @@ impl SacConfig {
     /// Parses a JSON object (unknown fields are an error naming them); `source` names where
     /// it came from in errors.
     pub fn from_json(json: &str, source: &str) -> Result<SacConfig> {
-        let c: SacConfig = serde_json::from_str(json)
-            .map_err(|e| Error::invalid(source, "sac config", e.to_string()))?;
+        let c: SacConfig = config_checks::parse(json, source, "sac config")?;
         c.validate(source)?;
         Ok(c)
     }
@@ -155,32 +155,25 @@ impl SacConfig {
     #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn validate(&self, source: &str) -> Result<()> {
         let bad = |field: &str, msg: String| Err(Error::invalid(source, field, msg));
-        let positive = [
-            ("frame_dim", self.frame_dim),
-            ("frame_stack", self.frame_stack),
-            ("action_dim", self.action_dim),
-            ("replay_capacity", self.replay_capacity),
-            ("batch_size", self.batch_size),
-            (
-                "critic_target_update_every",
-                self.critic_target_update_every,
-            ),
-            ("actor_update_every", self.actor_update_every),
-            ("action_repeat", self.action_repeat),
-            ("views", self.views),
-            ("min_episode_steps", self.min_episode_steps),
-        ];
-        for (field, v) in positive {
-            if v == 0 {
-                return bad(field, "expected >= 1, got 0".into());
-            }
-        }
-        if self.hidden.contains(&0) {
-            return bad(
-                "hidden",
-                format!("expected widths >= 1, got {:?}", self.hidden),
-            );
-        }
+        config_checks::positive(
+            source,
+            &[
+                ("frame_dim", self.frame_dim),
+                ("frame_stack", self.frame_stack),
+                ("action_dim", self.action_dim),
+                ("replay_capacity", self.replay_capacity),
+                ("batch_size", self.batch_size),
+                (
+                    "critic_target_update_every",
+                    self.critic_target_update_every,
+                ),
+                ("actor_update_every", self.actor_update_every),
+                ("action_repeat", self.action_repeat),
+                ("views", self.views),
+                ("min_episode_steps", self.min_episode_steps),
+            ],
+        )?;
+        config_checks::widths(source, "hidden", &self.hidden, true)?;
         if !(self.log_std_min < self.log_std_max) {
             return bad(
                 "log_std_min",
