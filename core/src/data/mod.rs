@@ -8,13 +8,14 @@
 //! - [`Dataset::validate`] (and [`check_dir`], for a directory that may not even open) runs
 //!   every check and returns a [`Report`] of every [`Problem`], each naming file, tensor and
 //!   (scene, view). It is the one validator: Python's `snerl dataset check` calls it.
-//! - [`rays`]: the camera convention ([`Camera`], [`camera_ray`], [`project`]) and the
-//!   pretraining [`RaySampler`] producing [`RayBatch`]es, drawing from the engine's
-//!   [`crate::Rng`] (through the [`RandomSource`] trait).
+//! - [`camera`]: the camera convention ([`Camera`], [`camera_ray`], [`project`]);
+//! - [`rays`]: the pretraining [`RaySampler`] producing [`RayBatch`]es, drawing from the
+//!   engine's [`crate::Rng`] (through the [`RandomSource`] trait).
 //! - [`source`]: [`SceneSource`], what pretraining reads scenes from: a [`Dataset`], or a
 //!   source a front end brings (frames decoded by another library's loader).
 //! - [`synth`]: small valid synthetic datasets (tests, examples).
 
+pub mod camera;
 pub mod dataset;
 pub mod meta;
 pub mod pixels;
@@ -24,11 +25,12 @@ pub mod source;
 pub mod synth;
 pub mod validate;
 
+pub use camera::{camera_ray, project, Camera, Ray, Rays};
 pub use dataset::{check_dir, Dataset, Mat3, Mat4, Scene, SceneLocation};
 pub use meta::{Cameras, FeaturesMeta, Meta, Pca, ShardEntry, FORMAT, FORMAT_VERSION};
 pub use rays::{
-    camera_ray, crop_window, project, sample_pixels, Camera, RandomSource, Ray, RayBatch,
-    RaySampler, Rays, SamplerConfig, SplitMix64, TargetView,
+    crop_window, sample_pixels, RandomSource, RayBatch, RaySampler, SamplerConfig, SplitMix64,
+    TargetView,
 };
 pub use shard::{f16_to_f32, f32_to_f16, Dtype, Shard, TensorInfo};
 pub use source::{SceneSource, SourceView};

@@ -6,8 +6,8 @@
 
 use std::borrow::Cow;
 
+use super::camera::Camera;
 use super::dataset::Dataset;
-use super::rays::Camera;
 use crate::Result;
 
 /// One view of a scene, as a [`SceneSource`] gives it.

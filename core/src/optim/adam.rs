@@ -212,18 +212,18 @@ impl Adam {
 
 /// The scalars of one Adam(W) update at step `s.step` (PyTorch's arithmetic, see [`update`]).
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct AdamStep {
-    pub beta1: f32,
-    pub beta2: f32,
-    pub eps: f32,
+struct AdamStep {
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
     /// `lr / (1 - beta1^t)`.
-    pub step_size: f32,
+    step_size: f32,
     /// `sqrt(1 - beta2^t)`.
-    pub bc2_sqrt: f32,
+    bc2_sqrt: f32,
     /// The factor on `w` before the update (AdamW's decoupled decay; 1 for Adam).
-    pub decay: f32,
+    decay: f32,
     /// The L2 term added to the gradient (Adam's weight decay; 0 for AdamW).
-    pub l2: f32,
+    l2: f32,
 }
 
 impl AdamStep {
@@ -263,7 +263,16 @@ fn update(w: Tensor, g: &Tensor, s: &mut Moments, c: &AdamConfig) -> Tensor {
             crate::tensor::Storage::Cpu(_) => unreachable!("moved to the device"),
         };
         let (m, v) = (buf(&s.exp_avg), buf(&s.exp_avg_sq));
-        let (w2, m2, v2) = wb.adam(&buf(g), &m, &v, k);
+        let scalars = [
+            k.beta1,
+            k.beta2,
+            k.eps,
+            k.step_size,
+            k.bc2_sqrt,
+            k.decay,
+            k.l2,
+        ];
+        let (w2, m2, v2) = wb.adam(&buf(g), &m, &v, scalars);
         let on = |b| Tensor::from_storage(crate::tensor::Storage::Wgpu(b), w.shape());
         (s.exp_avg, s.exp_avg_sq) = (on(m2), on(v2));
         return on(w2);

@@ -5,8 +5,6 @@ mod clip;
 mod schedule;
 mod target;
 
-#[cfg(feature = "wgpu")]
-pub(crate) use adam::AdamStep;
 pub use adam::{Adam, AdamConfig, ParamGroup};
 pub use clip::clip_grad_norm;
 pub use schedule::ExponentialDecay;

@@ -407,13 +407,14 @@ impl GpuBuffer {
 
 impl GpuBuffer {
     /// One Adam(W) update of the weights `self` with gradient `g` and moments `m`, `v`:
-    /// (new weights, new `m`, new `v`); `k` holds the step's scalars.
+    /// (new weights, new `m`, new `v`). `scalars` are the step's `[beta1, beta2, eps,
+    /// step_size, bc2_sqrt, decay, l2]` (`optim::Adam` computes them; see `adam.wgsl`).
     pub(crate) fn adam(
         &self,
         g: &GpuBuffer,
         m: &GpuBuffer,
         v: &GpuBuffer,
-        k: crate::optim::AdamStep,
+        scalars: [f32; 7],
     ) -> (GpuBuffer, GpuBuffer, GpuBuffer) {
         let dev = self.device();
         let n = self.len();
@@ -423,17 +424,8 @@ impl GpuBuffer {
         );
         let out = || dev.alloc(n, "adam update");
         let (w2, m2, v2) = (out(), out(), out());
-        let words = [
-            k.beta1,
-            k.beta2,
-            k.eps,
-            k.step_size,
-            k.bc2_sqrt,
-            k.decay,
-            k.l2,
-        ];
         let mut params = vec![u32_of(n, "elements")];
-        params.extend(words.iter().map(|x| x.to_bits()));
+        params.extend(scalars.iter().map(|x| x.to_bits()));
         let params = dev.uniform(&params);
         dev.dispatch(
             Kernel::Adam,
