@@ -25,7 +25,7 @@ import json
 import shutil
 from pathlib import Path
 
-from snerl.experiment.jobs import Job, job_dir
+from snerl.experiment.jobs import Job, is_done, job_dir
 from snerl.store.io import atomic_write_bytes
 
 # The files of a finished job that the record keeps (the pretraining checkpoint apart).
@@ -51,7 +51,7 @@ class Record:
 
     def jobs(self, plan: list[Job]) -> list[Job]:
         """The jobs of ``plan`` that the record holds."""
-        return [j for j in plan if j.kind in KEPT and (job_dir(self.root, j) / KEPT[j.kind][0]).exists()]
+        return [j for j in plan if _holds(self.root, j)]
 
     def restore(self, plan: list[Job], out: Path) -> list[Job]:
         """Copies the recorded jobs of ``plan`` into the run directory ``out`` where it does
@@ -59,7 +59,7 @@ class Record:
         restored = []
         for job in self.jobs(plan):
             src, dst = job_dir(self.root, job), job_dir(out, job)
-            if (dst / KEPT[job.kind][0]).exists():
+            if _holds(out, job):
                 continue  # the run directory's own copy (finished or resuming) wins
             dst.mkdir(parents=True, exist_ok=True)
             for f in sorted(src.iterdir()):
@@ -71,8 +71,6 @@ class Record:
         """Records the jobs of ``plan`` finished in ``out`` that the record lacks (a run
         directory that was not recording, or was interrupted between a job and its record);
         returns them."""
-        from snerl.experiment.jobs import is_done
-
         held = {j.key for j in self.jobs(plan)}
         missing = [j for j in plan if j.kind in KEPT and j.key not in held and is_done(j, self.spec, out)]
         for job in missing:
@@ -82,7 +80,7 @@ class Record:
     def save(self, job: Job, out: Path) -> None:
         """Records the finished ``job`` from the run directory ``out`` (once: a finished job
         does not change)."""
-        if job.kind not in KEPT or (job_dir(self.root, job) / KEPT[job.kind][0]).exists():
+        if job.kind not in KEPT or _holds(self.root, job):
             return
         self.root.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(self.root / "experiment.json", json.dumps(self.spec, indent=1).encode())
@@ -94,6 +92,12 @@ class Record:
         for name in reversed(KEPT[job.kind]):
             if (src / name).exists():
                 atomic_write_bytes(dst / name, (src / name).read_bytes())
+
+
+def _holds(root: Path, job: Job) -> bool:
+    """Whether ``root`` (a record or a run directory) has ``job``'s marker file (the first
+    of its kept files: written last when recording)."""
+    return job.kind in KEPT and (job_dir(root, job) / KEPT[job.kind][0]).exists()
 
 
 def _save_weights(src: Path, dst: Path) -> None:
