@@ -443,3 +443,198 @@ fn adam_and_adamw_steps_on_the_gpu_match_the_cpu() {
         }
     }
 }
+
+#[test]
+fn layout_ops_match_the_cpu() {
+    let g = gpu();
+    let x = tensor(&[3, 4, 5], 0.6);
+    let xg = x.to_device(&g);
+    assert_close(&xg.permute(&[2, 0, 1]), &x.permute(&[2, 0, 1]), 0.0);
+    assert_close(&xg.transpose(0, 1), &x.transpose(0, 1), 0.0);
+    for ax in 0..3 {
+        assert_close(&xg.slice(ax, 1, 3), &x.slice(ax, 1, 3), 0.0);
+        let full = x.shape().to_vec();
+        let part = x.slice(ax, 1, 3);
+        assert_close(
+            &part.to_device(&g).pad_slice(&full, ax as usize, 1),
+            &part.pad_slice(&full, ax as usize, 1),
+            0.0,
+        );
+    }
+    let y = tensor(&[3, 2, 5], 1.7);
+    for (a, b, ax) in [(&x, &y, 1), (&x, &x, 0), (&x, &x, 2)] {
+        let want = Tensor::concat(&[a, b, a], ax);
+        let (ag, bg) = (a.to_device(&g), b.to_device(&g));
+        assert_close(&Tensor::concat(&[&ag, &bg, &ag], ax), &want, 0.0);
+    }
+    let b = tensor(&[4, 1], 2.0);
+    assert_close(
+        &b.to_device(&g).broadcast_to(&[3, 4, 5]),
+        &b.broadcast_to(&[3, 4, 5]),
+        0.0,
+    );
+    assert_close(
+        &Tensor::scalar(2.5).to_device(&g).broadcast_to(&[2, 3]),
+        &Tensor::full(&[2, 3], 2.5),
+        0.0,
+    );
+}
+
+#[test]
+fn gathers_and_their_scatter_adds_match_the_cpu() {
+    let g = gpu();
+    let x = tensor(&[3, 4, 5], 0.9);
+    let xg = x.to_device(&g);
+    let idx = [3, 0, 3, 1, 3];
+    for ax in 0..3usize {
+        let len = x.shape()[ax];
+        let idx: Vec<usize> = idx.iter().map(|&i| i % len).collect();
+        let want = x.index_select(ax as isize, &idx);
+        assert_close(&xg.index_select(ax as isize, &idx), &want, 0.0);
+        // Repeated indices add, in the CPU's order.
+        let grad = tensor(want.shape(), 0.1);
+        assert_close(
+            &grad.to_device(&g).index_add(x.shape(), ax, &idx),
+            &grad.index_add(x.shape(), ax, &idx),
+            0.0,
+        );
+        let mut index_shape = x.shape().to_vec();
+        index_shape[ax] = 6;
+        let index: Vec<usize> = (0..index_shape.iter().product::<usize>())
+            .map(|p| (p * 7 + 3) % len)
+            .collect();
+        let want = x.gather(ax as isize, &index, &index_shape);
+        assert_close(&xg.gather(ax as isize, &index, &index_shape), &want, 0.0);
+        let grad = tensor(&index_shape, 0.4);
+        assert_close(
+            &grad.to_device(&g).scatter_add(x.shape(), ax, &index),
+            &grad.scatter_add(x.shape(), ax, &index),
+            0.0,
+        );
+    }
+}
+
+#[test]
+fn scans_maxima_and_total_sums_match_the_cpu() {
+    let g = gpu();
+    let x = tensor(&[3, 6, 4], 0.5).mul_scalar(0.6);
+    // Zeros inside the lines: the product's gradient must stay exact there.
+    let mut with_zeros = x.to_vec();
+    with_zeros[5] = 0.0;
+    with_zeros[30] = 0.0;
+    let x = Tensor::from_vec(with_zeros, x.shape());
+    let xg = x.to_device(&g);
+    let grad = tensor(x.shape(), 2.2);
+    for ax in 0..3isize {
+        assert_close(&xg.cumsum(ax), &x.cumsum(ax), 1e-6);
+        assert_close(&xg.cumsum_reverse(ax), &x.cumsum_reverse(ax), 1e-6);
+        assert_close(&xg.cumprod(ax), &x.cumprod(ax), 1e-6);
+        assert_close(
+            &xg.cumprod_backward(ax, &grad.to_device(&g)),
+            &x.cumprod_backward(ax, &grad),
+            1e-5,
+        );
+        for keepdim in [false, true] {
+            let (m, arg) = x.max_axis(ax, keepdim);
+            let (mg, argg) = xg.max_axis(ax, keepdim);
+            assert_close(&mg, &m, 0.0);
+            assert_eq!(argg, arg);
+        }
+    }
+    for n in [1, 7, 4096, 4097, 100_000] {
+        let t = Tensor::from_vec(values(n, 0.3), &[n]);
+        let got = t.to_device(&g).sum_all();
+        assert_eq!(got.shape(), &[] as &[usize]);
+        assert!(
+            (got.item() - t.sum_all().item()).abs()
+                <= 1e-4 * t.unary(UnaryOp::Abs).sum_all().item().max(1.0),
+            "sum of {n}: {} vs {}",
+            got.item(),
+            t.sum_all().item()
+        );
+        assert!((t.to_device(&g).mean_all().item() - t.mean_all().item()).abs() < 1e-5);
+    }
+}
+
+#[test]
+fn every_unary_backward_matches_the_cpu() {
+    let g = gpu();
+    let x = Tensor::from_vec(
+        [
+            values(200, 0.8),
+            vec![0.0, 1e-4, -1e-4, 30.0, -30.0, -0.5, 1.25],
+        ]
+        .concat(),
+        &[207],
+    );
+    let positive = x.unary(UnaryOp::Abs).add_scalar(1e-2);
+    let grad = tensor(&[207], 1.3);
+    for op in [
+        UnaryOp::Neg,
+        UnaryOp::Abs,
+        UnaryOp::Relu,
+        UnaryOp::Sigmoid,
+        UnaryOp::Tanh,
+        UnaryOp::Softplus,
+        UnaryOp::Exp,
+        UnaryOp::Log,
+        UnaryOp::Sqrt,
+        UnaryOp::Pow(2.0),
+        UnaryOp::Pow(-1.5),
+        UnaryOp::Clamp(-0.5, 1.25),
+        UnaryOp::AddScalar(0.75),
+        UnaryOp::MulScalar(-3.5),
+    ] {
+        let input = match op {
+            UnaryOp::Log | UnaryOp::Sqrt | UnaryOp::Pow(_) => positive.clone(),
+            UnaryOp::Exp => x.unary(UnaryOp::Clamp(-20.0, 20.0)),
+            _ => x.clone(),
+        };
+        let y = input.unary(op);
+        let want = input.unary_backward(op, &y, &grad);
+        let got = input
+            .to_device(&g)
+            .unary_backward(op, &y.to_device(&g), &grad.to_device(&g));
+        assert_close(&got, &want, 1e-5 * 4.0);
+    }
+}
+
+/// A graph mixing layout, reduction and elementwise ops: its gradients on the GPU equal the
+/// CPU's, so the backward rules built from these ops run on either device.
+#[test]
+fn autograd_through_layout_and_reductions_runs_on_the_gpu() {
+    use snerl_core::autograd::{Graph, Var};
+    let run = |device: &Device| {
+        let graph = Graph::new();
+        let a = graph.input(tensor(&[4, 6], 0.2).to_device(device));
+        let b = graph.input(
+            tensor(&[4, 3], 1.4)
+                .unary(UnaryOp::Abs)
+                .add_scalar(0.5)
+                .to_device(device),
+        );
+        let joined = Var::concat(&[&a.slice(1, 1, 4), &b], 1).tanh();
+        let picked = joined
+            .index_select(0, &[2, 0, 2])
+            .gather(1, &[5, 0, 3], &[3, 1]);
+        let scan = a.sigmoid().cumprod(1).sum_axis(1, false);
+        let loss = picked
+            .div(&b.slice(1, 0, 1).index_select(0, &[1, 1, 3]))
+            .sum()
+            .add(&scan.max_axis(0, false).mul(&scan.mean()))
+            .add(&a.permute(&[1, 0]).pow(2.0).mean());
+        let grads = graph.backward(&loss);
+        (
+            loss.value().to_vec(),
+            grads.get(&a).unwrap().to_vec(),
+            grads.get(&b).unwrap().to_vec(),
+        )
+    };
+    let (cpu, gpu_run) = (run(&Device::Cpu), run(&gpu()));
+    for (want, got) in [(cpu.0, gpu_run.0), (cpu.1, gpu_run.1), (cpu.2, gpu_run.2)] {
+        assert_eq!(want.len(), got.len());
+        for (w, g) in want.iter().zip(&got) {
+            assert!((w - g).abs() <= 1e-5 * w.abs().max(1.0), "{g} vs {w}");
+        }
+    }
+}

@@ -7,6 +7,6 @@ use crate::autograd::Param;
 pub fn polyak(source: &[Param], target: &[Param], tau: f32) {
     let keep = (1.0 - tau as f64) as f32;
     for (p, t) in source.iter().zip(target) {
-        t.set_value(p.value().zip_with(&t.value(), |p, t| tau * p + keep * t));
+        t.set_value(p.value().mul_scalar(tau).add(&t.value().mul_scalar(keep)));
     }
 }

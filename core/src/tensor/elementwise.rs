@@ -136,6 +136,20 @@ impl Tensor {
         }
     }
 
+    /// `grad * op'(self)`, the gradient through `y = self.unary(op)` (`y` its output; all
+    /// three of one shape), as `grad * UnaryOp::derivative(x, y)`.
+    pub fn unary_backward(&self, op: UnaryOp, y: &Tensor, grad: &Tensor) -> Tensor {
+        self.assert_same_device(y, "unary backward");
+        self.assert_same_device(grad, "unary backward");
+        match (self.storage(), y.storage(), grad.storage()) {
+            #[cfg(feature = "wgpu")]
+            (Storage::Wgpu(x), Storage::Wgpu(y), Storage::Wgpu(g)) => {
+                Tensor::from_storage(Storage::Wgpu(x.unary_backward(op, y, g)), self.shape())
+            }
+            _ => grad.zip_with(&self.zip_with(y, |x, y| op.derivative(x, y)), |g, d| g * d),
+        }
+    }
+
     /// `f(self, other)` elementwise with broadcasting (CPU tensors; used by backward rules).
     pub fn zip_with(&self, other: &Tensor, f: impl Fn(f32, f32) -> f32 + Sync) -> Tensor {
         let shape = broadcast_shape(self.shape(), other.shape());

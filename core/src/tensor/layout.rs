@@ -2,6 +2,8 @@
 //! gather, and the scatter-adds their gradients need.
 
 use super::Tensor;
+#[cfg(feature = "wgpu")]
+use crate::backend::wgpu::StridedCopy;
 use crate::shape::{self, numel, split_at_axis, strides};
 
 impl Tensor {
@@ -29,6 +31,18 @@ impl Tensor {
         let out_shape: Vec<usize> = perm.iter().map(|&p| self.shape()[p]).collect();
         let in_strides = strides(self.shape());
         let src_strides: Vec<usize> = perm.iter().map(|&p| in_strides[p]).collect();
+        #[cfg(feature = "wgpu")]
+        if let Some(b) = self.gpu_buffer() {
+            let copy = StridedCopy {
+                src: b,
+                shape: &out_shape,
+                src_offset: 0,
+                src_strides: &src_strides,
+                dst_offset: 0,
+                dst_strides: &strides(&out_shape),
+            };
+            return Tensor::from_gpu(b.device().assemble(self.numel(), &[copy]), &out_shape);
+        }
         let x = self.data();
         let n = self.numel();
         let mut out = Vec::with_capacity(n);
@@ -79,6 +93,33 @@ impl Tensor {
         let total: usize = tensors.iter().map(|t| t.shape()[ax]).sum();
         let mut out_shape = first.shape().to_vec();
         out_shape[ax] = total;
+        #[cfg(feature = "wgpu")]
+        if let Some(b) = first.gpu_buffer() {
+            tensors
+                .iter()
+                .for_each(|t| first.assert_same_device(t, "concat"));
+            let out_strides = strides(&out_shape);
+            let in_strides: Vec<Vec<usize>> = tensors.iter().map(|t| strides(t.shape())).collect();
+            let mut start = 0;
+            let copies: Vec<StridedCopy> = tensors
+                .iter()
+                .zip(&in_strides)
+                .map(|(t, st)| {
+                    let copy = StridedCopy {
+                        src: t.gpu_buffer().expect("checked by assert_same_device"),
+                        shape: t.shape(),
+                        src_offset: 0,
+                        src_strides: st,
+                        dst_offset: start * out_strides[ax],
+                        dst_strides: &out_strides,
+                    };
+                    start += t.shape()[ax];
+                    copy
+                })
+                .collect();
+            let out = b.device().assemble(numel(&out_shape), &copies);
+            return Tensor::from_gpu(out, &out_shape);
+        }
         let (outer, _, inner) = split_at_axis(&out_shape, ax);
         let mut out = Vec::with_capacity(numel(&out_shape));
         for o in 0..outer {
@@ -98,6 +139,21 @@ impl Tensor {
             start <= end && end <= len,
             "slice {start}..{end} of axis {ax} with size {len}"
         );
+        #[cfg(feature = "wgpu")]
+        if let Some(b) = self.gpu_buffer() {
+            let mut s = self.shape().to_vec();
+            s[ax] = end - start;
+            let in_strides = strides(self.shape());
+            let copy = StridedCopy {
+                src: b,
+                shape: &s,
+                src_offset: start * in_strides[ax],
+                src_strides: &in_strides,
+                dst_offset: 0,
+                dst_strides: &strides(&s),
+            };
+            return Tensor::from_gpu(b.device().assemble(numel(&s), &[copy]), &s);
+        }
         let x = self.data();
         let mut out = Vec::with_capacity(outer * (end - start) * inner);
         for o in 0..outer {
@@ -111,6 +167,20 @@ impl Tensor {
     /// A tensor of `full_shape`, zero but for `self` placed at `start..` along `axis`
     /// (the gradient of [`Tensor::slice`]).
     pub fn pad_slice(&self, full_shape: &[usize], axis: usize, start: usize) -> Tensor {
+        #[cfg(feature = "wgpu")]
+        if let Some(b) = self.gpu_buffer() {
+            let full_strides = strides(full_shape);
+            let copy = StridedCopy {
+                src: b,
+                shape: self.shape(),
+                src_offset: 0,
+                src_strides: &strides(self.shape()),
+                dst_offset: start * full_strides[axis],
+                dst_strides: &full_strides,
+            };
+            let out = b.device().assemble(numel(full_shape), &[copy]);
+            return Tensor::from_gpu(out, full_shape);
+        }
         let (outer, len, inner) = split_at_axis(full_shape, axis);
         let part = self.shape()[axis];
         let mut out = vec![0.0; numel(full_shape)];
@@ -127,19 +197,29 @@ impl Tensor {
     pub fn index_select(&self, axis: isize, indices: &[usize]) -> Tensor {
         let ax = shape::axis(axis, self.rank());
         let (outer, len, inner) = split_at_axis(self.shape(), ax);
+        let mut s = self.shape().to_vec();
+        s[ax] = indices.len();
+        if let Some(&i) = indices.iter().find(|&&i| i >= len) {
+            panic!("index_select index {i} out of range for axis {ax} of size {len}");
+        }
+        #[cfg(feature = "wgpu")]
+        if let Some(b) = self.gpu_buffer() {
+            let map: Vec<usize> = (0..outer)
+                .flat_map(|o| {
+                    indices
+                        .iter()
+                        .flat_map(move |&l| (0..inner).map(move |i| (o * len + l) * inner + i))
+                })
+                .collect();
+            return Tensor::from_gpu(b.gather_map(&map), &s);
+        }
         let x = self.data();
         let mut out = Vec::with_capacity(outer * indices.len() * inner);
         for o in 0..outer {
             for &i in indices {
-                assert!(
-                    i < len,
-                    "index_select index {i} out of range for axis {ax} of size {len}"
-                );
                 out.extend_from_slice(&x[(o * len + i) * inner..(o * len + i + 1) * inner]);
             }
         }
-        let mut s = self.shape().to_vec();
-        s[ax] = indices.len();
         Tensor::from_vec(out, &s)
     }
 
@@ -147,6 +227,20 @@ impl Tensor {
     /// (the gradient of [`Tensor::index_select`]; repeated indices accumulate).
     pub fn index_add(&self, full_shape: &[usize], axis: usize, indices: &[usize]) -> Tensor {
         let (outer, len, inner) = split_at_axis(full_shape, axis);
+        #[cfg(feature = "wgpu")]
+        if let Some(b) = self.gpu_buffer() {
+            let n = indices.len();
+            let targets: Vec<usize> = (0..outer)
+                .flat_map(|o| {
+                    indices
+                        .iter()
+                        .flat_map(move |&l| (0..inner).map(move |i| (o * len + l) * inner + i))
+                })
+                .collect();
+            debug_assert_eq!(targets.len(), outer * n * inner);
+            let (offsets, sources) = segments(&targets, numel(full_shape));
+            return Tensor::from_gpu(b.segment_sum(&offsets, &sources), full_shape);
+        }
         let mut out = vec![0.0; numel(full_shape)];
         let g = self.data();
         for o in 0..outer {
@@ -167,6 +261,18 @@ impl Tensor {
         check_gather_shapes(self.shape(), index, index_shape, ax);
         let (outer, len, inner) = split_at_axis(self.shape(), ax);
         let k = index_shape[ax];
+        if let Some(&src) = index.iter().find(|&&src| src >= len) {
+            panic!("gather index {src} out of range for axis {ax} of size {len}");
+        }
+        #[cfg(feature = "wgpu")]
+        if let Some(b) = self.gpu_buffer() {
+            let map: Vec<usize> = index
+                .iter()
+                .enumerate()
+                .map(|(p, &src)| (p / (k * inner) * len + src) * inner + p % inner)
+                .collect();
+            return Tensor::from_gpu(b.gather_map(&map), index_shape);
+        }
         let x = self.data();
         let mut out = vec![0.0; index.len()];
         for o in 0..outer {
@@ -174,10 +280,6 @@ impl Tensor {
                 for i in 0..inner {
                     let p = (o * k + j) * inner + i;
                     let src = index[p];
-                    assert!(
-                        src < len,
-                        "gather index {src} out of range for axis {ax} of size {len}"
-                    );
                     out[p] = x[(o * len + src) * inner + i];
                 }
             }
@@ -190,6 +292,16 @@ impl Tensor {
     pub fn scatter_add(&self, full_shape: &[usize], axis: usize, index: &[usize]) -> Tensor {
         let (outer, len, inner) = split_at_axis(full_shape, axis);
         let k = self.shape()[axis];
+        #[cfg(feature = "wgpu")]
+        if let Some(b) = self.gpu_buffer() {
+            let targets: Vec<usize> = index
+                .iter()
+                .enumerate()
+                .map(|(p, &l)| (p / (k * inner) * len + l) * inner + p % inner)
+                .collect();
+            let (offsets, sources) = segments(&targets, numel(full_shape));
+            return Tensor::from_gpu(b.segment_sum(&offsets, &sources), full_shape);
+        }
         let g = self.data();
         let mut out = vec![0.0; numel(full_shape)];
         for o in 0..outer {
@@ -205,8 +317,39 @@ impl Tensor {
 
     /// `self` repeated to `shape` along axes of size 1 (and new leading axes), materialised.
     pub fn broadcast_to(&self, shape: &[usize]) -> Tensor {
+        #[cfg(feature = "wgpu")]
+        if let Some(b) = self.gpu_buffer() {
+            let copy = StridedCopy {
+                src: b,
+                shape,
+                src_offset: 0,
+                src_strides: &shape::broadcast_strides(self.shape(), shape),
+                dst_offset: 0,
+                dst_strides: &strides(shape),
+            };
+            return Tensor::from_gpu(b.device().assemble(numel(shape), &[copy]), shape);
+        }
         Tensor::zeros(shape).add(self)
     }
+}
+
+/// The sources of each of `n` outputs when source `p` adds into output `targets[p]`, as
+/// (offsets `[n + 1]`, sources grouped by output): a stable counting sort, so each output's
+/// sources keep ascending order, the order the CPU loops add them in.
+#[cfg(feature = "wgpu")]
+fn segments(targets: &[usize], n: usize) -> (Vec<usize>, Vec<usize>) {
+    let mut offsets = vec![0usize; n + 1];
+    targets.iter().for_each(|&t| offsets[t + 1] += 1);
+    for i in 0..n {
+        offsets[i + 1] += offsets[i];
+    }
+    let mut next = offsets[..n].to_vec();
+    let mut sources = vec![0usize; targets.len()];
+    for (p, &t) in targets.iter().enumerate() {
+        sources[next[t]] = p;
+        next[t] += 1;
+    }
+    (offsets, sources)
 }
 
 fn check_gather_shapes(shape: &[usize], index: &[usize], index_shape: &[usize], ax: usize) {

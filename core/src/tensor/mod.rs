@@ -32,6 +32,12 @@ pub(crate) enum GpuLineOp {
     LogSoftmax,
     LogSoftmaxBackward,
     SoftmaxBackward,
+    Cumsum,
+    CumsumReverse,
+    Cumprod,
+    CumprodBackward,
+    Max,
+    Argmax,
 }
 
 /// The data behind a tensor.
@@ -228,6 +234,21 @@ impl Tensor {
             return Some(Tensor::from_storage(Storage::Wgpu(out), out_shape));
         }
         None
+    }
+
+    /// The wgpu buffer of a GPU tensor; `None` on the CPU.
+    #[cfg(feature = "wgpu")]
+    pub(crate) fn gpu_buffer(&self) -> Option<&crate::backend::wgpu::GpuBuffer> {
+        match &self.storage {
+            Storage::Wgpu(b) => Some(b),
+            Storage::Cpu(_) => None,
+        }
+    }
+
+    /// A tensor on the GPU holding `buffer`.
+    #[cfg(feature = "wgpu")]
+    pub(crate) fn from_gpu(buffer: crate::backend::wgpu::GpuBuffer, shape: &[usize]) -> Tensor {
+        Tensor::from_storage(Storage::Wgpu(buffer), shape)
     }
 
     /// Panics unless `self` and `other` live on the same device (ops never move data silently).

@@ -44,6 +44,13 @@ impl Tensor {
     /// Maximum over `axis`, and the index of the (first) maximum of each slice.
     pub fn max_axis(&self, axis: isize, keepdim: bool) -> (Tensor, Vec<usize>) {
         let ax = shape::axis(axis, self.rank());
+        let out_shape = reduced_shape(self.shape(), ax, keepdim);
+        if let Some(max) = self.on_gpu_along(GpuLineOp::Max, ax, None, &out_shape) {
+            // The indices are the gradient's scatter targets, which the host builds.
+            let arg = self.on_gpu_along(GpuLineOp::Argmax, ax, None, &out_shape);
+            let arg = arg.expect("on the gpu").to_vec();
+            return (max, arg.iter().map(|&a| a as usize).collect());
+        }
         let (outer, len, inner) = split_at_axis(self.shape(), ax);
         let x = self.data();
         let mut out = vec![f32::NEG_INFINITY; outer * inner];
@@ -60,14 +67,20 @@ impl Tensor {
                 }
             }
         }
-        (
-            Tensor::from_vec(out, &reduced_shape(self.shape(), ax, keepdim)),
-            arg,
-        )
+        (Tensor::from_vec(out, &out_shape), arg)
     }
 
-    /// Sum of all elements, as a scalar (accumulated in f64 so large sums stay accurate).
+    /// Sum of all elements, as a scalar (accumulated in f64 so large sums stay accurate; on
+    /// a GPU in f32, in blocks of [`SUM_BLOCK`] whose sums are then added).
     pub fn sum_all(&self) -> Tensor {
+        if self.device() != crate::Device::Cpu {
+            let blocks = self.numel().div_ceil(SUM_BLOCK).max(1);
+            let padded = self
+                .reshape(&[self.numel()])
+                .pad_slice(&[blocks * SUM_BLOCK], 0, 0);
+            let partials = padded.reshape(&[blocks, SUM_BLOCK]).sum_axis(1, false);
+            return partials.sum_axis(0, false);
+        }
         let x = self.data();
         let s: f64 = if x.len() >= PARALLEL_THRESHOLD {
             // Partial sums in chunk order: the same result whatever the thread scheduling.
@@ -84,7 +97,7 @@ impl Tensor {
 
     /// Mean of all elements, as a scalar.
     pub fn mean_all(&self) -> Tensor {
-        Tensor::scalar(self.sum_all().item() / self.numel() as f32)
+        self.sum_all().mul_scalar(1.0 / self.numel() as f32)
     }
 
     /// Sums a tensor of a broadcast shape back to `target` (the rule for gradients of
@@ -112,6 +125,9 @@ impl Tensor {
         t
     }
 }
+
+/// Elements a GPU thread sums in [`Tensor::sum_all`]'s first pass.
+const SUM_BLOCK: usize = 4096;
 
 /// `shape` with `axis` removed, or set to 1 when `keepdim`.
 pub(crate) fn reduced_shape(shape: &[usize], axis: usize, keepdim: bool) -> Vec<usize> {

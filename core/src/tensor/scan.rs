@@ -1,7 +1,7 @@
 //! Cumulative sums and products along an axis (volume rendering's transmittance is an
 //! exclusive cumulative product), with the kernels their gradients need.
 
-use super::Tensor;
+use super::{GpuLineOp, Tensor};
 use crate::shape::{self, split_at_axis};
 
 /// Runs `f` over every 1-D slice along `axis`: `f(src_slice_iter_positions)`, where a slice is
@@ -19,21 +19,32 @@ fn for_each_line(shape: &[usize], axis: usize, mut f: impl FnMut(&dyn Fn(usize) 
 impl Tensor {
     /// Inclusive cumulative sum along `axis`.
     pub fn cumsum(&self, axis: isize) -> Tensor {
-        self.scan(axis, false, 0.0, |acc, v| acc + v)
+        self.scan(axis, GpuLineOp::Cumsum, false, 0.0, |acc, v| acc + v)
     }
 
     /// Inclusive cumulative sum along `axis`, from the end (the gradient of [`Tensor::cumsum`]).
     pub fn cumsum_reverse(&self, axis: isize) -> Tensor {
-        self.scan(axis, true, 0.0, |acc, v| acc + v)
+        self.scan(axis, GpuLineOp::CumsumReverse, true, 0.0, |acc, v| acc + v)
     }
 
     /// Inclusive cumulative product along `axis`.
     pub fn cumprod(&self, axis: isize) -> Tensor {
-        self.scan(axis, false, 1.0, |acc, v| acc * v)
+        self.scan(axis, GpuLineOp::Cumprod, false, 1.0, |acc, v| acc * v)
     }
 
-    fn scan(&self, axis: isize, reverse: bool, init: f32, op: impl Fn(f32, f32) -> f32) -> Tensor {
+    /// The scan `op` from `init` along `axis` (`gpu_op`: the same on the GPU).
+    fn scan(
+        &self,
+        axis: isize,
+        gpu_op: GpuLineOp,
+        reverse: bool,
+        init: f32,
+        op: impl Fn(f32, f32) -> f32,
+    ) -> Tensor {
         let ax = shape::axis(axis, self.rank());
+        if let Some(t) = self.on_gpu_along(gpu_op, ax, None, self.shape()) {
+            return t;
+        }
         let x = self.data();
         let mut out = vec![0.0; x.len()];
         for_each_line(self.shape(), ax, |at, len| {
@@ -51,6 +62,10 @@ impl Tensor {
     /// are zero, by recomputing products that skip element `i` instead of dividing by it.
     pub fn cumprod_backward(&self, axis: isize, grad: &Tensor) -> Tensor {
         let ax = shape::axis(axis, self.rank());
+        let op = GpuLineOp::CumprodBackward;
+        if let Some(t) = self.on_gpu_along(op, ax, Some(grad), self.shape()) {
+            return t;
+        }
         let (x, g) = (self.data(), grad.data());
         let mut out = vec![0.0; x.len()];
         for_each_line(self.shape(), ax, |at, len| {

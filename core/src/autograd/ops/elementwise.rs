@@ -9,10 +9,7 @@ impl Var {
         let y = x.unary(op);
         let y_saved = y.clone();
         self.graph.record(y, &[self], move |g, _| {
-            vec![Some(g.zip_with(
-                &x.zip_with(&y_saved, |x, y| op.derivative(x, y)),
-                |g, d| g * d,
-            ))]
+            vec![Some(x.unary_backward(op, &y_saved, g))]
         })
     }
 
@@ -35,7 +32,7 @@ impl Var {
                     BinaryOp::Sub => g.neg(),
                     BinaryOp::Mul => g.mul(&a),
                     // d(a/b)/db = -a / b^2
-                    BinaryOp::Div => g.zip_with(&a.zip_with(&b, |a, b| -a / (b * b)), |g, d| g * d),
+                    BinaryOp::Div => g.mul(&a.div(&b.mul(&b)).neg()),
                 }
                 .sum_to_shape(&sb)
             });

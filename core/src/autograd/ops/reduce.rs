@@ -45,7 +45,8 @@ impl Var {
         let full = self.shape().to_vec();
         self.graph
             .record(self.value.sum_all(), &[self], move |g, _| {
-                vec![Some(Tensor::full(&full, g.item()))]
+                // On the gradient's device: no read back of the scalar.
+                vec![Some(g.reshape(&vec![1; full.len()]).broadcast_to(&full))]
             })
     }
 

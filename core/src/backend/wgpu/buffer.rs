@@ -34,7 +34,7 @@ impl fmt::Debug for GpuBuffer {
 
 /// `value` as a u32 kernel parameter; panics (naming `what`) beyond u32, which the device's
 /// buffer limits already rule out for element counts.
-fn u32_of(value: usize, what: &str) -> u32 {
+pub(super) fn u32_of(value: usize, what: &str) -> u32 {
     u32::try_from(value).unwrap_or_else(|_| panic!("wgpu: {what} = {value} exceeds u32"))
 }
 
@@ -110,9 +110,30 @@ impl GpuBuffer {
         let out = dev.alloc(n, "unary op");
         let (code, c0, c1) = unary_code(op);
         let params = dev.uniform(&[u32_of(n, "elements"), code, c0.to_bits(), c1.to_bits()]);
+        let x = self.raw();
         dev.dispatch(
             Kernel::Unary,
-            &[self.raw(), out.raw(), &params],
+            &[x, x, x, out.raw(), &params],
+            dev.elementwise_groups(n),
+        );
+        out
+    }
+
+    /// `g * op'(self)`, the backward of [`GpuBuffer::unary`] (`y` its output), as
+    /// `g * UnaryOp::derivative(x, y)` on the CPU.
+    pub fn unary_backward(&self, op: UnaryOp, y: &GpuBuffer, g: &GpuBuffer) -> GpuBuffer {
+        let dev = self.device();
+        let n = self.len();
+        assert!(
+            [y, g].iter().all(|b| b.len() == n && b.device() == dev),
+            "wgpu unary backward: output or gradient of another size or device"
+        );
+        let out = dev.alloc(n, "unary backward");
+        let (code, c0, c1) = unary_code(op);
+        let params = dev.uniform(&[u32_of(n, "elements"), code + 16, c0.to_bits(), c1.to_bits()]);
+        dev.dispatch(
+            Kernel::Unary,
+            &[self.raw(), y.raw(), g.raw(), out.raw(), &params],
             dev.elementwise_groups(n),
         );
         out
@@ -270,6 +291,33 @@ pub enum LineOp {
     LogSoftmaxBackward,
     /// Softmax backward: `self` the forward output, `g` the upstream gradient.
     SoftmaxBackward,
+    /// Inclusive cumulative sum.
+    Cumsum,
+    /// Inclusive cumulative sum from the end.
+    CumsumReverse,
+    /// Inclusive cumulative product.
+    Cumprod,
+    /// Cumulative product backward: `self` the forward input, `g` the upstream gradient.
+    CumprodBackward,
+    /// Maximum over the axis: `outer * inner` elements.
+    Max,
+    /// Index of the first maximum over the axis, as f32: `outer * inner` elements.
+    Argmax,
+}
+
+impl LineOp {
+    /// Whether the op reads an upstream gradient.
+    fn needs_gradient(self) -> bool {
+        matches!(
+            self,
+            LineOp::LogSoftmaxBackward | LineOp::SoftmaxBackward | LineOp::CumprodBackward
+        )
+    }
+
+    /// Whether the op reduces each line to one value.
+    fn reduces(self) -> bool {
+        matches!(self, LineOp::Sum | LineOp::Max | LineOp::Argmax)
+    }
 }
 
 impl GpuBuffer {
@@ -288,24 +336,19 @@ impl GpuBuffer {
             "wgpu {op:?}: {} f32 for [{outer}, {len}, {inner}]",
             self.len()
         );
-        let g = match (op, g) {
-            (LineOp::LogSoftmaxBackward | LineOp::SoftmaxBackward, Some(g)) => {
+        let g = match (op.needs_gradient(), g) {
+            (true, Some(g)) => {
                 assert!(
                     g.device() == dev && g.len() == self.len(),
                     "wgpu {op:?}: gradient of another size or device"
                 );
                 g
             }
-            (LineOp::LogSoftmaxBackward | LineOp::SoftmaxBackward, None) => {
-                panic!("wgpu {op:?} needs the gradient")
-            }
-            _ => self,
+            (true, None) => panic!("wgpu {op:?} needs the gradient"),
+            (false, _) => self,
         };
         let lines = outer * inner;
-        let out = dev.alloc(
-            if op == LineOp::Sum { lines } else { self.len() },
-            "line op",
-        );
+        let out = dev.alloc(if op.reduces() { lines } else { self.len() }, "line op");
         let code = op as u32;
         let params = dev.uniform(&[
             u32_of(outer, "outer size"),

@@ -5,7 +5,8 @@
 /// A compute kernel: a key in a device's pipeline cache.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub(crate) enum Kernel {
-    /// `out[i] = f(x[i])`; bindings: x, out, params (uniform).
+    /// `out[i] = f(x[i])`, or `g[i] * f'(x[i])` given `y = f(x)`; bindings: x, y, g, out,
+    /// params (uniform).
     Unary,
     /// `out[i] = f(a[ia], b[ib])` with broadcast strides; bindings: a, b, out, info (storage).
     Binary,
@@ -21,6 +22,9 @@ pub(crate) enum Kernel {
     LayerNormBackward,
     /// One Adam(W) update; bindings: w, g, m, v, w', m', v', params (uniform).
     Adam,
+    /// Strided copies, gathers by an index map and segment sums; bindings: x, out, info
+    /// (storage).
+    Layout,
 }
 
 impl Kernel {
@@ -33,6 +37,7 @@ impl Kernel {
             Kernel::LayerNorm => "snerl layer norm",
             Kernel::LayerNormBackward => "snerl layer norm backward",
             Kernel::Adam => "snerl adam",
+            Kernel::Layout => "snerl layout",
         }
     }
 
@@ -45,6 +50,7 @@ impl Kernel {
             Kernel::LayerNorm => include_str!("layer_norm.wgsl"),
             Kernel::LayerNormBackward => include_str!("layer_norm_backward.wgsl"),
             Kernel::Adam => include_str!("adam.wgsl"),
+            Kernel::Layout => include_str!("layout.wgsl"),
         }
     }
 }

@@ -5,6 +5,9 @@
 //   op 1  log-softmax:           out = (x - max) - log(sum exp(x - max))
 //   op 2  log-softmax backward:  out = g - exp(y) * sum_l g            (x holds y)
 //   op 3  softmax backward:      out = y * (g - sum_l g * y)           (x holds y)
+//   op 4  cumulative sum, op 5 the same from the end, op 6 cumulative product
+//   op 7  cumulative product backward: out_i = sum_{j>=i} g_j prod_{k<=j, k!=i} x_k
+//   op 8  max, op 9 the index of the first max as f32     (out: [outer, inner])
 
 struct Params {
     outer: u32,
@@ -62,6 +65,45 @@ fn main(
                 let i = start + l * stride;
                 out[i] = g[i] - exp(x[i]) * s;
             }
+        }
+        case 4u, 5u, 6u: {
+            var acc = select(0.0, 1.0, p.op == 6u);
+            for (var k = 0u; k < p.len; k++) {
+                let l = select(k, p.len - 1u - k, p.op == 5u);
+                let i = start + l * stride;
+                if p.op == 6u {
+                    acc *= x[i];
+                } else {
+                    acc += x[i];
+                }
+                out[i] = acc;
+            }
+        }
+        case 7u: {
+            // The CPU kernel's loop (tensor/scan.rs): products that skip element i, no division.
+            var prefix = 1.0;
+            for (var l = 0u; l < p.len; l++) {
+                var run = prefix;
+                var total = g[start + l * stride] * run;
+                for (var j = l + 1u; j < p.len; j++) {
+                    run *= x[start + j * stride];
+                    total += g[start + j * stride] * run;
+                }
+                out[start + l * stride] = total;
+                prefix *= x[start + l * stride];
+            }
+        }
+        case 8u, 9u: {
+            var m = x[start];
+            var arg = 0u;
+            for (var l = 1u; l < p.len; l++) {
+                let v = x[start + l * stride];
+                if v > m {
+                    m = v;
+                    arg = l;
+                }
+            }
+            out[k] = select(m, f32(arg), p.op == 9u);
         }
         default: {
             var s = 0.0;

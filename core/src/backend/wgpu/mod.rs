@@ -3,13 +3,16 @@
 //! - [`WgpuDevice`]: an adapter, its logical device and queue, and a cache of compiled kernels;
 //! - [`GpuBuffer`]: an immutable f32 buffer on a device, with the kernels the tensor ops call
 //!   (elementwise unary, broadcasting binary, batched matmul with optional transposes, and
-//!   [`LineOp`]s along an axis: sum, log-softmax and the softmax backwards).
+//!   [`LineOp`]s along an axis: sum, log-softmax and the softmax backwards), and the layout
+//!   kernels: [`StridedCopy`]s, gathers by an index map and segment sums.
 //!
 //! Kernels are WGSL files next to this module, compiled once per device on first use.
 
 mod buffer;
 mod device;
 mod kernels;
+mod layout;
 
 pub use buffer::{GpuBuffer, LineOp};
 pub use device::WgpuDevice;
+pub use layout::StridedCopy;

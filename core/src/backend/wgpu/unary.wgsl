@@ -1,5 +1,7 @@
 // out[i] = f(x[i]) for one `UnaryOp` (the `op` code is the variant's index in `UnaryOp`,
 // see buffer.rs); `c0`, `c1` are its constants. Matches `UnaryOp::apply` on the CPU.
+// Codes from 16 on are the backward of op `code - 16`: out[i] = g[i] * f'(x[i]), given the
+// forward output y (as `UnaryOp::derivative`); the forward binds x in place of y and g.
 
 struct Params {
     n: u32,
@@ -9,8 +11,10 @@ struct Params {
 }
 
 @group(0) @binding(0) var<storage, read> x: array<f32>;
-@group(0) @binding(1) var<storage, read_write> out: array<f32>;
-@group(0) @binding(2) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> y: array<f32>;
+@group(0) @binding(2) var<storage, read> g: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+@group(0) @binding(4) var<uniform> p: Params;
 
 fn sigmoid(v: f32) -> f32 {
     if v >= 0.0 {
@@ -86,6 +90,26 @@ fn apply(v: f32) -> f32 {
     }
 }
 
+fn derivative(v: f32, w: f32) -> f32 {
+    switch p.op - 16u {
+        case 0u: { return -1.0; }
+        case 1u: { return sign(v); }
+        case 2u: { return select(0.0, 1.0, v > 0.0); }
+        case 3u: { return w * (1.0 - w); }
+        case 4u: { return 1.0 - w * w; }
+        case 5u: { return sigmoid(v); }
+        case 6u: { return w; }
+        case 7u: { return 1.0 / v; }
+        case 8u: { return 0.5 / w; }
+        case 9u: { return p.c0 * powf(v, p.c0 - 1.0); }
+        // PyTorch's convention: the gradient passes where lo <= x <= hi.
+        case 10u: { return select(0.0, 1.0, v >= p.c0 && v <= p.c1); }
+        case 11u: { return 1.0; }
+        case 12u: { return p.c0; }
+        default: { return 1.0; }
+    }
+}
+
 @compute @workgroup_size(256)
 fn main(
     @builtin(workgroup_id) wg: vec3<u32>,
@@ -93,7 +117,12 @@ fn main(
     @builtin(local_invocation_index) li: u32,
 ) {
     let i = (wg.y * groups.x + wg.x) * 256u + li;
-    if i < p.n {
+    if i >= p.n {
+        return;
+    }
+    if p.op >= 16u {
+        out[i] = g[i] * derivative(x[i], y[i]);
+    } else {
         out[i] = apply(x[i]);
     }
 }
