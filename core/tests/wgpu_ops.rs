@@ -638,3 +638,118 @@ fn autograd_through_layout_and_reductions_runs_on_the_gpu() {
         }
     }
 }
+
+/// A device whose bindings hold only 1,024 f32: convolutions split their images into chunks
+/// (one image's columns are up to 450 f32 in `check_convolutions`).
+fn small_binding_dev() -> &'static WgpuDevice {
+    static DEV: OnceLock<WgpuDevice> = OnceLock::new();
+    DEV.get_or_init(|| {
+        WgpuDevice::new_with_limits(|l| l.max_storage_buffer_binding_size = 1024 * 4)
+            .unwrap_or_else(|e| panic!("{e}"))
+    })
+}
+
+/// conv2d (forward and backward), its transpose and its weight gradient on `device` equal
+/// the CPU's at several geometries.
+fn check_convolutions(device: &Device) {
+    use snerl_core::tensor::Conv2dGeometry;
+    for (stride, padding, h) in [(1, 0, 7), (2, 1, 9), (2, 0, 8), (1, 1, 5)] {
+        let g = Conv2dGeometry { stride, padding };
+        let x = tensor(&[5, 2, h, h], 0.3);
+        let w = tensor(&[4, 2, 3, 3], 1.9).mul_scalar(0.5);
+        let b = tensor(&[4], 0.7);
+        let on = |t: &Tensor| t.to_device(device);
+        let y = x.conv2d(&w, Some(&b), g);
+        assert_close(&on(&x).conv2d(&on(&w), Some(&on(&b)), g), &y, 1e-5);
+        let gy = tensor(y.shape(), 2.9);
+        let want = x.conv2d_backward(&w, &gy, g);
+        let got = on(&x).conv2d_backward(&on(&w), &on(&gy), g);
+        assert_close(&got.0, &want.0, 1e-5);
+        assert_close(&got.1, &want.1, 1e-5);
+        assert_close(&got.2, &want.2, 1e-5);
+        assert_close(
+            &on(&x).conv2d_weight_grad(&on(&gy), w.shape(), g),
+            &x.conv2d_weight_grad(&gy, w.shape(), g),
+            1e-5,
+        );
+        // The transpose maps y's shape back to x's, with a bias of x's channels.
+        let bt = tensor(&[2], 0.1);
+        assert_close(
+            &on(&gy).conv_transpose2d(&on(&w), Some(&on(&bt)), g, (h, h)),
+            &gy.conv_transpose2d(&w, Some(&bt), g, (h, h)),
+            1e-5,
+        );
+    }
+}
+
+#[test]
+fn convolutions_and_their_gradients_match_the_cpu() {
+    check_convolutions(&gpu());
+}
+
+#[test]
+fn convolutions_larger_than_a_binding_run_in_chunks_of_images() {
+    check_convolutions(&Device::Wgpu(small_binding_dev().clone()));
+}
+
+#[test]
+fn fused_linear_and_its_backward_match_the_cpu() {
+    use snerl_core::tensor::Activation;
+    let g = gpu();
+    let (x1, x2) = (tensor(&[67, 5], 0.1), tensor(&[67, 3], 0.2));
+    let (w1, w2, b) = (
+        tensor(&[9, 5], 0.3),
+        tensor(&[9, 3], 0.4),
+        tensor(&[9], 0.5),
+    );
+    let on = |t: &Tensor| t.to_device(&g);
+    for act in [Activation::Identity, Activation::Relu] {
+        let y = Tensor::linear(&[&x1, &x2], &[&w1, &w2], Some(&b), act);
+        let yg = Tensor::linear(
+            &[&on(&x1), &on(&x2)],
+            &[&on(&w1), &on(&w2)],
+            Some(&on(&b)),
+            act,
+        );
+        assert_close(&yg, &y, 1e-5);
+        let dy = tensor(&[67, 9], 0.6);
+        let want = Tensor::linear_backward(&[&x1, &x2], &[&w1, &w2], &y, &dy, act, &[true, false]);
+        let got = Tensor::linear_backward(
+            &[&on(&x1), &on(&x2)],
+            &[&on(&w1), &on(&w2)],
+            &yg,
+            &on(&dy),
+            act,
+            &[true, false],
+        );
+        assert_close(
+            got.inputs[0].as_ref().unwrap(),
+            want.inputs[0].as_ref().unwrap(),
+            1e-5,
+        );
+        assert!(got.inputs[1].is_none());
+        for (gw, ww) in got.weights.iter().zip(&want.weights) {
+            assert_close(gw, ww, 1e-5);
+        }
+        assert_close(&got.bias, &want.bias, 1e-5);
+    }
+}
+
+#[test]
+fn cross_entropy_and_its_gradient_match_the_cpu() {
+    use snerl_core::autograd::Graph;
+    let targets = [2, 0, 4, 4, 1, 3, 0];
+    let run = |device: &Device| {
+        let graph = Graph::new();
+        let logits = graph.input(tensor(&[7, 5], 0.8).mul_scalar(3.0).to_device(device));
+        let loss = logits.cross_entropy(&targets).mul_scalar(1.5);
+        let grads = graph.backward(&loss);
+        (
+            loss.value().clone(),
+            grads.get(&logits).unwrap().to_device(&Device::Cpu),
+        )
+    };
+    let (want, got) = (run(&Device::Cpu), run(&gpu()));
+    assert_close(&got.0, &want.0, 1e-5);
+    assert_close(&got.1, &want.1, 1e-5);
+}

@@ -212,11 +212,15 @@ impl Tensor {
     /// `bias` [Cout] -> [N, Cout, Ho, Wo], `Ho = (H + 2p - kh) / s + 1`.
     pub fn conv2d(&self, weight: &Tensor, bias: Option<&Tensor>, g: Conv2dGeometry) -> Tensor {
         let d = Dims::new(self.shape(), weight.shape(), g);
-        let (x, w) = (self.data(), weight.data());
-        let b = bias.map(|b| {
+        if let Some(b) = bias {
             assert_eq!(b.shape(), &[d.cout], "conv2d bias shape");
-            b.data()
-        });
+        }
+        #[cfg(feature = "wgpu")]
+        if self.gpu_buffer().is_some() {
+            return gpu::conv2d(self, weight, bias, &d);
+        }
+        let (x, w) = (self.data(), weight.data());
+        let b = bias.map(|b| b.data());
         let mut out = vec![0.0f32; d.batch * d.out_image()];
         out.par_chunks_mut(d.out_image())
             .enumerate()
@@ -257,6 +261,10 @@ impl Tensor {
             &[d.batch, d.cout, d.ho, d.wo],
             "conv2d_backward gradient shape"
         );
+        #[cfg(feature = "wgpu")]
+        if self.gpu_buffer().is_some() {
+            return gpu::conv2d_backward(self, weight, grad, &d);
+        }
         let (x, w, gy) = (self.data(), weight.data(), grad.data());
         let mut dx = vec![0.0f32; self.numel()];
         // Per-image weight gradients, summed afterwards in image order: no locking in the
@@ -303,11 +311,15 @@ impl Tensor {
             "conv_transpose2d: input shape for output {out_size:?} and weight {:?}",
             weight.shape()
         );
-        let (u, w) = (self.data(), weight.data());
-        let b = bias.map(|b| {
+        if let Some(b) = bias {
             assert_eq!(b.shape(), &[d.cin], "conv_transpose2d bias shape");
-            b.data()
-        });
+        }
+        #[cfg(feature = "wgpu")]
+        if self.gpu_buffer().is_some() {
+            return gpu::conv_transpose2d(self, weight, bias, &d);
+        }
+        let (u, w) = (self.data(), weight.data());
+        let b = bias.map(|b| b.data());
         let mut out = vec![0.0f32; n * d.image()];
         out.par_chunks_mut(d.image())
             .enumerate()
@@ -338,6 +350,10 @@ impl Tensor {
             &[d.batch, d.cout, d.ho, d.wo],
             "conv2d_weight_grad gradient shape"
         );
+        #[cfg(feature = "wgpu")]
+        if self.gpu_buffer().is_some() {
+            return gpu::conv2d_weight_grad(self, grad, weight_shape, &d);
+        }
         let (x, gy) = (self.data(), grad.data());
         // Per image, summed in image order (deterministic whatever the scheduling).
         let partials: Vec<Vec<f32>> = (0..d.batch)
@@ -351,6 +367,179 @@ impl Tensor {
             .collect();
         let dw = sum_in_order(&partials, weight_shape.iter().product());
         Tensor::from_vec(dw, weight_shape)
+    }
+}
+
+/// The GPU path: im2col (`backend::wgpu::Unfold`) and the matmul kernel, over chunks of
+/// images whose columns fit in one binding; weight gradients add image by image, in order.
+#[cfg(feature = "wgpu")]
+mod gpu {
+    use super::{Dims, Tensor};
+    use crate::backend::wgpu::{GpuBuffer, Unfold};
+    use crate::ops::Transpose;
+
+    impl Dims {
+        fn unfold(&self) -> Unfold {
+            Unfold {
+                cin: self.cin,
+                h: self.h,
+                w: self.w,
+                kh: self.kh,
+                kw: self.kw,
+                ho: self.ho,
+                wo: self.wo,
+                stride: self.g.stride,
+                padding: self.g.padding,
+            }
+        }
+
+        /// Image ranges whose columns (and per-image products) fit in one buffer.
+        fn chunks(&self, buffer: &GpuBuffer) -> Vec<(usize, usize)> {
+            let largest = self.col_len().max(self.cout * self.col_rows());
+            let per_chunk = (buffer.device().max_buffer_elements() / largest.max(1)).max(1);
+            (0..self.batch)
+                .step_by(per_chunk)
+                .map(|first| (first, per_chunk.min(self.batch - first)))
+                .collect()
+        }
+
+        fn col_len(&self) -> usize {
+            self.col_rows() * self.col_cols()
+        }
+    }
+
+    fn buffer(t: &Tensor) -> &GpuBuffer {
+        t.gpu_buffer()
+            .unwrap_or_else(|| panic!("conv2d: operands on different devices ({})", t.device()))
+    }
+
+    /// `w [rows, k] x cols[n] [k, p]` for each of `count` images (`tw` transposes `w`).
+    fn weight_times(
+        w: &Tensor,
+        tw: Transpose,
+        cols: &GpuBuffer,
+        count: usize,
+        k: usize,
+        p: usize,
+    ) -> GpuBuffer {
+        let (wr, wc) = (w.shape()[0], w.numel() / w.shape()[0]);
+        buffer(w).matmul_shared_a(cols, count, (wr, wc), tw, (k, p), Transpose::No)
+    }
+
+    /// Images `first..first + count` of `t` (no copy when that is all of them).
+    fn images(t: &Tensor, first: usize, count: usize) -> Tensor {
+        if count == t.shape()[0] {
+            t.clone()
+        } else {
+            t.slice(0, first, first + count)
+        }
+    }
+
+    /// Concatenates per-chunk results along the image axis.
+    fn join(parts: Vec<Tensor>) -> Tensor {
+        if parts.len() == 1 {
+            return parts.into_iter().next().expect("one part");
+        }
+        Tensor::concat(&parts.iter().collect::<Vec<_>>(), 0)
+    }
+
+    pub(super) fn conv2d(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, d: &Dims) -> Tensor {
+        let (xb, u) = (buffer(x), d.unfold());
+        let parts = d
+            .chunks(xb)
+            .into_iter()
+            .map(|(first, count)| {
+                let cols = xb.im2col(&u, first, count);
+                let y = weight_times(w, Transpose::No, &cols, count, d.col_rows(), d.col_cols());
+                Tensor::from_gpu(y, &[count, d.cout, d.ho, d.wo])
+            })
+            .collect();
+        let y = join(parts);
+        match bias {
+            Some(b) => y.add(&b.reshape(&[1, d.cout, 1, 1])),
+            None => y,
+        }
+    }
+
+    /// `sum_n gy[n] cols[n]^T` over the images of the chunks: [cout, cin, kh, kw].
+    fn weight_grad(x: &Tensor, gy: &Tensor, d: &Dims, weight_shape: &[usize]) -> Tensor {
+        let (xb, u) = (buffer(x), d.unfold());
+        let mut total: Option<Tensor> = None;
+        for (first, count) in d.chunks(xb) {
+            let cols = xb.im2col(&u, first, count);
+            let g = images(gy, first, count);
+            let (k, p) = (d.col_rows(), d.col_cols());
+            let per_image = buffer(&g).matmul(
+                &cols,
+                count,
+                (d.cout, p),
+                Transpose::No,
+                (k, p),
+                Transpose::Yes,
+                true,
+            );
+            let dw = Tensor::from_gpu(per_image, &[count, d.cout * k]).sum_axis(0, false);
+            total = Some(match total {
+                None => dw,
+                Some(t) => t.add(&dw),
+            });
+        }
+        total
+            .expect("a convolution has images")
+            .reshape(weight_shape)
+    }
+
+    /// `col2im(w^T u[n])` for every image: the adjoint of the convolution in its input.
+    fn input_grad(w: &Tensor, u_in: &Tensor, d: &Dims) -> Tensor {
+        let ub = buffer(u_in);
+        let parts = d
+            .chunks(ub)
+            .into_iter()
+            .map(|(first, count)| {
+                let g = images(u_in, first, count);
+                let cols = weight_times(w, Transpose::Yes, buffer(&g), count, d.cout, d.col_cols());
+                Tensor::from_gpu(cols.col2im(&d.unfold(), count), &[count, d.cin, d.h, d.w])
+            })
+            .collect();
+        join(parts)
+    }
+
+    pub(super) fn conv2d_backward(
+        x: &Tensor,
+        w: &Tensor,
+        gy: &Tensor,
+        d: &Dims,
+    ) -> (Tensor, Tensor, Tensor) {
+        let dx = input_grad(w, gy, d);
+        let dw = weight_grad(x, gy, d, w.shape());
+        // Per image over positions, then over images in order, as the CPU adds them.
+        let db = gy
+            .reshape(&[d.batch, d.cout, d.col_cols()])
+            .sum_axis(2, false)
+            .sum_axis(0, false);
+        (dx, dw, db)
+    }
+
+    pub(super) fn conv_transpose2d(
+        u: &Tensor,
+        w: &Tensor,
+        bias: Option<&Tensor>,
+        d: &Dims,
+    ) -> Tensor {
+        let y = input_grad(w, u, d);
+        match bias {
+            Some(b) => y.add(&b.reshape(&[1, d.cin, 1, 1])),
+            None => y,
+        }
+    }
+
+    pub(super) fn conv2d_weight_grad(
+        x: &Tensor,
+        gy: &Tensor,
+        weight_shape: &[usize],
+        d: &Dims,
+    ) -> Tensor {
+        weight_grad(x, gy, d, weight_shape)
     }
 }
 

@@ -367,6 +367,9 @@ impl Tensor {
     /// layout), `b` [out] -> [N, out].
     pub fn linear(xs: &[&Tensor], ws: &[&Tensor], b: Option<&Tensor>, act: Activation) -> Tensor {
         let d = dims(xs, ws, b);
+        if xs[0].device() != crate::Device::Cpu {
+            return linear_composed(xs, ws, b, act);
+        }
         let xd: Vec<&[f32]> = xs.iter().map(|x| x.data()).collect();
         let weights = ForwardWeights::new(ws, &d);
         let bd = b.map(|b| b.data());
@@ -412,6 +415,9 @@ impl Tensor {
             &[d.rows, d.out],
             "linear backward gradient shape"
         );
+        if dy.device() != crate::Device::Cpu {
+            return linear_backward_composed(xs, ws, y, dy, act, need_input);
+        }
         let (rows, ins) = (d.rows, d.ins.clone());
         // No zero-fill: every block's input-gradient GEMM writes all of its rows.
         let mut dxs: Vec<Vec<MaybeUninit<f32>>> = ins
@@ -501,6 +507,50 @@ impl Tensor {
                 .collect(),
             bias: Tensor::from_vec(total.bias, &[out]),
         }
+    }
+}
+
+/// [`Tensor::linear`] from the device's products, bias and ReLU (the GPU path: its matmul
+/// kernel already works in tiles, so fusion gains little there).
+fn linear_composed(xs: &[&Tensor], ws: &[&Tensor], b: Option<&Tensor>, act: Activation) -> Tensor {
+    let mut z = xs[0].matmul_t(Transpose::No, ws[0], Transpose::Yes);
+    for (x, w) in xs.iter().zip(ws).skip(1) {
+        z = z.add(&x.matmul_t(Transpose::No, w, Transpose::Yes));
+    }
+    if let Some(b) = b {
+        z = z.add(b);
+    }
+    match act {
+        Activation::Identity => z,
+        Activation::Relu => z.relu(),
+    }
+}
+
+/// [`Tensor::linear_backward`] from the device's products and reductions.
+fn linear_backward_composed(
+    xs: &[&Tensor],
+    ws: &[&Tensor],
+    y: &Tensor,
+    dy: &Tensor,
+    act: Activation,
+    need_input: &[bool],
+) -> LinearGrads {
+    // ReLU's mask from its output: y > 0 exactly where the pre-activation is.
+    let dz = match act {
+        Activation::Identity => dy.clone(),
+        Activation::Relu => y.unary_backward(crate::ops::UnaryOp::Relu, y, dy),
+    };
+    LinearGrads {
+        inputs: ws
+            .iter()
+            .zip(need_input)
+            .map(|(w, &need)| need.then(|| dz.matmul(w)))
+            .collect(),
+        weights: xs
+            .iter()
+            .map(|x| dz.matmul_t(Transpose::Yes, x, Transpose::No))
+            .collect(),
+        bias: dz.sum_axis(0, false),
     }
 }
 

@@ -202,27 +202,38 @@ impl Tensor {
             "cross_entropy: {} targets for {n} rows",
             targets.len()
         );
+        if let Some((i, &t)) = targets.iter().enumerate().find(|(_, &t)| t >= c) {
+            panic!("cross_entropy target {t} at row {i} is not below the class count {c}");
+        }
         let logp = self.log_softmax(1);
+        if logp.device() != crate::Device::Cpu {
+            let picked = logp.gather(1, targets, &[n, 1]);
+            return (picked.sum_all().mul_scalar(-1.0 / n as f32), logp);
+        }
         let lp = logp.data();
         let loss: f64 = targets
             .iter()
             .enumerate()
-            .map(|(i, &t)| {
-                assert!(
-                    t < c,
-                    "cross_entropy target {t} at row {i} is not below the class count {c}"
-                );
-                -(lp[i * c + t] as f64)
-            })
+            .map(|(i, &t)| -(lp[i * c + t] as f64))
             .sum();
         (Tensor::scalar((loss / n as f64) as f32), logp)
     }
 
     /// Gradient of mean cross-entropy w.r.t. the logits, given the forward log-softmax `self`
-    /// and the scalar upstream gradient `g`: `(softmax - onehot) * g / N`.
-    pub fn cross_entropy_backward(&self, targets: &[usize], g: f32) -> Tensor {
+    /// and the scalar upstream gradient `g` (on the same device): `(softmax - onehot) g / N`.
+    pub fn cross_entropy_backward(&self, targets: &[usize], g: &Tensor) -> Tensor {
         let (n, c) = (self.shape()[0], self.shape()[1]);
-        let scale = g / n as f32;
+        if self.device() != crate::Device::Cpu {
+            let scale = g.reshape(&[1, 1]).mul_scalar(1.0 / n as f32);
+            let mut onehot = vec![0.0; n * c];
+            targets
+                .iter()
+                .enumerate()
+                .for_each(|(i, &t)| onehot[i * c + t] = 1.0);
+            let onehot = Tensor::from_vec(onehot, &[n, c]).to_device(&self.device());
+            return self.exp().mul(&scale).sub(&onehot.mul(&scale));
+        }
+        let scale = g.item() / n as f32;
         let mut out: Vec<f32> = self.data().iter().map(|&l| l.exp() * scale).collect();
         targets
             .iter()

@@ -8,7 +8,7 @@ impl Var {
         let (loss, logp) = self.value.cross_entropy(targets);
         let t = targets.to_vec();
         self.graph.record(loss, &[self], move |g, _| {
-            vec![Some(logp.cross_entropy_backward(&t, g.item()))]
+            vec![Some(logp.cross_entropy_backward(&t, g))]
         })
     }
 

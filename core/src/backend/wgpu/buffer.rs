@@ -199,11 +199,36 @@ impl GpuBuffer {
         &self,
         b: &GpuBuffer,
         batches: usize,
-        (ar, ac): (usize, usize),
+        a: (usize, usize),
         ta: Transpose,
-        (br, bc): (usize, usize),
+        bd: (usize, usize),
         tb: Transpose,
         b_batched: bool,
+    ) -> GpuBuffer {
+        self.matmul_batched(b, batches, (a, ta, true), (bd, tb, b_batched))
+    }
+
+    /// [`GpuBuffer::matmul`] with `self` one `ar x ac` matrix shared by the `batches` of `b`
+    /// (a convolution's weight times each image's columns).
+    pub fn matmul_shared_a(
+        &self,
+        b: &GpuBuffer,
+        batches: usize,
+        a: (usize, usize),
+        ta: Transpose,
+        bd: (usize, usize),
+        tb: Transpose,
+    ) -> GpuBuffer {
+        self.matmul_batched(b, batches, (a, ta, false), (bd, tb, true))
+    }
+
+    /// The batched product; each operand is (rows x cols, transpose, batched or shared).
+    fn matmul_batched(
+        &self,
+        b: &GpuBuffer,
+        batches: usize,
+        ((ar, ac), ta, a_batched): ((usize, usize), Transpose, bool),
+        ((br, bc), tb, b_batched): ((usize, usize), Transpose, bool),
     ) -> GpuBuffer {
         let dev = self.device();
         assert!(
@@ -213,10 +238,11 @@ impl GpuBuffer {
         let (m, k) = ta.dims((ar, ac));
         let (k2, n) = tb.dims((br, bc));
         assert_eq!(k, k2, "wgpu matmul of {m}x{k} by {k2}x{n}");
+        let a_count = if a_batched { batches } else { 1 };
         assert_eq!(
             self.len(),
-            batches * ar * ac,
-            "wgpu matmul: a holds {} f32, not {batches} x {ar}x{ac}",
+            a_count * ar * ac,
+            "wgpu matmul: a holds {} f32, not {a_count} x {ar}x{ac}",
             self.len()
         );
         let b_count = if b_batched { batches } else { 1 };
@@ -227,7 +253,7 @@ impl GpuBuffer {
             b.len()
         );
         // A shared b with an untransposed a is one product of (batches * m) x k by k x n.
-        let (batches, m) = if !b_batched && ta == Transpose::No {
+        let (batches, m) = if a_batched && !b_batched && ta == Transpose::No {
             (1, batches * m)
         } else {
             (batches, m)
@@ -254,7 +280,11 @@ impl GpuBuffer {
                     u32_of(bc, "columns of b"),
                     (ta == Transpose::Yes) as u32,
                     (tb == Transpose::Yes) as u32,
-                    u32_of(ar * ac, "matrix size of a"),
+                    if a_batched {
+                        u32_of(ar * ac, "matrix size of a")
+                    } else {
+                        0
+                    },
                     if b_batched {
                         u32_of(br * bc, "matrix size of b")
                     } else {

@@ -25,6 +25,8 @@ pub(crate) enum Kernel {
     /// Strided copies, gathers by an index map and segment sums; bindings: x, out, info
     /// (storage).
     Layout,
+    /// im2col and its adjoint col2im; bindings: src, out, params (uniform).
+    Conv,
 }
 
 impl Kernel {
@@ -38,6 +40,7 @@ impl Kernel {
             Kernel::LayerNormBackward => "snerl layer norm backward",
             Kernel::Adam => "snerl adam",
             Kernel::Layout => "snerl layout",
+            Kernel::Conv => "snerl conv unfold",
         }
     }
 
@@ -51,6 +54,7 @@ impl Kernel {
             Kernel::LayerNormBackward => include_str!("layer_norm_backward.wgsl"),
             Kernel::Adam => include_str!("adam.wgsl"),
             Kernel::Layout => include_str!("layout.wgsl"),
+            Kernel::Conv => include_str!("conv.wgsl"),
         }
     }
 }

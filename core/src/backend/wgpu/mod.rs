@@ -4,15 +4,18 @@
 //! - [`GpuBuffer`]: an immutable f32 buffer on a device, with the kernels the tensor ops call
 //!   (elementwise unary, broadcasting binary, batched matmul with optional transposes, and
 //!   [`LineOp`]s along an axis: sum, log-softmax and the softmax backwards), and the layout
-//!   kernels: [`StridedCopy`]s, gathers by an index map and segment sums.
+//!   kernels: [`StridedCopy`]s, gathers by an index map and segment sums; the [`Unfold`]
+//!   (im2col) of convolutions.
 //!
 //! Kernels are WGSL files next to this module, compiled once per device on first use.
 
 mod buffer;
+mod conv;
 mod device;
 mod kernels;
 mod layout;
 
 pub use buffer::{GpuBuffer, LineOp};
+pub use conv::Unfold;
 pub use device::WgpuDevice;
 pub use layout::StridedCopy;
