@@ -753,3 +753,70 @@ fn cross_entropy_and_its_gradient_match_the_cpu() {
     assert_close(&got.0, &want.0, 1e-5);
     assert_close(&got.1, &want.1, 1e-5);
 }
+
+/// The fused volume compositing (two heads: one with a white background, one whose loss is
+/// kept from the density) and its exact gradient, on the GPU and the CPU; densities with
+/// zeros, negatives and an opaque sample.
+#[test]
+fn volume_compositing_and_its_gradient_match_the_cpu() {
+    use snerl_core::autograd::Graph;
+    use snerl_core::render::{composite, CompositeInput};
+    let (r, s) = (37, 16);
+    let mut sigma = values(r * s, 0.4);
+    sigma[3] = 0.0;
+    sigma[40] = 80.0;
+    let dists = Tensor::from_vec(
+        (0..r * s)
+            .map(|i| {
+                if i % s == s - 1 {
+                    1e10
+                } else {
+                    0.05 + 0.01 * (i % 7) as f32
+                }
+            })
+            .collect(),
+        &[r, s],
+    );
+    let run = |device: &Device| {
+        let graph = Graph::new();
+        let on = |t: Tensor| graph.input(t.to_device(device));
+        let density = on(Tensor::from_vec(sigma.clone(), &[r, s]));
+        let rgb = on(tensor(&[r, s, 3], 0.2).sigmoid());
+        let labels = on(tensor(&[r, s, 5], 0.9));
+        let out = composite(
+            &density,
+            &dists.to_device(device),
+            &[
+                CompositeInput {
+                    values: &rgb,
+                    detach_weights: false,
+                    background: Some(1.0),
+                },
+                CompositeInput {
+                    values: &labels,
+                    detach_weights: true,
+                    background: None,
+                },
+            ],
+        );
+        let loss = out.maps[0]
+            .mul(&on(tensor(&[r, 3], 1.1)))
+            .sum()
+            .add(&out.maps[1].mul(&on(tensor(&[r, 5], 1.7))).sum());
+        let grads = graph.backward(&loss);
+        let cpu = |t: &Tensor| t.to_device(&Device::Cpu);
+        vec![
+            cpu(out.maps[0].value()),
+            cpu(out.maps[1].value()),
+            cpu(&out.weights),
+            cpu(&out.acc),
+            cpu(grads.get(&density).unwrap()),
+            cpu(grads.get(&rgb).unwrap()),
+            cpu(grads.get(&labels).unwrap()),
+        ]
+    };
+    let (want, got) = (run(&Device::Cpu), run(&gpu()));
+    for (w, g) in want.iter().zip(&got) {
+        assert_close(g, w, 1e-5);
+    }
+}

@@ -119,6 +119,10 @@ pub fn composite(density: &Var, dists: &Tensor, heads: &[CompositeInput<'_>]) ->
         offset += sh[2];
     }
     let total = offset;
+    #[cfg(feature = "wgpu")]
+    if density.value().gpu_buffer().is_some() {
+        return gpu::composite(density, dists, heads, infos);
+    }
     let sig = density.value().clone();
     let values: Vec<Tensor> = heads.iter().map(|h| h.values.value().clone()).collect();
     let mut w = vec![0.0f32; r * s];
@@ -239,6 +243,106 @@ pub fn composite(density: &Var, dists: &Tensor, heads: &[CompositeInput<'_>]) ->
         maps,
         weights,
         acc: Tensor::from_vec(acc, &[r]),
+    }
+}
+
+/// The GPU path: the kernels of `backend::wgpu::Rays` for the per-ray loops (weights and
+/// transmittance, each head's composite, the density gradient), tensor ops for the rest,
+/// with the CPU kernel's order of operations.
+#[cfg(feature = "wgpu")]
+mod gpu {
+    use super::{CompositeInput, Composited, HeadInfo, TRANSMITTANCE_EPS};
+    use crate::autograd::Var;
+    use crate::backend::wgpu::{GpuBuffer, Rays};
+    use crate::tensor::Tensor;
+
+    fn buffer(t: &Tensor) -> &GpuBuffer {
+        t.gpu_buffer()
+            .unwrap_or_else(|| panic!("composite: operands on different devices ({})", t.device()))
+    }
+
+    pub(super) fn composite(
+        density: &Var,
+        dists: &Tensor,
+        heads: &[CompositeInput<'_>],
+        infos: Vec<HeadInfo>,
+    ) -> Composited {
+        let (r, s) = (density.shape()[0], density.shape()[1]);
+        let rays = Rays {
+            rays: r,
+            samples: s,
+        };
+        let sig = density.value().clone();
+        let dists = dists.clone();
+        let (w, t) = buffer(&sig).composite_weights(buffer(&dists), rays, TRANSMITTANCE_EPS);
+        let (weights, trans) = (Tensor::from_gpu(w, &[r, s]), Tensor::from_gpu(t, &[r, s]));
+        let values: Vec<Tensor> = heads.iter().map(|h| h.values.value().clone()).collect();
+        let maps: Vec<Tensor> = values
+            .iter()
+            .zip(&infos)
+            .map(|(x, h)| {
+                let out = buffer(&weights).composite_head(buffer(x), rays, h.width, h.background);
+                Tensor::from_gpu(out, &[r, h.width])
+            })
+            .collect();
+        let y = if maps.len() == 1 {
+            maps[0].clone()
+        } else {
+            Tensor::concat(&maps.iter().collect::<Vec<_>>(), 1)
+        };
+        let mut parents: Vec<&Var> = vec![density];
+        parents.extend(heads.iter().map(|h| h.values));
+        let w_saved = weights.clone();
+        let spans: Vec<(usize, usize)> = infos.iter().map(|h| (h.offset, h.width)).collect();
+        let joined = density.graph().record(y, &parents, move |g, needs| {
+            let head_grad = |h: &HeadInfo| {
+                let gh = if infos.len() == 1 {
+                    g.clone()
+                } else {
+                    g.slice(1, h.offset, h.offset + h.width)
+                };
+                gh.reshape(&[r, 1, h.width])
+            };
+            let mut grads: Vec<Option<Tensor>> = Vec::with_capacity(needs.len());
+            grads.push(needs[0].then(|| {
+                // G_i = sum over heads shaping the density of g . (x_i - bg).
+                let big_g = infos
+                    .iter()
+                    .zip(&values)
+                    .filter(|(h, _)| !h.detach)
+                    .map(|(h, x)| {
+                        x.add_scalar(-h.background)
+                            .mul(&head_grad(h))
+                            .sum_axis(2, false)
+                    })
+                    .reduce(|a, b| a.add(&b))
+                    .unwrap_or_else(|| Tensor::zeros(&[r, s]).to_device(&sig.device()));
+                let ds = buffer(&big_g).composite_density_grad(
+                    buffer(&trans),
+                    buffer(&dists),
+                    buffer(&sig),
+                    rays,
+                    TRANSMITTANCE_EPS,
+                );
+                Tensor::from_gpu(ds, &[r, s])
+            }));
+            for (hi, h) in infos.iter().enumerate() {
+                grads.push(needs[hi + 1].then(|| w_saved.reshape(&[r, s, 1]).mul(&head_grad(h))));
+            }
+            grads
+        });
+        let maps = spans
+            .iter()
+            .map(|&(o, w)| {
+                if spans.len() == 1 {
+                    joined.clone()
+                } else {
+                    joined.slice(1, o, o + w)
+                }
+            })
+            .collect();
+        let acc = weights.sum_axis(1, false);
+        Composited { maps, weights, acc }
     }
 }
 

@@ -27,6 +27,9 @@ pub(crate) enum Kernel {
     Layout,
     /// im2col and its adjoint col2im; bindings: src, out, params (uniform).
     Conv,
+    /// Volume compositing: weights, a head's composite, the density gradient; bindings: four
+    /// inputs, two outputs, params (uniform).
+    Composite,
 }
 
 impl Kernel {
@@ -41,6 +44,7 @@ impl Kernel {
             Kernel::Adam => "snerl adam",
             Kernel::Layout => "snerl layout",
             Kernel::Conv => "snerl conv unfold",
+            Kernel::Composite => "snerl composite",
         }
     }
 
@@ -55,6 +59,7 @@ impl Kernel {
             Kernel::Adam => include_str!("adam.wgsl"),
             Kernel::Layout => include_str!("layout.wgsl"),
             Kernel::Conv => include_str!("conv.wgsl"),
+            Kernel::Composite => include_str!("composite.wgsl"),
         }
     }
 }

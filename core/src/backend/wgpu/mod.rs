@@ -5,17 +5,19 @@
 //!   (elementwise unary, broadcasting binary, batched matmul with optional transposes, and
 //!   [`LineOp`]s along an axis: sum, log-softmax and the softmax backwards), and the layout
 //!   kernels: [`StridedCopy`]s, gathers by an index map and segment sums; the [`Unfold`]
-//!   (im2col) of convolutions.
+//!   (im2col) of convolutions; volume compositing along [`Rays`].
 //!
 //! Kernels are WGSL files next to this module, compiled once per device on first use.
 
 mod buffer;
+mod composite;
 mod conv;
 mod device;
 mod kernels;
 mod layout;
 
 pub use buffer::{GpuBuffer, LineOp};
+pub use composite::Rays;
 pub use conv::Unfold;
 pub use device::WgpuDevice;
 pub use layout::StridedCopy;
