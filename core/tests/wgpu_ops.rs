@@ -820,3 +820,28 @@ fn volume_compositing_and_its_gradient_match_the_cpu() {
         assert_close(g, w, 1e-5);
     }
 }
+
+/// The encoding's sines and cosines of `2^9 x` stay within a few f32 ulps of the CPU's.
+#[test]
+fn positional_encoding_matches_the_cpu_at_every_frequency() {
+    use snerl_core::nn::PositionalEncoding;
+    let x = Tensor::from_vec(
+        [
+            values(600, 0.1).iter().map(|v| v * 3.0).collect::<Vec<_>>(),
+            vec![0.0, -0.0, 1e-6, 12.5, -12.5, 3.14159],
+        ]
+        .concat(),
+        &[202, 3],
+    );
+    for pe in [
+        PositionalEncoding::new(10),
+        PositionalEncoding {
+            frequencies: 4,
+            include_input: false,
+        },
+    ] {
+        let want = pe.encode(&x);
+        let got = pe.encode(&x.to_device(&gpu()));
+        assert_close(&got, &want, 2e-6);
+    }
+}

@@ -28,6 +28,7 @@ use crate::registry::Registry;
 use crate::render::{self, CompositeInput};
 use crate::rng::Rng;
 use crate::tensor::Tensor;
+use crate::Device;
 
 /// Everything that defines a model (saved in checkpoints as JSON).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -300,6 +301,21 @@ impl SnerlModel {
         }
     }
 
+    /// Moves every parameter to `device` (the heads' own copies follow at the next render).
+    pub fn to_device(&self, device: &Device) {
+        for p in self.params() {
+            p.set_value(p.value().to_device(device));
+        }
+    }
+
+    /// The device the parameters live on (the first one's; [`SnerlModel::to_device`] moves
+    /// them together).
+    pub fn device(&self) -> Device {
+        self.params()
+            .first()
+            .map_or(Device::Cpu, |p| p.value().device())
+    }
+
     /// Every trainable parameter, in a fixed order.
     pub fn params(&self) -> Vec<Param> {
         let mut p = self.encoder.params();
@@ -322,7 +338,11 @@ impl SnerlModel {
     ) -> Result<BranchOutput> {
         branch.sync_values();
         let (r, s) = (depths.shape()[0], depths.shape()[1]);
+        // Sample placement runs on the host (it follows the rays, which live there); the
+        // field and compositing run where z is.
+        let device = z.value().device();
         let (points, dirs) = render::sample_points(rays.origins, rays.directions, depths);
+        let (points, dirs) = (points.to_device(&device), dirs.to_device(&device));
         let out = branch.field.forward(g, &points, z);
         let density = out.density.reshape(&[r, s]);
         let background = |h: &dyn FieldHead| {
@@ -372,7 +392,7 @@ impl SnerlModel {
                 background: *background,
             })
             .collect();
-        let dists = render::intervals(depths, rays.directions);
+        let dists = render::intervals(depths, rays.directions).to_device(&device);
         let c = render::composite(&density, &dists, &inputs);
         let acc = c.acc.reshape(&[r, 1]);
         let maps = branch
@@ -418,7 +438,7 @@ impl SnerlModel {
         let fine = self.fine.as_ref().map(|fine| {
             let s = depths.shape()[1];
             let bins = render::midpoints(&depths);
-            let w = coarse.weights.slice(1, 1, s - 1);
+            let w = coarse.weights.slice(1, 1, s - 1).to_device(&Device::Cpu);
             let jitter = if self.config.perturb {
                 rng.as_deref_mut()
             } else {

@@ -37,6 +37,11 @@ impl PositionalEncoding {
         );
         let (n, d) = (x.shape()[0], x.shape()[1]);
         let width = self.output_dim(d);
+        #[cfg(feature = "wgpu")]
+        if let Some(b) = x.gpu_buffer() {
+            let out = b.positional_encoding(n, d, self.frequencies, self.include_input);
+            return Tensor::from_gpu(out, &[n, width]);
+        }
         let mut out = vec![0.0f32; n * width];
         if width == 0 {
             return Tensor::from_vec(out, &[n, width]);

@@ -279,6 +279,13 @@ impl Trainer {
         })
     }
 
+    /// Moves the model to `device` (the optimiser's moments follow at its next update):
+    /// from then on each step uploads its batch there and reads back only its losses.
+    /// Checkpoints are written from the host either way, so a run can resume on any device.
+    pub fn to_device(&mut self, device: &crate::Device) {
+        self.model.to_device(device);
+    }
+
     /// Adds a source of per-ray targets, for heads that train on something the dataset does
     /// not hold as `rgb`, `semantic` or `features` (see [`TargetSource`]).
     pub fn add_target_source(&mut self, source: Box<dyn TargetSource>) -> Result<()> {
@@ -318,9 +325,13 @@ impl Trainer {
         let batch = self.sampler.sample(self.scenes.as_ref(), &mut rng)?;
         let (images, poses) =
             encoder_inputs(self.scenes.as_ref(), batch.scene, &batch.input_views)?;
-        let targets = self
+        let mut targets = self
             .targets
             .targets(self.scenes.as_ref(), &batch, &self.target_keys)?;
+        // The batch goes where the model is; only the logged losses come back.
+        let device = self.model.device();
+        let (images, poses) = (images.to_device(&device), poses.to_device(&device));
+        targets.values_mut().for_each(|t| *t = t.to_device(&device));
         let rays = RaySet {
             origins: &batch.origins,
             directions: &batch.directions,

@@ -533,3 +533,67 @@ fn any_scene_source_trains_as_the_dataset_it_copies() {
     );
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// Pretraining steps on the wgpu backend (lavapipe on machines without a GPU) equal the
+/// CPU's: every loss of every step within 1e-4 relative, and the parameters after them.
+/// The model has every part a SNeRL step uses: the multi-view conv encoder, the NeRF trunk
+/// with a skip, RGB (view-dependent, white background), semantic (cross-entropy) and feature
+/// heads, a fine branch (hierarchical sampling reads the coarse weights back), Adam with two
+/// groups and the centre crop.
+#[cfg(feature = "wgpu")]
+#[test]
+fn pretraining_steps_on_wgpu_equal_the_cpu() {
+    use crate::backend::wgpu::WgpuDevice;
+    let (dir, _) = dataset("wgpu", true);
+    let heads = vec![
+        json!({"name": "rgb"}),
+        json!({"name": "semantic", "classes": 3}),
+        json!({"name": "feature", "dim": 5}),
+    ];
+    let mut cfg = model(heads);
+    cfg.fine_samples = 4;
+    let config = TrainConfig {
+        precrop_steps: 2,
+        ..train_cfg()
+    };
+    let mut cpu = trainer(cfg.clone(), config.clone(), Dataset::open(&dir).unwrap()).unwrap();
+    let mut gpu = trainer(cfg, config, Dataset::open(&dir).unwrap()).unwrap();
+    let device = crate::Device::Wgpu(WgpuDevice::new().unwrap_or_else(|e| panic!("{e}")));
+    gpu.to_device(&device);
+    assert_eq!(gpu.model.device(), device);
+    for step in 0..4 {
+        let (a, b) = (cpu.step().unwrap(), gpu.step().unwrap());
+        assert_eq!(
+            a.losses.keys().collect::<Vec<_>>(),
+            b.losses.keys().collect::<Vec<_>>()
+        );
+        for (name, want) in &a.losses {
+            let got = b.losses[name];
+            assert!(
+                (got - want).abs() <= 1e-4 * want.abs().max(1e-3),
+                "step {step} loss {name}: wgpu {got} vs cpu {want}"
+            );
+        }
+    }
+    for (p, q) in cpu.model.params().iter().zip(gpu.model.params()) {
+        let (want, got) = (p.value(), q.value().to_device(&crate::Device::Cpu));
+        let scale = want.data().iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+        assert!(
+            got.max_abs_diff(&want) <= 1e-4 * scale,
+            "parameter {}: differs by {} (scale {scale})",
+            p.name(),
+            got.max_abs_diff(&want)
+        );
+    }
+    // Checkpoints come from the host: a GPU run resumes on the CPU.
+    let ck = dir.join("wgpu.safetensors");
+    gpu.save(&ck).unwrap();
+    let resumed = Trainer::resume_with_registry(
+        &ck,
+        Dataset::open(&dir).unwrap(),
+        &crate::testing::registry(),
+    )
+    .unwrap();
+    assert_eq!(resumed.step_count(), 4);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -518,6 +518,39 @@ impl GpuBuffer {
     }
 }
 
+impl GpuBuffer {
+    /// NeRF's positional encoding of points `self` `[rows, dim]`: `[rows, dim (inc + 2L)]`
+    /// with `inc` 1 when the input leads the encoding (see `positional_encoding.wgsl`).
+    pub fn positional_encoding(
+        &self,
+        rows: usize,
+        dim: usize,
+        frequencies: usize,
+        include_input: bool,
+    ) -> GpuBuffer {
+        assert_eq!(self.len(), rows * dim, "wgpu positional encoding: sizes");
+        let dev = self.device();
+        let n = rows * dim * (include_input as usize + 2 * frequencies);
+        let out = dev.alloc(n, "positional encoding");
+        assert!(
+            frequencies <= 31,
+            "positional encoding: 2^{frequencies} overflows"
+        );
+        let params = dev.uniform(&[
+            u32_of(rows, "rows"),
+            u32_of(dim, "point width"),
+            frequencies as u32,
+            include_input as u32,
+        ]);
+        dev.dispatch(
+            Kernel::PositionalEncoding,
+            &[self.raw(), out.raw(), &params],
+            dev.elementwise_groups(n),
+        );
+        out
+    }
+}
+
 /// Buffers are made here, next to the type, so that the device does not depend on it.
 impl WgpuDevice {
     /// Copies `data` to a new buffer on this device. Panics when it exceeds the device's

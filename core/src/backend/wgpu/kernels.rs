@@ -30,6 +30,8 @@ pub(crate) enum Kernel {
     /// Volume compositing: weights, a head's composite, the density gradient; bindings: four
     /// inputs, two outputs, params (uniform).
     Composite,
+    /// NeRF's positional encoding with accurate sines and cosines; bindings: x, out, params.
+    PositionalEncoding,
 }
 
 impl Kernel {
@@ -45,6 +47,7 @@ impl Kernel {
             Kernel::Layout => "snerl layout",
             Kernel::Conv => "snerl conv unfold",
             Kernel::Composite => "snerl composite",
+            Kernel::PositionalEncoding => "snerl positional encoding",
         }
     }
 
@@ -60,6 +63,7 @@ impl Kernel {
             Kernel::Layout => include_str!("layout.wgsl"),
             Kernel::Conv => include_str!("conv.wgsl"),
             Kernel::Composite => include_str!("composite.wgsl"),
+            Kernel::PositionalEncoding => include_str!("positional_encoding.wgsl"),
         }
     }
 }

@@ -495,7 +495,17 @@ fn run_op(
     let n_inputs = inputs.len();
     let n_diff = diff.len();
     let values: Vec<Tensor> = pvars.iter().map(|v| v.value().clone()).collect();
+    // Plugins compute on the host: their results go back to the device of the host's
+    // operands (a copy each way for GPU tensors; docs/backends.md measures it).
+    let device = inputs
+        .iter()
+        .flatten()
+        .chain(&values)
+        .next()
+        .map_or(Device::Cpu, Tensor::device);
+    let parent_devices: Vec<Device> = parents.iter().map(|p| p.value().device()).collect();
     let (out, rec) = instance.call(op, &inputs, &values, record)?;
+    let out = out.to_device(&device);
     let Some(rec) = rec else {
         return Ok(g.constant(out));
     };
@@ -514,7 +524,9 @@ fn run_op(
                     n_inputs + (k - n_diff)
                 };
                 if needs[k] {
-                    grads.remove(&index)
+                    grads
+                        .remove(&index)
+                        .map(|t| t.to_device(&parent_devices[k]))
                 } else {
                     None
                 }
