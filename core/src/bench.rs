@@ -80,17 +80,26 @@ pub struct GemmProbe {
 
 impl GemmProbe {
     pub fn new(m: usize, k: usize, n: usize) -> Self {
+        Self::on(m, k, n, &crate::Device::Cpu)
+    }
+
+    /// A probe of the products on `device` (timed to the end of the device's work).
+    pub fn on(m: usize, k: usize, n: usize, device: &crate::Device) -> Self {
         let mut rng = Rng::new(0);
         GemmProbe {
-            a: rng.uniform_tensor(&[m, k], -1.0, 1.0),
-            w: rng.uniform_tensor(&[n, k], -1.0, 1.0),
+            a: rng.uniform_tensor(&[m, k], -1.0, 1.0).to_device(device),
+            w: rng.uniform_tensor(&[n, k], -1.0, 1.0).to_device(device),
         }
     }
 
     /// The best rate of `repeats` products (after one warm-up).
     pub fn flops_per_s(&self, repeats: usize) -> f64 {
         use crate::tensor::Activation;
-        let product = || Tensor::linear(&[&self.a], &[&self.w], None, Activation::Identity);
+        let product = || {
+            let c = Tensor::linear(&[&self.a], &[&self.w], None, Activation::Identity);
+            c.device().synchronize();
+            c
+        };
         let _ = product();
         let best = (0..repeats.max(1))
             .map(|_| {

@@ -14,6 +14,18 @@ pub enum Device {
     Wgpu(crate::backend::wgpu::WgpuDevice),
 }
 
+impl Device {
+    /// Waits for the work submitted to the device (on the CPU an op's work is done when it
+    /// returns).
+    pub fn synchronize(&self) {
+        match self {
+            Device::Cpu => {}
+            #[cfg(feature = "wgpu")]
+            Device::Wgpu(d) => d.wait(),
+        }
+    }
+}
+
 impl fmt::Display for Device {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {

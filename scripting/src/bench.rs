@@ -56,9 +56,16 @@ pub struct PyGemmProbe(GemmProbe);
 
 #[pymethods]
 impl PyGemmProbe {
+    /// Products of `m x k` by `k x n` on `device` ("cpu" or "wgpu").
     #[new]
-    fn new(m: usize, k: usize, n: usize) -> Self {
-        PyGemmProbe(GemmProbe::new(m, k, n))
+    #[pyo3(signature = (m, k, n, device="cpu"))]
+    fn new(m: usize, k: usize, n: usize, device: &str) -> PyResult<Self> {
+        Ok(PyGemmProbe(GemmProbe::on(
+            m,
+            k,
+            n,
+            &crate::device::parse(device)?,
+        )))
     }
 
     /// FLOP/s: the best of `repeats` products after a warm-up.

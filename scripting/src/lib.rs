@@ -6,6 +6,7 @@ use pyo3::prelude::*;
 mod agents;
 mod bench;
 mod data;
+mod device;
 mod errors;
 mod plugins;
 mod pretrain;
@@ -36,6 +37,7 @@ fn _snerl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     errors::register(m)?;
     bench::register(m)?;
     data::register(m)?;
+    device::register(m)?;
     teacher::register(m)?;
     plugins::register(m)?;
     pretrain::register(m)?;

@@ -61,20 +61,23 @@ pub struct PyTrainer {
 impl PyTrainer {
     /// A fresh run on `dataset` (a snerl dataset path or a scene source,
     /// `snerl.scene_sources`) with the model and training configs as JSON strings (missing
-    /// keys take their defaults).
+    /// keys take their defaults), training on `device` ("cpu" or "wgpu").
     #[new]
-    #[pyo3(signature = (dataset, model_config="{}", train_config="{}", plugin_dirs=vec![]))]
+    #[pyo3(signature = (dataset, model_config="{}", train_config="{}", plugin_dirs=vec![], device="cpu"))]
     fn new(
         py: Python<'_>,
         dataset: &Bound<'_, PyAny>,
         model_config: &str,
         train_config: &str,
         plugin_dirs: Vec<PathBuf>,
+        device: &str,
     ) -> PyResult<Self> {
+        let device = crate::device::parse(device)?;
         let (model, config) = train::parse_configs(model_config, train_config).map_err(to_py)?;
         let scenes = scenes(dataset)?;
         let reg = registry(py, plugin_dirs)?;
-        let trainer = Trainer::with_source(model, config, scenes, &reg).map_err(to_py)?;
+        let mut trainer = Trainer::with_source(model, config, scenes, &reg).map_err(to_py)?;
+        trainer.to_device(&device);
         Ok(PyTrainer {
             trainer,
             _registry: reg,
@@ -119,18 +122,22 @@ impl PyTrainer {
         out
     }
 
-    /// Resumes the run saved in `checkpoint` on `dataset` (a path or a scene source).
+    /// Resumes the run saved in `checkpoint` on `dataset` (a path or a scene source), on
+    /// `device` (any: checkpoints are device-independent).
     #[staticmethod]
-    #[pyo3(signature = (checkpoint, dataset, plugin_dirs=vec![]))]
+    #[pyo3(signature = (checkpoint, dataset, plugin_dirs=vec![], device="cpu"))]
     fn resume(
         py: Python<'_>,
         checkpoint: PathBuf,
         dataset: &Bound<'_, PyAny>,
         plugin_dirs: Vec<PathBuf>,
+        device: &str,
     ) -> PyResult<Self> {
+        let device = crate::device::parse(device)?;
         let scenes = scenes(dataset)?;
         let reg = registry(py, plugin_dirs)?;
-        let trainer = Trainer::resume_with_source(&checkpoint, scenes, &reg).map_err(to_py)?;
+        let mut trainer = Trainer::resume_with_source(&checkpoint, scenes, &reg).map_err(to_py)?;
+        trainer.to_device(&device);
         Ok(PyTrainer {
             trainer,
             _registry: reg,
@@ -151,6 +158,12 @@ impl PyTrainer {
             .train(steps, log.as_deref(), progress_every)
             .map_err(to_py)?;
         Ok(stats.last().map(|s| s.losses.clone()).unwrap_or_default())
+    }
+
+    /// The device it trains on: "cpu" or "wgpu".
+    #[getter]
+    fn device(&self) -> &'static str {
+        crate::device::name(&self.trainer.model.device())
     }
 
     /// Writes a checkpoint (atomic safetensors).

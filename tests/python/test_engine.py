@@ -37,3 +37,31 @@ def test_pretrain_bench_counts_the_trunks_matmuls():
     assert more - with_heads == 6 * (256 * 256 + 256 * 384) * 16
     assert 0 < with_heads < 2 * trunk.dense_flops
     assert _snerl.GemmProbe(64, 64, 64).flops_per_s(1) > 1e6
+
+
+def test_devices_by_name():
+    import pytest
+
+    assert _snerl.device_info("cpu") == {"device": "cpu", "adapter": "host CPU", "software": "false"}
+    gpu = _snerl.device_info("wgpu")
+    assert gpu["device"] == "wgpu" and gpu["adapter"]
+    with pytest.raises(_snerl.InputError, match="expected one of cpu, wgpu"):
+        _snerl.device_info("cuda")
+
+
+def test_pretrain_bench_runs_on_wgpu_and_says_what_it_measures(capsys):
+    """`snerl bench pretrain --device wgpu` times the paper-size step there; on lavapipe it
+    says the figures measure correctness, not speed."""
+    import argparse
+
+    from snerl.benchmarks import pretrain as bench
+
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    args = parser.parse_args(["--device", "wgpu", "--no-torch", "--no-features", "--rays", "64", "--samples", "8",
+                              "--repeats", "1", "--rounds", "1"])
+    assert bench.run(args) == 0
+    out = capsys.readouterr().out
+    assert "ours on wgpu (" in out and "ms/step" in out and "GEMM rate on wgpu" in out
+    if _snerl.device_info("wgpu")["software"] == "true":
+        assert "measure correctness, not speed" in out

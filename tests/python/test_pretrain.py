@@ -296,3 +296,26 @@ def test_every_method_has_a_pretraining_config(dataset):
     assert pretrain.method_config(dataset, "snerl+aux", size="tiny")["aux"][0]["name"] == "self-predictive"
     with pytest.raises(ValueError, match="expected one of snerl, nerf-rl, cnn-ae"):
         pretrain.method_config(dataset, "curl")
+
+
+def test_pretraining_on_wgpu_follows_the_cpu_run(dataset, tmp_path):
+    """`snerl pretrain --device wgpu` (lavapipe on a machine without a GPU) gives the CPU
+    run's losses at every one of 50 steps within 1e-3, with the semantic head's plugin
+    computing on the host and its results copied to the device; its renders match too."""
+    def run(device):
+        out = tmp_path / device
+        subprocess.run([sys.executable, "-m", "snerl.cli", "pretrain", str(dataset), "--out", str(out),
+                        "--size", "tiny", "--rays", "64", "--steps", "50", "--render-every", "50",
+                        "--checkpoint-every", "50", "--progress-every", "0", "--device", device],
+                       check=True, capture_output=True, text=True)
+        return pretrain.read_log(out / "log.jsonl"), json.loads((out / "summary.json").read_text())
+
+    (cpu_log, cpu), (gpu_log, gpu) = run("cpu"), run("wgpu")
+    assert (cpu["device"], gpu["device"]) == ("cpu", "wgpu")
+    assert len(cpu_log) == len(gpu_log) == 50
+    assert {"loss/rgb", "loss/semantic"} <= set(cpu_log[0])
+    for want, got in zip(cpu_log, gpu_log):
+        for key in (k for k in want if k.startswith("loss/")):
+            assert abs(got[key] - want[key]) <= 1e-3 * max(abs(want[key]), 1e-3), (want["step"], key)
+    for want, got in zip(cpu["renders"], gpu["renders"]):
+        assert abs(got["view_psnr"] - want["view_psnr"]) < 1e-2

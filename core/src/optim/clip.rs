@@ -9,10 +9,13 @@ pub fn clip_grad_norm(params: &[Param], max_norm: f32) -> f32 {
     let total: f64 = params
         .iter()
         .filter_map(Param::grad)
-        .map(|g| match g.device() {
-            crate::Device::Cpu => g.data().iter().map(|&v| (v as f64) * (v as f64)).sum(),
-            // f32 squares summed on the device; only the total comes back.
-            _ => g.mul(&g).sum_all().item() as f64,
+        .map(|g| {
+            if g.device() == crate::Device::Cpu {
+                g.data().iter().map(|&v| (v as f64) * (v as f64)).sum()
+            } else {
+                // f32 squares summed on the device; only the total comes back.
+                g.mul(&g).sum_all().item() as f64
+            }
         })
         .sum();
     let norm = total.sqrt() as f32;

@@ -604,6 +604,8 @@ pub fn render_view(
     let views: Vec<usize> =
         (0..input_views.unwrap_or(ds.num_views()).min(ds.num_views())).collect();
     let (images, poses) = encoder_inputs(ds, scene, &views)?;
+    let device = model.device();
+    let (images, poses) = (images.to_device(&device), poses.to_device(&device));
     let g = Graph::no_grad();
     let z = model
         .encoder
@@ -626,13 +628,18 @@ pub fn render_view(
         for (k, v) in &out.maps {
             parts.entry(k.clone()).or_default().push(v.value().clone());
         }
-        let depth = out.weights.mul(&out.depths).sum_axis(1, false);
+        let weights = out.weights.to_device(&crate::Device::Cpu);
+        let depth = weights.mul(&out.depths).sum_axis(1, false);
         parts.entry("depth".into()).or_default().push(depth);
         parts.entry("acc".into()).or_default().push(out.acc.clone());
     }
+    // The maps come back to the host.
     Ok(parts
         .into_iter()
-        .map(|(k, v)| (k, Tensor::concat(&v.iter().collect::<Vec<_>>(), 0)))
+        .map(|(k, v)| {
+            let v: Vec<Tensor> = v.iter().map(|t| t.to_device(&crate::Device::Cpu)).collect();
+            (k, Tensor::concat(&v.iter().collect::<Vec<_>>(), 0))
+        })
         .collect())
 }
 

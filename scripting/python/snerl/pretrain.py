@@ -120,15 +120,16 @@ def method_config(dataset, method: str, size: str = "paper") -> dict:
     return model_config(dataset, **flags[method], size=size)
 
 
-def make_trainer(dataset, model: dict, train: dict):
+def make_trainer(dataset, model: dict, train: dict, device: str = "cpu"):
     """A fresh trainer whose heads and auxiliary losses are found by name among the built-in
     components, the declared heads and the installed plugins (``SNERL_PLUGIN_PATH``, then
     ``snerl/plugin_libs/``: the engine's plugin path, ``snerl_core::plugin::host::plugin_path``);
     a name none provides is an :class:`snerl.errors.InputError` listing what is registered.
-    Returns ``(trainer, model)``; ``trainer.components`` says where each component came from."""
+    ``device``: ``"cpu"`` or ``"wgpu"`` (docs/backends.md). Returns ``(trainer, model)``;
+    ``trainer.components`` says where each component came from."""
     from snerl import _snerl
 
-    trainer = _snerl.Trainer(_engine_scenes(dataset), json.dumps(model), json.dumps(train))
+    trainer = _snerl.Trainer(_engine_scenes(dataset), json.dumps(model), json.dumps(train), device=device)
     return trainer, model
 
 
@@ -225,12 +226,13 @@ def plot_losses(log_path, png_path) -> Path | None:
 
 def run(dataset, out, *, model: dict | None = None, train: dict | None = None, steps: int = 1000,
         render_every: int = 200, checkpoint_every: int = 500, scene: int = 0, view: int = 0,
-        resume: bool = False, progress_every: int = 10, chunk: int = 4096) -> dict:
+        resume: bool = False, progress_every: int = 10, chunk: int = 4096, device: str = "cpu") -> dict:
     """Pretrains on ``dataset`` (a snerl dataset's path, ``lerobot:ROOT`` or a scene source,
     :mod:`snerl.scene_sources`) for ``steps`` steps in total (resuming from
     ``out/checkpoint.safetensors`` when ``resume`` and it exists), rendering (scene, view) at
     step 0 and every ``render_every`` steps, checkpointing every ``checkpoint_every`` and at
-    the end. Returns a summary."""
+    the end, on ``device`` (``"cpu"`` or ``"wgpu"``; a run may resume on another). Returns a
+    summary."""
     from snerl import _snerl
 
     if isinstance(dataset, str) and dataset.startswith("lerobot:"):
@@ -240,12 +242,12 @@ def run(dataset, out, *, model: dict | None = None, train: dict | None = None, s
     # The trainer is made (dataset, configs, plugins and checkpoint checked) before anything
     # in `out` is touched: a refused input leaves the run directory as it was.
     if resume and ckpt.exists():
-        trainer = _snerl.Trainer.resume(str(ckpt), _engine_scenes(dataset))
+        trainer = _snerl.Trainer.resume(str(ckpt), _engine_scenes(dataset), device=device)
         model = json.loads(trainer.model_config)
         runlog.truncate_after(log, trainer.step)  # steps past the checkpoint run again
         print(f"resumed {ckpt} at step {trainer.step}")
     else:
-        trainer, model = make_trainer(dataset, model or model_config(dataset), train or {})
+        trainer, model = make_trainer(dataset, model or model_config(dataset), train or {}, device)
         log.unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     renders = []
@@ -285,7 +287,7 @@ def run(dataset, out, *, model: dict | None = None, train: dict | None = None, s
     tail = rows[-max(1, len(rows) // 10):] if rows else []
     summary = {
         "dataset": source_name(dataset), "steps": trainer.step, "steps_this_run": trainer.step - start_step,
-        "seconds": round(seconds, 1), "parameters": trainer.num_parameters,
+        "seconds": round(seconds, 1), "device": trainer.device, "parameters": trainer.num_parameters,
         "rays_per_step": json.loads(trainer.train_config)["rays"],
         "rays_per_s": round((trainer.step - start_step) * json.loads(trainer.train_config)["rays"] / max(seconds, 1e-9), 1),
         "heads": [h["name"] for h in model["heads"]], "aux": [a["name"] for a in model.get("aux", [])],

@@ -296,6 +296,15 @@ impl WgpuDevice {
         }
     }
 
+    /// Waits until all work submitted so far has finished (timing needs it: ops return
+    /// before their kernels run).
+    pub fn wait(&self) {
+        self.inner
+            .device
+            .poll(::wgpu::PollType::wait_indefinitely())
+            .unwrap_or_else(|e| panic!("wgpu wait on {}: {e}", self.inner.info.name));
+    }
+
     /// Copies `len` f32 of `buffer` back to the host, waiting for all submitted work.
     pub(crate) fn read(&self, buffer: &::wgpu::Buffer, len: usize) -> Vec<f32> {
         if len == 0 {

@@ -32,10 +32,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset", help="dataset to use (default: collect 1 episode of window-open)")
     parser.add_argument("--no-torch", action="store_true")
     parser.add_argument("--no-features", action="store_true", help="RGB + semantic heads only")
+    parser.add_argument("--device", choices=["cpu", "wgpu"], default="cpu",
+                        help="where ours runs; with wgpu the peer runs on CUDA when torch has it, else on the CPU")
     parser.add_argument("--json", metavar="PATH")
 
 
-def _ours(dataset, rays, samples, repeats, features):
+def _ours(dataset, rays, samples, repeats, features, device="cpu"):
     """Our step's times, and after each step the engine's GEMM rate on the trunk's dominant
     product (65,536 x 256 by 256 x 256), measured in the same moment so that the matmul-only
     time of each step is read at the machine's speed of that moment."""
@@ -43,8 +45,8 @@ def _ours(dataset, rays, samples, repeats, features):
 
     model = pretrain.model_config(dataset, features=features, aux=False)
     model["samples"] = samples
-    t = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps({"rays": rays}))
-    probe = _snerl.GemmProbe(rays * samples, 256, 256)
+    t = _snerl.Trainer(str(dataset), json.dumps(model), json.dumps({"rays": rays}), device=device)
+    probe = _snerl.GemmProbe(rays * samples, 256, 256, device=device)
     rates = []
 
     def step():
@@ -55,7 +57,14 @@ def _ours(dataset, rays, samples, repeats, features):
     return {"times_ms": times, "gemm_rates": rates[1:]}
 
 
-def _torch(rays, samples, repeats, threads, features, classes=5, size=128, views=3, dim=384):
+def peer_device(device: str) -> str:
+    """Where the PyTorch peer runs for our ``device``: CUDA beside wgpu when torch has it."""
+    import torch
+
+    return "cuda" if device == "wgpu" and torch.cuda.is_available() else "cpu"
+
+
+def _torch(rays, samples, repeats, threads, features, classes=5, size=128, views=3, dim=384, device="cpu"):
     import torch
     import torch.nn.functional as F
 
@@ -63,12 +72,14 @@ def _torch(rays, samples, repeats, threads, features, classes=5, size=128, views
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
-    enc, nerf = Encoder(size), Field(classes=classes, feature_dim=dim if features else None)
+    dev = torch.device(peer_device(device))
+    enc, nerf = Encoder(size).to(dev), Field(classes=classes, feature_dim=dim if features else None).to(dev)
     opt = torch.optim.Adam(list(enc.parameters()) + list(nerf.parameters()), lr=5e-4)
-    imgs, poses = torch.rand(views, 3, size, size), torch.randn(views, 4, 4)
-    o = torch.zeros(rays, 3)
-    dirs = F.normalize(torch.randn(rays, 3), dim=-1)
-    target, sem_t, fea_t = torch.rand(rays, 3), torch.randint(0, classes, (rays,)), torch.randn(rays, dim)
+    imgs, poses = torch.rand(views, 3, size, size, device=dev), torch.randn(views, 4, 4, device=dev)
+    o = torch.zeros(rays, 3, device=dev)
+    dirs = F.normalize(torch.randn(rays, 3, device=dev), dim=-1)
+    target = torch.rand(rays, 3, device=dev)
+    sem_t, fea_t = torch.randint(0, classes, (rays,), device=dev), torch.randn(rays, dim, device=dev)
 
     def step():
         rgb_map, sem_map, fea_map = render(nerf, enc(imgs, poses), o, dirs, 0.5, 3.0, samples)
@@ -78,6 +89,8 @@ def _torch(rays, samples, repeats, threads, features, classes=5, size=128, views
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if dev.type == "cuda":
+            torch.cuda.synchronize()  # ours reads its losses back each step: both end there
 
     return time_steps(step, repeats)
 
@@ -112,14 +125,16 @@ def matmul_flops(rays: int, samples: int, features: bool, classes: int = 5, dim:
 
 def _worker(args):
     features = not args.no_features
-    result = _ours(args.dataset, args.rays, args.samples, args.repeats, features) if args.worker == "ours" else \
-        {"times_ms": _torch(args.rays, args.samples, args.repeats, args.threads, features)}
+    result = _ours(args.dataset, args.rays, args.samples, args.repeats, features, args.device) \
+        if args.worker == "ours" else \
+        {"times_ms": _torch(args.rays, args.samples, args.repeats, args.threads, features, device=args.device)}
     print(json.dumps(result))
 
 
 def _spawn(which, args, dataset):
     argv = ["--rays", str(args.rays), "--samples", str(args.samples), "--repeats", str(args.repeats),
-            "--threads", str(args.threads), "--dataset", str(dataset)] + (["--no-features"] if args.no_features else [])
+            "--threads", str(args.threads), "--dataset", str(dataset), "--device", args.device] + \
+        (["--no-features"] if args.no_features else [])
     return run_worker("snerl.benchmarks.pretrain", which, argv, args.threads)
 
 
@@ -141,7 +156,18 @@ def run(args) -> int:
     heads = "RGB + semantic heads" if args.no_features else "RGB + semantic + feature heads"
     print(f"SNeRL pretraining step: 3 views 128x128 -> z 63, {args.rays} rays x {args.samples} samples, "
           f"trunk 8x256, {heads}; {args.threads} threads, median of {args.rounds} x {args.repeats} (alternating rounds)")
-    figures = {"rays": args.rays, "samples": args.samples, "threads": args.threads}
+    from snerl import _snerl
+
+    info = _snerl.device_info(args.device)
+    figures = {"rays": args.rays, "samples": args.samples, "threads": args.threads, "device": args.device,
+               "adapter": info["adapter"]}
+    if not args.no_torch:
+        figures["peer_device"] = peer_device(args.device)
+    print(f"ours on {args.device} ({info['adapter']})"
+          + ("" if args.no_torch else f", PyTorch eager on {figures['peer_device']}"))
+    if info["software"] == "true":
+        print(f"note: {info['adapter']} is a software adapter (lavapipe): these figures measure "
+              "correctness, not speed")
     sides = ["ours"] if args.no_torch else ["ours", "torch"]
     results = alternate(lambda side: _spawn(side, args, dataset), sides, args.rounds)
     for which in sides:
@@ -161,7 +187,7 @@ def run(args) -> int:
     matmul_ms = flops / rate * 1e3
     figures.update(matmul_gflop=round(flops / 1e9, 1), gemm_gflops=round(rate / 1e9, 1), matmul_ms=round(matmul_ms, 1),
                    step_over_matmul=round(statistics.median(ratios), 2))
-    print(f"matmuls: {flops / 1e9:.1f} GFLOP a step; at the engine's GEMM rate (median {rate / 1e9:.0f} GFLOP/s, "
+    print(f"matmuls: {flops / 1e9:.1f} GFLOP a step; at the engine's GEMM rate on {args.device} (median {rate / 1e9:.0f} GFLOP/s, "
           f"measured after each step) {matmul_ms:.0f} ms; ours / matmul time: {figures['step_over_matmul']:.2f} "
           f"(median over steps; goal <= 1.5)")
     return finish(figures, args.json)

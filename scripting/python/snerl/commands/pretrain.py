@@ -44,6 +44,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--render-view", type=int, default=0)
     parser.add_argument("--progress-every", type=int, default=10)
     parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.safetensors")
+    parser.add_argument("--device", choices=["cpu", "wgpu"], default="cpu",
+                        help="where to train: wgpu is the GPU (Vulkan; lavapipe without one), see docs/backends.md")
 
 
 def _load_json(text: str) -> dict:
@@ -103,7 +105,7 @@ def run(args) -> int:
     summary = pretrain.run(args.dataset, args.out, model=model, train=train, steps=args.steps,
                            render_every=args.render_every, checkpoint_every=args.checkpoint_every,
                            scene=args.render_scene, view=args.render_view, resume=args.resume,
-                           progress_every=args.progress_every)
+                           progress_every=args.progress_every, device=args.device)
     print(f"done: {summary['steps']} steps, {summary['rays_per_s']:.0f} rays/s; "
           f"checkpoint {summary['checkpoint']}, plot {summary['loss_plot']}")
     return 0
