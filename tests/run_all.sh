@@ -13,7 +13,7 @@ bash scripting/build_plugins.sh
 
 printf '\n== Rust tests\n'
 # --release shares compiled dependencies with the extension's release build.
-cargo test --release --workspace --features snerl-core/wgpu
+cargo test --release --workspace --features snerl-core/wgpu,snerl-sac/wgpu
 
 printf '\n== Python tests\n'
 export MUJOCO_GL=egl HF_HUB_OFFLINE=1 SNERL_FAIL_ON_SKIP=1

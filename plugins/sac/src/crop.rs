@@ -48,6 +48,24 @@ pub fn crop(images: &Tensor, per: usize, corners: &[(usize, usize)], size: [usiz
         corners.len()
     );
     let [ch, cw] = size;
+    if images.device() != snerl_core::Device::Cpu {
+        // On a GPU: one gather by the crop's element indices, built here.
+        let mut index = Vec::with_capacity(n * c * ch * cw);
+        for i in 0..n {
+            let (top, left) = corners[i / per];
+            for channel in 0..c {
+                let base = (i * c + channel) * h * w;
+                for row in top..top + ch {
+                    index.extend((0..cw).map(|x| base + row * w + left + x));
+                }
+            }
+        }
+        let m = index.len();
+        return images
+            .reshape(&[1, n * c * h * w])
+            .gather(1, &index, &[1, m])
+            .reshape(&[n, c, ch, cw]);
+    }
     let src = images.data();
     let mut out = Vec::with_capacity(n * c * ch * cw);
     for (i, plane) in src.chunks_exact(c * h * w).enumerate() {

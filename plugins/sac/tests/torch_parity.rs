@@ -6,7 +6,7 @@ mod support;
 use std::path::PathBuf;
 
 use snerl_core::checkpoint::Checkpoint;
-use snerl_core::{Graph, Tensor};
+use snerl_core::{Device, Graph, Tensor};
 use snerl_sac::{Batch, SacAgent, SacConfig};
 use support::{check_after, check_grads, close, get};
 
@@ -18,27 +18,42 @@ fn fixture() -> Checkpoint {
 
 #[test]
 fn one_update_matches_pytorch() {
+    one_update_on(&Device::Cpu);
+}
+
+/// The same update with the agent's parameters, optimiser state and batch on the wgpu backend
+/// (lavapipe on a machine without a GPU): the same PyTorch values, within the same tolerances.
+#[cfg(feature = "wgpu")]
+#[test]
+fn one_update_on_wgpu_matches_pytorch() {
+    let device = snerl_core::backend::wgpu::WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"));
+    one_update_on(&Device::Wgpu(device));
+}
+
+fn one_update_on(device: &Device) {
     let ck = fixture();
     let config = SacConfig::from_json(&ck.metadata()["sac_config"], "fixture").unwrap();
     let mut agent = SacAgent::new(config).unwrap();
     for p in agent.all_params() {
-        p.set_value(get(&ck, &format!("init.{}", p.name())));
+        p.set_value(get(&ck, &format!("init.{}", p.name())).to_device(device));
     }
+    let on = |name: &str| get(&ck, name).to_device(device);
     let batch = Batch {
-        obs: get(&ck, "batch.obs"),
-        action: get(&ck, "batch.action"),
-        reward: get(&ck, "batch.reward"),
-        next_obs: get(&ck, "batch.next_obs"),
-        not_done: get(&ck, "batch.not_done"),
+        obs: on("batch.obs"),
+        action: on("batch.action"),
+        reward: on("batch.reward"),
+        next_obs: on("batch.next_obs"),
+        not_done: on("batch.not_done"),
     };
-    let (noise_next, noise) = (get(&ck, "noise_next"), get(&ck, "noise"));
+    let (noise_next, noise) = (on("noise_next"), on("noise"));
+    let host = |t: &Tensor| t.to_device(&Device::Cpu);
 
     let g = Graph::no_grad();
     let mu = agent.policy(&g, &g.constant(batch.obs.clone()), None).mu;
-    close("mu", mu.value(), &get(&ck, "out.mu"), 1e-6, 1e-5);
+    close("mu", &host(mu.value()), &get(&ck, "out.mu"), 1e-6, 1e-5);
     close(
         "target_q",
-        &agent.critic_target_values(&batch, &noise_next),
+        &host(&agent.critic_target_values(&batch, &noise_next)),
         &get(&ck, "out.target_q"),
         1e-5,
         1e-5,
@@ -48,7 +63,7 @@ fn one_update_matches_pytorch() {
         .log_pi;
     close(
         "log_pi",
-        log_pi.value(),
+        &host(log_pi.value()),
         &get(&ck, "out.log_pi"),
         1e-5,
         1e-5,
@@ -66,6 +81,16 @@ fn one_update_matches_pytorch() {
     }
     // Gradients stay on the parameters after the steps: critic loss -> critic, actor loss ->
     // actor (nothing into the critics: they are constants there), temperature loss -> log_alpha.
+    for p in agent.all_params() {
+        assert_eq!(
+            &p.value().device(),
+            device,
+            "{} stayed on its device",
+            p.name()
+        );
+        p.set_value(host(&p.value()));
+        p.set_grad(p.grad().map(|g| host(&g)));
+    }
     let trained: Vec<_> = agent
         .all_params()
         .into_iter()
@@ -80,6 +105,19 @@ fn one_update_matches_pytorch() {
 /// against PyTorch (fixture: tests/fixtures/make_sac_pixel_fixture.py, which documents it).
 #[test]
 fn one_pixel_update_matches_pytorch_in_both_encoder_modes() {
+    pixel_update_on(&Device::Cpu);
+}
+
+/// The same on the wgpu backend: the encoders' convolutions, the critics and the actor train
+/// there (the batch's images uploaded).
+#[cfg(feature = "wgpu")]
+#[test]
+fn one_pixel_update_on_wgpu_matches_pytorch_in_both_encoder_modes() {
+    let device = snerl_core::backend::wgpu::WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"));
+    pixel_update_on(&Device::Wgpu(device));
+}
+
+fn pixel_update_on(device: &Device) {
     use snerl_core::model::EncoderConfig;
     use snerl_core::Rng;
     use snerl_sac::{EncoderMode, PixelBatch};
@@ -93,14 +131,17 @@ fn one_pixel_update_matches_pytorch_in_both_encoder_modes() {
         .reshape(&[b * k1 * v, h, w, 3])
         .permute(&[0, 3, 1, 2])
         .mul_scalar(1.0 / 255.0);
+    let on = |name: &str| get(&ck, name).to_device(device);
     let batch = PixelBatch {
-        images,
-        poses: get(&ck, "poses").reshape(&[b * k1 * v, 16]),
-        action: get(&ck, "action"),
-        reward: get(&ck, "reward"),
-        not_done: get(&ck, "not_done"),
+        images: images.to_device(device),
+        poses: get(&ck, "poses")
+            .reshape(&[b * k1 * v, 16])
+            .to_device(device),
+        action: on("action"),
+        reward: on("reward"),
+        not_done: on("not_done"),
     };
-    let (noise_next, noise) = (get(&ck, "noise_next"), get(&ck, "noise"));
+    let (noise_next, noise) = (on("noise_next"), on("noise"));
     let encoder: EncoderConfig = serde_json::from_str(&ck.metadata()["encoder_config"]).unwrap();
     for (mode, name) in [
         (EncoderMode::Reference, "reference"),
@@ -111,7 +152,7 @@ fn one_pixel_update_matches_pytorch_in_both_encoder_modes() {
         let pretrained = encoder.init("encoder", &mut Rng::new(0));
         let mut agent = SacAgent::with_encoder(config, &pretrained).unwrap();
         for p in agent.all_params() {
-            p.set_value(get(&ck, &format!("init.{}", p.name())));
+            p.set_value(get(&ck, &format!("init.{}", p.name())).to_device(device));
         }
         let m = agent
             .update_with_frames(&batch, &noise_next, &noise)
@@ -126,9 +167,15 @@ fn one_pixel_update_matches_pytorch_in_both_encoder_modes() {
             );
         }
         for p in agent.all_params() {
+            assert_eq!(
+                &p.value().device(),
+                device,
+                "{} stayed on its device",
+                p.name()
+            );
             close(
                 &format!("{name} after {}", p.name()),
-                &p.value(),
+                &p.value().to_device(&Device::Cpu),
                 &get(&ck, &format!("{name}.after.{}", p.name())),
                 1e-5,
                 1e-4,
@@ -141,6 +188,18 @@ fn one_pixel_update_matches_pytorch_in_both_encoder_modes() {
 /// (two Adams on z_a W z_p^T), against PyTorch (same fixture, mode `curl`).
 #[test]
 fn one_curl_update_matches_pytorch() {
+    curl_update_on(&Device::Cpu);
+}
+
+/// The same on the wgpu backend (crops gathered on the device).
+#[cfg(feature = "wgpu")]
+#[test]
+fn one_curl_update_on_wgpu_matches_pytorch() {
+    let device = snerl_core::backend::wgpu::WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"));
+    curl_update_on(&Device::Wgpu(device));
+}
+
+fn curl_update_on(device: &Device) {
     use snerl_core::model::EncoderConfig;
     use snerl_core::Rng;
     use snerl_sac::crop::Crops;
@@ -151,15 +210,19 @@ fn one_curl_update_matches_pytorch() {
     let ck = Checkpoint::load(&path).expect("run tests/fixtures/make_sac_pixel_fixture.py");
     let frames = get(&ck, "curl.frames");
     let [b, k1, v, h, w] = [0, 1, 2, 3, 4].map(|i| frames.shape()[i]);
+    let on = |name: &str| get(&ck, name).to_device(device);
     let batch = PixelBatch {
         images: frames
             .reshape(&[b * k1 * v, h, w, 3])
             .permute(&[0, 3, 1, 2])
-            .mul_scalar(1.0 / 255.0),
-        poses: get(&ck, "poses").reshape(&[b * k1 * v, 16]),
-        action: get(&ck, "action"),
-        reward: get(&ck, "reward"),
-        not_done: get(&ck, "not_done"),
+            .mul_scalar(1.0 / 255.0)
+            .to_device(device),
+        poses: get(&ck, "poses")
+            .reshape(&[b * k1 * v, 16])
+            .to_device(device),
+        action: on("action"),
+        reward: on("reward"),
+        not_done: on("not_done"),
     };
     let corners = |key: &str| -> Vec<(usize, usize)> {
         get(&ck, &format!("curl.crops.{key}"))
@@ -186,9 +249,9 @@ fn one_curl_update_matches_pytorch() {
         } else {
             format!("init.{}", p.name())
         };
-        p.set_value(get(&ck, &name));
+        p.set_value(get(&ck, &name).to_device(device));
     }
-    let (noise_next, noise) = (get(&ck, "noise_next"), get(&ck, "noise"));
+    let (noise_next, noise) = (on("noise_next"), on("noise"));
     let m = agent
         .update_with_crops(&batch, Some(&crops), &noise_next, &noise)
         .unwrap();
@@ -208,9 +271,15 @@ fn one_curl_update_matches_pytorch() {
         .collect();
     assert!(names.contains(&"curl.W".to_string()));
     for p in agent.all_params() {
+        assert_eq!(
+            &p.value().device(),
+            device,
+            "{} stayed on its device",
+            p.name()
+        );
         close(
             &format!("curl after {}", p.name()),
-            &p.value(),
+            &p.value().to_device(&Device::Cpu),
             &get(&ck, &format!("curl.after.{}", p.name())),
             1e-5,
             1e-4,

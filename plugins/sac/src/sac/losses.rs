@@ -17,7 +17,7 @@ pub fn td_target(
     discount: f32,
 ) -> Tensor {
     let g = q1_next.graph();
-    let alpha = g.constant(Tensor::scalar(alpha));
+    let alpha = g.constant(Tensor::scalar(alpha).to_device(&reward.device()));
     let target_v = minimum(q1_next, q2_next).sub(&alpha.mul(log_pi_next));
     let not_done = g.constant(not_done.clone());
     g.constant(reward.clone())
@@ -35,13 +35,15 @@ pub fn critic_loss(q1: &Var, q2: &Var, target: &Tensor) -> Var {
 /// The actor loss `mean(alpha log_pi - min(Q1, Q2))`, the critics' values at the policy's
 /// action (held fixed by the caller).
 pub fn actor_loss(alpha: f32, log_pi: &Var, (q1, q2): (&Var, &Var)) -> Var {
-    let alpha = log_pi.graph().constant(Tensor::scalar(alpha));
+    let alpha = log_pi
+        .graph()
+        .constant(Tensor::scalar(alpha).to_device(&log_pi.value().device()));
     alpha.mul(log_pi).sub(&minimum(q1, q2)).mean()
 }
 
 /// The temperature loss `mean(exp(log_alpha) (-log_pi - target_entropy))`; `log_pi` [B, 1]
 /// is data.
 pub fn alpha_loss(g: &Graph, log_alpha: &Param, log_pi: &Tensor, target_entropy: f32) -> Var {
-    let weight = g.constant(log_pi.map(|l| -l - target_entropy));
+    let weight = g.constant(log_pi.neg().add_scalar(-target_entropy));
     g.param(log_alpha).exp().mul(&weight).mean()
 }

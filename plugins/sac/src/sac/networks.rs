@@ -3,7 +3,7 @@
 
 use snerl_core::nn::{Mlp, Module};
 use snerl_core::tensor::Activation;
-use snerl_core::{Graph, Param, Tensor, Var};
+use snerl_core::{Device, Graph, Param, Tensor, Var};
 
 /// Twin Q-functions.
 #[derive(Clone, Debug)]
@@ -67,10 +67,10 @@ pub fn gaussian_policy(
         .add_scalar(1.0)
         .mul_scalar(0.5 * (log_std_max - log_std_min))
         .add_scalar(log_std_min);
-    let noise = noise.cloned().unwrap_or_else(|| Tensor::zeros(mu.shape()));
+    let noise = noise.cloned().unwrap_or_else(|| mu.value().zeros_like());
     let pi = mu.add(&g.constant(noise.clone()).mul(&log_std.exp()));
     // Gaussian log-density of pi: sum(-eps^2 / 2 - log_std) - (A/2) log(2 pi).
-    let half_sq = g.constant(noise.map(|e| -0.5 * e * e));
+    let half_sq = g.constant(noise.mul(&noise).mul_scalar(-0.5));
     let log_2pi = (2.0 * std::f64::consts::PI).ln() as f32;
     let log_pi = half_sq
         .sub(&log_std)
@@ -119,12 +119,19 @@ pub fn mlp_forward(g: &Graph, mlp: &Mlp, x: &Var, trainable: bool) -> Var {
 }
 
 /// Elementwise `min(a, b)` with torch's gradient (all of it to the smaller input). The
-/// selection mask is a constant, so the value is exactly the smaller one.
+/// selection mask is a constant, so the value is exactly the smaller one. The mask is made
+/// on the host (the Q values of a batch, `[B, 1]`, are read back from a GPU).
 pub fn minimum(a: &Var, b: &Var) -> Var {
     let g = a.graph();
+    let (device, host) = (a.value().device(), Device::Cpu);
     let take_a = a
         .value()
-        .zip_with(b.value(), |x, y| if x <= y { 1.0 } else { 0.0 });
+        .to_device(&host)
+        .zip_with(
+            &b.value().to_device(&host),
+            |x, y| if x <= y { 1.0 } else { 0.0 },
+        );
     let take_b = take_a.map(|m| 1.0 - m);
+    let (take_a, take_b) = (take_a.to_device(&device), take_b.to_device(&device));
     a.mul(&g.constant(take_a)).add(&b.mul(&g.constant(take_b)))
 }
