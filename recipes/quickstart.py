@@ -8,7 +8,7 @@ truth, RGB and semantic — and losses.png) and report.json. Every figure in the
 measured in this run. Takes a few minutes on 2 CPU cores.
 
     .venv/bin/python recipes/quickstart.py [--out runs/quickstart] [--episodes 2] [--steps 30]
-        [--pretrain-steps 300] [--no-pretrain]
+        [--pretrain-steps 300] [--no-pretrain] [--device cpu|wgpu]
 """
 
 from __future__ import annotations
@@ -27,6 +27,16 @@ from snerl.preview import contact_sheet  # noqa: E402
 from snerl.store import Dataset  # noqa: E402
 
 
+def pretrain_config(dataset, seed: int = 0, rays: int = 512) -> tuple[dict, dict]:
+    """The quickstart's pretraining: the small SNeRL model; (model, train) configs."""
+    from snerl import pretrain
+
+    model = pretrain.model_config(dataset, size="small")
+    # The reference's 500 centre-crop steps are a 2.4M-step run's start; this 300-step run
+    # crops its first 50.
+    return model, {"seed": seed, "rays": rays, "lr": 1e-3, "precrop_steps": 50}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default="runs/quickstart", help="output directory")
@@ -37,6 +47,7 @@ def main() -> None:
     p.add_argument("--pretrain-steps", type=int, default=300, help="pretraining steps (small model)")
     p.add_argument("--rays", type=int, default=512, help="rays per pretraining step")
     p.add_argument("--no-pretrain", action="store_true", help="collect and preview only")
+    p.add_argument("--device", default="cpu", choices=["cpu", "wgpu"], help="where to pretrain (docs/backends.md)")
     args = p.parse_args()
 
     out = Path(args.out)
@@ -60,14 +71,11 @@ def main() -> None:
         from snerl import pretrain
 
         t1 = time.perf_counter()
-        model = pretrain.model_config(out / "dataset", size="small")
+        model, train = pretrain_config(out / "dataset", args.seed, args.rays)
         every = max(1, args.pretrain_steps // 3)
-        run = pretrain.run(out / "dataset", out / "pretrain", model=model,
-                           # The reference's 500 centre-crop steps are a 2.4M-step run's start;
-                           # this 300-step run crops its first 50.
-                           train={"seed": args.seed, "rays": args.rays, "lr": 1e-3, "precrop_steps": 50},
+        run = pretrain.run(out / "dataset", out / "pretrain", model=model, train=train,
                            steps=args.pretrain_steps, render_every=every, checkpoint_every=every,
-                           scene=0, view=0, progress_every=25)
+                           scene=0, view=0, progress_every=25, device=args.device)
         first, last = run["renders"][0], run["renders"][-1]
         report["pretrain"] = {
             "steps": run["steps"], "seconds": round(time.perf_counter() - t1, 1),

@@ -50,6 +50,8 @@ fn main() {
     for (package, _) in PLUGINS {
         cargo.args(["-p", package]);
     }
+    // The agents can compute on a GPU (their config's "device": "wgpu").
+    cargo.args(["--features", "snerl-sac/wgpu"]);
     let status = cargo.status().expect("running cargo to build the plugins");
     assert!(status.success(), "building the plugins failed: {cargo:?}");
 

@@ -8,6 +8,6 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 cargo build --release -p snerl-semantic-field -p snerl-feature-field -p snerl-self-predictive -p snerl-sac \
-  -p snerl-pixel-encoder -p snerl-cnn-ae -p snerl-test-bad-abi -p snerl-test-panicky
+  -p snerl-pixel-encoder -p snerl-cnn-ae -p snerl-test-bad-abi -p snerl-test-panicky --features snerl-sac/wgpu
 CARGO_TARGET_DIR="$root/target" cargo build --release --manifest-path tests/plugins/depth-head/Cargo.toml
 echo "plugins and test plugins built in target/release"

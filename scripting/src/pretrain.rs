@@ -163,7 +163,7 @@ impl PyTrainer {
     /// The device it trains on: "cpu" or "wgpu".
     #[getter]
     fn device(&self) -> &'static str {
-        crate::device::name(&self.trainer.model.device())
+        self.trainer.model.device().name()
     }
 
     /// Writes a checkpoint (atomic safetensors).
@@ -245,9 +245,11 @@ impl PyTrainer {
     }
 }
 
-/// Renders a view from a checkpoint's weights: `{head: [H*W, C], "depth", "acc"}`.
+/// Renders a view from a checkpoint's weights on `device` ("cpu" or "wgpu"):
+/// `{head: [H*W, C], "depth", "acc"}`.
 #[pyfunction]
-#[pyo3(signature = (checkpoint, dataset, scene, view, chunk=4096, plugin_dirs=vec![]))]
+#[pyo3(signature = (checkpoint, dataset, scene, view, chunk=4096, plugin_dirs=vec![], device="cpu"))]
+#[allow(clippy::too_many_arguments)]
 fn render_checkpoint<'py>(
     py: Python<'py>,
     checkpoint: PathBuf,
@@ -256,12 +258,15 @@ fn render_checkpoint<'py>(
     view: usize,
     chunk: usize,
     plugin_dirs: Vec<PathBuf>,
+    device: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let device = crate::device::parse(device)?;
     let ds = Dataset::open(&dataset).map_err(to_py)?;
     let reg = registry(py, plugin_dirs)?;
     let ck = snerl_core::checkpoint::Checkpoint::load(&checkpoint).map_err(to_py)?;
     let (_, tc) = train::checkpoint_configs(&ck).map_err(to_py)?;
     let model = train::load_model(&checkpoint, &reg).map_err(to_py)?;
+    model.to_device(&device);
     maps_to_dict(
         py,
         train::render_view(&model, &ds, scene, view, tc.input_views, chunk).map_err(to_py)?,

@@ -298,3 +298,31 @@ def test_the_sac_benchmark_runs_every_mode_and_drqv2(capsys):
             ("state", "frozen", "reference", "finetune", "drqv2")]
     assert {r[0] for r in rows} == {"state", "frozen", "reference", "finetune", "drqv2"}, out
     assert all(float(r[-1]) > 0 for r in rows), out
+
+
+def test_sac_on_wgpu_follows_the_cpu_run_and_resumes_on_the_cpu(pretrained, tmp_path):
+    """`reference` mode with `device="wgpu"`: the frozen convolutions fill the feature cache on
+    the device, acting and updates compute there; the run's losses follow the CPU run's, and
+    a resume may continue it on the CPU (the device is not a setting of the run)."""
+    small = {**SMALL, "batch_size": 8, "initial_random_steps": 30}
+
+    def cfg(device, steps=100):  # one episode; evaluated at its start only
+        return rl.RunConfig(task="window-open", encoder=str(pretrained), encoder_mode="reference", steps=steps,
+                            seed=1, eval_every=1000, eval_episodes=1, log_every=50, checkpoint_every=50, sac=small,
+                            device=device)
+
+    def train_lines(out):
+        return [l for l in map(json.loads, open(out / "log.jsonl")) if l["type"] == "train"]
+
+    rl.train(cfg("cpu"), tmp_path / "cpu", quiet=True)
+    rl.train(cfg("wgpu"), tmp_path / "wgpu", quiet=True)
+    cpu, gpu = train_lines(tmp_path / "cpu"), train_lines(tmp_path / "wgpu")
+    assert [l["step"] for l in gpu] == [l["step"] for l in cpu] == [50, 100]
+    for want, got in zip(cpu, gpu):
+        for key in ("critic_loss", "actor_loss", "alpha"):
+            assert abs(got[key] - want[key]) <= 1e-3 * max(abs(want[key]), 1e-3), (want["step"], key)
+    # Runs end at an episode's end: the wgpu run continues on the CPU for another episode.
+    summary = rl.train(cfg("cpu", 200), tmp_path / "wgpu", resume=True, quiet=True)
+    assert summary["step"] == 200
+    with pytest.raises(ValueError, match="DrQ-v2 computes on the cpu only"):
+        rl.check_agent(rl.RunConfig(encoder="pixels", agent="drqv2", device="wgpu"))

@@ -14,6 +14,7 @@ pub mod agent_meta;
 pub mod config_checks;
 pub mod conv_cache;
 pub mod crop;
+pub mod device;
 pub mod drqv2;
 pub mod encoders;
 pub mod pixel_replay;

@@ -25,7 +25,7 @@ use std::rc::Rc;
 use snerl_core::checkpoint::{ByteTensor, Checkpoint};
 use snerl_core::components::Encoder;
 pub use snerl_core::data::pixels::push_chw;
-use snerl_core::{Error, Result, Rng, Tensor};
+use snerl_core::{Device, Error, Result, Rng, Tensor};
 
 use crate::conv_cache::{CachePrecision, ConvCache};
 use crate::encoders;
@@ -117,6 +117,34 @@ pub struct PixelBatch {
     pub reward: Tensor,
     /// [B, 1]: 0 where the transition ended in a terminal state, else 1.
     pub not_done: Tensor,
+}
+
+impl PixelBatch {
+    /// The batch on `device` (the buffer samples in host memory).
+    pub fn to_device(&self, device: &Device) -> PixelBatch {
+        PixelBatch {
+            images: self.images.to_device(device),
+            poses: self.poses.to_device(device),
+            action: self.action.to_device(device),
+            reward: self.reward.to_device(device),
+            not_done: self.not_done.to_device(device),
+        }
+    }
+}
+
+impl ConvBatch {
+    /// The batch on `device` (the cache lives in host memory).
+    pub fn to_device(&self, device: &Device) -> ConvBatch {
+        ConvBatch {
+            obs_conv: self.obs_conv.to_device(device),
+            next_conv: self.next_conv.to_device(device),
+            obs_poses: self.obs_poses.to_device(device),
+            next_poses: self.next_poses.to_device(device),
+            action: self.action.to_device(device),
+            reward: self.reward.to_device(device),
+            not_done: self.not_done.to_device(device),
+        }
+    }
 }
 
 /// A sampled batch of `n`-step transitions (DrQ-v2's replay, Yarats et al. 2021): from the
@@ -266,11 +294,18 @@ impl PixelReplay {
         for &slot in slots {
             push_chw(self.slot_images(slot), height * width, &mut images);
         }
+        // The encoder runs where its weights are; the cache is in host memory.
+        let device = conv
+            .encoder
+            .params()
+            .first()
+            .map_or(Device::Cpu, |p| p.value().device());
         let images = Tensor::from_vec(images, &[slots.len() * views, 3, height, width]);
         let features = encoders::view_mean(
-            &encoders::conv_features(conv.encoder.as_ref(), &images)?,
+            &encoders::conv_features(conv.encoder.as_ref(), &images.to_device(&device))?,
             views,
-        );
+        )
+        .to_device(&Device::Cpu);
         let fv = conv.cache.frame_values();
         let conv = self.conv.as_mut().expect("checked above");
         for (&slot, f) in slots.iter().zip(features.data().chunks_exact(fv)) {

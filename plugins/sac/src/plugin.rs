@@ -4,7 +4,7 @@
 //! The config is a [`SacConfig`] object plus, for the pixel encoder modes, `"encoder"`: the
 //! encoder the agent copies, any encoder of the registry
 //! ([`snerl_core::encoder_source::EncoderSource`]: `{"checkpoint": PATH}` or `{"random":
-//! SPEC, "seed": S}`).
+//! SPEC, "seed": S}`), and `"device"`: `"cpu"` (default) or `"wgpu"` ([`crate::device`]).
 
 use snerl_core::components::{Agent, ComponentConfig};
 use snerl_core::encoder_source::EncoderSource;
@@ -29,14 +29,16 @@ pub fn make_curl(config: &ComponentConfig) -> Result<Box<dyn Agent>> {
 pub fn make_sac(config: &ComponentConfig) -> Result<Box<dyn Agent>> {
     let mut config = config.clone();
     let encoder = config.as_object_mut().and_then(|o| o.remove("encoder"));
+    let device = crate::device::take(&mut config, "sac config")?;
     let sac = SacConfig::from_json(&config.to_string(), "sac config")?;
-    let agent = match encoder {
+    let mut agent = match encoder {
         None | Some(serde_json::Value::Null) => SacAgent::new(sac)?,
         Some(spec) => {
             let encoder = EncoderSource::from_config(&spec, "sac config")?.build()?;
             SacAgent::with_encoder(sac, encoder.as_ref())?
         }
     };
+    agent.to_device(&device);
     Ok(Box::new(agent))
 }
 

@@ -13,7 +13,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use snerl_core::checkpoint::Checkpoint;
-use snerl_core::{Error, Result, Rng, Tensor};
+use snerl_core::{Device, Error, Result, Rng, Tensor};
 
 /// A sampled batch; `B` is the batch size, `O = k * frame_dim`, `A` the action width.
 #[derive(Clone, Debug)]
@@ -28,6 +28,19 @@ pub struct Batch {
     pub next_obs: Tensor,
     /// [B, 1]: 0 where the transition ended in a terminal state (no bootstrap), else 1.
     pub not_done: Tensor,
+}
+
+impl Batch {
+    /// The batch on `device` (the buffer samples in host memory).
+    pub fn to_device(&self, device: &Device) -> Batch {
+        Batch {
+            obs: self.obs.to_device(device),
+            action: self.action.to_device(device),
+            reward: self.reward.to_device(device),
+            next_obs: self.next_obs.to_device(device),
+            not_done: self.not_done.to_device(device),
+        }
+    }
 }
 
 /// A fixed-capacity ring of transitions, sampled uniformly with replacement.

@@ -77,6 +77,9 @@ class RunConfig:
     LayerNorm normalises across dimensions, not across scenes), which the reference mode's
     trainable layers can rescale but a frozen encoder cannot. 0: off (as the paper)."""
     sac: dict = field(default_factory=dict)
+    device: str = "cpu"
+    """Where the agent's networks compute: ``cpu`` or ``wgpu`` (a GPU, docs/backends.md;
+    SAC and CURL). The replay buffer stays in host memory. A resume may change it."""
     agent: str = "sac"
     """The agent of the registry: ``sac``; ``curl`` (SAC with CURL's contrastive loss on
     random crops: the frames are rendered at ``sac['frame_size']`` and cropped to the
@@ -197,6 +200,11 @@ def check_agent(cfg: RunConfig) -> None:
     if (cfg.agent == "drqv2") != (cfg.encoder == "pixels"):
         raise InputError(f"encoder: {cfg.encoder!r} with agent {cfg.agent!r}: DrQ-v2 trains its own encoder on "
                          "the frames (--agent drqv2 --encoder pixels), and only DrQ-v2 does")
+    if cfg.device not in ("cpu", "wgpu"):
+        raise InputError(f"device: expected cpu or wgpu, got {cfg.device!r}")
+    if cfg.agent == "drqv2" and cfg.device != "cpu":
+        raise InputError(f"device: {cfg.device!r} with agent drqv2: DrQ-v2 computes on the cpu only "
+                         "(SAC and CURL run on wgpu)")
 
 
 def make_sac(config: dict, encoder=None, name: str = "sac"):
@@ -253,7 +261,8 @@ def sac_config(cfg: RunConfig, env, encoder=None) -> dict:
         frame_dim = encoder.latent_dim
     else:
         extra, frame_dim = {}, int(env.observation_space.shape[0])
-    return {"frame_dim": frame_dim, "action_dim": action_dim, "seed": cfg.seed, **extra, **cfg.sac}
+    return {"frame_dim": frame_dim, "action_dim": action_dim, "seed": cfg.seed, **extra, **cfg.sac,
+            "device": cfg.device}
 
 
 def evaluate(io: AgentIO, cfg: RunConfig, env) -> dict:
@@ -348,9 +357,10 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
              "config": asdict(cfg)}
     if resume and run_path.exists():
         saved = json.loads(run_path.read_text())
-        # Everything but the length must match: a resume may extend a run, not change it. The
+        # Everything but the length (and the device) must match: a resume may extend a run, not
+        # change it. The
         # same checkpoint reached through another path (a link, a relative path) is the same.
-        diff = [key for key in saved["config"] if key != "steps"
+        diff = [key for key in saved["config"] if key not in ("steps", "device")
                 and _setting(key, saved["config"][key]) != _setting(key, asdict(cfg).get(key))]
         if diff:
             raise InputError(f"{run_path}: config: resuming with other settings ({', '.join(diff)}); "
@@ -476,6 +486,8 @@ def add_arguments(p) -> None:
                         "for single-view methods)")
     p.add_argument("--image-size", type=int, default=d.image_size,
                    help="the encoder's image size for random encoders (a checkpoint's encoder sets its own)")
+    p.add_argument("--device", default=d.device, choices=["cpu", "wgpu"],
+                   help="where the agent's networks compute (wgpu: a GPU, docs/backends.md; sac and curl)")
     p.add_argument("--agent", default=d.agent, choices=AGENTS,
                    help="curl: SAC with CURL's contrastive loss on random crops (needs --encoder-mode finetune and "
                         "--sac '{\"frame_size\": [H, W]}', the frames' size before the crops); drqv2: DrQ-v2 on "
@@ -493,7 +505,7 @@ def run_from_args(args) -> int:
                     steps=args.steps, seed=args.seed,
                     eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                     log_every=args.log_every, checkpoint_every=args.checkpoint_every,
-                    z_norm_episodes=args.z_norm_episodes, sac=overrides, agent=args.agent,
+                    z_norm_episodes=args.z_norm_episodes, sac=overrides, agent=args.agent, device=args.device,
                     cameras=args.cameras, image_size=args.image_size)
     label = encoder_label(cfg).replace(" ", "-")
     out = Path(args.out or f"runs/sac-{args.task}-{label}-s{args.seed}")

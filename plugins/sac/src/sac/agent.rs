@@ -8,7 +8,7 @@ use snerl_core::components::Encoder;
 use snerl_core::components::{Agent, Frames, Observation, Transition};
 use snerl_core::nn::{Init, Mlp, MlpConfig, Module};
 use snerl_core::optim::{polyak, Adam, AdamConfig};
-use snerl_core::{Error, Graph, Param, Result, Rng, Tensor, Var};
+use snerl_core::{Device, Error, Graph, Param, Result, Rng, Tensor, Var};
 
 use super::curl::Curl;
 use crate::agent_meta::{AgentFormat, Counters};
@@ -120,9 +120,26 @@ pub struct SacAgent {
     updates: u64,
     /// Transitions observed.
     observed: u64,
+    /// Where the networks compute ([`SacAgent::to_device`]); the replay stays on the host.
+    device: Device,
 }
 
 impl SacAgent {
+    /// Moves every network, target and temperature to `device` (the optimisers' moments
+    /// follow at their next step): acting and updates then compute there, uploading their
+    /// inputs and returning actions to the host.
+    pub fn to_device(&mut self, device: &Device) {
+        for p in self.all_params() {
+            p.set_value(p.value().to_device(device));
+        }
+        self.device = device.clone();
+    }
+
+    /// The device the agent computes on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
     /// A fresh agent on vector observations (encoder mode `none`): orthogonally initialised
     /// networks (biases zero, as the reference's `weight_init`), targets copied from the
     /// critics, `log_alpha = ln(init_temperature)`.
@@ -264,6 +281,7 @@ impl SacAgent {
             acts: 0,
             updates: 0,
             observed: 0,
+            device: Device::Cpu,
         })
     }
 
@@ -752,11 +770,11 @@ impl SacAgent {
         check_frames(frames, "sac act")?;
         let mut images = Vec::with_capacity(b * k * v * 3 * h * w);
         pixel_replay::push_chw(frames.images, h * w, &mut images);
-        let mut images = Tensor::from_vec(images, &[b * k * v, 3, h, w]);
+        let mut images = Tensor::from_vec(images, &[b * k * v, 3, h, w]).to_device(&self.device);
         if self.config.frame_size.is_some() {
             images = crop::centre_crop(&images, e.actor.image_size());
         }
-        let poses = Tensor::from_slice(frames.poses, &[b * k * v, 16]);
+        let poses = Tensor::from_slice(frames.poses, &[b * k * v, 16]).to_device(&self.device);
         let z = encoders::latents_no_grad(e.actor.as_ref(), &images, &poses, v, Reader::Actor)?;
         Ok(z.reshape(&[b, k * self.config.frame_dim]))
     }
@@ -927,22 +945,27 @@ impl Agent for SacAgent {
             Observation::Frames(f) => self.actor_features(f)?,
         };
         let b = obs.shape()[0];
+        let (obs, host) = (obs.to_device(&self.device), Device::Cpu);
         if deterministic {
             let g = Graph::no_grad();
-            return Ok(self.policy(&g, &g.constant(obs), None).mu.value().clone());
+            return Ok(self
+                .policy(&g, &g.constant(obs), None)
+                .mu
+                .value()
+                .to_device(&host));
         }
         let mut rng = self.rng(STREAM_ACT, self.acts);
         self.acts += 1;
         if self.observed < self.config.initial_random_steps as u64 {
             return Ok(rng.uniform_tensor(&[b, a], -1.0, 1.0));
         }
-        let noise = rng.normal_tensor(&[b, a], 0.0, 1.0);
+        let noise = rng.normal_tensor(&[b, a], 0.0, 1.0).to_device(&self.device);
         let g = Graph::no_grad();
         Ok(self
             .policy(&g, &g.constant(obs), Some(&noise))
             .pi
             .value()
-            .clone())
+            .to_device(&host))
     }
 
     fn observe(&mut self, t: &Transition<'_>) -> Result<()> {
@@ -1066,12 +1089,14 @@ impl Agent for SacAgent {
                 }
             }
         };
-        let noise_next = rng.normal_tensor(&[b, a], 0.0, 1.0);
-        let noise = rng.normal_tensor(&[b, a], 0.0, 1.0);
+        // Sampled on the host, trained on where the networks are.
+        let d = self.device.clone();
+        let noise_next = rng.normal_tensor(&[b, a], 0.0, 1.0).to_device(&d);
+        let noise = rng.normal_tensor(&[b, a], 0.0, 1.0).to_device(&d);
         match batch {
-            Sampled::Vectors(v) => self.update_with(&v, &noise_next, &noise),
-            Sampled::Frames(f) => self.update_with_frames(&f, &noise_next, &noise),
-            Sampled::Conv(c) => self.update_with_conv(c, &noise_next, &noise),
+            Sampled::Vectors(v) => self.update_with(&v.to_device(&d), &noise_next, &noise),
+            Sampled::Frames(f) => self.update_with_frames(&f.to_device(&d), &noise_next, &noise),
+            Sampled::Conv(c) => self.update_with_conv(c.to_device(&d), &noise_next, &noise),
         }
     }
 
@@ -1084,6 +1109,9 @@ impl Agent for SacAgent {
         let ck = Checkpoint::load(path)?;
         let counters = FORMAT.read(&ck, path, &self.config)?;
         self.load_weights(&ck)?;
+        // The checkpoint's weights come to the host; the agent computes where it did.
+        let device = self.device.clone();
+        self.to_device(&device);
         self.actor_opt
             .load_state("optim.actor.", |n| ck.get(n), path)?;
         self.critic_opt

@@ -13,6 +13,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--view", type=int, default=0)
     parser.add_argument("--out", help="PNG path (default: next to the checkpoint)")
     parser.add_argument("--chunk", type=int, default=4096, help="rays per rendering chunk")
+    parser.add_argument("--device", choices=["cpu", "wgpu"], default="cpu", help="where to render (docs/backends.md)")
 
 
 def run(args) -> int:
@@ -23,7 +24,7 @@ def run(args) -> int:
     meta = _snerl.checkpoint_metadata(args.checkpoint)
     dataset = args.dataset or meta.get("dataset")
     # The checkpoint's plugin heads come from the same plugins the trainer used.
-    maps = _snerl.render_checkpoint(args.checkpoint, dataset, args.scene, args.view, args.chunk)
+    maps = _snerl.render_checkpoint(args.checkpoint, dataset, args.scene, args.view, args.chunk, device=args.device)
     out = Path(args.out or Path(args.checkpoint).with_name(f"render_s{args.scene}_v{args.view}_step{meta.get('step', 0)}.png"))
     pretrain.save_png(pretrain.render_panel(maps, dataset, args.scene, args.view), out)
     print(f"{out}  (step {meta.get('step')}; panels: GT RGB | RGB | "
