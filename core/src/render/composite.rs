@@ -229,21 +229,22 @@ pub fn composite(density: &Var, dists: &Tensor, heads: &[CompositeInput<'_>]) ->
         }
         grads
     });
-    let maps = spans
-        .iter()
-        .map(|&(o, w)| {
-            if spans.len() == 1 {
-                joined.clone()
-            } else {
-                joined.slice(1, o, o + w)
-            }
-        })
-        .collect();
     Composited {
-        maps,
+        maps: split_maps(&joined, &spans),
         weights,
         acc: Tensor::from_vec(acc, &[r]),
     }
+}
+
+/// Each head's `[R, C]` map out of the joined composite, by its (offset, width).
+fn split_maps(joined: &Var, spans: &[(usize, usize)]) -> Vec<Var> {
+    if spans.len() == 1 {
+        return vec![joined.clone()];
+    }
+    spans
+        .iter()
+        .map(|&(o, w)| joined.slice(1, o, o + w))
+        .collect()
 }
 
 /// The GPU path: the kernels of `backend::wgpu::Rays` for the per-ray loops (weights and
@@ -331,18 +332,12 @@ mod gpu {
             }
             grads
         });
-        let maps = spans
-            .iter()
-            .map(|&(o, w)| {
-                if spans.len() == 1 {
-                    joined.clone()
-                } else {
-                    joined.slice(1, o, o + w)
-                }
-            })
-            .collect();
         let acc = weights.sum_axis(1, false);
-        Composited { maps, weights, acc }
+        Composited {
+            maps: super::split_maps(&joined, &spans),
+            weights,
+            acc,
+        }
     }
 }
 

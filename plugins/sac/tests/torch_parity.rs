@@ -16,6 +16,12 @@ fn fixture() -> Checkpoint {
     Checkpoint::load(&path).expect("run tests/fixtures/make_sac_fixture.py")
 }
 
+/// The wgpu device (lavapipe on a machine without a GPU: these tests never skip).
+#[cfg(feature = "wgpu")]
+fn gpu() -> Device {
+    Device::by_name("wgpu").unwrap_or_else(|e| panic!("{e}"))
+}
+
 #[test]
 fn one_update_matches_pytorch() {
     one_update_on(&Device::Cpu);
@@ -26,8 +32,7 @@ fn one_update_matches_pytorch() {
 #[cfg(feature = "wgpu")]
 #[test]
 fn one_update_on_wgpu_matches_pytorch() {
-    let device = snerl_core::backend::wgpu::WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"));
-    one_update_on(&Device::Wgpu(device));
+    one_update_on(&gpu());
 }
 
 fn one_update_on(device: &Device) {
@@ -113,8 +118,7 @@ fn one_pixel_update_matches_pytorch_in_both_encoder_modes() {
 #[cfg(feature = "wgpu")]
 #[test]
 fn one_pixel_update_on_wgpu_matches_pytorch_in_both_encoder_modes() {
-    let device = snerl_core::backend::wgpu::WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"));
-    pixel_update_on(&Device::Wgpu(device));
+    pixel_update_on(&gpu());
 }
 
 fn pixel_update_on(device: &Device) {
@@ -195,8 +199,7 @@ fn one_curl_update_matches_pytorch() {
 #[cfg(feature = "wgpu")]
 #[test]
 fn one_curl_update_on_wgpu_matches_pytorch() {
-    let device = snerl_core::backend::wgpu::WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"));
-    curl_update_on(&Device::Wgpu(device));
+    curl_update_on(&gpu());
 }
 
 fn curl_update_on(device: &Device) {
