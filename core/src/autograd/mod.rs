@@ -17,4 +17,4 @@ mod param;
 
 pub use custom::CustomBackward;
 pub use graph::{Gradients, Graph, OpTime, Var};
-pub use param::Param;
+pub use param::{move_params, params_device, Param};

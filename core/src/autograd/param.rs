@@ -3,6 +3,7 @@
 use std::cell::{Cell, RefCell};
 use std::rc::Rc;
 
+use crate::device::Device;
 use crate::tensor::Tensor;
 
 struct Inner {
@@ -101,6 +102,20 @@ impl Param {
     pub fn same_as(&self, other: &Param) -> bool {
         Rc::ptr_eq(&self.0, &other.0)
     }
+}
+
+/// Moves every parameter of `params` to `device` (an optimiser's moments follow at its next
+/// step).
+pub fn move_params(params: &[Param], device: &Device) {
+    for p in params {
+        p.set_value(p.value().to_device(device));
+    }
+}
+
+/// The device `params` live on: the first one's ([`move_params`] moves them together); the
+/// CPU when there are none.
+pub fn params_device(params: &[Param]) -> Device {
+    params.first().map_or(Device::Cpu, |p| p.value().device())
 }
 
 impl std::fmt::Debug for Param {

@@ -303,17 +303,12 @@ impl SnerlModel {
 
     /// Moves every parameter to `device` (the heads' own copies follow at the next render).
     pub fn to_device(&self, device: &Device) {
-        for p in self.params() {
-            p.set_value(p.value().to_device(device));
-        }
+        crate::autograd::move_params(&self.params(), device);
     }
 
-    /// The device the parameters live on (the first one's; [`SnerlModel::to_device`] moves
-    /// them together).
+    /// The device the parameters live on ([`SnerlModel::to_device`] moves them together).
     pub fn device(&self) -> Device {
-        self.params()
-            .first()
-            .map_or(Device::Cpu, |p| p.value().device())
+        crate::autograd::params_device(&self.params())
     }
 
     /// Every trainable parameter, in a fixed order.

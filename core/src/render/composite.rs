@@ -258,8 +258,7 @@ mod gpu {
     use crate::tensor::Tensor;
 
     fn buffer(t: &Tensor) -> &GpuBuffer {
-        t.gpu_buffer()
-            .unwrap_or_else(|| panic!("composite: operands on different devices ({})", t.device()))
+        t.expect_gpu("composite")
     }
 
     pub(super) fn composite(

@@ -352,7 +352,7 @@ impl Tensor {
         );
         #[cfg(feature = "wgpu")]
         if self.gpu_buffer().is_some() {
-            return gpu::conv2d_weight_grad(self, grad, weight_shape, &d);
+            return gpu::weight_grad(self, grad, &d, weight_shape);
         }
         let (x, gy) = (self.data(), grad.data());
         // Per image, summed in image order (deterministic whatever the scheduling).
@@ -409,8 +409,7 @@ mod gpu {
     }
 
     fn buffer(t: &Tensor) -> &GpuBuffer {
-        t.gpu_buffer()
-            .unwrap_or_else(|| panic!("conv2d: operands on different devices ({})", t.device()))
+        t.expect_gpu("conv2d")
     }
 
     /// `w [rows, k] x cols[n] [k, p]` for each of `count` images (`tw` transposes `w`).
@@ -462,7 +461,7 @@ mod gpu {
     }
 
     /// `sum_n gy[n] cols[n]^T` over the images of the chunks: [cout, cin, kh, kw].
-    fn weight_grad(x: &Tensor, gy: &Tensor, d: &Dims, weight_shape: &[usize]) -> Tensor {
+    pub(super) fn weight_grad(x: &Tensor, gy: &Tensor, d: &Dims, weight_shape: &[usize]) -> Tensor {
         let (xb, u) = (buffer(x), d.unfold());
         let mut total: Option<Tensor> = None;
         for (first, count) in d.chunks(xb) {
@@ -531,15 +530,6 @@ mod gpu {
             Some(b) => y.add(&b.reshape(&[1, d.cin, 1, 1])),
             None => y,
         }
-    }
-
-    pub(super) fn conv2d_weight_grad(
-        x: &Tensor,
-        gy: &Tensor,
-        weight_shape: &[usize],
-        d: &Dims,
-    ) -> Tensor {
-        weight_grad(x, gy, d, weight_shape)
     }
 }
 

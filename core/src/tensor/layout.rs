@@ -33,15 +33,7 @@ impl Tensor {
         let src_strides: Vec<usize> = perm.iter().map(|&p| in_strides[p]).collect();
         #[cfg(feature = "wgpu")]
         if let Some(b) = self.gpu_buffer() {
-            let copy = StridedCopy {
-                src: b,
-                shape: &out_shape,
-                src_offset: 0,
-                src_strides: &src_strides,
-                dst_offset: 0,
-                dst_strides: &strides(&out_shape),
-            };
-            return Tensor::from_gpu(b.device().assemble(self.numel(), &[copy]), &out_shape);
+            return gpu_strided(b, &out_shape, 0, &src_strides);
         }
         let x = self.data();
         let n = self.numel();
@@ -106,7 +98,7 @@ impl Tensor {
                 .zip(&in_strides)
                 .map(|(t, st)| {
                     let copy = StridedCopy {
-                        src: t.gpu_buffer().expect("checked by assert_same_device"),
+                        src: t.expect_gpu("concat"),
                         shape: t.shape(),
                         src_offset: 0,
                         src_strides: st,
@@ -144,15 +136,7 @@ impl Tensor {
             let mut s = self.shape().to_vec();
             s[ax] = end - start;
             let in_strides = strides(self.shape());
-            let copy = StridedCopy {
-                src: b,
-                shape: &s,
-                src_offset: start * in_strides[ax],
-                src_strides: &in_strides,
-                dst_offset: 0,
-                dst_strides: &strides(&s),
-            };
-            return Tensor::from_gpu(b.device().assemble(numel(&s), &[copy]), &s);
+            return gpu_strided(b, &s, start * in_strides[ax], &in_strides);
         }
         let x = self.data();
         let mut out = Vec::with_capacity(outer * (end - start) * inner);
@@ -204,13 +188,7 @@ impl Tensor {
         }
         #[cfg(feature = "wgpu")]
         if let Some(b) = self.gpu_buffer() {
-            let map: Vec<usize> = (0..outer)
-                .flat_map(|o| {
-                    indices
-                        .iter()
-                        .flat_map(move |&l| (0..inner).map(move |i| (o * len + l) * inner + i))
-                })
-                .collect();
+            let map = selected_positions(indices, (outer, len, inner));
             return Tensor::from_gpu(b.gather_map(&map), &s);
         }
         let x = self.data();
@@ -229,15 +207,7 @@ impl Tensor {
         let (outer, len, inner) = split_at_axis(full_shape, axis);
         #[cfg(feature = "wgpu")]
         if let Some(b) = self.gpu_buffer() {
-            let n = indices.len();
-            let targets: Vec<usize> = (0..outer)
-                .flat_map(|o| {
-                    indices
-                        .iter()
-                        .flat_map(move |&l| (0..inner).map(move |i| (o * len + l) * inner + i))
-                })
-                .collect();
-            debug_assert_eq!(targets.len(), outer * n * inner);
+            let targets = selected_positions(indices, (outer, len, inner));
             let (offsets, sources) = segments(&targets, numel(full_shape));
             return Tensor::from_gpu(b.segment_sum(&offsets, &sources), full_shape);
         }
@@ -266,11 +236,7 @@ impl Tensor {
         }
         #[cfg(feature = "wgpu")]
         if let Some(b) = self.gpu_buffer() {
-            let map: Vec<usize> = index
-                .iter()
-                .enumerate()
-                .map(|(p, &src)| (p / (k * inner) * len + src) * inner + p % inner)
-                .collect();
+            let map = indexed_positions(index, k, (len, inner));
             return Tensor::from_gpu(b.gather_map(&map), index_shape);
         }
         let x = self.data();
@@ -294,11 +260,7 @@ impl Tensor {
         let k = self.shape()[axis];
         #[cfg(feature = "wgpu")]
         if let Some(b) = self.gpu_buffer() {
-            let targets: Vec<usize> = index
-                .iter()
-                .enumerate()
-                .map(|(p, &l)| (p / (k * inner) * len + l) * inner + p % inner)
-                .collect();
+            let targets = indexed_positions(index, k, (len, inner));
             let (offsets, sources) = segments(&targets, numel(full_shape));
             return Tensor::from_gpu(b.segment_sum(&offsets, &sources), full_shape);
         }
@@ -319,18 +281,56 @@ impl Tensor {
     pub fn broadcast_to(&self, shape: &[usize]) -> Tensor {
         #[cfg(feature = "wgpu")]
         if let Some(b) = self.gpu_buffer() {
-            let copy = StridedCopy {
-                src: b,
-                shape,
-                src_offset: 0,
-                src_strides: &shape::broadcast_strides(self.shape(), shape),
-                dst_offset: 0,
-                dst_strides: &strides(shape),
-            };
-            return Tensor::from_gpu(b.device().assemble(numel(shape), &[copy]), shape);
+            return gpu_strided(b, shape, 0, &shape::broadcast_strides(self.shape(), shape));
         }
         Tensor::zeros(shape).add(self)
     }
+}
+
+/// A new contiguous GPU tensor of `shape`, element `idx` read from `src` at
+/// `offset + idx . strides` (permute, slice, broadcast).
+#[cfg(feature = "wgpu")]
+fn gpu_strided(
+    src: &crate::backend::wgpu::GpuBuffer,
+    shape: &[usize],
+    offset: usize,
+    src_strides: &[usize],
+) -> Tensor {
+    let copy = StridedCopy {
+        src,
+        shape,
+        src_offset: offset,
+        src_strides,
+        dst_offset: 0,
+        dst_strides: &strides(shape),
+    };
+    Tensor::from_gpu(src.device().assemble(numel(shape), &[copy]), shape)
+}
+
+/// The flat positions, in a tensor seen as `[outer, len, inner]`, of the slices `indices`
+/// picks along its middle axis, in output order: `index_select`'s sources, `index_add`'s
+/// targets.
+#[cfg(feature = "wgpu")]
+fn selected_positions(indices: &[usize], (outer, len, inner): (usize, usize, usize)) -> Vec<usize> {
+    (0..outer)
+        .flat_map(|o| {
+            indices
+                .iter()
+                .flat_map(move |&l| (0..inner).map(move |i| (o * len + l) * inner + i))
+        })
+        .collect()
+}
+
+/// The flat positions, in a tensor seen as `[outer, len, inner]`, that `index` (shaped
+/// `[outer, k, inner]`) points at along the middle axis, in `index`'s order: `gather`'s
+/// sources, `scatter_add`'s targets.
+#[cfg(feature = "wgpu")]
+fn indexed_positions(index: &[usize], k: usize, (len, inner): (usize, usize)) -> Vec<usize> {
+    index
+        .iter()
+        .enumerate()
+        .map(|(p, &l)| (p / (k * inner) * len + l) * inner + p % inner)
+        .collect()
 }
 
 /// The sources of each of `n` outputs when source `p` adds into output `targets[p]`, as

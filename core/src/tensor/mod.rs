@@ -245,6 +245,14 @@ impl Tensor {
         }
     }
 
+    /// The wgpu buffer of a tensor that `op` needs on the GPU (its other operands are
+    /// there); panics naming the op and the device otherwise.
+    #[cfg(feature = "wgpu")]
+    pub(crate) fn expect_gpu(&self, op: &str) -> &crate::backend::wgpu::GpuBuffer {
+        self.gpu_buffer()
+            .unwrap_or_else(|| panic!("{op}: operands on different devices ({})", self.device()))
+    }
+
     /// A tensor on the GPU holding `buffer`.
     #[cfg(feature = "wgpu")]
     pub(crate) fn from_gpu(buffer: crate::backend::wgpu::GpuBuffer, shape: &[usize]) -> Tensor {

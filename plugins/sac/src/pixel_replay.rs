@@ -22,6 +22,7 @@
 use std::collections::HashMap;
 use std::rc::Rc;
 
+use snerl_core::autograd::params_device;
 use snerl_core::checkpoint::{ByteTensor, Checkpoint};
 use snerl_core::components::Encoder;
 pub use snerl_core::data::pixels::push_chw;
@@ -295,11 +296,7 @@ impl PixelReplay {
             push_chw(self.slot_images(slot), height * width, &mut images);
         }
         // The encoder runs where its weights are; the cache is in host memory.
-        let device = conv
-            .encoder
-            .params()
-            .first()
-            .map_or(Device::Cpu, |p| p.value().device());
+        let device = params_device(&conv.encoder.params());
         let images = Tensor::from_vec(images, &[slots.len() * views, 3, height, width]);
         let features = encoders::view_mean(
             &encoders::conv_features(conv.encoder.as_ref(), &images.to_device(&device))?,

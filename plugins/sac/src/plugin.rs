@@ -31,7 +31,7 @@ pub fn make_sac(config: &ComponentConfig) -> Result<Box<dyn Agent>> {
     let encoder = config.as_object_mut().and_then(|o| o.remove("encoder"));
     let device = crate::device::take(&mut config, "sac config")?;
     let sac = SacConfig::from_json(&config.to_string(), "sac config")?;
-    let mut agent = match encoder {
+    let agent = match encoder {
         None | Some(serde_json::Value::Null) => SacAgent::new(sac)?,
         Some(spec) => {
             let encoder = EncoderSource::from_config(&spec, "sac config")?.build()?;

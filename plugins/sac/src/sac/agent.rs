@@ -3,6 +3,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
+use snerl_core::autograd::{move_params, params_device};
 use snerl_core::checkpoint::{self, ByteTensor, Checkpoint};
 use snerl_core::components::Encoder;
 use snerl_core::components::{Agent, Frames, Observation, Transition};
@@ -120,24 +121,19 @@ pub struct SacAgent {
     updates: u64,
     /// Transitions observed.
     observed: u64,
-    /// Where the networks compute ([`SacAgent::to_device`]); the replay stays on the host.
-    device: Device,
 }
 
 impl SacAgent {
     /// Moves every network, target and temperature to `device` (the optimisers' moments
     /// follow at their next step): acting and updates then compute there, uploading their
     /// inputs and returning actions to the host.
-    pub fn to_device(&mut self, device: &Device) {
-        for p in self.all_params() {
-            p.set_value(p.value().to_device(device));
-        }
-        self.device = device.clone();
+    pub fn to_device(&self, device: &Device) {
+        move_params(&self.all_params(), device);
     }
 
-    /// The device the agent computes on.
-    pub fn device(&self) -> &Device {
-        &self.device
+    /// The device the agent computes on (its parameters'; the replay stays on the host).
+    pub fn device(&self) -> Device {
+        params_device(&self.all_params())
     }
 
     /// A fresh agent on vector observations (encoder mode `none`): orthogonally initialised
@@ -281,7 +277,6 @@ impl SacAgent {
             acts: 0,
             updates: 0,
             observed: 0,
-            device: Device::Cpu,
         })
     }
 
@@ -770,11 +765,12 @@ impl SacAgent {
         check_frames(frames, "sac act")?;
         let mut images = Vec::with_capacity(b * k * v * 3 * h * w);
         pixel_replay::push_chw(frames.images, h * w, &mut images);
-        let mut images = Tensor::from_vec(images, &[b * k * v, 3, h, w]).to_device(&self.device);
+        let device = self.device();
+        let mut images = Tensor::from_vec(images, &[b * k * v, 3, h, w]).to_device(&device);
         if self.config.frame_size.is_some() {
             images = crop::centre_crop(&images, e.actor.image_size());
         }
-        let poses = Tensor::from_slice(frames.poses, &[b * k * v, 16]).to_device(&self.device);
+        let poses = Tensor::from_slice(frames.poses, &[b * k * v, 16]).to_device(&device);
         let z = encoders::latents_no_grad(e.actor.as_ref(), &images, &poses, v, Reader::Actor)?;
         Ok(z.reshape(&[b, k * self.config.frame_dim]))
     }
@@ -945,7 +941,8 @@ impl Agent for SacAgent {
             Observation::Frames(f) => self.actor_features(f)?,
         };
         let b = obs.shape()[0];
-        let (obs, host) = (obs.to_device(&self.device), Device::Cpu);
+        let (device, host) = (self.device(), Device::Cpu);
+        let obs = obs.to_device(&device);
         if deterministic {
             let g = Graph::no_grad();
             return Ok(self
@@ -959,7 +956,7 @@ impl Agent for SacAgent {
         if self.observed < self.config.initial_random_steps as u64 {
             return Ok(rng.uniform_tensor(&[b, a], -1.0, 1.0));
         }
-        let noise = rng.normal_tensor(&[b, a], 0.0, 1.0).to_device(&self.device);
+        let noise = rng.normal_tensor(&[b, a], 0.0, 1.0).to_device(&device);
         let g = Graph::no_grad();
         Ok(self
             .policy(&g, &g.constant(obs), Some(&noise))
@@ -1090,7 +1087,7 @@ impl Agent for SacAgent {
             }
         };
         // Sampled on the host, trained on where the networks are.
-        let d = self.device.clone();
+        let d = self.device();
         let noise_next = rng.normal_tensor(&[b, a], 0.0, 1.0).to_device(&d);
         let noise = rng.normal_tensor(&[b, a], 0.0, 1.0).to_device(&d);
         match batch {
@@ -1108,9 +1105,9 @@ impl Agent for SacAgent {
     fn load(&mut self, path: &Path) -> Result<()> {
         let ck = Checkpoint::load(path)?;
         let counters = FORMAT.read(&ck, path, &self.config)?;
-        self.load_weights(&ck)?;
         // The checkpoint's weights come to the host; the agent computes where it did.
-        let device = self.device.clone();
+        let device = self.device();
+        self.load_weights(&ck)?;
         self.to_device(&device);
         self.actor_opt
             .load_state("optim.actor.", |n| ck.get(n), path)?;
