@@ -17,4 +17,4 @@ cargo test --release --workspace --features snerl-core/wgpu,snerl-sac/wgpu
 
 printf '\n== Python tests\n'
 export MUJOCO_GL=egl HF_HUB_OFFLINE=1 SNERL_FAIL_ON_SKIP=1
-.venv/bin/python -m pytest -q tests/python
+.venv/bin/python -m pytest -q --durations=15 tests/python
