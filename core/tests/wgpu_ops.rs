@@ -9,10 +9,16 @@ use snerl_core::backend::wgpu::WgpuDevice;
 use snerl_core::tensor::{BinaryOp, Transpose, UnaryOp};
 use snerl_core::{Device, Tensor};
 
+/// `device` with its outputs poisoned: a kernel that leaves an element unwritten gives NaN.
+fn poisoned(device: WgpuDevice) -> WgpuDevice {
+    device.set_poison_outputs(true);
+    device
+}
+
 /// One device for the whole test binary (opening one costs ~100 ms on lavapipe).
 fn dev() -> &'static WgpuDevice {
     static DEV: OnceLock<WgpuDevice> = OnceLock::new();
-    DEV.get_or_init(|| WgpuDevice::new().unwrap_or_else(|e| panic!("{e}")))
+    DEV.get_or_init(|| poisoned(WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"))))
 }
 
 fn gpu() -> Device {
@@ -88,6 +94,39 @@ fn upload_and_read_round_trip() {
 }
 
 #[test]
+fn freed_buffers_are_reused_and_reused_buffers_hold_the_right_values() {
+    // Its own device: the shared one's counters move with the tests running beside this one.
+    let dev = WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"));
+    let gpu = Device::Wgpu(dev.clone());
+    let a = tensor(&[7, 33], 0.1).to_device(&gpu);
+    let b = tensor(&[7, 33], 0.9).to_device(&gpu);
+    let first = a.add(&b).to_vec();
+    let created = dev.pool_stats().created;
+    drop(a);
+    drop(b);
+    // The two operands and their (dropped) sum.
+    assert_eq!(dev.pool_stats().held, 3, "{:?}", dev.pool_stats());
+    // Same sizes again: both operands come from the pool, and the stale data is overwritten.
+    let a = tensor(&[7, 33], 0.1).to_device(&gpu);
+    let b = tensor(&[7, 33], 0.9).to_device(&gpu);
+    assert_eq!(a.add(&b).to_vec(), first);
+    let stats = dev.pool_stats();
+    assert_eq!(stats.created, created, "{stats:?}");
+    assert_eq!(stats.reused, 3, "{stats:?}");
+    // A reused buffer for a partly written output starts at zero, not at its last contents.
+    let ones = Tensor::from_vec(vec![1.0; 40], &[40]).to_device(&gpu);
+    drop(ones);
+    let part = Tensor::from_vec(vec![2.0; 8], &[8]).to_device(&gpu);
+    let padded = part.pad_slice(&[40], 0, 4);
+    let mut want = vec![0.0; 40];
+    want[4..12].fill(2.0);
+    assert_eq!(padded.to_vec(), want);
+    assert!(dev.pool_stats().reused > stats.reused);
+    dev.empty_pool();
+    assert_eq!(dev.pool_stats().held_bytes, 0);
+}
+
+#[test]
 fn matmul_plain_odd_sizes() {
     check_matmul(&[5, 7], Transpose::No, &[7, 3], Transpose::No);
     check_matmul(&[1, 1], Transpose::No, &[1, 1], Transpose::No);
@@ -127,6 +166,7 @@ fn small_dev() -> &'static WgpuDevice {
             l.max_compute_workgroups_per_dimension = 4;
             l.max_storage_buffer_binding_size = 1 << 16;
         })
+        .map(poisoned)
         .unwrap_or_else(|e| panic!("{e}"))
     })
 }
@@ -645,6 +685,7 @@ fn small_binding_dev() -> &'static WgpuDevice {
     static DEV: OnceLock<WgpuDevice> = OnceLock::new();
     DEV.get_or_init(|| {
         WgpuDevice::new_with_limits(|l| l.max_storage_buffer_binding_size = 1024 * 4)
+            .map(poisoned)
             .unwrap_or_else(|e| panic!("{e}"))
     })
 }

@@ -558,10 +558,17 @@ fn pretraining_steps_on_wgpu_equal_the_cpu() {
     };
     let mut cpu = trainer(cfg.clone(), config.clone(), Dataset::open(&dir).unwrap()).unwrap();
     let mut gpu = trainer(cfg, config, Dataset::open(&dir).unwrap()).unwrap();
-    let device = crate::Device::Wgpu(WgpuDevice::new().unwrap_or_else(|e| panic!("{e}")));
+    let wgpu = WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"));
+    // Every element of every kernel's output is written (unwritten ones would be NaN).
+    wgpu.set_poison_outputs(true);
+    let device = crate::Device::Wgpu(wgpu.clone());
     gpu.to_device(&device);
     assert_eq!(gpu.model.device(), device);
+    let mut created_before_last_step = 0;
     for step in 0..4 {
+        if step == 3 {
+            created_before_last_step = wgpu.pool_stats().created;
+        }
         let (a, b) = (cpu.step().unwrap(), gpu.step().unwrap());
         assert_eq!(
             a.losses.keys().collect::<Vec<_>>(),
@@ -575,6 +582,10 @@ fn pretraining_steps_on_wgpu_equal_the_cpu() {
             );
         }
     }
+    // Step 3 repeats step 2's shapes (both after the crop): every buffer it needs is reused.
+    let stats = wgpu.pool_stats();
+    assert_eq!(stats.created, created_before_last_step, "{stats:?}");
+    assert!(stats.reused > 100, "{stats:?}");
     for (p, q) in cpu.model.params().iter().zip(gpu.model.params()) {
         let (want, got) = (p.value(), q.value().to_device(&crate::Device::Cpu));
         let scale = want.data().iter().fold(1e-3f32, |m, v| m.max(v.abs()));

@@ -3,15 +3,13 @@
 use std::fmt;
 use std::sync::Arc;
 
-use ::wgpu::util::DeviceExt;
-
-use super::device::WgpuDevice;
+use super::device::{Reuse, WgpuDevice};
 use super::kernels::Kernel;
 use crate::ops::{BinaryOp, Transpose, UnaryOp};
 use crate::shape::{broadcast_strides, numel};
 
-/// An immutable buffer of f32 on a [`WgpuDevice`], row-major. Cheap to clone (shared); the
-/// memory is freed when the last clone is dropped.
+/// An immutable buffer of f32 on a [`WgpuDevice`], row-major. Cheap to clone (shared); when
+/// the last clone is dropped the memory goes back to the device's pool for reuse.
 #[derive(Clone)]
 pub struct GpuBuffer {
     inner: Arc<Inner>,
@@ -19,8 +17,17 @@ pub struct GpuBuffer {
 
 struct Inner {
     device: WgpuDevice,
-    buffer: ::wgpu::Buffer,
+    /// Always `Some` but during drop, which hands it to the pool.
+    buffer: Option<::wgpu::Buffer>,
     len: usize,
+}
+
+impl Drop for Inner {
+    fn drop(&mut self) {
+        if let Some(buffer) = self.buffer.take() {
+            self.device.pool().give(buffer);
+        }
+    }
 }
 
 impl fmt::Debug for GpuBuffer {
@@ -72,7 +79,7 @@ impl GpuBuffer {
         GpuBuffer {
             inner: Arc::new(Inner {
                 device,
-                buffer,
+                buffer: Some(buffer),
                 len,
             }),
         }
@@ -93,14 +100,18 @@ impl GpuBuffer {
         self.inner.len == 0
     }
 
-    /// The underlying wgpu buffer (at least 4 bytes, even when empty).
+    /// The underlying wgpu buffer: at least 4 bytes, even when empty, and possibly larger than
+    /// `len` f32 (pooled buffers come in size classes); the elements past `len` are undefined.
     pub fn raw(&self) -> &::wgpu::Buffer {
-        &self.inner.buffer
+        self.inner
+            .buffer
+            .as_ref()
+            .expect("a GpuBuffer's buffer is only taken when it is dropped")
     }
 
     /// Copies the data back to the host (waits for all work submitted so far).
     pub fn read(&self) -> Vec<f32> {
-        self.inner.device.read(&self.inner.buffer, self.inner.len)
+        self.inner.device.read(self.raw(), self.inner.len)
     }
 
     /// `op` applied elementwise, as [`UnaryOp::apply`] does on the CPU.
@@ -563,23 +574,32 @@ impl WgpuDevice {
     /// it exceeds the device's largest buffer.
     pub fn try_upload(&self, data: &[f32]) -> crate::Result<GpuBuffer> {
         self.check_len(data.len(), "upload")?;
-        let buffer = if data.is_empty() {
-            self.raw_buffer(1)
-        } else {
+        let (buffer, _) = self.pooled_buffer(data.len());
+        if !data.is_empty() {
+            // Queued: runs before the next submitted kernel, after every earlier one.
             self.raw()
-                .0
-                .create_buffer_init(&::wgpu::util::BufferInitDescriptor {
-                    label: Some("snerl tensor"),
-                    contents: bytemuck::cast_slice(data),
-                    usage: Self::STORAGE_USAGE,
-                })
-        };
+                .1
+                .write_buffer(&buffer, 0, bytemuck::cast_slice(data));
+        }
         Ok(GpuBuffer::new(self.clone(), buffer, data.len()))
     }
 
-    /// A new output buffer of `len` f32; panics with the limit when it does not fit.
+    /// A new output buffer of `len` f32 with undefined contents, for kernels that write every
+    /// element; panics with the limit when it does not fit.
     pub(crate) fn alloc(&self, len: usize, what: &str) -> GpuBuffer {
         self.check_len(len, what).unwrap_or_else(|e| panic!("{e}"));
-        GpuBuffer::new(self.clone(), self.raw_buffer(len), len)
+        let (buffer, _) = self.pooled_buffer(len);
+        self.poison_if_asked(&buffer);
+        GpuBuffer::new(self.clone(), buffer, len)
+    }
+
+    /// A new buffer of `len` zeros, for kernels that write only some elements.
+    pub(crate) fn alloc_zeroed(&self, len: usize, what: &str) -> GpuBuffer {
+        self.check_len(len, what).unwrap_or_else(|e| panic!("{e}"));
+        let (buffer, reuse) = self.pooled_buffer(len);
+        if reuse == Reuse::Reused {
+            self.clear(&buffer);
+        }
+        GpuBuffer::new(self.clone(), buffer, len)
     }
 }

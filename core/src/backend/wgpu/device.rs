@@ -2,12 +2,13 @@
 
 use std::collections::HashMap;
 use std::fmt;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use ::wgpu::util::DeviceExt;
 
 use super::kernels::Kernel;
+use super::pool::{size_class, BufferPool};
 use crate::error::{Error, Result};
 
 /// Source of device ids: devices compare equal only to clones of themselves.
@@ -15,6 +16,13 @@ static NEXT_ID: AtomicU64 = AtomicU64::new(1);
 
 /// Threads per workgroup of the elementwise kernels (must match `@workgroup_size` in their WGSL).
 pub(crate) const ELEMENTWISE_WORKGROUP: u32 = 256;
+
+/// Where a pooled buffer came from: a new one is zero, a reused one holds stale data.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Reuse {
+    Created,
+    Reused,
+}
 
 /// A wgpu adapter with its logical device and queue. Cheap to clone (shared); clones compare
 /// equal, separately created devices do not (their buffers cannot be mixed).
@@ -30,6 +38,9 @@ struct Inner {
     device: ::wgpu::Device,
     queue: ::wgpu::Queue,
     pipelines: Mutex<HashMap<Kernel, ::wgpu::ComputePipeline>>,
+    pool: BufferPool,
+    /// Whether outputs with undefined contents are filled with NaN (see `set_poison_outputs`).
+    poison_outputs: AtomicBool,
 }
 
 impl fmt::Debug for WgpuDevice {
@@ -106,6 +117,8 @@ impl WgpuDevice {
                 device,
                 queue,
                 pipelines: Mutex::new(HashMap::new()),
+                pool: BufferPool::default(),
+                poison_outputs: AtomicBool::new(false),
             }),
         })
     }
@@ -161,15 +174,60 @@ impl WgpuDevice {
         Ok(())
     }
 
-    /// An uninitialised storage buffer of `len` f32 (at least one element: wgpu bindings cannot
-    /// be empty). The caller has checked `len`.
-    pub(super) fn raw_buffer(&self, len: usize) -> ::wgpu::Buffer {
-        self.inner.device.create_buffer(&::wgpu::BufferDescriptor {
+    /// A storage buffer for `len` f32 (at least one element: wgpu bindings cannot be empty),
+    /// from the pool when one of its size class is free, else newly created (and zero). Its
+    /// contents are whatever the last user left. The caller has checked `len`.
+    pub(super) fn pooled_buffer(&self, len: usize) -> (::wgpu::Buffer, Reuse) {
+        let bytes = (len.max(1) * 4) as u64;
+        // Near the limit a class could exceed the largest binding: such buffers are exact.
+        let class = Some(size_class(bytes))
+            .filter(|&c| c <= self.max_buffer_elements() as u64 * 4)
+            .unwrap_or(bytes);
+        if let Some(buffer) = self.inner.pool.take(class) {
+            return (buffer, Reuse::Reused);
+        }
+        self.inner.pool.created();
+        let buffer = self.inner.device.create_buffer(&::wgpu::BufferDescriptor {
             label: Some("snerl tensor"),
-            size: (len.max(1) * 4) as u64,
+            size: class,
             usage: Self::STORAGE_USAGE,
             mapped_at_creation: false,
-        })
+        });
+        (buffer, Reuse::Created)
+    }
+
+    /// The pool of freed buffers.
+    pub(super) fn pool(&self) -> &BufferPool {
+        &self.inner.pool
+    }
+
+    /// Makes every output buffer whose contents are undefined until its kernel writes it start
+    /// as NaN instead of stale or zero data, so that a kernel which leaves an element unwritten
+    /// fails the tests instead of passing by luck. For tests: it uploads a buffer per output.
+    pub fn set_poison_outputs(&self, on: bool) {
+        self.inner.poison_outputs.store(on, Ordering::Relaxed);
+    }
+
+    /// Fills `buffer` with NaN when [`WgpuDevice::set_poison_outputs`] is on.
+    pub(super) fn poison_if_asked(&self, buffer: &::wgpu::Buffer) {
+        if self.inner.poison_outputs.load(Ordering::Relaxed) {
+            let nan = vec![f32::NAN; (buffer.size() / 4) as usize];
+            self.inner
+                .queue
+                .write_buffer(buffer, 0, bytemuck::cast_slice(&nan));
+        }
+    }
+
+    /// Zeroes `buffer` (queued: later work sees zeros).
+    pub(super) fn clear(&self, buffer: &::wgpu::Buffer) {
+        let mut encoder =
+            self.inner
+                .device
+                .create_command_encoder(&::wgpu::CommandEncoderDescriptor {
+                    label: Some("snerl clear"),
+                });
+        encoder.clear_buffer(buffer, 0, None);
+        self.inner.queue.submit([encoder.finish()]);
     }
 
     /// A small uniform buffer holding `params` (a kernel's sizes and constants).

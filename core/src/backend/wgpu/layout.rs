@@ -23,9 +23,19 @@ pub struct StridedCopy<'a> {
 }
 
 impl WgpuDevice {
-    /// A new buffer of `len` f32, zero but where `copies` write (in order).
+    /// A new buffer of `len` f32, zero but where `copies` write (in order). Copies write
+    /// distinct elements (a layout op places each source element once), so when they copy
+    /// `len` elements in all they cover the output and it needs no zeroing.
     pub fn assemble(&self, len: usize, copies: &[StridedCopy<'_>]) -> GpuBuffer {
-        let out = self.alloc(len, "layout op");
+        let copied: usize = copies
+            .iter()
+            .map(|c| c.shape.iter().product::<usize>())
+            .sum();
+        let out = if copied == len {
+            self.alloc(len, "layout op")
+        } else {
+            self.alloc_zeroed(len, "layout op")
+        };
         for c in copies {
             assert!(
                 c.src.device() == self,

@@ -7,6 +7,9 @@
 //!   kernels: [`StridedCopy`]s, gathers by an index map and segment sums; the [`Unfold`]
 //!   (im2col) of convolutions; volume compositing along [`Rays`].
 //!
+//! Freed buffers are pooled by size class and reused (see `pool.rs`): after its first steps a
+//! training loop allocates nothing on the device.
+//!
 //! Kernels are WGSL files next to this module, compiled once per device on first use.
 
 mod buffer;
@@ -15,9 +18,11 @@ mod conv;
 mod device;
 mod kernels;
 mod layout;
+mod pool;
 
 pub use buffer::{GpuBuffer, LineOp};
 pub use composite::Rays;
 pub use conv::Unfold;
 pub use device::WgpuDevice;
 pub use layout::StridedCopy;
+pub use pool::PoolStats;
