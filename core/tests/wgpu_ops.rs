@@ -127,6 +127,23 @@ fn freed_buffers_are_reused_and_reused_buffers_hold_the_right_values() {
 }
 
 #[test]
+fn images_uploaded_as_bytes_equal_the_cpu_conversion() {
+    use snerl_core::data::pixels::chw_tensor;
+    // Every byte value, in odd sizes (the byte count not a multiple of the 4-byte word).
+    for (n, h, w) in [(3, 5, 7), (1, 1, 1), (2, 16, 9), (0, 4, 4)] {
+        let bytes: Vec<u8> = (0..n * h * w * 3).map(|i| (i * 37 % 256) as u8).collect();
+        let want = chw_tensor(&bytes, [n, h, w], &Device::Cpu);
+        let got = chw_tensor(&bytes, [n, h, w], &gpu());
+        assert_eq!(got.shape(), &[n, 3, h, w]);
+        assert_eq!(
+            got.to_vec(),
+            want.data(),
+            "{n} x {h} x {w}: bitwise the CPU's"
+        );
+    }
+}
+
+#[test]
 fn matmul_plain_odd_sizes() {
     check_matmul(&[5, 7], Transpose::No, &[7, 3], Transpose::No);
     check_matmul(&[1, 1], Transpose::No, &[1, 1], Transpose::No);

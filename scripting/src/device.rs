@@ -28,6 +28,14 @@ fn device_info(device: &str) -> PyResult<std::collections::BTreeMap<String, Stri
     .into())
 }
 
+/// Bytes the plugin ops of this process have copied between the host and a GPU so far
+/// (their C ABI passes host memory); 0 on CPU runs.
+#[pyfunction]
+fn plugin_copy_bytes() -> u64 {
+    snerl_core::plugin::device_copy_bytes()
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    m.add_function(wrap_pyfunction!(device_info, m)?)
+    m.add_function(wrap_pyfunction!(device_info, m)?)?;
+    m.add_function(wrap_pyfunction!(plugin_copy_bytes, m)?)
 }

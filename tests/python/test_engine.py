@@ -63,5 +63,10 @@ def test_pretrain_bench_runs_on_wgpu_and_says_what_it_measures(capsys):
     assert bench.run(args) == 0
     out = capsys.readouterr().out
     assert "ours on wgpu (" in out and "ms/step" in out and "GEMM rate on wgpu" in out
+    # The semantic head is a plugin: its operands, results and gradients cross each step.
+    import re
+
+    copied = re.search(r"plugin ops copied ([0-9.]+) MB a step between the host and wgpu", out)
+    assert copied and float(copied.group(1)) > 0, out
     if _snerl.device_info("wgpu")["software"] == "true":
         assert "measure correctness, not speed" in out

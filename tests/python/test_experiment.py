@@ -72,11 +72,14 @@ def test_a_rerun_redoes_only_what_is_missing(smoke, tmp_path, capsys):
     shutil.copytree(smoke, out)
     kept = (out / "rl" / "window-open" / "snerl-s0" / "run.json").stat().st_mtime_ns
     shutil.rmtree(out / "rl" / "window-open" / "state-s0")
-    summary = experiment.run(SMOKE, out, sequential=True)
+    # The redone job runs on the GPU backend (lavapipe here): the device is the machine's.
+    summary = experiment.run(SMOKE, out, sequential=True, device="wgpu")
     assert summary["failed"] == [] and summary["jobs"] == 1  # state's run: no dataset, no pretraining
     assert (out / "rl" / "window-open" / "snerl-s0" / "run.json").stat().st_mtime_ns == kept
     assert "== sac state on window-open" in capsys.readouterr().out
     assert {r["method"] for r in _csv(out / "results.csv")} >= {"state", "snerl"}
+    run = json.loads((out / "rl" / "window-open" / "state-s0" / "run.json").read_text())
+    assert run["config"]["device"] == "wgpu"
     # Another experiment in the same directory is refused; a grown one (more seeds) is not.
     other = tmp_path / "other.toml"
     text = SMOKE.read_text().replace('weights = "../../core', f'weights = "{ROOT}/core')
@@ -90,6 +93,23 @@ def test_a_rerun_redoes_only_what_is_missing(smoke, tmp_path, capsys):
 
     spec = config_mod.load(SMOKE).to_json()
     check_growth(out / "experiment.json", spec, {**spec, "seeds": [0, 1]})  # growing is allowed
+
+
+def test_pretraining_jobs_run_on_the_experiments_device(smoke, tmp_path, monkeypatch):
+    """The device reaches every pretraining (the RL runs': the rerun test above)."""
+    from snerl import pretrain
+    from snerl.experiment import jobs
+
+    seen = {}
+
+    def fake_run(dataset, out, **kw):
+        seen.update(kw)
+        (Path(out) / "summary.json").write_text(json.dumps({"steps": kw["steps"]}))
+
+    monkeypatch.setattr(pretrain, "run", fake_run)
+    spec = config_mod.load(SMOKE).to_json()
+    jobs.pretrain(spec, tmp_path, "window-open", "snerl", str(smoke / "data" / "window-open"), "wgpu")
+    assert seen["device"] == "wgpu"
 
 
 def test_without_ray_the_grid_runs_sequentially_and_says_so(tmp_path, monkeypatch, capsys):

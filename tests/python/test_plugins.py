@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _lib(name: str) -> Path:
-    for d in ("release", "debug"):
+    for d in ("plugins/release", "release", "debug"):
         p = ROOT / "target" / d / f"lib{name}.so"
         if p.is_file():
             return p

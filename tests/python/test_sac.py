@@ -324,5 +324,5 @@ def test_sac_on_wgpu_follows_the_cpu_run_and_resumes_on_the_cpu(pretrained, tmp_
     # Runs end at an episode's end: the wgpu run continues on the CPU for another episode.
     summary = rl.train(cfg("cpu", 200), tmp_path / "wgpu", resume=True, quiet=True)
     assert summary["step"] == 200
-    with pytest.raises(ValueError, match="DrQ-v2 computes on the cpu only"):
-        rl.check_agent(rl.RunConfig(encoder="pixels", agent="drqv2", device="wgpu"))
+    with pytest.raises(ValueError, match="device: expected cpu or wgpu, got 'cuda'"):
+        rl.check_agent(rl.RunConfig(device="cuda"))

@@ -1,6 +1,8 @@
 //! Image layout conversion: environments and datasets hold u8 images [H, W, 3]; the encoder
 //! reads floats [3, H, W] in [0, 1].
 
+use crate::{Device, Tensor};
+
 /// Appends images u8 [n, H, W, 3] (`pixels = H * W` each) as floats [n, 3, H, W] in [0, 1].
 pub fn push_chw(images: &[u8], pixels: usize, out: &mut Vec<f32>) {
     assert_eq!(
@@ -14,6 +16,26 @@ pub fn push_chw(images: &[u8], pixels: usize, out: &mut Vec<f32>) {
         for c in 0..3 {
             out.extend(image.iter().skip(c).step_by(3).map(|&b| b as f32 / 255.0));
         }
+    }
+}
+
+/// Images u8 [n, H, W, 3] as the tensor f32 [n, 3, H, W] in [0, 1] on `device`. A GPU gets
+/// the bytes (a quarter of the floats' transfer) and converts them there, to the same values.
+pub fn chw_tensor(images: &[u8], [n, h, w]: [usize; 3], device: &Device) -> Tensor {
+    assert_eq!(
+        images.len(),
+        n * h * w * 3,
+        "{n} images of {h} x {w} x 3 bytes: got {} bytes",
+        images.len()
+    );
+    match device {
+        Device::Cpu => {
+            let mut out = Vec::with_capacity(images.len());
+            push_chw(images, h * w, &mut out);
+            Tensor::from_vec(out, &[n, 3, h, w])
+        }
+        #[cfg(feature = "wgpu")]
+        Device::Wgpu(d) => Tensor::from_gpu(d.upload_images_chw(images, h * w), &[n, 3, h, w]),
     }
 }
 

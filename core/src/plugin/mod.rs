@@ -13,6 +13,6 @@ pub mod host;
 pub mod sdk;
 
 pub use host::{
-    find_libraries, load, plugin_path, LoadedPlugin, PluginAuxLoss, PluginHead, PluginLoadReport,
-    PLUGIN_PATH_ENV,
+    device_copy_bytes, find_libraries, load, plugin_path, LoadedPlugin, PluginAuxLoss, PluginHead,
+    PluginLoadReport, PLUGIN_PATH_ENV,
 };

@@ -224,6 +224,10 @@ impl Tensor {
     pub fn mul_scalar(&self, c: f32) -> Tensor {
         self.unary(UnaryOp::MulScalar(c))
     }
+    /// Each element clamped into `[lo, hi]`.
+    pub fn clamp(&self, lo: f32, hi: f32) -> Tensor {
+        self.unary(UnaryOp::Clamp(lo, hi))
+    }
 }
 
 #[cfg(test)]

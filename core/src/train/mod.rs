@@ -184,22 +184,31 @@ fn optimizer(model: &SnerlModel, config: &TrainConfig) -> Adam {
     ])
 }
 
-/// Encoder input of a scene: images `[1, V, 3, H, W]` and poses `[1, V, 4, 4]`.
+/// Encoder input of a scene on `device`: images `[1, V, 3, H, W]` in [0, 1] (a GPU gets
+/// the bytes and converts them) and poses `[1, V, 4, 4]`.
 pub fn encoder_inputs(
     ds: &dyn SceneSource,
     scene: usize,
     views: &[usize],
+    device: &crate::Device,
 ) -> Result<(Tensor, Tensor)> {
     let (h, w) = ds.image_size();
     let k = views.len();
-    let hwc = Tensor::from_vec(ds.images_f32(scene, views)?, &[k, h, w, 3]);
-    let images = hwc.permute(&[0, 3, 1, 2]).reshape(&[1, k, 3, h, w]);
+    let mut bytes = Vec::with_capacity(k * h * w * 3);
     let mut poses = Vec::with_capacity(k * 16);
     for &v in views {
-        let m = ds.view(scene, v)?.camera.cam_to_world;
-        m.iter().for_each(|row| poses.extend_from_slice(row));
+        let view = ds.view(scene, v)?;
+        bytes.extend_from_slice(&view.rgb);
+        view.camera
+            .cam_to_world
+            .iter()
+            .for_each(|row| poses.extend_from_slice(row));
     }
-    Ok((images, Tensor::from_vec(poses, &[1, k, 4, 4])))
+    let images = crate::data::pixels::chw_tensor(&bytes, [k, h, w], device);
+    Ok((
+        images.reshape(&[1, k, 3, h, w]),
+        Tensor::from_vec(poses, &[1, k, 4, 4]).to_device(device),
+    ))
 }
 
 impl Trainer {
@@ -323,14 +332,17 @@ impl Trainer {
         self.sampler
             .set_centre_crop(precrop.then_some(self.config.precrop_fraction));
         let batch = self.sampler.sample(self.scenes.as_ref(), &mut rng)?;
-        let (images, poses) =
-            encoder_inputs(self.scenes.as_ref(), batch.scene, &batch.input_views)?;
+        // The batch goes where the model is; only the logged losses come back.
+        let device = self.model.device();
+        let (images, poses) = encoder_inputs(
+            self.scenes.as_ref(),
+            batch.scene,
+            &batch.input_views,
+            &device,
+        )?;
         let mut targets = self
             .targets
             .targets(self.scenes.as_ref(), &batch, &self.target_keys)?;
-        // The batch goes where the model is; only the logged losses come back.
-        let device = self.model.device();
-        let (images, poses) = (images.to_device(&device), poses.to_device(&device));
         targets.values_mut().for_each(|t| *t = t.to_device(&device));
         let rays = RaySet {
             origins: &batch.origins,
@@ -603,9 +615,8 @@ pub fn render_view(
 ) -> Result<BTreeMap<String, Tensor>> {
     let views: Vec<usize> =
         (0..input_views.unwrap_or(ds.num_views()).min(ds.num_views())).collect();
-    let (images, poses) = encoder_inputs(ds, scene, &views)?;
     let device = model.device();
-    let (images, poses) = (images.to_device(&device), poses.to_device(&device));
+    let (images, poses) = encoder_inputs(ds, scene, &views, &device)?;
     let g = Graph::no_grad();
     let z = model
         .encoder

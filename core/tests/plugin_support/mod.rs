@@ -1,13 +1,12 @@
 //! Finds the plugin libraries the plugin tests load. They are built before the tests (a test
-//! cannot run cargo itself: `cargo test` holds the build directory's lock):
-//!   cargo build --release --workspace
-//!   CARGO_TARGET_DIR=target cargo build --release --manifest-path tests/plugins/depth-head/Cargo.toml
-//! (tests/run_all.sh does both.)
+//! cannot run cargo itself: `cargo test` holds the build directory's lock) by
+//! `bash scripting/build_plugins.sh`, into `target/plugins/release` (where the extension's
+//! build.rs builds SNeRL's plugins); tests/run_all.sh runs it.
 
 use std::path::{Path, PathBuf};
 
 /// Directories searched: `SNERL_TEST_PLUGIN_DIR`, then `$CARGO_TARGET_DIR` and the
-/// workspace's `target/`, each with `release/` and `debug/`.
+/// workspace's `target/plugins/` and `target/`, each with `release/` and `debug/`.
 fn search_dirs() -> Vec<PathBuf> {
     // The workspace root: the nearest ancestor of the testing crate with a Cargo.lock.
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -26,6 +25,7 @@ fn search_dirs() -> Vec<PathBuf> {
         let t = PathBuf::from(t);
         bases.push(if t.is_absolute() { t } else { root.join(t) });
     }
+    bases.push(root.join("target").join("plugins"));
     bases.push(root.join("target"));
     for b in bases {
         targets.push(b.join("release"));
@@ -48,8 +48,8 @@ pub fn plugin_library(name: &str) -> PathBuf {
         .max_by_key(|p| p.metadata().and_then(|m| m.modified()).ok())
         .unwrap_or_else(|| {
             panic!(
-                "plugin library {file} not found in {dirs:?}: build the plugins first (cargo build --release --workspace; \
-                 CARGO_TARGET_DIR=target cargo build --release --manifest-path tests/plugins/depth-head/Cargo.toml)"
+                "plugin library {file} not found in {dirs:?}: build the plugins first \
+                 (bash scripting/build_plugins.sh)"
             )
         })
 }

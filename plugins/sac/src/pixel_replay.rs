@@ -30,6 +30,7 @@ use snerl_core::{Device, Error, Result, Rng, Tensor};
 
 use crate::conv_cache::{CachePrecision, ConvCache};
 use crate::encoders;
+use snerl_core::data::pixels::chw_tensor;
 
 /// Frame slots allocated together.
 pub const FRAMES_PER_CHUNK: usize = 256;
@@ -163,6 +164,19 @@ pub struct NStepBatch {
     pub reward: Tensor,
     /// `gamma^n`, 0 where the window ends in a terminal state, [B, 1].
     pub discount: Tensor,
+}
+
+impl NStepBatch {
+    /// The batch on `device` (the buffer samples in host memory).
+    pub fn to_device(&self, device: &Device) -> NStepBatch {
+        NStepBatch {
+            obs_images: self.obs_images.to_device(device),
+            next_images: self.next_images.to_device(device),
+            action: self.action.to_device(device),
+            reward: self.reward.to_device(device),
+            discount: self.discount.to_device(device),
+        }
+    }
 }
 
 /// A fixed-capacity ring of pixel transitions, sampled uniformly with replacement.
@@ -583,6 +597,18 @@ impl PixelReplay {
     /// rewards and discounts accumulated as DrQ-v2's replay does (`R += d r_j; d *= gamma
     /// not_done_j`, in f32).
     pub fn gather_nstep(&self, indices: &[usize], n: usize, gamma: f32) -> NStepBatch {
+        self.gather_nstep_on(indices, n, gamma, &Device::Cpu)
+    }
+
+    /// [`PixelReplay::gather_nstep`] with the batch made on `device` (a GPU gets the frames
+    /// as bytes).
+    pub fn gather_nstep_on(
+        &self,
+        indices: &[usize],
+        n: usize,
+        gamma: f32,
+        device: &Device,
+    ) -> NStepBatch {
         let (k, k1, cap) = (self.frame_stack, self.frame_stack + 1, self.capacity);
         let obs: Vec<u64> = (indices.iter())
             .flat_map(|&i| self.frame_ids[i * k1..i * k1 + k].iter().copied())
@@ -611,26 +637,36 @@ impl PixelReplay {
             .flat_map(|&i| self.action[i * a..(i + 1) * a].iter().copied())
             .collect();
         NStepBatch {
-            obs_images: self.images_of(&obs),
-            next_images: self.images_of(&next),
-            action: Tensor::from_vec(action, &[b, a]),
-            reward: Tensor::from_vec(reward, &[b, 1]),
-            discount: Tensor::from_vec(discount, &[b, 1]),
+            obs_images: self.images_of(&obs, device),
+            next_images: self.images_of(&next, device),
+            action: Tensor::from_vec(action, &[b, a]).to_device(device),
+            reward: Tensor::from_vec(reward, &[b, 1]).to_device(device),
+            discount: Tensor::from_vec(discount, &[b, 1]).to_device(device),
         }
     }
 
-    /// The frames `ids`, every view, as [ids * V, 3, H, W] floats in [0, 1].
-    fn images_of(&self, ids: &[u64]) -> Tensor {
+    /// The frames `ids`, every view, as [ids * V, 3, H, W] floats in [0, 1] on `device`: on
+    /// the CPU converted as they are copied, to a GPU copied as bytes (a quarter of the
+    /// floats) and converted there.
+    fn images_of(&self, ids: &[u64], device: &Device) -> Tensor {
         let FrameShape {
             views,
             height: h,
             width: w,
         } = self.shape;
-        let mut images = Vec::with_capacity(ids.len() * views * 3 * h * w);
-        for &id in ids {
-            push_chw(self.frame(id).0, h * w, &mut images);
+        let n = ids.len() * views;
+        if *device == Device::Cpu {
+            let mut images = Vec::with_capacity(n * 3 * h * w);
+            for &id in ids {
+                push_chw(self.frame(id).0, h * w, &mut images);
+            }
+            return Tensor::from_vec(images, &[n, 3, h, w]);
         }
-        Tensor::from_vec(images, &[ids.len() * views, 3, h, w])
+        let mut bytes = Vec::with_capacity(n * h * w * 3);
+        for &id in ids {
+            bytes.extend_from_slice(self.frame(id).0);
+        }
+        chw_tensor(&bytes, [n, h, w], device)
     }
 
     /// The transitions at `indices` as cached convolution features (`None` without a cache).
@@ -672,29 +708,28 @@ impl PixelReplay {
 
     /// The transitions at `indices`, images converted to [3, H, W] floats in [0, 1].
     pub fn gather(&self, indices: &[usize]) -> PixelBatch {
+        self.gather_on(indices, &Device::Cpu)
+    }
+
+    /// [`PixelReplay::gather`] with the batch made on `device` (a GPU gets the frames as
+    /// bytes).
+    pub fn gather_on(&self, indices: &[usize], device: &Device) -> PixelBatch {
         let k1 = self.frame_stack + 1;
-        let FrameShape {
-            views,
-            height: h,
-            width: w,
-        } = self.shape;
-        let n = indices.len() * k1 * views;
-        let mut images = Vec::with_capacity(n * 3 * h * w);
-        let mut poses = Vec::with_capacity(n * 16);
-        for &i in indices {
-            for &id in &self.frame_ids[i * k1..(i + 1) * k1] {
-                let (im, po) = self.frame(id);
-                push_chw(im, h * w, &mut images);
-                poses.extend_from_slice(po);
-            }
+        let ids: Vec<u64> = (indices.iter())
+            .flat_map(|&i| self.frame_ids[i * k1..(i + 1) * k1].iter().copied())
+            .collect();
+        let mut poses = Vec::with_capacity(ids.len() * self.shape.pose_floats());
+        for &id in &ids {
+            poses.extend_from_slice(self.frame(id).1);
         }
         let (action, reward, not_done) = self.gather_scalars(indices);
+        let n = ids.len() * self.shape.views;
         PixelBatch {
-            images: Tensor::from_vec(images, &[n, 3, h, w]),
-            poses: Tensor::from_vec(poses, &[n, 16]),
-            action,
-            reward,
-            not_done,
+            images: self.images_of(&ids, device),
+            poses: Tensor::from_vec(poses, &[n, 16]).to_device(device),
+            action: action.to_device(device),
+            reward: reward.to_device(device),
+            not_done: not_done.to_device(device),
         }
     }
 

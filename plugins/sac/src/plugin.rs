@@ -42,10 +42,13 @@ pub fn make_sac(config: &ComponentConfig) -> Result<Box<dyn Agent>> {
     Ok(Box::new(agent))
 }
 
-/// Makes DrQ-v2 from its config (a [`DrqV2Config`] object).
+/// Makes DrQ-v2 from its config (a [`DrqV2Config`] object, plus `"device"`).
 pub fn make_drqv2(config: &ComponentConfig) -> Result<Box<dyn Agent>> {
-    let config = DrqV2Config::from_json(&config.to_string(), "drqv2 config")?;
-    Ok(Box::new(DrqV2Agent::new(config)?))
+    let mut config = config.clone();
+    let device = crate::device::take(&mut config, "drqv2 config")?;
+    let agent = DrqV2Agent::new(DrqV2Config::from_json(&config.to_string(), "drqv2 config")?)?;
+    agent.to_device(&device);
+    Ok(Box::new(agent))
 }
 
 snerl_core::export_plugin! {

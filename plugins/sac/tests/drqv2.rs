@@ -12,7 +12,7 @@ use std::path::PathBuf;
 use snerl_core::checkpoint::Checkpoint;
 use snerl_core::components::{Agent, Frames, Observation};
 use snerl_core::nn::Module;
-use snerl_core::Tensor;
+use snerl_core::{Device, Tensor};
 use snerl_sac::drqv2::{DrqV2Agent, DrqV2Config, UpdateDraws};
 use snerl_sac::NStepBatch;
 use support::{check_after, check_grads, close, get};
@@ -26,14 +26,27 @@ fn shifts(t: &Tensor) -> Vec<(usize, usize)> {
 
 #[test]
 fn one_update_matches_pytorch() {
+    one_update_on(&Device::Cpu);
+}
+
+/// The same update on the wgpu backend (lavapipe on a machine without a GPU): the batch and
+/// noise uploaded, the shifts gathered there; the same PyTorch values, the same tolerances.
+#[cfg(feature = "wgpu")]
+#[test]
+fn one_update_on_wgpu_matches_pytorch() {
+    one_update_on(&Device::by_name("wgpu").unwrap_or_else(|e| panic!("{e}")));
+}
+
+fn one_update_on(device: &Device) {
     let path =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/drqv2_update.safetensors");
     let ck = Checkpoint::load(&path).expect("run tests/fixtures/make_drqv2_fixture.py");
     let config = DrqV2Config::from_json(&ck.metadata()["drqv2_config"], "fixture").unwrap();
     let mut agent = DrqV2Agent::new(config).unwrap();
     for p in agent.all_params() {
-        p.set_value(get(&ck, &format!("init.{}", p.name())));
+        p.set_value(get(&ck, &format!("init.{}", p.name())).to_device(device));
     }
+    assert_eq!(&agent.device(), device);
     // The replay's layout: [B * k * V, 3, H, W], the same memory as [B, 3 k V, H, W].
     let frames = |name: &str| {
         let t = get(&ck, name);
@@ -67,6 +80,16 @@ fn one_update_matches_pytorch() {
         1e-6,
         1e-5,
     );
+    for p in agent.all_params() {
+        assert_eq!(
+            &p.value().device(),
+            device,
+            "{} stayed on its device",
+            p.name()
+        );
+        p.set_value(p.value().to_device(&Device::Cpu));
+        p.set_grad(p.grad().map(|g| g.to_device(&Device::Cpu)));
+    }
     // Gradients stay on the parameters after the steps: the critic loss's on the encoder and
     // the critic, the actor loss's on the actor (none into the critic: a constant there).
     let trained: Vec<_> = (agent.encoder.params().into_iter())
@@ -173,6 +196,41 @@ fn training_changes_every_network_and_resumes_exactly() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("drqv2.config"), "{e}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Acting and updates on wgpu follow the CPU agent on the same episodes, and the GPU agent's
+/// checkpoint resumes on the CPU with the same state.
+#[cfg(feature = "wgpu")]
+#[test]
+fn training_on_wgpu_follows_the_cpu_and_resumes_on_the_cpu() {
+    let dir = std::env::temp_dir().join(format!("snerl-drqv2-wgpu-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let ckpt = dir.join("agent.safetensors");
+    let mut cpu = DrqV2Agent::new(small_config()).unwrap();
+    let mut gpu = DrqV2Agent::new(small_config()).unwrap();
+    gpu.to_device(&Device::by_name("wgpu").unwrap_or_else(|e| panic!("{e}")));
+    EPISODES.run(&mut cpu, 0, 2, 8);
+    EPISODES.run(&mut gpu, 0, 2, 8);
+    assert!(gpu.updates() > 0 && gpu.updates() == cpu.updates());
+    for (p, q) in cpu.all_params().iter().zip(gpu.all_params()) {
+        let (want, got) = (p.value(), q.value().to_device(&Device::Cpu));
+        let scale = want.data().iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+        assert!(
+            got.max_abs_diff(&want) <= 1e-4 * scale,
+            "{}: differs by {} (scale {scale})",
+            p.name(),
+            got.max_abs_diff(&want)
+        );
+    }
+    gpu.save(&ckpt).unwrap();
+    let mut resumed = DrqV2Agent::new(small_config()).unwrap();
+    resumed.load(&ckpt).unwrap();
+    assert_eq!(resumed.device(), Device::Cpu);
+    for (a, b) in gpu.state_tensors().iter().zip(resumed.state_tensors()) {
+        assert_eq!(a.0, b.0);
+        assert_eq!(a.1.to_vec(), b.1.to_vec(), "{} differs after loading", a.0);
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -202,9 +202,6 @@ def check_agent(cfg: RunConfig) -> None:
                          "the frames (--agent drqv2 --encoder pixels), and only DrQ-v2 does")
     if cfg.device not in ("cpu", "wgpu"):
         raise InputError(f"device: expected cpu or wgpu, got {cfg.device!r}")
-    if cfg.agent == "drqv2" and cfg.device != "cpu":
-        raise InputError(f"device: {cfg.device!r} with agent drqv2: DrQ-v2 computes on the cpu only "
-                         "(SAC and CURL run on wgpu)")
 
 
 def make_sac(config: dict, encoder=None, name: str = "sac"):
@@ -252,7 +249,7 @@ def sac_config(cfg: RunConfig, env, encoder=None) -> dict:
     if cfg.agent == "drqv2":
         return {"action_dim": action_dim, "seed": cfg.seed, "views": base.num_views,
                 "image_size": [cfg.image_size, cfg.image_size], "min_episode_steps": base.max_episode_steps,
-                "action_repeat": action_repeat(cfg), **cfg.sac}
+                "action_repeat": action_repeat(cfg), **cfg.sac, "device": cfg.device}
     if takes_frames(env):
         # Every episode runs to the time limit (Meta-World never terminates), so the frame
         # buffer needs only one extra frame slot per episode.

@@ -8,7 +8,7 @@ use std::sync::{Arc, Mutex};
 use ::wgpu::util::DeviceExt;
 
 use super::kernels::Kernel;
-use super::pool::{size_class, BufferPool};
+use super::pool::{size_class, BufferPool, PoolStats};
 use crate::error::{Error, Result};
 
 /// Source of device ids: devices compare equal only to clones of themselves.
@@ -199,6 +199,16 @@ impl WgpuDevice {
     /// The pool of freed buffers.
     pub(super) fn pool(&self) -> &BufferPool {
         &self.inner.pool
+    }
+
+    /// The pool's counters: how many buffers were created and how many requests reused one.
+    pub fn pool_stats(&self) -> PoolStats {
+        self.inner.pool.stats()
+    }
+
+    /// Lets the driver free every buffer the pool holds (tensors still alive keep theirs).
+    pub fn empty_pool(&self) {
+        self.inner.pool.clear()
     }
 
     /// Makes every output buffer whose contents are undefined until its kernel writes it start

@@ -32,6 +32,9 @@ pub(crate) enum Kernel {
     Composite,
     /// NeRF's positional encoding with accurate sines and cosines; bindings: x, out, params.
     PositionalEncoding,
+    /// Images from bytes u8 [n, H, W, 3] to f32 [n, 3, H, W]; bindings: bytes, table, out,
+    /// params (uniform).
+    Pixels,
 }
 
 impl Kernel {
@@ -48,6 +51,7 @@ impl Kernel {
             Kernel::Conv => "snerl conv unfold",
             Kernel::Composite => "snerl composite",
             Kernel::PositionalEncoding => "snerl positional encoding",
+            Kernel::Pixels => "snerl pixels",
         }
     }
 
@@ -64,6 +68,7 @@ impl Kernel {
             Kernel::Conv => include_str!("conv.wgsl"),
             Kernel::Composite => include_str!("composite.wgsl"),
             Kernel::PositionalEncoding => include_str!("positional_encoding.wgsl"),
+            Kernel::Pixels => include_str!("pixels.wgsl"),
         }
     }
 }

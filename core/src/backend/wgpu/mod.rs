@@ -18,6 +18,7 @@ mod conv;
 mod device;
 mod kernels;
 mod layout;
+mod pixels;
 mod pool;
 
 pub use buffer::{GpuBuffer, LineOp};

@@ -4,15 +4,13 @@
 //! before first use); a pooled one is handed back as it was left.
 //!
 //! Like PyTorch's CUDA caching allocator, the pool keeps what was freed until asked to let
-//! it go ([`WgpuDevice::empty_pool`], as `torch.cuda.empty_cache`); it never holds more than
+//! it go (`WgpuDevice::empty_pool`, as `torch.cuda.empty_cache`); it never holds more than
 //! the peak of what was live at once. Sizes are rounded up to one of four classes per power of
 //! two (at most 25% larger than asked), so that shapes which vary a little between steps
 //! (rays kept after a crop, a ragged last batch) still find a buffer.
 
 use std::collections::HashMap;
 use std::sync::Mutex;
-
-use super::device::WgpuDevice;
 
 /// Smallest buffer handed out, in bytes: tiny tensors (scalars, biases) share one class.
 const MIN_BYTES: u64 = 256;
@@ -92,18 +90,6 @@ impl BufferPool {
         s.free.clear();
         s.stats.held = 0;
         s.stats.held_bytes = 0;
-    }
-}
-
-impl WgpuDevice {
-    /// The pool's counters: how many buffers were created and how many requests reused one.
-    pub fn pool_stats(&self) -> PoolStats {
-        self.pool().stats()
-    }
-
-    /// Lets the driver free every buffer the pool holds (tensors still alive keep theirs).
-    pub fn empty_pool(&self) {
-        self.pool().clear()
     }
 }
 

@@ -475,6 +475,25 @@ fn op_name(op: u32) -> &'static str {
     }
 }
 
+/// Bytes plugin ops copied between the host and a device (operands and parameters read back,
+/// results uploaded; gradients both ways): the C ABI passes host memory.
+static DEVICE_COPY_BYTES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Bytes plugin ops of this process (this copy of the engine) have copied between the host
+/// and a GPU so far; 0 on CPU runs. `snerl bench pretrain --device wgpu` reports it per step.
+pub fn device_copy_bytes() -> u64 {
+    DEVICE_COPY_BYTES.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Counts `tensors` as copied when they are (or go) on a GPU.
+fn count_copies<'a>(tensors: impl IntoIterator<Item = &'a Tensor>) {
+    let bytes: usize = (tensors.into_iter())
+        .filter(|t| t.device() != Device::Cpu)
+        .map(|t| t.numel() * 4)
+        .sum();
+    DEVICE_COPY_BYTES.fetch_add(bytes as u64, std::sync::atomic::Ordering::Relaxed);
+}
+
 /// Records a plugin op in the host graph. `diff` are the differentiable inputs (plugin input
 /// indices `0..diff.len()`), `n_inputs` the op's input count; parameter j's gradient is the
 /// plugin's tensor `n_inputs + j`.
@@ -506,6 +525,7 @@ fn run_op(
     let parent_devices: Vec<Device> = parents.iter().map(|p| p.value().device()).collect();
     let (out, rec) = instance.call(op, &inputs, &values, record)?;
     let out = out.to_device(&device);
+    count_copies(inputs.iter().flatten().chain(&values).chain([&out]));
     let Some(rec) = rec else {
         return Ok(g.constant(out));
     };
@@ -516,6 +536,7 @@ fn run_op(
             .take()
             .expect("plugin op backward runs once");
         let mut grads = rec.backward(grad).unwrap_or_else(|e| panic!("{e}"));
+        count_copies([grad]);
         (0..needs.len())
             .map(|k| {
                 let index = if k < n_diff {
@@ -524,9 +545,9 @@ fn run_op(
                     n_inputs + (k - n_diff)
                 };
                 if needs[k] {
-                    grads
-                        .remove(&index)
-                        .map(|t| t.to_device(&parent_devices[k]))
+                    let grad = grads.remove(&index)?.to_device(&parent_devices[k]);
+                    count_copies([&grad]);
+                    Some(grad)
                 } else {
                     None
                 }

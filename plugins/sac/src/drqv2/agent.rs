@@ -12,6 +12,10 @@
 //!    detached, the critic held fixed; one Adam step of the actor;
 //! 5. `critic_target <- tau critic + (1 - tau) critic_target`.
 //!
+//! Device, as SAC's: the networks and their optimisers live where
+//! [`DrqV2Agent::to_device`] put them; the replay stays in host memory, and each update
+//! uploads its sampled batch and noise (the shifts are gathers on the device).
+//!
 //! Randomness, as SAC's: every draw comes from a generator derived from `(seed, stream,
 //! counter)`, the counters saved in checkpoints, so a resumed run draws exactly what the
 //! uninterrupted one would have.
@@ -24,11 +28,12 @@ use crate::pixel_replay::push_chw;
 use crate::replay_memory::{check_replay_memory, ReplaySize};
 use crate::sac::networks::minimum;
 use crate::{CachePrecision, FrameShape, NStepBatch, PixelReplay};
+use snerl_core::autograd::{move_params, params_device};
 use snerl_core::checkpoint::{self, Checkpoint};
 use snerl_core::components::{Agent, Frames, Observation, Transition};
 use snerl_core::nn::Module;
 use snerl_core::optim::{polyak, Adam, AdamConfig};
-use snerl_core::{Error, Graph, Param, Result, Rng, Tensor, Var};
+use snerl_core::{Device, Error, Graph, Param, Result, Rng, Tensor, Var};
 
 use super::config::DrqV2Config;
 use super::networks::{Actor, Critic, Encoder};
@@ -148,6 +153,16 @@ impl DrqV2Agent {
         self.updates
     }
 
+    /// Moves the networks (and so their optimisers' state, at the next step) to `device`.
+    pub fn to_device(&self, device: &Device) {
+        move_params(&self.all_params(), device);
+    }
+
+    /// The device the networks compute on.
+    pub fn device(&self) -> Device {
+        params_device(&self.all_params())
+    }
+
     /// Every parameter: encoder, actor, critic, target critic.
     pub fn all_params(&self) -> Vec<Param> {
         let mut p = self.encoder.params();
@@ -169,14 +184,10 @@ impl DrqV2Agent {
     /// [-1 + 1e-6, 1 - 1e-6] with the identity's gradient (DrQ-v2's `TruncatedNormal.sample`).
     pub fn sample_action(mu: &Var, noise: &Tensor, std: f32, clip: Option<f32>) -> Var {
         let g = mu.graph();
-        let eps = noise.map(|e| {
-            let e = e * std;
-            clip.map_or(e, |c| e.clamp(-c, c))
-        });
+        let eps = noise.mul_scalar(std);
+        let eps = clip.map_or(eps.clone(), |c| eps.clamp(-c, c));
         let x = mu.add(&g.constant(eps));
-        let clamped = x
-            .value()
-            .map(|v| v.clamp(-1.0 + ACTION_EPS, 1.0 - ACTION_EPS));
+        let clamped = x.value().clamp(-1.0 + ACTION_EPS, 1.0 - ACTION_EPS);
         x.sub(&g.constant(x.value().clone()))
             .add(&g.constant(clamped))
     }
@@ -194,9 +205,12 @@ impl DrqV2Agent {
             .replay
             .sample_nstep_indices(b, self.config.n_step, &mut rng)?;
         Ok(UpdateDraws {
-            batch: self
-                .replay
-                .gather_nstep(&indices, self.config.n_step, self.config.discount),
+            batch: self.replay.gather_nstep_on(
+                &indices,
+                self.config.n_step,
+                self.config.discount,
+                &self.device(),
+            ),
             obs_shifts: shift::draw(b, pad, &mut rng),
             next_shifts: shift::draw(b, pad, &mut rng),
             noise_next: rng.normal_tensor(&[b, a], 0.0, 1.0),
@@ -204,20 +218,18 @@ impl DrqV2Agent {
         })
     }
 
-    /// One update on `draws` at exploration standard deviation `std`; returns its metrics.
+    /// One update on `draws` (in host memory, as drawn: moved to the agent's device here)
+    /// at exploration standard deviation `std`; returns its metrics.
     pub fn update_with(&mut self, draws: &UpdateDraws, std: f32) -> BTreeMap<String, f32> {
-        let pad = self.config.shift_pad;
+        let (pad, device) = (self.config.shift_pad, self.device());
+        let batch = draws.batch.to_device(&device);
+        let (noise_next, noise) = (
+            draws.noise_next.to_device(&device),
+            draws.noise.to_device(&device),
+        );
         // Augment.
-        let obs = shift::shift(
-            &self.stacked(&draws.batch.obs_images),
-            &draws.obs_shifts,
-            pad,
-        );
-        let next = shift::shift(
-            &self.stacked(&draws.batch.next_images),
-            &draws.next_shifts,
-            pad,
-        );
+        let obs = shift::shift(&self.stacked(&batch.obs_images), &draws.obs_shifts, pad);
+        let next = shift::shift(&self.stacked(&batch.next_images), &draws.next_shifts, pad);
         // Encode: the observations with gradients into the encoder, the next ones without.
         let g = Graph::new();
         let h = self.encoder.forward(&g, &g.constant(obs), true);
@@ -228,14 +240,14 @@ impl DrqV2Agent {
                 .value()
                 .clone()
         };
-        let mut m = self.update_critic(&g, &h, &h_next, &draws.batch, &draws.noise_next, std);
-        m.extend(self.update_actor(h.value(), &draws.noise, std));
+        let mut m = self.update_critic(&g, &h, &h_next, &batch, &noise_next, std);
+        m.extend(self.update_actor(h.value(), &noise, std));
         polyak(
             &self.critic.params(),
             &self.critic_target.params(),
             self.config.critic_target_tau,
         );
-        m.insert("batch_reward".into(), draws.batch.reward.mean_all().item());
+        m.insert("batch_reward".into(), batch.reward.mean_all().item());
         m.insert("stddev".into(), std);
         self.updates += 1;
         m
@@ -379,7 +391,8 @@ impl Agent for DrqV2Agent {
                 "vectors, but DrQ-v2 takes frames",
             ));
         };
-        let input = self.frames_input(f, "drqv2 act")?;
+        let (device, host) = (self.device(), Device::Cpu);
+        let input = self.frames_input(f, "drqv2 act")?.to_device(&device);
         let b = f.shape[0];
         let mu = || {
             let g = Graph::no_grad();
@@ -387,19 +400,21 @@ impl Agent for DrqV2Agent {
             self.actor.mean(&g, &h).value().clone()
         };
         if deterministic {
-            return Ok(mu());
+            return Ok(mu().to_device(&host));
         }
         let mut rng = self.rng(STREAM_ACT, self.acts);
         self.acts += 1;
         if self.observed < self.config.exploration_steps as u64 {
             return Ok(rng.uniform_tensor(&[b, self.config.action_dim], -1.0, 1.0));
         }
-        let noise = rng.normal_tensor(&[b, self.config.action_dim], 0.0, 1.0);
+        let noise = rng
+            .normal_tensor(&[b, self.config.action_dim], 0.0, 1.0)
+            .to_device(&device);
         let g = Graph::no_grad();
         let mu = g.constant(mu());
         Ok(Self::sample_action(&mu, &noise, self.stddev(), None)
             .value()
-            .clone())
+            .to_device(&host))
     }
 
     fn observe(&mut self, t: &Transition<'_>) -> Result<()> {
@@ -465,7 +480,10 @@ impl Agent for DrqV2Agent {
     fn load(&mut self, path: &Path) -> Result<()> {
         let ck = Checkpoint::load(path)?;
         let counters = FORMAT.read(&ck, path, &self.config)?;
+        // The checkpoint's weights come to the host; the agent computes where it did.
+        let device = self.device();
         ck.load_params(&self.all_params())?;
+        self.to_device(&device);
         self.encoder_opt
             .load_state("optim.encoder.", |n| ck.get(n), path)?;
         self.actor_opt

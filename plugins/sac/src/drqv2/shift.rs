@@ -24,9 +24,27 @@ pub fn shift(images: &Tensor, offsets: &[(usize, usize)], pad: usize) -> Tensor 
         )
     };
     assert_eq!(offsets.len(), b, "one offset per transition");
+    let clamp = |v: usize, n: usize| v.saturating_sub(pad).min(n - 1);
+    if images.device() != snerl_core::Device::Cpu {
+        // On a GPU: one gather by the shifted images' element indices, built here.
+        let mut index = Vec::with_capacity(images.numel());
+        for (bi, &(dx, dy)) in offsets.iter().enumerate() {
+            for ci in 0..c {
+                let plane = (bi * c + ci) * h * w;
+                for i in 0..h {
+                    let row = plane + clamp(i + dy, h) * w;
+                    index.extend((0..w).map(|j| row + clamp(j + dx, w)));
+                }
+            }
+        }
+        let n = index.len();
+        return images
+            .reshape(&[1, n])
+            .gather(1, &index, &[1, n])
+            .reshape(&[b, c, h, w]);
+    }
     let src = images.data();
     let mut out = vec![0.0f32; src.len()];
-    let clamp = |v: usize, n: usize| v.saturating_sub(pad).min(n - 1);
     for (bi, &(dx, dy)) in offsets.iter().enumerate() {
         let cols: Vec<usize> = (0..w).map(|j| clamp(j + dx, w)).collect();
         for ci in 0..c {

@@ -1075,6 +1075,8 @@ impl Agent for SacAgent {
             Frames(PixelBatch),
             Conv(ConvBatch),
         }
+        // Sampled on the host, trained on where the networks are (frames cross as bytes).
+        let d = self.device();
         // The same draws in the same order for every buffer: the batch, then the noise.
         let batch = match &self.replay {
             Replay::Vectors(r) => Sampled::Vectors(r.sample(b, &mut rng)),
@@ -1082,12 +1084,10 @@ impl Agent for SacAgent {
                 let indices = r.sample_indices(b, &mut rng);
                 match r.gather_conv(&indices) {
                     Some(c) => Sampled::Conv(c),
-                    None => Sampled::Frames(r.gather(&indices)),
+                    None => Sampled::Frames(r.gather_on(&indices, &d)),
                 }
             }
         };
-        // Sampled on the host, trained on where the networks are.
-        let d = self.device();
         let noise_next = rng.normal_tensor(&[b, a], 0.0, 1.0).to_device(&d);
         let noise = rng.normal_tensor(&[b, a], 0.0, 1.0).to_device(&d);
         match batch {

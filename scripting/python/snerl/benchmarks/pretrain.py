@@ -53,8 +53,11 @@ def _ours(dataset, rays, samples, repeats, features, device="cpu"):
         t.train(1, None, 0)
         rates.append(probe.flops_per_s(1))
 
+    copied = _snerl.plugin_copy_bytes()
     times = time_steps(step, repeats)
-    return {"times_ms": times, "gemm_rates": rates[1:]}
+    steps = t.step
+    return {"times_ms": times, "gemm_rates": rates[1:],
+            "plugin_copy_mb_per_step": (_snerl.plugin_copy_bytes() - copied) / 1e6 / max(steps, 1)}
 
 
 def peer_device(device: str) -> str:
@@ -190,6 +193,12 @@ def run(args) -> int:
     print(f"matmuls: {flops / 1e9:.1f} GFLOP a step; at the engine's GEMM rate on {args.device} (median {rate / 1e9:.0f} GFLOP/s, "
           f"measured after each step) {matmul_ms:.0f} ms; ours / matmul time: {figures['step_over_matmul']:.2f} "
           f"(median over steps; goal <= 1.5)")
+    if args.device != "cpu":
+        # The plugin heads (semantic, feature) compute on the host: their operands, results
+        # and gradients cross each step.
+        figures["plugin_copy_mb_per_step"] = round(r["plugin_copy_mb_per_step"], 1)
+        print(f"plugin ops copied {figures['plugin_copy_mb_per_step']:.1f} MB a step between the host and "
+              f"{args.device} (their C ABI passes host memory)")
     return finish(figures, args.json)
 
 

@@ -12,6 +12,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--address", help="a Ray cluster to run on (ray://HOST:10001 or HOST:6379); default: a local one")
     parser.add_argument("--sequential", action="store_true", help="run the jobs one after the other, without Ray")
     parser.add_argument("--cpus-per-job", type=int, default=1, help="CPUs (engine threads) each job takes on Ray")
+    parser.add_argument("--device", default="cpu", choices=["cpu", "wgpu"],
+                        help="where pretraining and the agents compute (docs/backends.md); a resume may change it")
     parser.add_argument("--methods", help="run only these methods of the grid (comma-separated); the results cover all")
 
 
@@ -20,6 +22,6 @@ def run(args) -> int:
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else None
     summary = experiment.run(args.config, args.out, address=args.address, sequential=args.sequential,
-                             cpus_per_job=args.cpus_per_job, methods=methods)
+                             cpus_per_job=args.cpus_per_job, methods=methods, device=args.device)
     print(f"wrote {summary['results']}, {summary['summary']}, {summary['figure']}")
     return 1 if summary["failed"] else 0

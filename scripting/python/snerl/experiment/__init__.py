@@ -37,9 +37,13 @@ def check_growth(path, old: dict, new: dict) -> None:
 
 
 def run(config_path, out, *, address: str | None = None, sequential: bool = False, cpus_per_job: int = 1,
-        methods: list[str] | None = None) -> dict:
+        methods: list[str] | None = None, device: str = "cpu") -> dict:
     """Runs (or resumes) the experiment of ``config_path`` in ``out`` (only ``methods`` of
-    its grid, when given); returns the paths of the results and the jobs that failed."""
+    its grid, when given) with pretraining and the agents on ``device`` (``"cpu"`` or
+    ``"wgpu"``: a property of the machine, not of the experiment, so a resume may change it);
+    returns the paths of the results and the jobs that failed."""
+    if device not in ("cpu", "wgpu"):
+        raise InputError(f"device: expected cpu or wgpu, got {device!r}")
     cfg = config_mod.load(config_path)
     unknown = sorted(set(methods or []) - set(cfg.methods))
     if unknown:
@@ -73,9 +77,10 @@ def run(config_path, out, *, address: str | None = None, sequential: bool = Fals
         if not sequential:
             print("[experiment] ray is not installed: running the jobs one after the other "
                   "(pip install 'snerl[ray]' to run them in parallel)", flush=True)
-        done = schedule.run_sequential(plan, spec, str(out), on_done)
+        done = schedule.run_sequential(plan, spec, str(out), on_done, device=device)
     else:
-        done = schedule.run_ray(plan, spec, str(out), on_done, address=address, cpus_per_job=cpus_per_job)
+        done = schedule.run_ray(plan, spec, str(out), on_done, address=address, cpus_per_job=cpus_per_job,
+                                device=device)
     paths = results.write(spec, out)
     failed = sorted(k for k, v in done.items() if v is None)
     for key in failed:

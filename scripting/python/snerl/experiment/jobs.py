@@ -84,14 +84,16 @@ def is_done(job: Job, cfg: dict, out: Path) -> bool:
     return json.loads(path.read_text()).get("step" if job.kind == "rl" else "steps", 0) >= cfg[job.kind]["steps"]
 
 
-def run_job(job: Job, cfg: dict, out: str, *deps) -> str:
-    """Runs ``job`` (whose dependencies returned ``deps``); returns its result (a path)."""
+def run_job(job: Job, cfg: dict, out: str, device: str, *deps) -> str:
+    """Runs ``job`` (whose dependencies returned ``deps``) on ``device`` (``"cpu"`` or
+    ``"wgpu"``: where pretraining and the agents compute; collection is the simulator's);
+    returns its result (a path)."""
     out = Path(out)
     if job.kind == "data":
         return data(cfg, out, job.task)
     if job.kind == "pretrain":
-        return pretrain(cfg, out, job.task, job.method, deps[0] if deps else None)
-    return rl(cfg, out, job.task, job.method, job.seed, deps[0] if deps else None)
+        return pretrain(cfg, out, job.task, job.method, deps[0] if deps else None, device)
+    return rl(cfg, out, job.task, job.method, job.seed, deps[0] if deps else None, device)
 
 
 def data(cfg: dict, out: Path, task: str) -> str:
@@ -118,7 +120,7 @@ def data(cfg: dict, out: Path, task: str) -> str:
     return str(root)
 
 
-def pretrain(cfg: dict, out: Path, task: str, method: str, dataset: str | None) -> str:
+def pretrain(cfg: dict, out: Path, task: str, method: str, dataset: str | None, device: str = "cpu") -> str:
     """The method's pretraining on the task's dataset (or its resumption); returns the
     checkpoint (``dataset`` is None when it is finished: planned without its dataset)."""
     from snerl import pretrain as pre
@@ -137,7 +139,7 @@ def pretrain(cfg: dict, out: Path, task: str, method: str, dataset: str | None) 
         t0 = time.perf_counter()
         pre.run(dataset, run_dir, model=model, train={"seed": 0, **p}, steps=steps,
                 render_every=max(1, steps // 3), checkpoint_every=max(1, steps // 10),
-                resume=ckpt.exists(), progress_every=max(1, steps // 10))
+                resume=ckpt.exists(), progress_every=max(1, steps // 10), device=device)
         wall = json.loads(summary.read_text())
         wall["wall_seconds"] = round(time.perf_counter() - t0, 1) + wall.get("wall_seconds", 0)
         atomic_write_bytes(summary, json.dumps(wall, indent=1).encode())
@@ -152,7 +154,7 @@ def rl_dir(out: Path, task: str, method: str, seed: int) -> Path:
     return out / "rl" / task / f"{method}-s{seed}"
 
 
-def rl(cfg: dict, out: Path, task: str, method: str, seed: int, checkpoint: str | None) -> str:
+def rl(cfg: dict, out: Path, task: str, method: str, seed: int, checkpoint: str | None, device: str = "cpu") -> str:
     """The method's SAC run on the task with ``seed`` (or its resumption); returns its
     directory."""
     from snerl import rl as rl_mod
@@ -174,7 +176,7 @@ def rl(cfg: dict, out: Path, task: str, method: str, seed: int, checkpoint: str 
                            log_every=r.get("log_every", 1000), checkpoint_every=r.get("checkpoint_every", 10000),
                            image_size=cfg["data"].get("image_size", 128),
                            cameras=SINGLE_VIEW_CAMERA[task] if m.single_view else cfg["data"].get("cameras"),
-                           sac=sac, agent=m.agent)
+                           sac=sac, agent=m.agent, device=device)
     with claim(run_dir) as mine:
         if not mine:
             raise RuntimeError(f"{run_dir}: being trained by another process")

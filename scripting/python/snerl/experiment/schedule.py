@@ -31,7 +31,8 @@ def _progress(done: int, total: int, t0: float, key: str, ok: bool) -> None:
           flush=True)
 
 
-def run_sequential(jobs: list[Job], cfg: dict, out: str, on_done: Callable[[Job], None]) -> dict[str, str]:
+def run_sequential(jobs: list[Job], cfg: dict, out: str, on_done: Callable[[Job], None],
+                   device: str = "cpu") -> dict[str, str]:
     """Runs ``jobs`` in order in this process; returns {key: result} of those that finished
     (a job whose dependency failed is skipped)."""
     results, failed, t0 = {}, {}, time.perf_counter()
@@ -41,7 +42,7 @@ def run_sequential(jobs: list[Job], cfg: dict, out: str, on_done: Callable[[Job]
             failed[job.key] = f"skipped: {missing[0]} failed"
         else:
             try:
-                results[job.key] = run_job(job, cfg, out, *(results[d] for d in job.deps))
+                results[job.key] = run_job(job, cfg, out, device, *(results[d] for d in job.deps))
             except Exception as e:  # a job's failure is reported; the others go on
                 traceback.print_exc()
                 failed[job.key] = f"{type(e).__name__}: {e}"
@@ -52,7 +53,7 @@ def run_sequential(jobs: list[Job], cfg: dict, out: str, on_done: Callable[[Job]
 
 
 def run_ray(jobs: list[Job], cfg: dict, out: str, on_done: Callable[[Job], None], address: str | None = None,
-            cpus_per_job: int = 1) -> dict[str, str]:
+            cpus_per_job: int = 1, device: str = "cpu") -> dict[str, str]:
     """Runs ``jobs`` as Ray tasks (``cpus_per_job`` CPUs each, as many at once as the
     cluster's CPUs allow); a task starts when the tasks it depends on have returned."""
     import ray
@@ -69,7 +70,7 @@ def run_ray(jobs: list[Job], cfg: dict, out: str, on_done: Callable[[Job], None]
     task = ray.remote(num_cpus=cpus_per_job, max_retries=1)(run_job)
     refs, by_ref = {}, {}
     for job in jobs:
-        ref = task.remote(job, cfg, out, *(refs[d] for d in job.deps))
+        ref = task.remote(job, cfg, out, device, *(refs[d] for d in job.deps))
         refs[job.key], by_ref[ref] = ref, job
     results, pending, t0 = {}, list(by_ref), time.perf_counter()
     while pending:

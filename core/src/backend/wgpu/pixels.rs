@@ -1,0 +1,50 @@
+//! Images uploaded as bytes (see `pixels.wgsl`): a batch of frames crosses to the device as
+//! u8, a quarter of its floats, and becomes the encoder's f32 [n, 3, H, W] there.
+
+use std::borrow::Cow;
+
+use super::buffer::{u32_of, GpuBuffer};
+use super::device::WgpuDevice;
+use super::kernels::Kernel;
+
+impl WgpuDevice {
+    /// Images u8 [n, H, W, 3] (`pixels = H * W` each) as f32 [n, 3, H, W] in [0, 1] on this
+    /// device, equal to the CPU's `data::pixels::push_chw`.
+    pub fn upload_images_chw(&self, images: &[u8], pixels: usize) -> GpuBuffer {
+        assert!(
+            cfg!(target_endian = "little"),
+            "wgpu image upload: the kernel unpacks little-endian words"
+        );
+        assert!(
+            pixels > 0 && images.len() % (3 * pixels) == 0,
+            "wgpu image upload: {} bytes are not whole H x W x 3 images of {pixels} pixels",
+            images.len()
+        );
+        let n = images.len();
+        let out = self.alloc(n, "images");
+        if n == 0 {
+            return out;
+        }
+        // The bytes in whole 4-byte words (the kernel reads u32; writes are 4-byte multiples).
+        let words = n.div_ceil(4);
+        let bytes = self.alloc(words, "image bytes");
+        let padded: Cow<'_, [u8]> = if n % 4 == 0 {
+            Cow::Borrowed(images)
+        } else {
+            let mut v = images.to_vec();
+            v.resize(words * 4, 0);
+            Cow::Owned(v)
+        };
+        self.raw().1.write_buffer(bytes.raw(), 0, &padded);
+        // The CPU's conversion, b as f32 / 255, for every byte value.
+        let table: Vec<f32> = (0..=255u8).map(|b| b as f32 / 255.0).collect();
+        let table = self.upload(&table);
+        let params = self.uniform(&[u32_of(n, "elements"), u32_of(pixels, "pixels"), 0, 0]);
+        self.dispatch(
+            Kernel::Pixels,
+            &[bytes.raw(), table.raw(), out.raw(), &params],
+            self.elementwise_groups(n),
+        );
+        out
+    }
+}
