@@ -17,6 +17,25 @@ static NEXT_ID: AtomicU64 = AtomicU64::new(1);
 /// Threads per workgroup of the elementwise kernels (must match `@workgroup_size` in their WGSL).
 pub(crate) const ELEMENTWISE_WORKGROUP: u32 = 256;
 
+/// Commands recorded into the open encoder, submitted together.
+#[derive(Default)]
+struct Pending {
+    encoder: Option<::wgpu::CommandEncoder>,
+    commands: usize,
+}
+
+/// How many commands (kernels, clears, copies) go into one submission: 64, or
+/// `SNERL_WGPU_KERNELS_PER_SUBMIT`. One submission per kernel costs a driver round trip
+/// each (a pretraining step has thousands of kernels); larger batches hold their bind
+/// groups and uniforms until submitted.
+fn kernels_per_submit() -> usize {
+    std::env::var("SNERL_WGPU_KERNELS_PER_SUBMIT")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&n: &usize| n >= 1)
+        .unwrap_or(64)
+}
+
 /// Where a pooled buffer came from: a new one is zero, a reused one holds stale data.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(super) enum Reuse {
@@ -39,6 +58,10 @@ struct Inner {
     queue: ::wgpu::Queue,
     pipelines: Mutex<HashMap<Kernel, ::wgpu::ComputePipeline>>,
     pool: BufferPool,
+    /// Work recorded but not yet submitted (see [`WgpuDevice::flush`]).
+    pending: Mutex<Pending>,
+    /// Commands recorded into one submission at most (`SNERL_WGPU_KERNELS_PER_SUBMIT`).
+    per_submit: usize,
     /// Whether outputs with undefined contents are filled with NaN (see `set_poison_outputs`).
     poison_outputs: AtomicBool,
 }
@@ -118,6 +141,8 @@ impl WgpuDevice {
                 queue,
                 pipelines: Mutex::new(HashMap::new()),
                 pool: BufferPool::default(),
+                pending: Mutex::new(Pending::default()),
+                per_submit: kernels_per_submit(),
                 poison_outputs: AtomicBool::new(false),
             }),
         })
@@ -150,9 +175,42 @@ impl WgpuDevice {
         (l.max_storage_buffer_binding_size.min(l.max_buffer_size) / 4) as usize
     }
 
-    /// The underlying wgpu device and queue, for code that adds its own kernels.
+    /// The underlying wgpu device and queue, for code that adds its own kernels. Recorded
+    /// work is submitted first ([`WgpuDevice::flush`]), so whatever is submitted or written
+    /// through the queue runs after it.
     pub fn raw(&self) -> (&::wgpu::Device, &::wgpu::Queue) {
+        self.flush();
         (&self.inner.device, &self.inner.queue)
+    }
+
+    /// Records a command into the open encoder, submitting the batch once it holds
+    /// `per_submit` commands. Commands run in the order recorded.
+    fn record(&self, label: &str, command: impl FnOnce(&mut ::wgpu::CommandEncoder)) {
+        let mut p = self.inner.pending.lock().unwrap_or_else(|e| e.into_inner());
+        let encoder = p.encoder.get_or_insert_with(|| {
+            self.inner
+                .device
+                .create_command_encoder(&::wgpu::CommandEncoderDescriptor { label: Some(label) })
+        });
+        command(encoder);
+        p.commands += 1;
+        if p.commands >= self.inner.per_submit {
+            self.submit(&mut p);
+        }
+    }
+
+    fn submit(&self, p: &mut Pending) {
+        if let Some(encoder) = p.encoder.take() {
+            self.inner.queue.submit([encoder.finish()]);
+        }
+        p.commands = 0;
+    }
+
+    /// Submits the recorded work (ops record their kernels and return; reads, waits and
+    /// uploads submit first, so they see every op before them).
+    pub fn flush(&self) {
+        let mut p = self.inner.pending.lock().unwrap_or_else(|e| e.into_inner());
+        self.submit(&mut p);
     }
 
     pub(super) const STORAGE_USAGE: ::wgpu::BufferUsages = ::wgpu::BufferUsages::STORAGE
@@ -222,22 +280,17 @@ impl WgpuDevice {
     pub(super) fn poison_if_asked(&self, buffer: &::wgpu::Buffer) {
         if self.inner.poison_outputs.load(Ordering::Relaxed) {
             let nan = vec![f32::NAN; (buffer.size() / 4) as usize];
-            self.inner
-                .queue
+            self.raw()
+                .1
                 .write_buffer(buffer, 0, bytemuck::cast_slice(&nan));
         }
     }
 
-    /// Zeroes `buffer` (queued: later work sees zeros).
+    /// Zeroes `buffer` (recorded: later work sees zeros).
     pub(super) fn clear(&self, buffer: &::wgpu::Buffer) {
-        let mut encoder =
-            self.inner
-                .device
-                .create_command_encoder(&::wgpu::CommandEncoderDescriptor {
-                    label: Some("snerl clear"),
-                });
-        encoder.clear_buffer(buffer, 0, None);
-        self.inner.queue.submit([encoder.finish()]);
+        self.record("snerl clear", |encoder| {
+            encoder.clear_buffer(buffer, 0, None)
+        });
     }
 
     /// A small uniform buffer holding `params` (a kernel's sizes and constants).
@@ -298,8 +351,8 @@ impl WgpuDevice {
             .clone()
     }
 
-    /// Records and submits one dispatch of `kernel` over `workgroups`, binding `buffers` to
-    /// `@group(0) @binding(0..)` in order. Does not wait: the queue orders later work after it.
+    /// Records one dispatch of `kernel` over `workgroups`, binding `buffers` to
+    /// `@group(0) @binding(0..)` in order. Does not wait: later work runs after it.
     pub(crate) fn dispatch(
         &self,
         kernel: Kernel,
@@ -332,13 +385,7 @@ impl WgpuDevice {
                 layout: &pipeline.get_bind_group_layout(0),
                 entries: &entries,
             });
-        let mut encoder =
-            self.inner
-                .device
-                .create_command_encoder(&::wgpu::CommandEncoderDescriptor {
-                    label: Some(kernel.name()),
-                });
-        {
+        self.record(kernel.name(), |encoder| {
             let mut pass = encoder.begin_compute_pass(&::wgpu::ComputePassDescriptor {
                 label: Some(kernel.name()),
                 timestamp_writes: None,
@@ -346,8 +393,7 @@ impl WgpuDevice {
             pass.set_pipeline(&pipeline);
             pass.set_bind_group(0, &bind_group, &[]);
             pass.dispatch_workgroups(workgroups[0], workgroups[1], workgroups[2]);
-        }
-        self.inner.queue.submit([encoder.finish()]);
+        });
     }
 
     /// Workgroup counts covering `n` elements with one thread each, folded into two dimensions
@@ -367,6 +413,7 @@ impl WgpuDevice {
     /// Waits until all work submitted so far has finished (timing needs it: ops return
     /// before their kernels run).
     pub fn wait(&self) {
+        self.flush();
         self.inner
             .device
             .poll(::wgpu::PollType::wait_indefinitely())
@@ -385,14 +432,10 @@ impl WgpuDevice {
             usage: ::wgpu::BufferUsages::MAP_READ | ::wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let mut encoder =
-            self.inner
-                .device
-                .create_command_encoder(&::wgpu::CommandEncoderDescriptor {
-                    label: Some("snerl readback"),
-                });
-        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes);
-        self.inner.queue.submit([encoder.finish()]);
+        self.record("snerl readback", |encoder| {
+            encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes)
+        });
+        self.flush();
         let (tx, rx) = std::sync::mpsc::channel();
         staging
             .slice(..)

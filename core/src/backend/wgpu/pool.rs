@@ -71,7 +71,8 @@ impl BufferPool {
     }
 
     /// Holds `buffer` (of its size class) for reuse. Safe while kernels that read it are
-    /// still queued: the device has one queue, so whoever reuses it writes after they ran.
+    /// still recorded or queued: commands run in the order recorded, and uploads submit the
+    /// recorded work before they write.
     pub(super) fn give(&self, buffer: ::wgpu::Buffer) {
         let class = buffer.size();
         let mut s = self.state();
