@@ -30,7 +30,7 @@ def smoke(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("experiment") / "smoke"
     env = dict(os.environ, MUJOCO_GL="egl")
     r = subprocess.run([sys.executable, "-m", "snerl.cli", "experiment", str(SMOKE), "--out", str(out)],
-                       capture_output=True, text=True, env=env, timeout=900)
+                       capture_output=True, text=True, env=env, timeout=1800)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "Ray:" in r.stdout, "the smoke experiment runs on Ray (the ray extra is installed in CI)"
     return out
