@@ -15,7 +15,7 @@ use snerl_core::nn::Module;
 use snerl_core::{Device, Tensor};
 use snerl_sac::drqv2::{DrqV2Agent, DrqV2Config, UpdateDraws};
 use snerl_sac::NStepBatch;
-use support::{check_after, check_grads, close, get};
+use support::{bring_to_host, check_after, check_grads, close, get};
 
 fn shifts(t: &Tensor) -> Vec<(usize, usize)> {
     t.data()
@@ -80,16 +80,7 @@ fn one_update_on(device: &Device) {
         1e-6,
         1e-5,
     );
-    for p in agent.all_params() {
-        assert_eq!(
-            &p.value().device(),
-            device,
-            "{} stayed on its device",
-            p.name()
-        );
-        p.set_value(p.value().to_device(&Device::Cpu));
-        p.set_grad(p.grad().map(|g| g.to_device(&Device::Cpu)));
-    }
+    bring_to_host(&agent.all_params(), device);
     // Gradients stay on the parameters after the steps: the critic loss's on the encoder and
     // the critic, the actor loss's on the actor (none into the critic: a constant there).
     let trained: Vec<_> = (agent.encoder.params().into_iter())

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use snerl_core::checkpoint::Checkpoint;
 use snerl_core::{Device, Graph, Tensor};
 use snerl_sac::{Batch, SacAgent, SacConfig};
-use support::{check_after, check_grads, close, get};
+use support::{bring_to_host, check_after, check_grads, close, get};
 
 fn fixture() -> Checkpoint {
     let path =
@@ -86,16 +86,7 @@ fn one_update_on(device: &Device) {
     }
     // Gradients stay on the parameters after the steps: critic loss -> critic, actor loss ->
     // actor (nothing into the critics: they are constants there), temperature loss -> log_alpha.
-    for p in agent.all_params() {
-        assert_eq!(
-            &p.value().device(),
-            device,
-            "{} stayed on its device",
-            p.name()
-        );
-        p.set_value(host(&p.value()));
-        p.set_grad(p.grad().map(|g| host(&g)));
-    }
+    bring_to_host(&agent.all_params(), device);
     let trained: Vec<_> = agent
         .all_params()
         .into_iter()

@@ -40,6 +40,22 @@ pub fn check_grads(params: &[Param], ck: &Checkpoint) {
     }
 }
 
+/// Checks that every parameter stayed on `device` through an update, then brings its value
+/// and gradient to the host for the checks against the fixtures.
+pub fn bring_to_host(params: &[Param], device: &snerl_core::Device) {
+    let host = snerl_core::Device::Cpu;
+    for p in params {
+        assert_eq!(
+            &p.value().device(),
+            device,
+            "{} stayed on its device",
+            p.name()
+        );
+        p.set_value(p.value().to_device(&host));
+        p.set_grad(p.grad().map(|g| g.to_device(&host)));
+    }
+}
+
 /// Each parameter's value against the fixture's `after.<name>` (to 1e-6 + 1e-5 relative).
 pub fn check_after(params: &[Param], ck: &Checkpoint) {
     for p in params {
