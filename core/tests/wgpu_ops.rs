@@ -21,8 +21,19 @@ fn dev() -> &'static WgpuDevice {
     DEV.get_or_init(|| poisoned(WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"))))
 }
 
+thread_local! {
+    /// Whether `gpu()` is, on this test's thread, the device whose bindings hold 1,024 f32
+    /// (set by `every_op_splits_tensors_larger_than_a_binding`).
+    static SMALL_BINDINGS: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// The device the op tests run on: the adapter as it is, or with tiny bindings.
 fn gpu() -> Device {
-    Device::Wgpu(dev().clone())
+    if SMALL_BINDINGS.get() {
+        Device::Wgpu(small_binding_dev().clone())
+    } else {
+        Device::Wgpu(dev().clone())
+    }
 }
 
 /// Deterministic values in about [-2, 2].
@@ -182,6 +193,7 @@ fn small_dev() -> &'static WgpuDevice {
         WgpuDevice::new_with_limits(|l| {
             l.max_compute_workgroups_per_dimension = 4;
             l.max_storage_buffer_binding_size = 1 << 16;
+            l.max_buffer_size = 1 << 18;
         })
         .map(poisoned)
         .unwrap_or_else(|e| panic!("{e}"))
@@ -236,26 +248,131 @@ fn grids_beyond_the_workgroup_limit_are_split() {
 }
 
 #[test]
-fn buffers_beyond_the_binding_limit_fail_with_a_clear_error() {
+fn buffers_beyond_the_buffer_limit_fail_with_a_clear_error() {
     let d = small_dev();
-    assert_eq!(d.max_buffer_elements(), 1 << 14);
-    assert!(d.try_upload(&vec![1.0; 1 << 14]).is_ok());
+    assert_eq!(d.max_binding_elements(), 1 << 14);
+    assert_eq!(d.max_buffer_elements(), 1 << 16);
+    // Larger than a binding is fine (ops split it); larger than a buffer is not.
+    let data = values(1 << 16, 0.1);
+    assert_eq!(d.try_upload(&data).unwrap().read(), data);
     let err = d
-        .try_upload(&vec![1.0; (1 << 14) + 1])
+        .try_upload(&vec![1.0; (1 << 16) + 1])
         .unwrap_err()
         .to_string();
     assert!(
-        err.contains("exceed the largest buffer") && err.contains("65536 bytes"),
+        err.contains("exceed the largest buffer") && err.contains("262144 bytes"),
         "{err}"
     );
     // Outputs are checked before allocating: a broadcast to too many elements panics clearly.
     let msg = std::panic::catch_unwind(|| {
         let x = small_dev().upload(&[1.0]);
-        x.binary(BinaryOp::Add, &[1], &x, &[1], &[1 << 15]);
+        x.binary(BinaryOp::Add, &[1], &x, &[1], &[1 << 17]);
     })
     .expect_err("an output beyond the device limit must panic");
     let msg = msg.downcast_ref::<String>().cloned().unwrap_or_default();
     assert!(msg.contains("exceed the largest buffer"), "{msg}");
+}
+
+/// Every op test above and below, on a device whose bindings hold 1,024 f32: each op on a
+/// larger tensor runs in parts (windows of its buffers, or parts copied out and back) and
+/// must still equal the CPU.
+#[test]
+fn every_op_splits_tensors_larger_than_a_binding() {
+    SMALL_BINDINGS.set(true);
+    assert_eq!(
+        small_binding_dev().max_binding_elements(),
+        1024,
+        "the tests' sizes exceed this"
+    );
+    images_uploaded_as_bytes_equal_the_cpu_conversion();
+    matmul_plain_odd_sizes();
+    matmul_transposes();
+    matmul_batched_and_shared();
+    every_unary_op_matches_the_cpu();
+    every_binary_op_broadcasts_like_the_cpu();
+    tensor_api_on_the_gpu_matches_the_cpu();
+    sums_over_every_axis_match_the_cpu();
+    softmax_and_its_backwards_match_the_cpu_along_any_axis();
+    layer_norm_and_its_gradients_match_the_cpu();
+    adam_and_adamw_steps_on_the_gpu_match_the_cpu();
+    layout_ops_match_the_cpu();
+    gathers_and_their_scatter_adds_match_the_cpu();
+    scans_maxima_and_total_sums_match_the_cpu();
+    every_unary_backward_matches_the_cpu();
+    autograd_through_layout_and_reductions_runs_on_the_gpu();
+    fused_linear_and_its_backward_match_the_cpu();
+    cross_entropy_and_its_gradient_match_the_cpu();
+    volume_compositing_and_its_gradient_match_the_cpu();
+    positional_encoding_matches_the_cpu_at_every_frequency();
+    ops_whose_tests_fit_a_binding_on_larger_tensors();
+}
+
+/// The ops whose tests above use tensors within 1,024 f32, again on larger ones.
+fn ops_whose_tests_fit_a_binding_on_larger_tensors() {
+    use snerl_core::autograd::Param;
+    use snerl_core::data::pixels::chw_tensor;
+    use snerl_core::optim::{Adam, AdamConfig};
+
+    let g = gpu();
+    // Gathers, index_select and their scatter sums, along every axis of 6,000 elements.
+    let x = tensor(&[30, 40, 5], 0.9);
+    let xg = x.to_device(&g);
+    for ax in 0..3usize {
+        let len = x.shape()[ax];
+        let idx: Vec<usize> = (0..len + 7).map(|i| (i * 13 + 5) % len).collect();
+        let want = x.index_select(ax as isize, &idx);
+        assert_close(&xg.index_select(ax as isize, &idx), &want, 0.0);
+        let grad = tensor(want.shape(), 0.1);
+        assert_close(
+            &grad.to_device(&g).index_add(x.shape(), ax, &idx),
+            &grad.index_add(x.shape(), ax, &idx),
+            1e-6,
+        );
+        let index: Vec<usize> = (0..x.numel()).map(|p| (p * 7 + 3) % len).collect();
+        let want = x.gather(ax as isize, &index, x.shape());
+        assert_close(&xg.gather(ax as isize, &index, x.shape()), &want, 0.0);
+        let grad = tensor(x.shape(), 0.4);
+        assert_close(
+            &grad.to_device(&g).scatter_add(x.shape(), ax, &index),
+            &grad.scatter_add(x.shape(), ax, &index),
+            1e-6,
+        );
+    }
+    // Scans and maxima along lines whose [len, inner] slices exceed a binding.
+    let x = tensor(&[3, 600, 2], 0.5).mul_scalar(0.1).add_scalar(1.0);
+    let xg = x.to_device(&g);
+    assert_close(&xg.cumsum(1), &x.cumsum(1), 1e-5);
+    assert_close(&xg.cumprod(1), &x.cumprod(1), 1e-5);
+    let (m, arg) = x.max_axis(1, false);
+    let (mg, argg) = xg.max_axis(1, false);
+    assert_close(&mg, &m, 0.0);
+    assert_eq!(argg, arg);
+    let long = tensor(&[3000, 2], 0.7);
+    let (m, _) = long.max_axis(0, false);
+    assert_close(&long.to_device(&g).max_axis(0, false).0, &m, 0.0);
+    // Batched products whose groups of whole batches fit.
+    check_matmul(&[6, 17, 9], Transpose::No, &[6, 9, 20], Transpose::No);
+    // Images of 3,840 floats in all.
+    let bytes: Vec<u8> = (0..20 * 8 * 8 * 3).map(|i| (i * 37 % 256) as u8).collect();
+    assert_eq!(
+        chw_tensor(&bytes, [20, 8, 8], &g).to_vec(),
+        chw_tensor(&bytes, [20, 8, 8], &Device::Cpu).data()
+    );
+    // An Adam step on 2,100 weights.
+    let w0 = tensor(&[700, 3], 0.6);
+    let (cpu, gpu_p) = (
+        Param::new("w", w0.clone()),
+        Param::new("w", w0.to_device(&g)),
+    );
+    let config = AdamConfig::adam(1e-2);
+    let mut on_cpu = Adam::new(vec![cpu.clone()], config.clone());
+    let mut on_gpu = Adam::new(vec![gpu_p.clone()], config);
+    let grad = tensor(&[700, 3], 1.0);
+    cpu.accumulate_grad(&grad);
+    gpu_p.accumulate_grad(&grad.to_device(&g));
+    on_cpu.step();
+    on_gpu.step();
+    assert_close(&gpu_p.value(), &cpu.value(), 1e-5);
 }
 
 #[test]
@@ -701,9 +818,13 @@ fn autograd_through_layout_and_reductions_runs_on_the_gpu() {
 fn small_binding_dev() -> &'static WgpuDevice {
     static DEV: OnceLock<WgpuDevice> = OnceLock::new();
     DEV.get_or_init(|| {
-        WgpuDevice::new_with_limits(|l| l.max_storage_buffer_binding_size = 1024 * 4)
-            .map(poisoned)
-            .unwrap_or_else(|e| panic!("{e}"))
+        WgpuDevice::new_with_limits(|l| {
+            l.max_storage_buffer_binding_size = 1024 * 4;
+            // Windows start at multiples of 64 f32, as on most GPUs (lavapipe allows less).
+            l.min_storage_buffer_offset_alignment = l.min_storage_buffer_offset_alignment.max(256);
+        })
+        .map(poisoned)
+        .unwrap_or_else(|e| panic!("{e}"))
     })
 }
 

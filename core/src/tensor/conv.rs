@@ -393,10 +393,19 @@ mod gpu {
             }
         }
 
-        /// Image ranges whose columns (and per-image products) fit in one buffer.
+        /// Image ranges whose columns, per-image products, input and output images each fit
+        /// in one binding.
         fn chunks(&self, buffer: &GpuBuffer) -> Vec<(usize, usize)> {
-            let largest = self.col_len().max(self.cout * self.col_rows());
-            let per_chunk = (buffer.device().max_buffer_elements() / largest.max(1)).max(1);
+            let largest = [
+                self.col_len(),
+                self.cout * self.col_rows(),
+                self.image(),
+                self.out_image(),
+            ]
+            .into_iter()
+            .max()
+            .unwrap_or(1);
+            let per_chunk = (buffer.device().max_binding_elements() / largest.max(1)).max(1);
             (0..self.batch)
                 .step_by(per_chunk)
                 .map(|first| (first, per_chunk.min(self.batch - first)))
@@ -425,6 +434,17 @@ mod gpu {
         buffer(w).matmul_shared_a(cols, count, (wr, wc), tw, (k, p), Transpose::No)
     }
 
+    /// The columns of images `first..first + count` of `x` (copied out first when `x` is
+    /// larger than a binding).
+    fn columns(x: &Tensor, u: &Unfold, first: usize, count: usize) -> GpuBuffer {
+        let xb = buffer(x);
+        if xb.device().max_binding_elements() >= xb.len() {
+            xb.im2col(u, first, count)
+        } else {
+            buffer(&images(x, first, count)).im2col(u, 0, count)
+        }
+    }
+
     /// Images `first..first + count` of `t` (no copy when that is all of them).
     fn images(t: &Tensor, first: usize, count: usize) -> Tensor {
         if count == t.shape()[0] {
@@ -448,7 +468,7 @@ mod gpu {
             .chunks(xb)
             .into_iter()
             .map(|(first, count)| {
-                let cols = xb.im2col(&u, first, count);
+                let cols = columns(x, &u, first, count);
                 let y = weight_times(w, Transpose::No, &cols, count, d.col_rows(), d.col_cols());
                 Tensor::from_gpu(y, &[count, d.cout, d.ho, d.wo])
             })
@@ -465,7 +485,7 @@ mod gpu {
         let (xb, u) = (buffer(x), d.unfold());
         let mut total: Option<Tensor> = None;
         for (first, count) in d.chunks(xb) {
-            let cols = xb.im2col(&u, first, count);
+            let cols = columns(x, &u, first, count);
             let g = images(gy, first, count);
             let (k, p) = (d.col_rows(), d.col_cols());
             let per_image = buffer(&g).matmul(

@@ -1,6 +1,10 @@
 // out[i] = f(a[ia], b[ib]) for one `BinaryOp` (Add, Sub, Mul, Div = 0..3), NumPy broadcasting
 // through per-operand strides (0 on a stretched axis). `info` holds, as u32:
-//   [n, rank, op, 0, out_shape[rank], a_strides[rank], b_strides[rank]].
+//   [n, rank, op, first, out_first, a_first, b_first, 0,
+//    out_shape[rank], a_strides[rank], b_strides[rank]]:
+// this dispatch computes outputs first..first + n of the op, and `out`, `a` and `b` are
+// windows of their tensors that start at elements out_first, a_first and b_first (an op on
+// tensors larger than one binding runs in parts; otherwise all are 0).
 
 @group(0) @binding(0) var<storage, read> a: array<f32>;
 @group(0) @binding(1) var<storage, read> b: array<f32>;
@@ -21,17 +25,17 @@ fn main(
     let rank = info[1];
     var ia = 0u;
     var ib = 0u;
-    var rem = i;
+    var rem = i + info[3];
     for (var k = 0u; k < rank; k++) {
         let ax = rank - 1u - k;
-        let dim = info[4u + ax];
+        let dim = info[8u + ax];
         let idx = rem % dim;
         rem = rem / dim;
-        ia += idx * info[4u + rank + ax];
-        ib += idx * info[4u + 2u * rank + ax];
+        ia += idx * info[8u + rank + ax];
+        ib += idx * info[8u + 2u * rank + ax];
     }
-    let x = a[ia];
-    let y = b[ib];
+    let x = a[ia - info[5]];
+    let y = b[ib - info[6]];
     var r: f32;
     switch info[2] {
         case 0u: { r = x + y; }
@@ -39,5 +43,5 @@ fn main(
         case 2u: { r = x * y; }
         default: { r = x / y; }
     }
-    out[i] = r;
+    out[i + info[3] - info[4]] = r;
 }

@@ -3,7 +3,7 @@
 use std::fmt;
 use std::sync::Arc;
 
-use super::device::{Reuse, WgpuDevice};
+use super::device::{Binding, Reuse, WgpuDevice};
 use super::kernels::Kernel;
 use crate::ops::{BinaryOp, Transpose, UnaryOp};
 use crate::shape::{broadcast_strides, numel};
@@ -43,6 +43,45 @@ impl fmt::Debug for GpuBuffer {
 /// buffer limits already rule out for element counts.
 pub(super) fn u32_of(value: usize, what: &str) -> u32 {
     u32::try_from(value).unwrap_or_else(|_| panic!("wgpu: {what} = {value} exceeds u32"))
+}
+
+/// The element of a tensor with `strides` (broadcast to `shape`) that output `index` reads.
+fn broadcast_index(index: usize, shape: &[usize], strides: &[usize]) -> usize {
+    let mut rest = index;
+    let mut at = 0;
+    for (&d, &s) in shape.iter().zip(strides).rev() {
+        at += (rest % d) * s;
+        rest /= d;
+    }
+    at
+}
+
+impl WgpuDevice {
+    /// Dispatches an elementwise `kernel` whose bindings are `buffers` (all of one length,
+    /// element `i` of each read or written by thread `i`) and then its parameters,
+    /// `params(len)` for `len` elements: once, or over ranges that each fit one binding.
+    fn elementwise(
+        &self,
+        kernel: Kernel,
+        buffers: &[&GpuBuffer],
+        params: impl Fn(usize) -> Vec<u32>,
+    ) {
+        let n = buffers[0].len();
+        assert!(
+            buffers.iter().all(|b| b.len() == n && b.device() == self),
+            "wgpu {}: buffers of different sizes or devices",
+            kernel.name()
+        );
+        for (start, len) in self.binding_ranges(n) {
+            let p = self.uniform(&params(len));
+            let mut bindings: Vec<Binding<'_>> = buffers
+                .iter()
+                .map(|b| Binding::window(b.raw(), start, len))
+                .collect();
+            bindings.push(Binding::whole(&p));
+            self.dispatch_bound(kernel, &bindings, self.elementwise_groups(len));
+        }
+    }
 }
 
 /// The kernel code of a unary op and its constants (see `unary.wgsl`).
@@ -117,16 +156,11 @@ impl GpuBuffer {
     /// `op` applied elementwise, as [`UnaryOp::apply`] does on the CPU.
     pub fn unary(&self, op: UnaryOp) -> GpuBuffer {
         let dev = self.device();
-        let n = self.len();
-        let out = dev.alloc(n, "unary op");
+        let out = dev.alloc(self.len(), "unary op");
         let (code, c0, c1) = unary_code(op);
-        let params = dev.uniform(&[u32_of(n, "elements"), code, c0.to_bits(), c1.to_bits()]);
-        let x = self.raw();
-        dev.dispatch(
-            Kernel::Unary,
-            &[x, x, x, out.raw(), &params],
-            dev.elementwise_groups(n),
-        );
+        dev.elementwise(Kernel::Unary, &[self, self, self, &out], |n| {
+            vec![u32_of(n, "elements"), code, c0.to_bits(), c1.to_bits()]
+        });
         out
     }
 
@@ -141,12 +175,9 @@ impl GpuBuffer {
         );
         let out = dev.alloc(n, "unary backward");
         let (code, c0, c1) = unary_code(op);
-        let params = dev.uniform(&[u32_of(n, "elements"), code + 16, c0.to_bits(), c1.to_bits()]);
-        dev.dispatch(
-            Kernel::Unary,
-            &[self.raw(), y.raw(), g.raw(), out.raw(), &params],
-            dev.elementwise_groups(n),
-        );
+        dev.elementwise(Kernel::Unary, &[self, y, g, &out], |n| {
+            vec![u32_of(n, "elements"), code + 16, c0.to_bits(), c1.to_bits()]
+        });
         out
     }
 
@@ -180,25 +211,49 @@ impl GpuBuffer {
         let n = numel(out_shape);
         let out = dev.alloc(n, "binary op");
         let rank = out_shape.len();
-        let mut info = Vec::with_capacity(4 + 3 * rank);
-        info.extend([u32_of(n, "elements"), rank as u32, binary_code(op), 0]);
-        info.extend(out_shape.iter().map(|&d| u32_of(d, "axis size")));
-        info.extend(
-            broadcast_strides(a_shape, out_shape)
-                .iter()
-                .map(|&s| u32_of(s, "stride")),
+        let (sa, sb) = (
+            broadcast_strides(a_shape, out_shape),
+            broadcast_strides(b_shape, out_shape),
         );
-        info.extend(
-            broadcast_strides(b_shape, out_shape)
-                .iter()
-                .map(|&s| u32_of(s, "stride")),
-        );
-        let info = dev.storage_words(&info);
-        dev.dispatch(
-            Kernel::Binary,
-            &[self.raw(), b.raw(), out.raw(), &info],
-            dev.elementwise_groups(n),
-        );
+        // Each part's operands are windows from the element its first output reads to the
+        // one its last reads: an operand broadcast from a contiguous tensor is read in
+        // non-decreasing order, at most one new element per output.
+        for (first, len) in dev.binding_ranges(n) {
+            if len == 0 {
+                continue;
+            }
+            let span = |strides: &[usize]| {
+                let lo = broadcast_index(first, out_shape, strides);
+                (
+                    lo,
+                    broadcast_index(first + len - 1, out_shape, strides) + 1 - lo,
+                )
+            };
+            let ((a_lo, a_span), (b_lo, b_span)) = (span(&sa), span(&sb));
+            let (a, a0) = dev.window_over(self, a_lo, a_span);
+            let (bw, b0) = dev.window_over(b, b_lo, b_span);
+            let (o, o0) = dev.window_over(&out, first, len);
+            let mut info = Vec::with_capacity(8 + 3 * rank);
+            info.extend([
+                u32_of(len, "elements"),
+                rank as u32,
+                binary_code(op),
+                u32_of(first, "first element"),
+                u32_of(o0, "first element"),
+                u32_of(a0, "first element"),
+                u32_of(b0, "first element"),
+                0,
+            ]);
+            info.extend(out_shape.iter().map(|&d| u32_of(d, "axis size")));
+            info.extend(sa.iter().map(|&s| u32_of(s, "stride")));
+            info.extend(sb.iter().map(|&s| u32_of(s, "stride")));
+            let info = dev.storage_words(&info);
+            dev.dispatch_bound(
+                Kernel::Binary,
+                &[a, bw, o, Binding::whole(&info)],
+                dev.elementwise_groups(len),
+            );
+        }
         out
     }
 
@@ -234,7 +289,7 @@ impl GpuBuffer {
     }
 
     /// The batched product; each operand is (rows x cols, transpose, batched or shared).
-    fn matmul_batched(
+    pub(super) fn matmul_batched(
         &self,
         b: &GpuBuffer,
         batches: usize,
@@ -264,11 +319,19 @@ impl GpuBuffer {
             b.len()
         );
         // A shared b with an untransposed a is one product of (batches * m) x k by k x n.
-        let (batches, m) = if a_batched && !b_batched && ta == Transpose::No {
+        let folded = a_batched && !b_batched && ta == Transpose::No;
+        let (batches, m) = if folded {
             (1, batches * m)
         } else {
             (batches, m)
         };
+        if ![self.len(), b.len(), batches * m * n]
+            .iter()
+            .all(|&len| dev.fits_binding(len))
+        {
+            let a = if folded { (m, ac) } else { (ar, ac) };
+            return self.matmul_in_parts(b, batches, (a, ta, a_batched), ((br, bc), tb, b_batched));
+        }
         let out = dev.alloc(batches * m * n, "matmul");
         let (col_tiles, row_tiles) = (
             u32_of(n.div_ceil(64), "column tiles"),
@@ -348,7 +411,7 @@ pub enum LineOp {
 
 impl LineOp {
     /// Whether the op reads an upstream gradient.
-    fn needs_gradient(self) -> bool {
+    pub(super) fn needs_gradient(self) -> bool {
         matches!(
             self,
             LineOp::LogSoftmaxBackward | LineOp::SoftmaxBackward | LineOp::CumprodBackward
@@ -356,7 +419,7 @@ impl LineOp {
     }
 
     /// Whether the op reduces each line to one value.
-    fn reduces(self) -> bool {
+    pub(super) fn reduces(self) -> bool {
         matches!(self, LineOp::Sum | LineOp::Max | LineOp::Argmax)
     }
 }
@@ -388,6 +451,10 @@ impl GpuBuffer {
             (true, None) => panic!("wgpu {op:?} needs the gradient"),
             (false, _) => self,
         };
+        if !dev.fits_binding(self.len()) {
+            let g = Some(g).filter(|_| op.needs_gradient());
+            return self.lines_in_parts(op, (outer, len, inner), g);
+        }
         let lines = outer * inner;
         let out = dev.alloc(if op.reduces() { lines } else { self.len() }, "line op");
         let code = op as u32;
@@ -422,6 +489,9 @@ impl GpuBuffer {
             self.len() == rows * d && w.len() == d && b.len() == d,
             "wgpu layer_norm: sizes"
         );
+        if !dev.fits_binding(self.len()) {
+            return self.layer_norm_in_parts(w, b, rows, d, eps);
+        }
         let (out, stats) = (
             dev.alloc(rows * d, "layer norm"),
             dev.alloc(2 * rows, "layer norm stats"),
@@ -465,6 +535,9 @@ impl GpuBuffer {
                 && stats.len() == 2 * rows,
             "wgpu layer_norm_backward: sizes"
         );
+        if !dev.fits_binding(self.len()) {
+            return self.layer_norm_backward_in_parts(w, stats, g, rows, d);
+        }
         let dx = dev.alloc(rows * d, "layer norm gradient");
         let (dw, db) = (
             dev.alloc(d, "layer norm gradient"),
@@ -508,23 +581,11 @@ impl GpuBuffer {
         );
         let out = || dev.alloc(n, "adam update");
         let (w2, m2, v2) = (out(), out(), out());
-        let mut params = vec![u32_of(n, "elements")];
-        params.extend(scalars.iter().map(|x| x.to_bits()));
-        let params = dev.uniform(&params);
-        dev.dispatch(
-            Kernel::Adam,
-            &[
-                self.raw(),
-                g.raw(),
-                m.raw(),
-                v.raw(),
-                w2.raw(),
-                m2.raw(),
-                v2.raw(),
-                &params,
-            ],
-            dev.elementwise_groups(n),
-        );
+        dev.elementwise(Kernel::Adam, &[self, g, m, v, &w2, &m2, &v2], |n| {
+            let mut params = vec![u32_of(n, "elements")];
+            params.extend(scalars.iter().map(|x| x.to_bits()));
+            params
+        });
         (w2, m2, v2)
     }
 }
@@ -541,7 +602,25 @@ impl GpuBuffer {
     ) -> GpuBuffer {
         assert_eq!(self.len(), rows * dim, "wgpu positional encoding: sizes");
         let dev = self.device();
-        let n = rows * dim * (include_input as usize + 2 * frequencies);
+        let per_row = dim * (include_input as usize + 2 * frequencies);
+        let n = rows * per_row;
+        if !dev.fits_binding(n) {
+            // Runs of rows whose encodings fit a binding.
+            let run = dev.units_per_binding(per_row, rows, "positional encoding");
+            let parts: Vec<GpuBuffer> = (0..rows)
+                .step_by(run)
+                .map(|r| {
+                    let count = run.min(rows - r);
+                    self.range(r * dim, count * dim).positional_encoding(
+                        count,
+                        dim,
+                        frequencies,
+                        include_input,
+                    )
+                })
+                .collect();
+            return dev.concat(&parts);
+        }
         let out = dev.alloc(n, "positional encoding");
         assert!(
             frequencies <= 31,

@@ -34,6 +34,37 @@ fn run(
         inputs.iter().all(|b| b.device() == dev),
         "wgpu composite: operands on different devices"
     );
+    let lens = inputs.iter().map(|b| b.len()).chain(outputs);
+    if rays.rays > 1 && !lens.clone().all(|len| dev.fits_binding(len)) {
+        // Runs of rays whose operands fit a binding (a 1-element output is a placeholder).
+        let per_ray = |len: usize| if len == 1 { 0 } else { len / rays.rays };
+        let unit = lens.map(per_ray).max().unwrap_or(1);
+        let run_len = dev.units_per_binding(unit, rays.rays, "composite");
+        let (mut first, mut second) = (Vec::new(), Vec::new());
+        for r0 in (0..rays.rays).step_by(run_len) {
+            let count = run_len.min(rays.rays - r0);
+            let part = |b: &GpuBuffer| b.range(r0 * per_ray(b.len()), count * per_ray(b.len()));
+            let parts: Vec<GpuBuffer> = inputs.iter().map(|b| part(b)).collect();
+            let sizes = outputs.map(|o| if o == 1 { 1 } else { per_ray(o) * count });
+            let r = Rays {
+                rays: count,
+                ..rays
+            };
+            let refs: Vec<&GpuBuffer> = parts.iter().collect();
+            let threads = threads / rays.rays * count;
+            let (o0, o1) = run(mode, r, channels, background, eps, &refs, sizes, threads);
+            first.push(o0);
+            second.push(o1);
+        }
+        let join = |parts: Vec<GpuBuffer>, len: usize| {
+            if len == 1 {
+                parts.into_iter().next().expect("a part")
+            } else {
+                dev.concat(&parts)
+            }
+        };
+        return (join(first, outputs[0]), join(second, outputs[1]));
+    }
     let (out0, out1) = (
         dev.alloc(outputs[0], "composite"),
         dev.alloc(outputs[1], "composite"),

@@ -36,6 +36,56 @@ fn kernels_per_submit() -> usize {
         .unwrap_or(64)
 }
 
+/// What a kernel binding sees: a whole buffer, or `len` f32 of it from element `start` (a
+/// multiple of [`WgpuDevice::window_alignment`]).
+#[derive(Clone, Copy)]
+pub(crate) struct Binding<'a> {
+    buffer: &'a ::wgpu::Buffer,
+    window: Option<(usize, usize)>,
+}
+
+impl<'a> Binding<'a> {
+    pub(crate) fn whole(buffer: &'a ::wgpu::Buffer) -> Self {
+        Binding {
+            buffer,
+            window: None,
+        }
+    }
+
+    /// Elements `start..start + len` (at least one element: bindings cannot be empty).
+    pub(crate) fn window(buffer: &'a ::wgpu::Buffer, start: usize, len: usize) -> Self {
+        let len = len.max(1);
+        assert!(
+            ((start + len) * 4) as u64 <= buffer.size(),
+            "wgpu binding: elements {start}..{} of a buffer of {} bytes",
+            start + len,
+            buffer.size()
+        );
+        Binding {
+            buffer,
+            window: Some((start, len)),
+        }
+    }
+
+    fn bytes(&self) -> u64 {
+        match self.window {
+            None => self.buffer.size(),
+            Some((_, len)) => len as u64 * 4,
+        }
+    }
+
+    fn resource(&self) -> ::wgpu::BindingResource<'a> {
+        match self.window {
+            None => self.buffer.as_entire_binding(),
+            Some((start, len)) => ::wgpu::BindingResource::Buffer(::wgpu::BufferBinding {
+                buffer: self.buffer,
+                offset: start as u64 * 4,
+                size: std::num::NonZeroU64::new(len as u64 * 4),
+            }),
+        }
+    }
+}
+
 /// Where a pooled buffer came from: a new one is zero, a reused one holds stale data.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(super) enum Reuse {
@@ -168,11 +218,42 @@ impl WgpuDevice {
         &self.inner.limits
     }
 
-    /// The most f32 elements one buffer may hold on this device (a kernel binds whole buffers,
-    /// so this is the storage-binding limit, also bounded by the buffer-size limit).
+    /// The most f32 elements one tensor may hold on this device: the buffer-size limit.
     pub fn max_buffer_elements(&self) -> usize {
+        (self.inner.limits.max_buffer_size / 4) as usize
+    }
+
+    /// The most f32 elements one kernel binding may see: the storage-binding limit (128 MiB on
+    /// lavapipe, 2-4 GiB on GPUs), also bounded by the buffer-size limit. Ops on larger tensors
+    /// run in parts that each bind at most this much (see `split.rs`).
+    pub fn max_binding_elements(&self) -> usize {
         let l = &self.inner.limits;
         (l.max_storage_buffer_binding_size.min(l.max_buffer_size) / 4) as usize
+    }
+
+    /// Whether `len` f32 fit in one binding.
+    pub(crate) fn fits_binding(&self, len: usize) -> bool {
+        len <= self.max_binding_elements()
+    }
+
+    /// The alignment, in f32, of the first element of a binding that starts inside a buffer.
+    pub(crate) fn window_alignment(&self) -> usize {
+        (self.inner.limits.min_storage_buffer_offset_alignment as usize / 4).max(1)
+    }
+
+    /// Consecutive ranges `(start, len)` covering `0..n`, each starting at a multiple of the
+    /// window alignment and one alignment unit shorter than a binding, so that a window
+    /// aligned down to cover a range of that length also fits one binding.
+    pub(crate) fn binding_ranges(&self, n: usize) -> Vec<(usize, usize)> {
+        if self.fits_binding(n) {
+            return vec![(0, n)];
+        }
+        let align = self.window_alignment();
+        let step = (self.max_binding_elements() / align)
+            .saturating_sub(1)
+            .max(1)
+            * align;
+        (0..n).step_by(step).map(|s| (s, step.min(n - s))).collect()
     }
 
     /// The underlying wgpu device and queue, for code that adds its own kernels. Recorded
@@ -237,9 +318,15 @@ impl WgpuDevice {
     /// contents are whatever the last user left. The caller has checked `len`.
     pub(super) fn pooled_buffer(&self, len: usize) -> (::wgpu::Buffer, Reuse) {
         let bytes = (len.max(1) * 4) as u64;
-        // Near the limit a class could exceed the largest binding: such buffers are exact.
+        // Near a limit a class could exceed it: such buffers are exact. A buffer that fits one
+        // binding stays within it, so that kernels may bind it whole.
+        let limit = if self.fits_binding(len) {
+            self.max_binding_elements()
+        } else {
+            self.max_buffer_elements()
+        };
         let class = Some(size_class(bytes))
-            .filter(|&c| c <= self.max_buffer_elements() as u64 * 4)
+            .filter(|&c| c <= limit as u64 * 4)
             .unwrap_or(bytes);
         if let Some(buffer) = self.inner.pool.take(class) {
             return (buffer, Reuse::Reused);
@@ -351,12 +438,23 @@ impl WgpuDevice {
             .clone()
     }
 
-    /// Records one dispatch of `kernel` over `workgroups`, binding `buffers` to
+    /// Records one dispatch of `kernel` over `workgroups`, binding `buffers` whole to
     /// `@group(0) @binding(0..)` in order. Does not wait: later work runs after it.
     pub(crate) fn dispatch(
         &self,
         kernel: Kernel,
         buffers: &[&::wgpu::Buffer],
+        workgroups: [u32; 3],
+    ) {
+        let bindings: Vec<Binding<'_>> = buffers.iter().map(|&b| Binding::whole(b)).collect();
+        self.dispatch_bound(kernel, &bindings, workgroups)
+    }
+
+    /// [`WgpuDevice::dispatch`] with each binding a whole buffer or a window of one.
+    pub(crate) fn dispatch_bound(
+        &self,
+        kernel: Kernel,
+        bindings: &[Binding<'_>],
         workgroups: [u32; 3],
     ) {
         let max = self.inner.limits.max_compute_workgroups_per_dimension;
@@ -368,13 +466,24 @@ impl WgpuDevice {
         if workgroups.contains(&0) {
             return;
         }
+        let max = self.max_binding_elements() as u64 * 4;
+        for b in bindings {
+            // The ops split their work before it gets here; this names a missed case.
+            assert!(
+                b.bytes() <= max,
+                "wgpu {}: a binding of {} bytes exceeds adapter {}'s limit of {max} bytes",
+                kernel.name(),
+                b.bytes(),
+                self.inner.info.name
+            );
+        }
         let pipeline = self.pipeline(kernel);
-        let entries: Vec<::wgpu::BindGroupEntry<'_>> = buffers
+        let entries: Vec<::wgpu::BindGroupEntry<'_>> = bindings
             .iter()
             .enumerate()
             .map(|(i, b)| ::wgpu::BindGroupEntry {
                 binding: i as u32,
-                resource: b.as_entire_binding(),
+                resource: b.resource(),
             })
             .collect();
         let bind_group = self

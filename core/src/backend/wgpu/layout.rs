@@ -3,7 +3,7 @@
 //! gradients.
 
 use super::buffer::{u32_of, GpuBuffer};
-use super::device::WgpuDevice;
+use super::device::{Binding, WgpuDevice};
 use super::kernels::Kernel;
 
 /// One strided copy: for every index `idx` of `shape`,
@@ -46,30 +46,134 @@ impl WgpuDevice {
                 c.src_strides.len() == rank && c.dst_strides.len() == rank,
                 "wgpu strided copy: strides for another rank"
             );
-            let n: usize = c.shape.iter().product();
-            let mut info = Vec::with_capacity(5 + 3 * rank);
-            info.extend([
-                u32_of(n, "elements"),
+            // Each part's source and destination windows fit one binding.
+            let limit = |b: &GpuBuffer| (!self.fits_binding(b.len())).then(|| self.window_limit());
+            let mut parts = Vec::new();
+            split_copy(
+                c,
+                (c.src_offset, c.dst_offset),
+                c.shape.to_vec(),
                 0,
-                rank as u32,
-                u32_of(c.src_offset, "offset"),
-                u32_of(c.dst_offset, "offset"),
-            ]);
-            for part in [c.shape, c.src_strides, c.dst_strides] {
-                info.extend(part.iter().map(|&v| u32_of(v, "axis size or stride")));
+                (limit(c.src), limit(&out)),
+                &mut parts,
+            );
+            for (src_offset, dst_offset, shape) in parts {
+                let n: usize = shape.iter().product();
+                let src = self.window_over(c.src, src_offset, extent(&shape, c.src_strides));
+                let dst = self.window_over(&out, dst_offset, extent(&shape, c.dst_strides));
+                let mut info = Vec::with_capacity(5 + 3 * rank);
+                info.extend([
+                    u32_of(n, "elements"),
+                    0,
+                    rank as u32,
+                    u32_of(src_offset - src.1, "offset"),
+                    u32_of(dst_offset - dst.1, "offset"),
+                ]);
+                for part in [&shape[..], c.src_strides, c.dst_strides] {
+                    info.extend(part.iter().map(|&v| u32_of(v, "axis size or stride")));
+                }
+                self.layout_dispatch(src.0, dst.0, &info, n);
             }
-            self.layout_dispatch(c.src, &out, &info, n);
         }
         out
     }
 
-    fn layout_dispatch(&self, x: &GpuBuffer, out: &GpuBuffer, info: &[u32], n: usize) {
+    /// The most elements a part of a split op may span in a buffer larger than one binding:
+    /// one alignment unit less than a binding, room for aligning its window's start down.
+    pub(crate) fn window_limit(&self) -> usize {
+        self.max_binding_elements() - self.window_alignment().min(self.max_binding_elements() / 2)
+    }
+
+    /// The binding covering elements `first..first + span` of `buffer`, and the element its
+    /// window starts at: the whole buffer (start 0) when it fits one binding, else a window
+    /// from `first` aligned down.
+    pub(crate) fn window_over<'a>(
+        &self,
+        buffer: &'a GpuBuffer,
+        first: usize,
+        span: usize,
+    ) -> (Binding<'a>, usize) {
+        if self.fits_binding(buffer.len()) {
+            return (Binding::whole(buffer.raw()), 0);
+        }
+        let start = first - first % self.window_alignment();
+        let len = (first + span - start).min(buffer.len() - start);
+        (Binding::window(buffer.raw(), start, len), start)
+    }
+
+    fn layout_dispatch(&self, x: Binding<'_>, out: Binding<'_>, info: &[u32], n: usize) {
         let info = self.storage_words(info);
-        self.dispatch(
+        self.dispatch_bound(
             Kernel::Layout,
-            &[x.raw(), out.raw(), &info],
+            &[x, out, Binding::whole(&info)],
             self.elementwise_groups(n),
         );
+    }
+}
+
+/// Elements from the least to the greatest of `indices` (0 when there is none).
+fn span(indices: &[usize]) -> usize {
+    match (indices.iter().min(), indices.iter().max()) {
+        (Some(lo), Some(hi)) => hi + 1 - lo,
+        _ => 0,
+    }
+}
+
+/// Elements spanned by the indices of `shape` through `strides`: from the first (all zero) to
+/// the last (all maximal) index, as strides are non-negative; 0 when `shape` is empty.
+fn extent(shape: &[usize], strides: &[usize]) -> usize {
+    if shape.contains(&0) {
+        return 0;
+    }
+    1 + shape
+        .iter()
+        .zip(strides)
+        .map(|(&d, &s)| (d - 1) * s)
+        .sum::<usize>()
+}
+
+/// Splits copy `c` restricted to `shape` (`c.shape` with the axes before `axis` cut to one
+/// index) at `offsets` into parts `(src_offset, dst_offset, shape)` whose source and
+/// destination spans each stay within their limit (`None`: that buffer fits one binding):
+/// axis `axis` is cut into as few runs as fit, or into single indices split further along
+/// the next axes when one index alone is too large.
+fn split_copy(
+    c: &StridedCopy<'_>,
+    (src_off, dst_off): (usize, usize),
+    shape: Vec<usize>,
+    axis: usize,
+    limits: (Option<usize>, Option<usize>),
+    parts: &mut Vec<(usize, usize, Vec<usize>)>,
+) {
+    let (ss, ds) = (c.src_strides, c.dst_strides);
+    let fits = |shape: &[usize]| {
+        limits.0.is_none_or(|l| extent(shape, ss) <= l)
+            && limits.1.is_none_or(|l| extent(shape, ds) <= l)
+    };
+    if axis == shape.len() || fits(&shape) {
+        parts.push((src_off, dst_off, shape));
+        return;
+    }
+    let d = shape[axis];
+    let mut one = shape.clone();
+    one[axis] = 1;
+    if fits(&one) {
+        // The longest run along `axis` that every limited buffer allows.
+        let run = |limit: Option<usize>, strides: &[usize]| match limit {
+            Some(l) if strides[axis] > 0 => (l - extent(&one, strides)) / strides[axis] + 1,
+            _ => d,
+        };
+        let step = run(limits.0, ss).min(run(limits.1, ds)).clamp(1, d);
+        for i in (0..d).step_by(step) {
+            let mut part = shape.clone();
+            part[axis] = step.min(d - i);
+            parts.push((src_off + i * ss[axis], dst_off + i * ds[axis], part));
+        }
+    } else {
+        for i in 0..d {
+            let offsets = (src_off + i * ss[axis], dst_off + i * ds[axis]);
+            split_copy(c, offsets, one.clone(), axis + 1, limits, parts);
+        }
     }
 }
 
@@ -78,13 +182,22 @@ impl GpuBuffer {
     pub fn gather_map(&self, map: &[usize]) -> GpuBuffer {
         let dev = self.device();
         let out = dev.alloc(map.len(), "gather");
-        let mut info = Vec::with_capacity(2 + map.len());
-        info.extend([u32_of(map.len(), "elements"), 1]);
-        info.extend(map.iter().map(|&m| {
-            assert!(m < self.len(), "wgpu gather: index {m} of {}", self.len());
-            m as u32
-        }));
-        dev.layout_dispatch(self, &out, &info, map.len());
+        for m in map {
+            assert!(*m < self.len(), "wgpu gather: index {m} of {}", self.len());
+        }
+        for (start, len) in dev.source_ranges(self, &out, map.len(), |r| {
+            let m = &map[r];
+            (span(m), 3 + m.len())
+        }) {
+            let m = &map[start..start + len];
+            let lo = m.iter().min().copied().unwrap_or(0);
+            let (x, x0) = dev.window_over(self, lo, span(m));
+            let (o, o0) = dev.window_over(&out, start, len);
+            let mut info = Vec::with_capacity(3 + len);
+            info.extend([u32_of(len, "elements"), 1, u32_of(start - o0, "offset")]);
+            info.extend(m.iter().map(|&i| (i - x0) as u32));
+            dev.layout_dispatch(x, o, &info, len);
+        }
         out
     }
 
@@ -100,19 +213,77 @@ impl GpuBuffer {
             offsets[n],
             sources.len()
         );
-        let out = dev.alloc(n, "segment sum");
-        let mut info = Vec::with_capacity(3 + n + sources.len());
-        info.extend([u32_of(n, "elements"), 2]);
-        info.extend(offsets.iter().map(|&o| u32_of(o, "offset")));
-        info.extend(sources.iter().map(|&s| {
+        for &s in sources {
             assert!(
                 s < self.len(),
                 "wgpu segment sum: index {s} of {}",
                 self.len()
             );
-            s as u32
-        }));
-        dev.layout_dispatch(self, &out, &info, n);
+        }
+        let in_order = sources.iter().enumerate().all(|(e, &s)| s == e);
+        if !dev.fits_binding(self.len()) && !in_order {
+            // One output's sources may lie anywhere in `self`: gathered first, each
+            // output's sources are consecutive, and ranges of outputs read narrow windows.
+            let all: Vec<usize> = (0..sources.len()).collect();
+            return self.gather_map(sources).segment_sum(offsets, &all);
+        }
+        let out = dev.alloc(n, "segment sum");
+        let sources_of = |r: std::ops::Range<usize>| &sources[offsets[r.start]..offsets[r.end]];
+        for (start, len) in dev.source_ranges(self, &out, n, |r| {
+            let words = 4 + r.len() + sources_of(r.clone()).len();
+            (span(sources_of(r)), words)
+        }) {
+            let s = sources_of(start..start + len);
+            let lo = s.iter().min().copied().unwrap_or(0);
+            let (x, x0) = dev.window_over(self, lo, span(s));
+            let (o, o0) = dev.window_over(&out, start, len);
+            let mut info = Vec::with_capacity(4 + len + s.len());
+            info.extend([u32_of(len, "elements"), 2, u32_of(start - o0, "offset")]);
+            let first = offsets[start];
+            info.extend(
+                offsets[start..=start + len]
+                    .iter()
+                    .map(|&o| u32_of(o - first, "offset")),
+            );
+            info.extend(s.iter().map(|&i| (i - x0) as u32));
+            dev.layout_dispatch(x, o, &info, len);
+        }
         out
+    }
+}
+
+impl WgpuDevice {
+    /// Output ranges of a gather-like op with `n` outputs reading `x`: the binding ranges of
+    /// the output, halved until the sources each range reads fit one window of `x` and its
+    /// index words one binding (`needs(range)`: the span of its sources and its word count).
+    fn source_ranges(
+        &self,
+        x: &GpuBuffer,
+        out: &GpuBuffer,
+        n: usize,
+        needs: impl Fn(std::ops::Range<usize>) -> (usize, usize),
+    ) -> Vec<(usize, usize)> {
+        let ranges = if self.fits_binding(out.len()) {
+            vec![(0, n)]
+        } else {
+            self.binding_ranges(n)
+        };
+        let limit = self.window_limit();
+        let x_fits = self.fits_binding(x.len());
+        let mut todo: Vec<(usize, usize)> = ranges.into_iter().rev().collect();
+        let mut done = Vec::new();
+        while let Some((start, len)) = todo.pop() {
+            let (span, words) = needs(start..start + len);
+            let fits = (x_fits || span <= limit) && self.fits_binding(words);
+            // A single output's sources are consecutive in `x` (see `segment_sum`).
+            if fits || len == 1 {
+                done.push((start, len));
+            } else {
+                let half = len / 2;
+                todo.push((start + half, len - half));
+                todo.push((start, half));
+            }
+        }
+        done
     }
 }

@@ -4,8 +4,8 @@
 //                          dst_strides[rank]]: for every index of `shape`,
 //                          out[dst_off + idx . dst_strides] = x[src_off + idx . src_strides]
 //                          (permute, slice, concat, pad, broadcast: one kernel, any rank)
-//   mode 1  gather:        [n, 1, map[n]]: out[i] = x[map[i]] (index_select, gather)
-//   mode 2  segment sum:   [n, 2, offsets[n + 1], src[..]]: out[i] = sum of x[src[e]] for
+//   mode 1  gather:        [n, 1, at, map[n]]: out[at + i] = x[map[i]] (index_select, gather)
+//   mode 2  segment sum:   [n, 2, at, offsets[n + 1], src[..]]: out[at + i] = sum of x[src[e]] for
 //                          e in offsets[i]..offsets[i + 1], in that order (index_add and
 //                          scatter_add: the host lists each output's sources in the CPU
 //                          loop's order, so sums add in the same order and no atomics are
@@ -42,17 +42,17 @@ fn main(
             out[dst] = x[src];
         }
         case 1u: {
-            out[i] = x[info[2u + i]];
+            out[info[2] + i] = x[info[3u + i]];
         }
         default: {
             let n = info[0];
-            let first = info[2u + i];
-            let last = info[3u + i];
+            let first = info[3u + i];
+            let last = info[4u + i];
             var s = 0.0;
             for (var e = first; e < last; e++) {
-                s += x[info[3u + n + e]];
+                s += x[info[4u + n + e]];
             }
-            out[i] = s;
+            out[info[2] + i] = s;
         }
     }
 }

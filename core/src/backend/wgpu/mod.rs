@@ -20,6 +20,7 @@ mod kernels;
 mod layout;
 mod pixels;
 mod pool;
+mod split;
 
 pub use buffer::{GpuBuffer, LineOp};
 pub use composite::Rays;

@@ -21,6 +21,16 @@ impl WgpuDevice {
             images.len()
         );
         let n = images.len();
+        if !self.fits_binding(n) {
+            // Runs of whole images whose floats fit a binding.
+            let image = 3 * pixels;
+            let run = self.units_per_binding(image, n / image, "image upload");
+            let parts: Vec<GpuBuffer> = images
+                .chunks(run * image)
+                .map(|part| self.upload_images_chw(part, pixels))
+                .collect();
+            return self.concat(&parts);
+        }
         let out = self.alloc(n, "images");
         if n == 0 {
             return out;
