@@ -114,6 +114,8 @@ struct Inner {
     per_submit: usize,
     /// Whether outputs with undefined contents are filled with NaN (see `set_poison_outputs`).
     poison_outputs: AtomicBool,
+    /// The byte-to-float table of image uploads, made on first use (see `pixels.rs`).
+    byte_table: std::sync::OnceLock<::wgpu::Buffer>,
 }
 
 impl fmt::Debug for WgpuDevice {
@@ -194,6 +196,7 @@ impl WgpuDevice {
                 pending: Mutex::new(Pending::default()),
                 per_submit: kernels_per_submit(),
                 poison_outputs: AtomicBool::new(false),
+                byte_table: std::sync::OnceLock::new(),
             }),
         })
     }
@@ -339,6 +342,20 @@ impl WgpuDevice {
             mapped_at_creation: false,
         });
         (buffer, Reuse::Created)
+    }
+
+    /// The device's copy of `values` kept for its lifetime, made by `make` on first use
+    /// (the byte-to-float table of image uploads).
+    pub(super) fn byte_table(&self, make: impl FnOnce() -> Vec<f32>) -> &::wgpu::Buffer {
+        self.inner.byte_table.get_or_init(|| {
+            self.inner
+                .device
+                .create_buffer_init(&::wgpu::util::BufferInitDescriptor {
+                    label: Some("snerl byte table"),
+                    contents: bytemuck::cast_slice(&make()),
+                    usage: ::wgpu::BufferUsages::STORAGE,
+                })
+        })
     }
 
     /// The pool of freed buffers.

@@ -46,13 +46,12 @@ impl WgpuDevice {
             Cow::Owned(v)
         };
         self.raw().1.write_buffer(bytes.raw(), 0, &padded);
-        // The CPU's conversion, b as f32 / 255, for every byte value.
-        let table: Vec<f32> = (0..=255u8).map(|b| b as f32 / 255.0).collect();
-        let table = self.upload(&table);
+        // The CPU's conversion, b as f32 / 255, for every byte value, uploaded once.
+        let table = self.byte_table(|| (0..=255u8).map(|b| b as f32 / 255.0).collect());
         let params = self.uniform(&[u32_of(n, "elements"), u32_of(pixels, "pixels"), 0, 0]);
         self.dispatch(
             Kernel::Pixels,
-            &[bytes.raw(), table.raw(), out.raw(), &params],
+            &[bytes.raw(), table, out.raw(), &params],
             self.elementwise_groups(n),
         );
         out
