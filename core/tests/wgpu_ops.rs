@@ -315,29 +315,11 @@ fn ops_whose_tests_fit_a_binding_on_larger_tensors() {
 
     let g = gpu();
     // Gathers, index_select and their scatter sums, along every axis of 6,000 elements.
-    let x = tensor(&[30, 40, 5], 0.9);
-    let xg = x.to_device(&g);
-    for ax in 0..3usize {
-        let len = x.shape()[ax];
-        let idx: Vec<usize> = (0..len + 7).map(|i| (i * 13 + 5) % len).collect();
-        let want = x.index_select(ax as isize, &idx);
-        assert_close(&xg.index_select(ax as isize, &idx), &want, 0.0);
-        let grad = tensor(want.shape(), 0.1);
-        assert_close(
-            &grad.to_device(&g).index_add(x.shape(), ax, &idx),
-            &grad.index_add(x.shape(), ax, &idx),
-            1e-6,
-        );
-        let index: Vec<usize> = (0..x.numel()).map(|p| (p * 7 + 3) % len).collect();
-        let want = x.gather(ax as isize, &index, x.shape());
-        assert_close(&xg.gather(ax as isize, &index, x.shape()), &want, 0.0);
-        let grad = tensor(x.shape(), 0.4);
-        assert_close(
-            &grad.to_device(&g).scatter_add(x.shape(), ax, &index),
-            &grad.scatter_add(x.shape(), ax, &index),
-            1e-6,
-        );
-    }
+    check_gathers(
+        &tensor(&[30, 40, 5], 0.9),
+        |len| (0..len + 7).map(|i| (i * 13 + 5) % len).collect(),
+        50,
+    );
     // Scans and maxima along lines whose [len, inner] slices exceed a binding.
     let x = tensor(&[3, 600, 2], 0.5).mul_scalar(0.1).add_scalar(1.0);
     let xg = x.to_device(&g);
@@ -656,16 +638,24 @@ fn layout_ops_match_the_cpu() {
 
 #[test]
 fn gathers_and_their_scatter_adds_match_the_cpu() {
+    check_gathers(
+        &tensor(&[3, 4, 5], 0.9),
+        |len| [3, 0, 3, 1, 3].iter().map(|&i| i % len).collect(),
+        6,
+    );
+}
+
+/// index_select (indices `idx(len)` along each axis of length `len`), gather (`gathered`
+/// indices along that axis) and their scatter sums on the GPU equal the CPU's, bitwise:
+/// repeated indices add in the CPU's order.
+fn check_gathers(x: &Tensor, idx: impl Fn(usize) -> Vec<usize>, gathered: usize) {
     let g = gpu();
-    let x = tensor(&[3, 4, 5], 0.9);
     let xg = x.to_device(&g);
-    let idx = [3, 0, 3, 1, 3];
-    for ax in 0..3usize {
+    for ax in 0..x.shape().len() {
         let len = x.shape()[ax];
-        let idx: Vec<usize> = idx.iter().map(|&i| i % len).collect();
+        let idx = idx(len);
         let want = x.index_select(ax as isize, &idx);
         assert_close(&xg.index_select(ax as isize, &idx), &want, 0.0);
-        // Repeated indices add, in the CPU's order.
         let grad = tensor(want.shape(), 0.1);
         assert_close(
             &grad.to_device(&g).index_add(x.shape(), ax, &idx),
@@ -673,7 +663,7 @@ fn gathers_and_their_scatter_adds_match_the_cpu() {
             0.0,
         );
         let mut index_shape = x.shape().to_vec();
-        index_shape[ax] = 6;
+        index_shape[ax] = gathered;
         let index: Vec<usize> = (0..index_shape.iter().product::<usize>())
             .map(|p| (p * 7 + 3) % len)
             .collect();
