@@ -128,10 +128,10 @@ fn small(seed: u64, hidden: usize, capacity: usize, initial: usize) -> SacConfig
 fn sac_learns_to_reach_the_goal() {
     let mut agent = SacAgent::new(small(0, 64, 100_000, 500)).unwrap();
     let before = success_rate(&mut agent, 20);
-    train(&mut agent, 0, 160); // 4,000 steps
+    train(&mut agent, 0, 100); // 2,500 steps
     let after = success_rate(&mut agent, 20);
     eprintln!(
-        "point mass: success {before:.2} untrained -> {after:.2} after 4000 steps, alpha {:.4}",
+        "point mass: success {before:.2} untrained -> {after:.2} after 2500 steps, alpha {:.4}",
         agent.alpha()
     );
     assert!(
