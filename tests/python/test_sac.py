@@ -304,11 +304,12 @@ def test_sac_on_wgpu_follows_the_cpu_run_and_resumes_on_the_cpu(pretrained, tmp_
     """`reference` mode with `device="wgpu"`: the frozen convolutions fill the feature cache on
     the device, acting and updates compute there; the run's losses follow the CPU run's, and
     a resume may continue it on the CPU (the device is not a setting of the run)."""
-    small = {**SMALL, "batch_size": 8, "initial_random_steps": 30}
+    # Action repeat 10: episodes of 50 steps, 30 updates each (lavapipe is slow).
+    small = {**SMALL, "batch_size": 8, "initial_random_steps": 20, "action_repeat": 10}
 
-    def cfg(device, steps=100):  # one episode; evaluated at its start only
+    def cfg(device, steps=50):  # one episode; evaluated at its start only
         return rl.RunConfig(task="window-open", encoder=str(pretrained), encoder_mode="reference", steps=steps,
-                            seed=1, eval_every=1000, eval_episodes=1, log_every=50, checkpoint_every=50, sac=small,
+                            seed=1, eval_every=1000, eval_episodes=1, log_every=25, checkpoint_every=25, sac=small,
                             device=device)
 
     def train_lines(out):
@@ -317,12 +318,12 @@ def test_sac_on_wgpu_follows_the_cpu_run_and_resumes_on_the_cpu(pretrained, tmp_
     rl.train(cfg("cpu"), tmp_path / "cpu", quiet=True)
     rl.train(cfg("wgpu"), tmp_path / "wgpu", quiet=True)
     cpu, gpu = train_lines(tmp_path / "cpu"), train_lines(tmp_path / "wgpu")
-    assert [l["step"] for l in gpu] == [l["step"] for l in cpu] == [50, 100]
+    assert [l["step"] for l in gpu] == [l["step"] for l in cpu] == [25, 50]
     for want, got in zip(cpu, gpu):
         for key in ("critic_loss", "actor_loss", "alpha"):
             assert abs(got[key] - want[key]) <= 1e-3 * max(abs(want[key]), 1e-3), (want["step"], key)
     # Runs end at an episode's end: the wgpu run continues on the CPU for another episode.
-    summary = rl.train(cfg("cpu", 200), tmp_path / "wgpu", resume=True, quiet=True)
-    assert summary["step"] == 200
+    summary = rl.train(cfg("cpu", 100), tmp_path / "wgpu", resume=True, quiet=True)
+    assert summary["step"] == 100
     with pytest.raises(ValueError, match="device: expected cpu or wgpu, got 'cuda'"):
         rl.check_agent(rl.RunConfig(device="cuda"))
