@@ -198,9 +198,10 @@ def test_an_encoder_of_another_plugin_trains_end_to_end(tmp_path):
 
 
 def test_frozen_z_can_be_standardised(pretrained, tmp_path):
-    small = {**SMALL, "batch_size": 8, "initial_random_steps": 40}
-    cfg = rl.RunConfig(task="window-open", encoder=str(pretrained), encoder_mode="frozen", steps=100, seed=2,
-                       eval_every=100, eval_episodes=1, log_every=50, checkpoint_every=100,
+    # Action repeat 10: episodes of 50 steps.
+    small = {**SMALL, "batch_size": 8, "initial_random_steps": 20, "action_repeat": 10}
+    cfg = rl.RunConfig(task="window-open", encoder=str(pretrained), encoder_mode="frozen", steps=50, seed=2,
+                       eval_every=50, eval_episodes=1, log_every=50, checkpoint_every=50,
                        z_norm_episodes=1, sac=small)
     rl.train(cfg, tmp_path / "norm", quiet=True)
     encoder = rl.load_encoder(cfg.encoder, 2)
@@ -209,7 +210,7 @@ def test_frozen_z_can_be_standardised(pretrained, tmp_path):
     assert mean.shape == (16,) and np.all(std > 0)
     agent, env, eval_env, _ = rl.make_agent(cfg)
     env.close(), eval_env.close()
-    agent.load(str(tmp_path / "norm" / "checkpoint-100.safetensors"))
+    agent.load(str(tmp_path / "norm" / "checkpoint-50.safetensors"))
     z = agent.state()["replay.obs"][:, :16]
     # Standardised by the statistics of another (random-action) episode: of order one,
     # where the raw z of this encoder moves far less between scenes.
