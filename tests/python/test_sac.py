@@ -156,39 +156,41 @@ def test_pixel_encoder_loads_a_pretraining_checkpoint(pretrained, tmp_path):
 
 @pytest.mark.parametrize("mode", ["frozen", "reference", "finetune"])
 def test_pixel_encoder_modes_train_from_the_recipe_loop(pretrained, tmp_path, mode):
-    small = {**SMALL, "batch_size": 8, "initial_random_steps": 40}
-    cfg = rl.RunConfig(task="window-open", encoder=str(pretrained), encoder_mode=mode, steps=100, seed=1,
-                       eval_every=100, eval_episodes=1, log_every=50, checkpoint_every=100, sac=small)
+    # Action repeat 10: one episode of 50 steps.
+    small = {**SMALL, "batch_size": 8, "initial_random_steps": 20, "action_repeat": 10}
+    cfg = rl.RunConfig(task="window-open", encoder=str(pretrained), encoder_mode=mode, steps=50, seed=1,
+                       eval_every=50, eval_episodes=1, log_every=25, checkpoint_every=50, sac=small)
     summary = rl.train(cfg, tmp_path / mode, quiet=True)
-    assert summary["step"] == 100 and 0.0 <= summary["success_rate"] <= 1.0
+    assert summary["step"] == 50 and 0.0 <= summary["success_rate"] <= 1.0
     lines = [json.loads(l) for l in open(tmp_path / mode / "log.jsonl")]
     train = [l for l in lines if l["type"] == "train"]
     assert train[-1]["updates_per_s"] > 0 and np.isfinite(train[-1]["critic_loss"])
     assert (tmp_path / mode / "curve.png").exists()
     agent, env, eval_env, _ = rl.make_agent(cfg)
     env.close(), eval_env.close()
-    agent.load(str(tmp_path / mode / "checkpoint-100.safetensors"))
+    agent.load(str(tmp_path / mode / "checkpoint-50.safetensors"))
     tensors = agent.state()
     saved = {n for n in tensors if "encoder" in n}
     if mode == "frozen":
-        assert saved == set() and tensors["replay.obs"].shape == (100, 2 * 16)  # z of two frames
+        assert saved == set() and tensors["replay.obs"].shape == (50, 2 * 16)  # z of two frames
     else:
         assert {"critic.encoder.fc.weight", "actor.encoder.fc.weight", "critic_target.encoder.convs.0.weight"} <= saved
-        assert agent.replay_len == 100
+        assert agent.replay_len == 50
 
 
 def test_an_encoder_of_another_plugin_trains_end_to_end(tmp_path):
     """random:pixel: the single-view baselines' encoder (plugin snerl-pixel-encoder), found by
     the SAC plugin through the registry, trained end to end (finetune) from the recipe loop."""
-    small = {**SMALL, "batch_size": 8, "initial_random_steps": 30}
+    # Action repeat 10: one episode of 50 steps.
+    small = {**SMALL, "batch_size": 8, "initial_random_steps": 20, "action_repeat": 10}
     cfg = rl.RunConfig(task="window-open", encoder="random:pixel", encoder_mode="finetune", image_size=32,
-                       steps=100, seed=1, eval_every=100, eval_episodes=1, log_every=50, checkpoint_every=100,
+                       steps=50, seed=1, eval_every=50, eval_episodes=1, log_every=25, checkpoint_every=50,
                        sac=small)
     summary = rl.train(cfg, tmp_path / "pixel", quiet=True)
-    assert summary["step"] == 100
+    assert summary["step"] == 50
     agent, env, eval_env, _ = rl.make_agent(cfg)
     env.close(), eval_env.close()
-    agent.load(str(tmp_path / "pixel" / "checkpoint-100.safetensors"))
+    agent.load(str(tmp_path / "pixel" / "checkpoint-50.safetensors"))
     tensors = agent.state()
     assert tensors["critic.encoder.fc.weight"].shape == (50, 32 * 9 * 9)  # CURL's 50-wide latent
     assert "critic.encoder.mlp1.weight" not in tensors
