@@ -544,7 +544,42 @@ fn any_scene_source_trains_as_the_dataset_it_copies() {
 #[test]
 fn pretraining_steps_on_wgpu_equal_the_cpu() {
     use crate::backend::wgpu::WgpuDevice;
-    let (dir, _) = dataset("wgpu", true);
+    let wgpu = WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"));
+    let mut created_before_last_step = 0;
+    let (dir, cpu, gpu) = steps_on_wgpu_equal_the_cpu("wgpu", &wgpu, 4, |step| {
+        if step == 3 {
+            created_before_last_step = wgpu.pool_stats().created;
+        }
+    });
+    // Step 3 repeats step 2's shapes (both after the crop): every buffer it needs is reused.
+    let stats = wgpu.pool_stats();
+    assert_eq!(stats.created, created_before_last_step, "{stats:?}");
+    assert!(stats.reused > 100, "{stats:?}");
+    assert_same_parameters(&cpu, &gpu);
+    // Checkpoints come from the host: a GPU run resumes on the CPU.
+    let ck = dir.join("wgpu.safetensors");
+    gpu.save(&ck).unwrap();
+    let resumed = Trainer::resume_with_registry(
+        &ck,
+        Dataset::open(&dir).unwrap(),
+        &crate::testing::registry(),
+    )
+    .unwrap();
+    assert_eq!(resumed.step_count(), 4);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `steps` pretraining steps (SNeRL's three heads, a fine network, the centre crop for the
+/// first two) on `wgpu` with poisoned outputs and on the CPU give the same losses within 1e-4
+/// (`before_step(step)` runs before each); returns the dataset directory and both trainers.
+#[cfg(feature = "wgpu")]
+fn steps_on_wgpu_equal_the_cpu(
+    name: &str,
+    wgpu: &crate::backend::wgpu::WgpuDevice,
+    steps: usize,
+    mut before_step: impl FnMut(usize),
+) -> (PathBuf, Trainer, Trainer) {
+    let (dir, _) = dataset(name, true);
     let heads = vec![
         json!({"name": "rgb"}),
         json!({"name": "semantic", "classes": 3}),
@@ -558,17 +593,13 @@ fn pretraining_steps_on_wgpu_equal_the_cpu() {
     };
     let mut cpu = trainer(cfg.clone(), config.clone(), Dataset::open(&dir).unwrap()).unwrap();
     let mut gpu = trainer(cfg, config, Dataset::open(&dir).unwrap()).unwrap();
-    let wgpu = WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"));
     // Every element of every kernel's output is written (unwritten ones would be NaN).
     wgpu.set_poison_outputs(true);
     let device = crate::Device::Wgpu(wgpu.clone());
     gpu.to_device(&device);
     assert_eq!(gpu.model.device(), device);
-    let mut created_before_last_step = 0;
-    for step in 0..4 {
-        if step == 3 {
-            created_before_last_step = wgpu.pool_stats().created;
-        }
+    for step in 0..steps {
+        before_step(step);
         let (a, b) = (cpu.step().unwrap(), gpu.step().unwrap());
         assert_eq!(
             a.losses.keys().collect::<Vec<_>>(),
@@ -582,10 +613,12 @@ fn pretraining_steps_on_wgpu_equal_the_cpu() {
             );
         }
     }
-    // Step 3 repeats step 2's shapes (both after the crop): every buffer it needs is reused.
-    let stats = wgpu.pool_stats();
-    assert_eq!(stats.created, created_before_last_step, "{stats:?}");
-    assert!(stats.reused > 100, "{stats:?}");
+    (dir, cpu, gpu)
+}
+
+/// The parameters of `gpu` equal those of `cpu` within 1e-4 of each tensor's scale.
+#[cfg(feature = "wgpu")]
+fn assert_same_parameters(cpu: &Trainer, gpu: &Trainer) {
     for (p, q) in cpu.model.params().iter().zip(gpu.model.params()) {
         let (want, got) = (p.value(), q.value().to_device(&crate::Device::Cpu));
         let scale = want.data().iter().fold(1e-3f32, |m, v| m.max(v.abs()));
@@ -596,15 +629,17 @@ fn pretraining_steps_on_wgpu_equal_the_cpu() {
             got.max_abs_diff(&want)
         );
     }
-    // Checkpoints come from the host: a GPU run resumes on the CPU.
-    let ck = dir.join("wgpu.safetensors");
-    gpu.save(&ck).unwrap();
-    let resumed = Trainer::resume_with_registry(
-        &ck,
-        Dataset::open(&dir).unwrap(),
-        &crate::testing::registry(),
-    )
-    .unwrap();
-    assert_eq!(resumed.step_count(), 4);
+}
+
+#[cfg(feature = "wgpu")]
+#[test]
+fn pretraining_steps_on_bindings_smaller_than_their_tensors_equal_the_cpu() {
+    use crate::backend::wgpu::WgpuDevice;
+    // 2,048-f32 bindings: the rays' activations, the field's products and the batch's images
+    // exceed them, so their ops run in parts (backend/wgpu/split.rs).
+    let wgpu = WgpuDevice::new_with_limits(|l| l.max_storage_buffer_binding_size = 2048 * 4)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let (dir, cpu, gpu) = steps_on_wgpu_equal_the_cpu("wgpu-split", &wgpu, 3, |_| {});
+    assert_same_parameters(&cpu, &gpu);
     let _ = std::fs::remove_dir_all(&dir);
 }
