@@ -7,16 +7,18 @@ use super::buffer::{u32_of, GpuBuffer};
 use super::device::WgpuDevice;
 use super::kernels::Kernel;
 
+// The kernel unpacks the bytes from little-endian words.
+const _: () = assert!(
+    cfg!(target_endian = "little"),
+    "wgpu image upload: the kernel unpacks little-endian words"
+);
+
 impl WgpuDevice {
     /// Images u8 [n, H, W, 3] (`pixels = H * W` each) as f32 [n, 3, H, W] in [0, 1] on this
     /// device, equal to the CPU's `data::pixels::push_chw`.
     pub fn upload_images_chw(&self, images: &[u8], pixels: usize) -> GpuBuffer {
         assert!(
-            cfg!(target_endian = "little"),
-            "wgpu image upload: the kernel unpacks little-endian words"
-        );
-        assert!(
-            pixels > 0 && images.len() % (3 * pixels) == 0,
+            pixels > 0 && images.len().is_multiple_of(3 * pixels),
             "wgpu image upload: {} bytes are not whole H x W x 3 images of {pixels} pixels",
             images.len()
         );
@@ -38,7 +40,7 @@ impl WgpuDevice {
         // The bytes in whole 4-byte words (the kernel reads u32; writes are 4-byte multiples).
         let words = n.div_ceil(4);
         let bytes = self.alloc(words, "image bytes");
-        let padded: Cow<'_, [u8]> = if n % 4 == 0 {
+        let padded: Cow<'_, [u8]> = if n.is_multiple_of(4) {
             Cow::Borrowed(images)
         } else {
             let mut v = images.to_vec();
