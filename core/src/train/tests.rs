@@ -545,16 +545,25 @@ fn any_scene_source_trains_as_the_dataset_it_copies() {
 fn pretraining_steps_on_wgpu_equal_the_cpu() {
     use crate::backend::wgpu::WgpuDevice;
     let wgpu = WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"));
-    let mut created_before_last_step = 0;
+    let (mut created_before_last_step, mut uniforms_before_last_step) = (0, 0);
     let (dir, cpu, gpu) = steps_on_wgpu_equal_the_cpu("wgpu", &wgpu, 4, |step| {
         if step == 3 {
             created_before_last_step = wgpu.pool_stats().created;
+            uniforms_before_last_step = wgpu.uniforms_created();
         }
     });
-    // Step 3 repeats step 2's shapes (both after the crop): every buffer it needs is reused.
+    // Step 3 repeats step 2's shapes (both after the crop): every buffer it needs is reused,
+    // and so are the kernels' parameters but Adam's, whose step sizes change every step (one
+    // uniform per parameter tensor).
     let stats = wgpu.pool_stats();
     assert_eq!(stats.created, created_before_last_step, "{stats:?}");
     assert!(stats.reused > 100, "{stats:?}");
+    let new_uniforms = wgpu.uniforms_created() - uniforms_before_last_step;
+    assert!(
+        new_uniforms <= gpu.model.params().len() as u64,
+        "step 3 made {new_uniforms} uniform buffers for {} parameters",
+        gpu.model.params().len()
+    );
     assert_same_parameters(&cpu, &gpu);
     // Checkpoints come from the host: a GPU run resumes on the CPU.
     let ck = dir.join("wgpu.safetensors");

@@ -36,6 +36,45 @@ fn kernels_per_submit() -> usize {
         .unwrap_or(64)
 }
 
+/// Uniform buffers by their words. A training step dispatches the same kernels on the same
+/// shapes every step, so their parameters repeat: a cached buffer spares a driver
+/// allocation per dispatch. The buffers are never written after creation, so reusing one
+/// needs no ordering with the kernels that read it. Two generations bound the memory: when
+/// the current one holds [`UniformCache::GENERATION`] entries it becomes the previous one,
+/// whose entries move back to the current one when used again.
+#[derive(Default)]
+struct UniformCache {
+    current: HashMap<Vec<u32>, ::wgpu::Buffer>,
+    previous: HashMap<Vec<u32>, ::wgpu::Buffer>,
+    created: u64,
+}
+
+impl UniformCache {
+    const GENERATION: usize = 4096;
+
+    fn get_or_insert(
+        &mut self,
+        words: &[u32],
+        make: impl FnOnce() -> ::wgpu::Buffer,
+    ) -> ::wgpu::Buffer {
+        if let Some(b) = self.current.get(words) {
+            return b.clone();
+        }
+        let b = match self.previous.remove(words) {
+            Some(b) => b,
+            None => {
+                self.created += 1;
+                make()
+            }
+        };
+        if self.current.len() >= Self::GENERATION {
+            self.previous = std::mem::take(&mut self.current);
+        }
+        self.current.insert(words.to_vec(), b.clone());
+        b
+    }
+}
+
 /// What a kernel binding sees: a whole buffer, or `len` f32 of it from element `start` (a
 /// multiple of [`WgpuDevice::window_alignment`]).
 #[derive(Clone, Copy)]
@@ -114,6 +153,8 @@ struct Inner {
     per_submit: usize,
     /// Whether outputs with undefined contents are filled with NaN (see `set_poison_outputs`).
     poison_outputs: AtomicBool,
+    /// Uniform buffers by their words (see [`UniformCache`]).
+    uniforms: Mutex<UniformCache>,
     /// The byte-to-float table of image uploads, made on first use (see `pixels.rs`).
     byte_table: std::sync::OnceLock<::wgpu::Buffer>,
 }
@@ -197,6 +238,7 @@ impl WgpuDevice {
                 per_submit: kernels_per_submit(),
                 poison_outputs: AtomicBool::new(false),
                 byte_table: std::sync::OnceLock::new(),
+                uniforms: Mutex::new(UniformCache::default()),
             }),
         })
     }
@@ -397,15 +439,33 @@ impl WgpuDevice {
         });
     }
 
-    /// A small uniform buffer holding `params` (a kernel's sizes and constants).
+    /// A small uniform buffer holding `params` (a kernel's sizes and constants): the one made
+    /// for the same words before, if it is still cached, else a new one.
     pub(crate) fn uniform(&self, params: &[u32]) -> ::wgpu::Buffer {
+        let mut cache = self
+            .inner
+            .uniforms
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        cache.get_or_insert(params, || {
+            self.inner
+                .device
+                .create_buffer_init(&::wgpu::util::BufferInitDescriptor {
+                    label: Some("snerl params"),
+                    contents: bytemuck::cast_slice(params),
+                    usage: ::wgpu::BufferUsages::UNIFORM,
+                })
+        })
+    }
+
+    /// How many uniform buffers kernels' parameters have needed so far (the rest came from
+    /// the cache).
+    pub fn uniforms_created(&self) -> u64 {
         self.inner
-            .device
-            .create_buffer_init(&::wgpu::util::BufferInitDescriptor {
-                label: Some("snerl params"),
-                contents: bytemuck::cast_slice(params),
-                usage: ::wgpu::BufferUsages::UNIFORM,
-            })
+            .uniforms
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .created
     }
 
     /// A read-only storage buffer holding `words` (variable-length kernel metadata).
