@@ -438,7 +438,7 @@ mod gpu {
     /// larger than a binding).
     fn columns(x: &Tensor, u: &Unfold, first: usize, count: usize) -> GpuBuffer {
         let xb = buffer(x);
-        if xb.device().max_binding_elements() >= xb.len() {
+        if xb.device().fits_binding(xb.len()) {
             xb.im2col(u, first, count)
         } else {
             buffer(&images(x, first, count)).im2col(u, 0, count)

@@ -101,6 +101,28 @@ impl WgpuDevice {
         (Binding::window(buffer.raw(), start, len), start)
     }
 
+    /// The binding of `x` a gather-like part reading `indices` of it sees, and the element
+    /// it starts at: all of `x` when it fits one binding (no scan of the indices), else a
+    /// window over them.
+    fn source_window<'a>(
+        &self,
+        x: &'a GpuBuffer,
+        indices: &[usize],
+        what: &str,
+    ) -> (Binding<'a>, usize) {
+        if self.fits_binding(x.len()) {
+            return (Binding::whole(x.raw()), 0);
+        }
+        let (lo, span) = bounds(indices);
+        assert!(
+            lo + span <= x.len(),
+            "wgpu {what}: index {} of {}",
+            lo + span - 1,
+            x.len()
+        );
+        self.window_over(x, lo, span)
+    }
+
     fn layout_dispatch(&self, x: Binding<'_>, out: Binding<'_>, info: &[u32], n: usize) {
         let info = self.storage_words(info);
         self.dispatch_bound(
@@ -111,11 +133,12 @@ impl WgpuDevice {
     }
 }
 
-/// Elements from the least to the greatest of `indices` (0 when there is none).
-fn span(indices: &[usize]) -> usize {
+/// The least of `indices` and how many elements there are from it to the greatest
+/// (`(0, 0)` when there is none).
+fn bounds(indices: &[usize]) -> (usize, usize) {
     match (indices.iter().min(), indices.iter().max()) {
-        (Some(lo), Some(hi)) => hi + 1 - lo,
-        _ => 0,
+        (Some(&lo), Some(&hi)) => (lo, hi + 1 - lo),
+        _ => (0, 0),
     }
 }
 
@@ -182,20 +205,17 @@ impl GpuBuffer {
     pub fn gather_map(&self, map: &[usize]) -> GpuBuffer {
         let dev = self.device();
         let out = dev.alloc(map.len(), "gather");
-        for m in map {
-            assert!(*m < self.len(), "wgpu gather: index {m} of {}", self.len());
-        }
-        for (start, len) in dev.source_ranges(self, &out, map.len(), |r| {
-            let m = &map[r];
-            (span(m), 3 + m.len())
-        }) {
+        let ranges = dev.source_ranges(self, map.len(), |r| bounds(&map[r]).1, |r| 3 + r.len());
+        for (start, len) in ranges {
             let m = &map[start..start + len];
-            let lo = m.iter().min().copied().unwrap_or(0);
-            let (x, x0) = dev.window_over(self, lo, span(m));
+            let (x, x0) = dev.source_window(self, m, "gather");
             let (o, o0) = dev.window_over(&out, start, len);
             let mut info = Vec::with_capacity(3 + len);
             info.extend([u32_of(len, "elements"), 1, u32_of(start - o0, "offset")]);
-            info.extend(m.iter().map(|&i| (i - x0) as u32));
+            info.extend(m.iter().map(|&i| {
+                assert!(i < self.len(), "wgpu gather: index {i} of {}", self.len());
+                (i - x0) as u32
+            }));
             dev.layout_dispatch(x, o, &info, len);
         }
         out
@@ -213,15 +233,7 @@ impl GpuBuffer {
             offsets[n],
             sources.len()
         );
-        for &s in sources {
-            assert!(
-                s < self.len(),
-                "wgpu segment sum: index {s} of {}",
-                self.len()
-            );
-        }
-        let in_order = sources.iter().enumerate().all(|(e, &s)| s == e);
-        if !dev.fits_binding(self.len()) && !in_order {
+        if !dev.fits_binding(self.len()) && !sources.iter().enumerate().all(|(e, &s)| s == e) {
             // One output's sources may lie anywhere in `self`: gathered first, each
             // output's sources are consecutive, and ranges of outputs read narrow windows.
             let all: Vec<usize> = (0..sources.len()).collect();
@@ -229,13 +241,15 @@ impl GpuBuffer {
         }
         let out = dev.alloc(n, "segment sum");
         let sources_of = |r: std::ops::Range<usize>| &sources[offsets[r.start]..offsets[r.end]];
-        for (start, len) in dev.source_ranges(self, &out, n, |r| {
-            let words = 4 + r.len() + sources_of(r.clone()).len();
-            (span(sources_of(r)), words)
-        }) {
+        let ranges = dev.source_ranges(
+            self,
+            n,
+            |r| bounds(sources_of(r)).1,
+            |r| 4 + r.len() + sources_of(r).len(),
+        );
+        for (start, len) in ranges {
             let s = sources_of(start..start + len);
-            let lo = s.iter().min().copied().unwrap_or(0);
-            let (x, x0) = dev.window_over(self, lo, span(s));
+            let (x, x0) = dev.source_window(self, s, "segment sum");
             let (o, o0) = dev.window_over(&out, start, len);
             let mut info = Vec::with_capacity(4 + len + s.len());
             info.extend([u32_of(len, "elements"), 2, u32_of(start - o0, "offset")]);
@@ -245,7 +259,14 @@ impl GpuBuffer {
                     .iter()
                     .map(|&o| u32_of(o - first, "offset")),
             );
-            info.extend(s.iter().map(|&i| (i - x0) as u32));
+            info.extend(s.iter().map(|&i| {
+                assert!(
+                    i < self.len(),
+                    "wgpu segment sum: index {i} of {}",
+                    self.len()
+                );
+                (i - x0) as u32
+            }));
             dev.layout_dispatch(x, o, &info, len);
         }
         out
@@ -254,27 +275,23 @@ impl GpuBuffer {
 
 impl WgpuDevice {
     /// Output ranges of a gather-like op with `n` outputs reading `x`: the binding ranges of
-    /// the output, halved until the sources each range reads fit one window of `x` and its
-    /// index words one binding (`needs(range)`: the span of its sources and its word count).
+    /// the output, halved until the sources each range reads (`span(range)`: from the least
+    /// to the greatest index) fit one window of `x` and its index words (`words(range)`) one
+    /// binding. Spans are only computed when `x` exceeds a binding.
     fn source_ranges(
         &self,
         x: &GpuBuffer,
-        out: &GpuBuffer,
         n: usize,
-        needs: impl Fn(std::ops::Range<usize>) -> (usize, usize),
+        span: impl Fn(std::ops::Range<usize>) -> usize,
+        words: impl Fn(std::ops::Range<usize>) -> usize,
     ) -> Vec<(usize, usize)> {
-        let ranges = if self.fits_binding(out.len()) {
-            vec![(0, n)]
-        } else {
-            self.binding_ranges(n)
-        };
         let limit = self.window_limit();
         let x_fits = self.fits_binding(x.len());
-        let mut todo: Vec<(usize, usize)> = ranges.into_iter().rev().collect();
+        let mut todo: Vec<(usize, usize)> = self.binding_ranges(n).into_iter().rev().collect();
         let mut done = Vec::new();
         while let Some((start, len)) = todo.pop() {
-            let (span, words) = needs(start..start + len);
-            let fits = (x_fits || span <= limit) && self.fits_binding(words);
+            let r = start..start + len;
+            let fits = self.fits_binding(words(r.clone())) && (x_fits || span(r) <= limit);
             // A single output's sources are consecutive in `x` (see `segment_sum`).
             if fits || len == 1 {
                 done.push((start, len));

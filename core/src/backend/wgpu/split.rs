@@ -315,8 +315,7 @@ impl GpuBuffer {
                 // The first maximum lies in the first piece whose maximum is the largest:
                 // that piece's index, offset by the piece's start (the few values are
                 // combined on the host).
-                let maxima = self.reduce_long_lines(LineOp::Max, (outer, len, inner));
-                let pieces: Vec<Vec<f32>> = (0..len)
+                let maxima: Vec<Vec<f32>> = (0..len)
                     .step_by(piece)
                     .map(|l0| {
                         let p = piece.min(len - l0);
@@ -324,14 +323,17 @@ impl GpuBuffer {
                         part.lines(LineOp::Max, (outer, p, inner), None).read()
                     })
                     .collect();
-                let (best, args) = (maxima.read(), results.iter().map(|r| r.read()));
-                let args: Vec<Vec<f32>> = args.collect();
+                let args: Vec<Vec<f32>> = results.iter().map(|r| r.read()).collect();
                 let index: Vec<f32> = (0..outer * inner)
                     .map(|line| {
-                        let p = (0..count)
-                            .find(|&p| pieces[p][line] == best[line])
-                            .unwrap_or(0);
-                        (p * piece) as f32 + args[p][line]
+                        let best = (1..count).fold(0, |b, p| {
+                            if maxima[p][line] > maxima[b][line] {
+                                p
+                            } else {
+                                b
+                            }
+                        });
+                        (best * piece) as f32 + args[best][line]
                     })
                     .collect();
                 dev.upload(&index)
