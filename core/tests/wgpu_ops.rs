@@ -330,8 +330,13 @@ fn ops_whose_tests_fit_a_binding_on_larger_tensors() {
     assert_close(&mg, &m, 0.0);
     assert_eq!(argg, arg);
     let long = tensor(&[3000, 2], 0.7);
-    let (m, _) = long.max_axis(0, false);
-    assert_close(&long.to_device(&g).max_axis(0, false).0, &m, 0.0);
+    let (m, arg) = long.max_axis(0, false);
+    let (mg, argg) = long.to_device(&g).max_axis(0, false);
+    assert_close(&mg, &m, 0.0);
+    assert_eq!(
+        argg, arg,
+        "the first maximum's index along lines longer than a binding"
+    );
     // Batched products whose groups of whole batches fit.
     check_matmul(&[6, 17, 9], Transpose::No, &[6, 9, 20], Transpose::No);
     // Images of 3,840 floats in all.
