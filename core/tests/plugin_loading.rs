@@ -53,9 +53,11 @@ fn snerl_plugins_load_and_are_listed_with_versions_and_origins() {
             sem.weight(),
             sem.target_key(),
             sem.detach_weights(),
-            sem.view_dependent()
+            sem.view_dependent(),
+            sem.target_on_host()
         ),
-        (5, 0.004, "semantic", true, false)
+        (5, 0.004, "semantic", true, false, true),
+        "class ids stay on the host"
     );
     let names: Vec<String> = sem.params().iter().map(|p| p.name().to_string()).collect();
     assert_eq!(
@@ -71,8 +73,13 @@ fn snerl_plugins_load_and_are_listed_with_versions_and_origins() {
         .field_head("feature", &json!({"dim": 12, "loss": "mse"}), &mut rng)
         .unwrap();
     assert_eq!(
-        (feat.output_dim(), feat.weight(), feat.target_key()),
-        (12, 0.04, "features")
+        (
+            feat.output_dim(),
+            feat.weight(),
+            feat.target_key(),
+            feat.target_on_host()
+        ),
+        (12, 0.04, "features", false)
     );
     let sp = reg
         .aux_loss("self-predictive", &json!({"input_dim": 16}), &mut rng)

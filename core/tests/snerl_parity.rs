@@ -199,7 +199,12 @@ fn snerl_loss_and_gradients_match_pytorch() {
         .unwrap();
     let z = zb.reshape(&[model.encoder.latent_dim()]);
     let out = model
-        .render_branch(&g, &model.coarse, &z, &rays, &depths)
+        .render_branch(
+            &g,
+            &model.coarse,
+            &z,
+            &rays.place(&depths, &snerl_core::Device::Cpu),
+        )
         .unwrap();
     let mut failures = Vec::new();
     let mut total: Option<snerl_core::Var> = None;

@@ -303,6 +303,7 @@ fn every_op_splits_tensors_larger_than_a_binding() {
     fused_linear_and_its_backward_match_the_cpu();
     cross_entropy_and_its_gradient_match_the_cpu();
     volume_compositing_and_its_gradient_match_the_cpu();
+    sample_placement_and_hierarchical_sampling_match_the_cpu();
     positional_encoding_matches_the_cpu_at_every_frequency();
     ops_whose_tests_fit_a_binding_on_larger_tensors();
 }
@@ -992,6 +993,48 @@ fn volume_compositing_and_its_gradient_match_the_cpu() {
     let (want, got) = (run(&Device::Cpu), run(&gpu()));
     for (w, g) in want.iter().zip(&got) {
         assert_close(g, w, 1e-5);
+    }
+}
+
+/// Sample placement (points, unit directions, intervals) and hierarchical sampling (the
+/// inverse-CDF draw merged with the coarse depths) on the GPU equal the CPU's: jittered
+/// depths; rays whose weights are zero everywhere, all in one bin, or spread; seeded and
+/// evenly spaced draws.
+#[test]
+fn sample_placement_and_hierarchical_sampling_match_the_cpu() {
+    use snerl_core::render::{hierarchical_depths, place_samples, stratified_depths};
+    use snerl_core::rng::Rng;
+    let (r, s, n) = (37, 16, 24);
+    let g = gpu();
+    let mut rng = Rng::new(7);
+    let depths = stratified_depths(r, s, 2.0, 6.0, Some(&mut rng));
+    let origins = tensor(&[r, 3], 0.1);
+    let directions = tensor(&[r, 3], 0.8);
+    let on_gpu = |t: &Tensor| t.to_device(&g);
+    let (cpu, gpu_samples) = (
+        place_samples(&origins, &directions, &depths),
+        place_samples(&on_gpu(&origins), &on_gpu(&directions), &on_gpu(&depths)),
+    );
+    assert_close(&gpu_samples.points, &cpu.points, 1e-6);
+    assert_close(&gpu_samples.directions, &cpu.directions, 1e-6);
+    assert_close(&gpu_samples.intervals, &cpu.intervals, 1e-6);
+    let mut weights = values(r * s, 0.3)
+        .into_iter()
+        .map(|v| v.max(0.0))
+        .collect::<Vec<_>>();
+    weights[..s].fill(0.0);
+    weights[s..2 * s].fill(0.0);
+    weights[s + 5] = 3.0;
+    let weights = Tensor::from_vec(weights, &[r, s]);
+    for seeded in [true, false] {
+        let (mut a, mut b) = (Rng::new(11), Rng::new(11));
+        let want = hierarchical_depths(&depths, &weights, n, seeded.then_some(&mut a));
+        let got = hierarchical_depths(&depths, &on_gpu(&weights), n, seeded.then_some(&mut b));
+        assert_close(&got, &want, 1e-5);
+        for row in got.to_vec().chunks(s + n) {
+            assert!(row.windows(2).all(|w| w[0] <= w[1]), "{row:?} ascends");
+        }
+        assert_eq!(a.next_u64(), b.next_u64(), "both drew as many");
     }
 }
 

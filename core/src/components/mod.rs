@@ -139,6 +139,13 @@ pub trait FieldHead {
     fn target_key(&self) -> &str;
     /// Weight of this head's loss in the total.
     fn weight(&self) -> f32;
+    /// Whether [`FieldHead::loss`] reads its target on the host (class ids that index the
+    /// output, as cross-entropy's do): the trainer then leaves that target there, since
+    /// uploading it would cost a read back every step. Otherwise targets go where the model
+    /// is.
+    fn target_on_host(&self) -> bool {
+        false
+    }
     /// feature [N, W] and, for view-dependent heads, directions [N, 3] -> output [N, out].
     /// Errors (a plugin's failure, inputs it cannot take) come back as [`crate::Error`]s:
     /// nothing panics across the plugin boundary.

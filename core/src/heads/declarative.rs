@@ -298,6 +298,9 @@ impl FieldHead for DeclarativeHead {
     fn target_key(&self) -> &str {
         &self.target_key
     }
+    fn target_on_host(&self) -> bool {
+        self.spec.loss == HeadLossKind::CrossEntropy
+    }
     fn weight(&self) -> f32 {
         self.spec.weight
     }

@@ -203,6 +203,17 @@ pub struct RaySet<'a> {
 }
 
 impl RaySet<'_> {
+    /// The `depths` `[R, S]` along these rays placed on `device` (the depths uploaded when
+    /// they live elsewhere).
+    pub fn place(&self, depths: &Tensor, device: &Device) -> render::Samples {
+        let tensor = |v: &[f32]| Tensor::from_vec(v.to_vec(), &[self.len(), 3]).to_device(device);
+        render::place_samples(
+            &tensor(self.origins),
+            &tensor(self.directions),
+            &depths.to_device(device),
+        )
+    }
+
     pub fn len(&self) -> usize {
         self.origins.len() / 3
     }
@@ -311,6 +322,19 @@ impl SnerlModel {
         crate::autograd::params_device(&self.params())
     }
 
+    /// The target keys of heads that read their targets on the host
+    /// ([`FieldHead::target_on_host`]).
+    pub fn targets_on_host(&self) -> std::collections::BTreeSet<String> {
+        let fine = self.fine.iter().flat_map(|f| &f.heads);
+        self.coarse
+            .heads
+            .iter()
+            .chain(fine)
+            .filter(|h| h.target_on_host())
+            .map(|h| h.target_key().to_string())
+            .collect()
+    }
+
     /// Every trainable parameter, in a fixed order.
     pub fn params(&self) -> Vec<Param> {
         let mut p = self.encoder.params();
@@ -322,23 +346,18 @@ impl SnerlModel {
         p
     }
 
-    /// Renders `rays` with one branch at the given sample depths `[R, S]`.
+    /// Renders rays with one branch at their `samples` (on z's device: [`RaySet::place`]).
     pub fn render_branch(
         &self,
         g: &Graph,
         branch: &Branch,
         z: &Var,
-        rays: &RaySet<'_>,
-        depths: &Tensor,
+        samples: &render::Samples,
     ) -> Result<BranchOutput> {
         branch.sync_values();
-        let (r, s) = (depths.shape()[0], depths.shape()[1]);
-        // Sample placement runs on the host (it follows the rays, which live there); the
-        // field and compositing run where z is.
-        let device = z.value().device();
-        let (points, dirs) = render::sample_points(rays.origins, rays.directions, depths);
-        let (points, dirs) = (points.to_device(&device), dirs.to_device(&device));
-        let out = branch.field.forward(g, &points, z);
+        let (r, s) = (samples.depths.shape()[0], samples.depths.shape()[1]);
+        let (points, dirs) = (&samples.points, &samples.directions);
+        let out = branch.field.forward(g, points, z);
         let density = out.density.reshape(&[r, s]);
         let background = |h: &dyn FieldHead| {
             (self.config.white_background && h.target_key() == "rgb").then_some(1.0)
@@ -367,7 +386,7 @@ impl SnerlModel {
                 slot.push(k);
                 continue;
             }
-            let d = h.view_dependent().then_some(&dirs);
+            let d = h.view_dependent().then_some(dirs);
             let v = match tail(h) {
                 Some(hidden) => h
                     .forward_hidden(g, &out.feature, d)?
@@ -387,8 +406,7 @@ impl SnerlModel {
                 background: *background,
             })
             .collect();
-        let dists = render::intervals(depths, rays.directions).to_device(&device);
-        let c = render::composite(&density, &dists, &inputs);
+        let c = render::composite(&density, &samples.intervals, &inputs);
         let acc = c.acc.reshape(&[r, 1]);
         let maps = branch
             .heads
@@ -407,7 +425,7 @@ impl SnerlModel {
         Ok(BranchOutput {
             maps,
             weights: c.weights,
-            depths: depths.clone(),
+            depths: samples.depths.clone(),
             acc: c.acc,
         })
     }
@@ -429,19 +447,20 @@ impl SnerlModel {
         };
         let depths =
             render::stratified_depths(rays.len(), self.config.samples, rays.near, rays.far, jitter);
-        let coarse = self.render_branch(g, &self.coarse, z, rays, &depths)?;
+        // Sample placement runs where z is; only the stratified depths and the uniform draws
+        // of hierarchical sampling come from the host (from the seeded stream).
+        let device = z.value().device();
+        let coarse_samples = rays.place(&depths, &device);
+        let coarse = self.render_branch(g, &self.coarse, z, &coarse_samples)?;
         let fine = self.fine.as_ref().map(|fine| {
-            let s = depths.shape()[1];
-            let bins = render::midpoints(&depths);
-            let w = coarse.weights.slice(1, 1, s - 1).to_device(&Device::Cpu);
-            let jitter = if self.config.perturb {
-                rng.as_deref_mut()
-            } else {
-                None
-            };
-            let extra = render::sample_pdf(&bins, &w, self.config.fine_samples, jitter);
-            let all = render::merge_sorted(&depths, &extra);
-            self.render_branch(g, fine, z, rays, &all)
+            let jitter = if self.config.perturb { rng } else { None };
+            let all = render::hierarchical_depths(
+                &coarse_samples.depths,
+                &coarse.weights,
+                self.config.fine_samples,
+                jitter,
+            );
+            self.render_branch(g, fine, z, &rays.place(&all, &device))
         });
         Ok((coarse, fine.transpose()?))
     }

@@ -368,7 +368,12 @@ fn heads_of_every_kind_render_as_compositing_their_per_sample_outputs() {
     let z = g.constant(rng.uniform_tensor(&[model.encoder.latent_dim()], -1.0, 1.0));
     let depths = render::stratified_depths(5, model_cfg.samples, 2.0, 4.0, None);
     let out = model
-        .render_branch(&g, &model.coarse, &z, &rs, &depths)
+        .render_branch(
+            &g,
+            &model.coarse,
+            &z,
+            &rs.place(&depths, &crate::Device::Cpu),
+        )
         .unwrap();
 
     let (r, s) = (5, model_cfg.samples);

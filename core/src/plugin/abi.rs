@@ -151,7 +151,8 @@ pub struct PluginVTable {
     /// Creates component `name` of `kind` from a JSON config, seeding its initialisation
     /// with `seed`; writes the instance to `*handle` and sends one JSON text describing it
     /// (a head: `name, output_dim, view_dependent, detach_weights, target_key, weight`, and
-    /// optionally `linear_tail` and `tail_is_input`, which older plugins omit; an aux loss:
+    /// optionally `linear_tail`, `tail_is_input` and `target_on_host`, which older plugins
+    /// omit; an aux loss:
     /// `name, weight`; an agent: its `info`).
     pub create: unsafe extern "C" fn(
         kind: u32,

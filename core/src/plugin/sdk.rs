@@ -238,7 +238,8 @@ unsafe extern "C" fn create<P: PluginDef>(
             Component::Head(h) => (
                 serde_json::json!({"name": h.name(), "output_dim": h.output_dim(), "view_dependent": h.view_dependent(),
                     "detach_weights": h.detach_weights(), "target_key": h.target_key(), "weight": h.weight(),
-                    "linear_tail": h.linear_tail(), "tail_is_input": h.tail_is_input()}),
+                    "linear_tail": h.linear_tail(), "tail_is_input": h.tail_is_input(),
+                    "target_on_host": h.target_on_host()}),
                 h.params(),
             ),
             Component::Aux(a) => (

@@ -105,19 +105,122 @@ pub fn sample_points(origins: &[f32], directions: &[f32], depths: &Tensor) -> (T
     )
 }
 
-/// Hierarchical sampling (NeRF's `sample_pdf`): `n` depths per ray `[R, n]` drawn by inverting
-/// the piecewise-constant CDF of `weights` `[R, B-1]` over `bins` `[R, B]`
-/// (`rng`: uniform draws; `None`: evenly spaced quantiles).
-pub fn sample_pdf(bins: &Tensor, weights: &Tensor, n: usize, mut rng: Option<&mut Rng>) -> Tensor {
+/// Samples along a set of rays, on the device that renders them.
+pub struct Samples {
+    /// Depths `[R, S]`, ascending along each ray.
+    pub depths: Tensor,
+    /// Points `o + t d` `[R * S, 3]`.
+    pub points: Tensor,
+    /// Each point's ray direction, of unit length `[R * S, 3]`.
+    pub directions: Tensor,
+    /// Interval lengths `[R, S]` ([`intervals`]).
+    pub intervals: Tensor,
+}
+
+/// Places `depths` `[R, S]` along rays from `origins` `[R, 3]` in `directions` `[R, 3]`,
+/// all on one device: on the CPU by [`sample_points`] and [`intervals`], on wgpu by one
+/// kernel.
+pub fn place_samples(origins: &Tensor, directions: &Tensor, depths: &Tensor) -> Samples {
+    let rays = depths.shape()[0];
+    assert!(
+        origins.shape() == [rays, 3] && directions.shape() == [rays, 3],
+        "place_samples: origins {:?} and directions {:?} for depths {:?}",
+        origins.shape(),
+        directions.shape(),
+        depths.shape()
+    );
+    #[cfg(feature = "wgpu")]
+    if let Some(d) = depths.gpu_buffer() {
+        let s = depths.shape()[1];
+        let (o, dirs) = (
+            origins.expect_gpu("place_samples"),
+            directions.expect_gpu("place_samples"),
+        );
+        let (points, units, lengths) = d.place_samples(o, dirs, rays);
+        return Samples {
+            depths: depths.clone(),
+            points: Tensor::from_gpu(points, &[rays * s, 3]),
+            directions: Tensor::from_gpu(units, &[rays * s, 3]),
+            intervals: Tensor::from_gpu(lengths, &[rays, s]),
+        };
+    }
+    let (points, units) = sample_points(origins.data(), directions.data(), depths);
+    Samples {
+        intervals: intervals(depths, directions.data()),
+        depths: depths.clone(),
+        points,
+        directions: units,
+    }
+}
+
+/// Hierarchical sampling: the coarse `depths` `[R, S]` (ascending) merged with `n` depths
+/// drawn by [`sample_pdf`] from their compositing `weights` `[R, S]` (all but the first and
+/// last, over the depths' midpoints, as NeRF does) at [`pdf_draws`] from `rng`: `[R, S + n]`,
+/// ascending, on the device of `weights`. The draws come from the host on every device, so
+/// a seed gives the same depths on each.
+pub fn hierarchical_depths(
+    depths: &Tensor,
+    weights: &Tensor,
+    n: usize,
+    rng: Option<&mut Rng>,
+) -> Tensor {
+    let (r, s) = (depths.shape()[0], depths.shape()[1]);
+    assert!(
+        s >= 2 && weights.shape() == [r, s],
+        "hierarchical_depths: weights {:?} for depths {:?} (at least 2 per ray)",
+        weights.shape(),
+        depths.shape()
+    );
+    let draws = pdf_draws(r, n, rng);
+    #[cfg(feature = "wgpu")]
+    if let Some(w) = weights.gpu_buffer() {
+        // Draws ascending along each ray: the kernel then finds every draw's interval, and
+        // merges its depths, in one walk (the sort changes no depth, only their order).
+        let mut sorted = draws.into_vec();
+        sorted
+            .chunks_mut(n.max(1))
+            .for_each(|row| row.sort_by(f32::total_cmp));
+        let dev = w.device();
+        let coarse = depths.to_device(&crate::Device::Wgpu(dev.clone()));
+        let merged = coarse
+            .expect_gpu("hierarchical_depths")
+            .hierarchical_depths(w, &dev.upload(&sorted), r);
+        return Tensor::from_gpu(merged, &[r, s + n]);
+    }
+    let bins = midpoints(depths);
+    let w = weights.slice(1, 1, s - 1);
+    merge_sorted(depths, &sample_pdf(&bins, &w, &draws))
+}
+
+/// The uniform draws of hierarchical sampling `[R, n]`: from `rng` ray by ray, or evenly
+/// spaced quantiles `0 ..= 1` without one.
+pub fn pdf_draws(rays: usize, n: usize, mut rng: Option<&mut Rng>) -> Tensor {
+    let mut out = Vec::with_capacity(rays * n);
+    for _ in 0..rays {
+        for j in 0..n {
+            out.push(match rng.as_deref_mut() {
+                Some(rng) => rng.uniform(0.0, 1.0),
+                None if n > 1 => j as f32 / (n - 1) as f32,
+                None => 0.0,
+            });
+        }
+    }
+    Tensor::from_vec(out, &[rays, n])
+}
+
+/// NeRF's `sample_pdf`: depths `[R, n]` at the uniform `draws` `[R, n]`, by inverting the
+/// piecewise-constant CDF of `weights` `[R, B-1]` over `bins` `[R, B]`.
+pub fn sample_pdf(bins: &Tensor, weights: &Tensor, draws: &Tensor) -> Tensor {
     let (r, nb) = (bins.shape()[0], bins.shape()[1]);
-    assert_eq!(
+    let n = draws.shape()[1];
+    assert!(
+        weights.shape() == [r, nb - 1] && draws.shape()[0] == r,
+        "sample_pdf: weights {:?} and draws {:?} for bins {:?}",
         weights.shape(),
-        &[r, nb - 1],
-        "sample_pdf: weights {:?} for bins {:?}",
-        weights.shape(),
+        draws.shape(),
         bins.shape()
     );
-    let (b, w) = (bins.data(), weights.data());
+    let (b, w, u) = (bins.data(), weights.data(), draws.data());
     let mut out = Vec::with_capacity(r * n);
     let mut cdf = vec![0.0f32; nb];
     for ri in 0..r {
@@ -128,17 +231,7 @@ pub fn sample_pdf(bins: &Tensor, weights: &Tensor, n: usize, mut rng: Option<&mu
         for i in 0..nb - 1 {
             cdf[i + 1] = cdf[i] + (wr[i] + 1e-5) / total;
         }
-        for j in 0..n {
-            let u = match rng.as_deref_mut() {
-                Some(rng) => rng.uniform(0.0, 1.0),
-                None => {
-                    if n > 1 {
-                        j as f32 / (n - 1) as f32
-                    } else {
-                        0.0
-                    }
-                }
-            };
+        for &u in &u[ri * n..(ri + 1) * n] {
             // First index with cdf > u (searchsorted right).
             let inds = cdf.partition_point(|&c| c <= u);
             let below = inds.saturating_sub(1);

@@ -188,7 +188,7 @@ fn stratified_depths_stay_in_their_intervals_and_pdf_samples_follow_weights() {
     // All weight in one bin: the samples land in it.
     let bins = Tensor::from_vec(vec![0.0, 1.0, 2.0, 3.0], &[1, 4]);
     let weights = Tensor::from_vec(vec![0.0, 10.0, 0.0], &[1, 3]);
-    let t = sample_pdf(&bins, &weights, 64, Some(&mut rng));
+    let t = sample_pdf(&bins, &weights, &pdf_draws(1, 64, Some(&mut rng)));
     let inside = t
         .data()
         .iter()

@@ -332,7 +332,8 @@ impl Trainer {
         self.sampler
             .set_centre_crop(precrop.then_some(self.config.precrop_fraction));
         let batch = self.sampler.sample(self.scenes.as_ref(), &mut rng)?;
-        // The batch goes where the model is; only the logged losses come back.
+        // The batch goes where the model is (but class ids, which index on the host); only
+        // the logged losses come back.
         let device = self.model.device();
         let (images, poses) = encoder_inputs(
             self.scenes.as_ref(),
@@ -343,7 +344,12 @@ impl Trainer {
         let mut targets = self
             .targets
             .targets(self.scenes.as_ref(), &batch, &self.target_keys)?;
-        targets.values_mut().for_each(|t| *t = t.to_device(&device));
+        let on_host = self.model.targets_on_host();
+        for (key, t) in targets.iter_mut() {
+            if !on_host.contains(key) {
+                *t = t.to_device(&device);
+            }
+        }
         let rays = RaySet {
             origins: &batch.origins,
             directions: &batch.directions,
@@ -640,7 +646,9 @@ pub fn render_view(
             parts.entry(k.clone()).or_default().push(v.value().clone());
         }
         let weights = out.weights.to_device(&crate::Device::Cpu);
-        let depth = weights.mul(&out.depths).sum_axis(1, false);
+        let depth = weights
+            .mul(&out.depths.to_device(&crate::Device::Cpu))
+            .sum_axis(1, false);
         parts.entry("depth".into()).or_default().push(depth);
         parts.entry("acc".into()).or_default().push(out.acc.clone());
     }

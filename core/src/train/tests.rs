@@ -538,8 +538,8 @@ fn any_scene_source_trains_as_the_dataset_it_copies() {
 /// CPU's: every loss of every step within 1e-4 relative, and the parameters after them.
 /// The model has every part a SNeRL step uses: the multi-view conv encoder, the NeRF trunk
 /// with a skip, RGB (view-dependent, white background), semantic (cross-entropy) and feature
-/// heads, a fine branch (hierarchical sampling reads the coarse weights back), Adam with two
-/// groups and the centre crop.
+/// heads, a fine branch (hierarchical sampling on the device), Adam with two groups and the
+/// centre crop. A step reads back only the losses it logs.
 #[cfg(feature = "wgpu")]
 #[test]
 fn pretraining_steps_on_wgpu_equal_the_cpu() {
@@ -575,6 +575,17 @@ fn pretraining_steps_on_wgpu_equal_the_cpu() {
     )
     .unwrap();
     assert_eq!(resumed.step_count(), 4);
+    // A step reads back only the losses it logs: the fine samples are placed on the device.
+    let mut gpu = gpu;
+    let reads_before = wgpu.reads();
+    let stats = gpu.step().unwrap();
+    let reads = wgpu.reads() - reads_before;
+    assert_eq!(
+        reads,
+        stats.losses.len() as u64,
+        "{:?}",
+        stats.losses.keys()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -17,8 +17,10 @@ impl Rays {
     }
 }
 
-/// One dispatch of the kernel in `mode` over `threads`, reading `inputs` (up to four, the
-/// first repeated into unused slots) and writing `outputs` new buffers of the given lengths.
+/// The kernel in `mode` over `threads`, reading `inputs` (up to four, the first repeated into
+/// unused slots) and writing `outputs` new buffers of the given lengths: one dispatch, or one
+/// per run of rays whose operands fit a binding.
+#[allow(clippy::too_many_arguments)]
 fn run(
     mode: u32,
     rays: Rays,
@@ -34,37 +36,36 @@ fn run(
         inputs.iter().all(|b| b.device() == dev),
         "wgpu composite: operands on different devices"
     );
-    let lens = inputs.iter().map(|b| b.len()).chain(outputs);
-    if rays.rays > 1 && !lens.clone().all(|len| dev.fits_binding(len)) {
-        // Runs of rays whose operands fit a binding (a 1-element output is a placeholder).
-        let per_ray = |len: usize| if len == 1 { 0 } else { len / rays.rays };
-        let unit = lens.map(per_ray).max().unwrap_or(1);
-        let run_len = dev.units_per_binding(unit, rays.rays, "composite");
-        let (mut first, mut second) = (Vec::new(), Vec::new());
-        for r0 in (0..rays.rays).step_by(run_len) {
-            let count = run_len.min(rays.rays - r0);
-            let part = |b: &GpuBuffer| b.range(r0 * per_ray(b.len()), count * per_ray(b.len()));
-            let parts: Vec<GpuBuffer> = inputs.iter().map(|b| part(b)).collect();
-            let sizes = outputs.map(|o| if o == 1 { 1 } else { per_ray(o) * count });
-            let r = Rays {
+    let [out0, out1] = dev.in_runs_of_rays(
+        rays.rays,
+        inputs,
+        outputs,
+        "composite",
+        |parts, count, lens| {
+            let part = Rays {
                 rays: count,
                 ..rays
             };
-            let refs: Vec<&GpuBuffer> = parts.iter().collect();
             let threads = threads / rays.rays * count;
-            let (o0, o1) = run(mode, r, channels, background, eps, &refs, sizes, threads);
-            first.push(o0);
-            second.push(o1);
-        }
-        let join = |parts: Vec<GpuBuffer>, len: usize| {
-            if len == 1 {
-                parts.into_iter().next().expect("a part")
-            } else {
-                dev.concat(&parts)
-            }
-        };
-        return (join(first, outputs[0]), join(second, outputs[1]));
-    }
+            run_fitting(mode, part, channels, background, eps, parts, lens, threads)
+        },
+    );
+    (out0, out1)
+}
+
+/// [`run`] on operands that fit a binding.
+#[allow(clippy::too_many_arguments)]
+fn run_fitting(
+    mode: u32,
+    rays: Rays,
+    channels: usize,
+    background: f32,
+    eps: f32,
+    inputs: &[&GpuBuffer],
+    outputs: [usize; 2],
+    threads: usize,
+) -> [GpuBuffer; 2] {
+    let dev = inputs[0].device();
     let (out0, out1) = (
         dev.alloc(outputs[0], "composite"),
         dev.alloc(outputs[1], "composite"),
@@ -93,7 +94,7 @@ fn run(
         ],
         dev.elementwise_groups(threads),
     );
-    (out0, out1)
+    [out0, out1]
 }
 
 impl GpuBuffer {

@@ -157,6 +157,8 @@ struct Inner {
     uniforms: Mutex<UniformCache>,
     /// The byte-to-float table of image uploads, made on first use (see `pixels.rs`).
     byte_table: std::sync::OnceLock<::wgpu::Buffer>,
+    /// Buffers read back to the host so far (see [`WgpuDevice::reads`]).
+    reads: AtomicU64,
 }
 
 impl fmt::Debug for WgpuDevice {
@@ -239,6 +241,7 @@ impl WgpuDevice {
                 poison_outputs: AtomicBool::new(false),
                 byte_table: std::sync::OnceLock::new(),
                 uniforms: Mutex::new(UniformCache::default()),
+                reads: AtomicU64::new(0),
             }),
         })
     }
@@ -606,11 +609,18 @@ impl WgpuDevice {
             .unwrap_or_else(|e| panic!("wgpu wait on {}: {e}", self.inner.info.name));
     }
 
+    /// How many buffers have been read back to the host so far: each one waits for the
+    /// device, so a training step should read only the scalars it logs.
+    pub fn reads(&self) -> u64 {
+        self.inner.reads.load(Ordering::Relaxed)
+    }
+
     /// Copies `len` f32 of `buffer` back to the host, waiting for all submitted work.
     pub(crate) fn read(&self, buffer: &::wgpu::Buffer, len: usize) -> Vec<f32> {
         if len == 0 {
             return Vec::new();
         }
+        self.inner.reads.fetch_add(1, Ordering::Relaxed);
         let bytes = (len * 4) as u64;
         let staging = self.inner.device.create_buffer(&::wgpu::BufferDescriptor {
             label: Some("snerl readback"),

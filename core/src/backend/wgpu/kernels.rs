@@ -30,6 +30,10 @@ pub(crate) enum Kernel {
     /// Volume compositing: weights, a head's composite, the density gradient; bindings: four
     /// inputs, two outputs, params (uniform).
     Composite,
+    /// Sample placement along rays: hierarchical sampling (a thread per ray) and points,
+    /// directions and intervals (a thread per sample); bindings: three inputs, three outputs,
+    /// params (uniform).
+    Samples,
     /// NeRF's positional encoding with accurate sines and cosines; bindings: x, out, params.
     PositionalEncoding,
     /// Images from bytes u8 [n, H, W, 3] to f32 [n, 3, H, W]; bindings: bytes, table, out,
@@ -50,6 +54,7 @@ impl Kernel {
             Kernel::Layout => "snerl layout",
             Kernel::Conv => "snerl conv unfold",
             Kernel::Composite => "snerl composite",
+            Kernel::Samples => "snerl sample placement",
             Kernel::PositionalEncoding => "snerl positional encoding",
             Kernel::Pixels => "snerl pixels",
         }
@@ -67,6 +72,7 @@ impl Kernel {
             Kernel::Layout => include_str!("layout.wgsl"),
             Kernel::Conv => include_str!("conv.wgsl"),
             Kernel::Composite => include_str!("composite.wgsl"),
+            Kernel::Samples => include_str!("samples.wgsl"),
             Kernel::PositionalEncoding => include_str!("positional_encoding.wgsl"),
             Kernel::Pixels => include_str!("pixels.wgsl"),
         }

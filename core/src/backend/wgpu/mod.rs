@@ -5,7 +5,8 @@
 //!   (elementwise unary, broadcasting binary, batched matmul with optional transposes, and
 //!   [`LineOp`]s along an axis: sum, log-softmax and the softmax backwards), and the layout
 //!   kernels: [`StridedCopy`]s, gathers by an index map and segment sums; the [`Unfold`]
-//!   (im2col) of convolutions; volume compositing along [`Rays`].
+//!   (im2col) of convolutions; volume compositing along [`Rays`]; sample placement along
+//!   rays (hierarchical sampling, points, directions, intervals).
 //!
 //! Freed buffers are pooled by size class and reused (see `pool.rs`): after its first steps a
 //! training loop allocates nothing on the device.
@@ -20,6 +21,7 @@ mod kernels;
 mod layout;
 mod pixels;
 mod pool;
+mod samples;
 mod split;
 
 pub use buffer::{GpuBuffer, LineOp};

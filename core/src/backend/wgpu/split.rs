@@ -126,6 +126,51 @@ impl WgpuDevice {
         );
         (max / unit.max(1)).clamp(1, total.max(1))
     }
+
+    /// `op` on `rays` rays whose `inputs` and `K` outputs (of the given lengths) are laid
+    /// out ray by ray, each with a whole number of elements per ray: one call when every
+    /// operand fits a binding, else one call per run of rays whose operands all fit, with
+    /// the outputs joined. `op(parts, rays, output_lens)` gets the inputs' parts. A 1-element
+    /// output is a placeholder, not laid out by ray: the first run's is kept.
+    pub(crate) fn in_runs_of_rays<const K: usize>(
+        &self,
+        rays: usize,
+        inputs: &[&GpuBuffer],
+        outputs: [usize; K],
+        what: &str,
+        mut op: impl FnMut(&[&GpuBuffer], usize, [usize; K]) -> [GpuBuffer; K],
+    ) -> [GpuBuffer; K] {
+        let lens = inputs.iter().map(|b| b.len()).chain(outputs);
+        if rays <= 1 || lens.clone().all(|len| self.fits_binding(len)) {
+            return op(inputs, rays, outputs);
+        }
+        let per_ray = |len: usize| if len == 1 { 0 } else { len / rays };
+        let unit = lens.map(per_ray).max().unwrap_or(1);
+        let run = self.units_per_binding(unit, rays, what);
+        let mut joined: [Vec<GpuBuffer>; K] = std::array::from_fn(|_| Vec::new());
+        for r0 in (0..rays).step_by(run) {
+            let count = run.min(rays - r0);
+            let parts: Vec<GpuBuffer> = inputs
+                .iter()
+                .map(|b| b.range(r0 * per_ray(b.len()), count * per_ray(b.len())))
+                .collect();
+            let refs: Vec<&GpuBuffer> = parts.iter().collect();
+            let lens = outputs.map(|o| if o == 1 { 1 } else { per_ray(o) * count });
+            for (k, out) in op(&refs, count, lens).into_iter().enumerate() {
+                joined[k].push(out);
+            }
+        }
+        let mut k = 0;
+        joined.map(|parts| {
+            let placeholder = outputs[k] == 1;
+            k += 1;
+            if placeholder {
+                parts.into_iter().next().expect("a part")
+            } else {
+                self.concat(&parts)
+            }
+        })
+    }
 }
 
 /// An operand of a matrix product: its stored `rows x cols`, and whether it is transposed.

@@ -26,6 +26,9 @@ struct HeadInfo {
     /// Plugins built before [`FieldHead::tail_is_input`] existed send none.
     #[serde(default)]
     tail_is_input: bool,
+    /// Plugins built before [`FieldHead::target_on_host`] existed send none.
+    #[serde(default)]
+    target_on_host: bool,
 }
 
 /// A field head living in a plugin. Its parameters are host [`Param`]s (the optimiser and
@@ -144,6 +147,9 @@ impl FieldHead for PluginHead {
     }
     fn linear_tail(&self) -> Option<usize> {
         self.info.linear_tail
+    }
+    fn target_on_host(&self) -> bool {
+        self.info.target_on_host
     }
     fn tail_is_input(&self) -> bool {
         self.info.tail_is_input
