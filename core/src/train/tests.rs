@@ -546,15 +546,17 @@ fn pretraining_steps_on_wgpu_equal_the_cpu() {
     use crate::backend::wgpu::WgpuDevice;
     let wgpu = WgpuDevice::new().unwrap_or_else(|e| panic!("{e}"));
     let (mut created_before_last_step, mut uniforms_before_last_step) = (0, 0);
+    let mut metadata_before_last_step = 0;
     let (dir, cpu, gpu) = steps_on_wgpu_equal_the_cpu("wgpu", &wgpu, 4, |step| {
         if step == 3 {
             created_before_last_step = wgpu.pool_stats().created;
             uniforms_before_last_step = wgpu.uniforms_created();
+            metadata_before_last_step = wgpu.metadata_created();
         }
     });
     // Step 3 repeats step 2's shapes (both after the crop): every buffer it needs is reused,
     // and so are the kernels' parameters but Adam's, whose step sizes change every step (one
-    // uniform per parameter tensor).
+    // uniform per parameter tensor), and their shape metadata (~80 buffers a step) but one.
     let stats = wgpu.pool_stats();
     assert_eq!(stats.created, created_before_last_step, "{stats:?}");
     assert!(stats.reused > 100, "{stats:?}");
@@ -563,6 +565,11 @@ fn pretraining_steps_on_wgpu_equal_the_cpu() {
         new_uniforms <= gpu.model.params().len() as u64,
         "step 3 made {new_uniforms} uniform buffers for {} parameters",
         gpu.model.params().len()
+    );
+    let new_metadata = wgpu.metadata_created() - metadata_before_last_step;
+    assert!(
+        new_metadata <= 1,
+        "step 3 made {new_metadata} metadata buffers"
     );
     assert_same_parameters(&cpu, &gpu);
     // Checkpoints come from the host: a GPU run resumes on the CPU.

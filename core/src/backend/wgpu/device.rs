@@ -36,20 +36,21 @@ fn kernels_per_submit() -> usize {
         .unwrap_or(64)
 }
 
-/// Uniform buffers by their words. A training step dispatches the same kernels on the same
-/// shapes every step, so their parameters repeat: a cached buffer spares a driver
-/// allocation per dispatch. The buffers are never written after creation, so reusing one
-/// needs no ordering with the kernels that read it. Two generations bound the memory: when
-/// the current one holds [`UniformCache::GENERATION`] entries it becomes the previous one,
-/// whose entries move back to the current one when used again.
+/// Immutable buffers by their words: kernels' uniform parameters, and their small metadata
+/// (shapes and strides). A training step dispatches the same kernels on the same shapes
+/// every step, so these repeat: a cached buffer spares a driver allocation per dispatch. The
+/// buffers are never written after creation, so reusing one needs no ordering with the
+/// kernels that read it. Two generations bound the memory: when the current one holds
+/// [`WordBuffers::GENERATION`] entries it becomes the previous one, whose entries move back
+/// to the current one when used again.
 #[derive(Default)]
-struct UniformCache {
+struct WordBuffers {
     current: HashMap<Vec<u32>, ::wgpu::Buffer>,
     previous: HashMap<Vec<u32>, ::wgpu::Buffer>,
     created: u64,
 }
 
-impl UniformCache {
+impl WordBuffers {
     const GENERATION: usize = 4096;
 
     fn get_or_insert(
@@ -75,12 +76,23 @@ impl UniformCache {
     }
 }
 
+/// Metadata of at most this many words is cached by its words ([`WgpuDevice::storage_words`]):
+/// shapes and strides. A gather's index map, which can be megabytes and changes with the
+/// data, is uploaded for its dispatch alone (hashing it would cost as much).
+const CACHED_METADATA_WORDS: usize = 1024;
+
 /// What a kernel binding sees: a whole buffer, or `len` f32 of it from element `start` (a
 /// multiple of [`WgpuDevice::window_alignment`]).
 #[derive(Clone, Copy)]
 pub(crate) struct Binding<'a> {
     buffer: &'a ::wgpu::Buffer,
     window: Option<(usize, usize)>,
+}
+
+/// `mutex`'s guard, whether or not a panic poisoned it (the caches stay consistent: each
+/// update is one insert).
+fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 impl<'a> Binding<'a> {
@@ -153,8 +165,10 @@ struct Inner {
     per_submit: usize,
     /// Whether outputs with undefined contents are filled with NaN (see `set_poison_outputs`).
     poison_outputs: AtomicBool,
-    /// Uniform buffers by their words (see [`UniformCache`]).
-    uniforms: Mutex<UniformCache>,
+    /// Uniform buffers by their words (see [`WordBuffers`]).
+    uniforms: Mutex<WordBuffers>,
+    /// Small metadata storage buffers by their words.
+    metadata: Mutex<WordBuffers>,
     /// The byte-to-float table of image uploads, made on first use (see `pixels.rs`).
     byte_table: std::sync::OnceLock<::wgpu::Buffer>,
     /// Buffers read back to the host so far (see [`WgpuDevice::reads`]).
@@ -240,7 +254,8 @@ impl WgpuDevice {
                 per_submit: kernels_per_submit(),
                 poison_outputs: AtomicBool::new(false),
                 byte_table: std::sync::OnceLock::new(),
-                uniforms: Mutex::new(UniformCache::default()),
+                uniforms: Mutex::new(WordBuffers::default()),
+                metadata: Mutex::new(WordBuffers::default()),
                 reads: AtomicU64::new(0),
             }),
         })
@@ -445,45 +460,46 @@ impl WgpuDevice {
     /// A small uniform buffer holding `params` (a kernel's sizes and constants): the one made
     /// for the same words before, if it is still cached, else a new one.
     pub(crate) fn uniform(&self, params: &[u32]) -> ::wgpu::Buffer {
-        let mut cache = self
-            .inner
-            .uniforms
-            .lock()
-            .unwrap_or_else(|e| e.into_inner());
-        cache.get_or_insert(params, || {
-            self.inner
-                .device
-                .create_buffer_init(&::wgpu::util::BufferInitDescriptor {
-                    label: Some("snerl params"),
-                    contents: bytemuck::cast_slice(params),
-                    usage: ::wgpu::BufferUsages::UNIFORM,
-                })
+        lock(&self.inner.uniforms).get_or_insert(params, || {
+            self.buffer_of_words(params, "snerl params", ::wgpu::BufferUsages::UNIFORM)
         })
     }
 
     /// How many uniform buffers kernels' parameters have needed so far (the rest came from
     /// the cache).
     pub fn uniforms_created(&self) -> u64 {
-        self.inner
-            .uniforms
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .created
+        lock(&self.inner.uniforms).created
     }
 
-    /// A read-only storage buffer holding `words` (variable-length kernel metadata).
+    /// How many metadata buffers of cached size kernels have needed so far (the rest came
+    /// from the cache).
+    pub fn metadata_created(&self) -> u64 {
+        lock(&self.inner.metadata).created
+    }
+
+    /// A read-only storage binding holding `words` (variable-length kernel metadata): cached
+    /// by its words up to [`CACHED_METADATA_WORDS`], else made for one dispatch.
     pub(crate) fn storage_words(&self, words: &[u32]) -> ::wgpu::Buffer {
-        let words: Vec<u32> = if words.is_empty() {
-            vec![0]
-        } else {
-            words.to_vec()
-        };
+        let words = if words.is_empty() { &[0][..] } else { words };
+        let make = || self.buffer_of_words(words, "snerl metadata", ::wgpu::BufferUsages::STORAGE);
+        if words.len() > CACHED_METADATA_WORDS {
+            return make();
+        }
+        lock(&self.inner.metadata).get_or_insert(words, make)
+    }
+
+    fn buffer_of_words(
+        &self,
+        words: &[u32],
+        label: &str,
+        usage: ::wgpu::BufferUsages,
+    ) -> ::wgpu::Buffer {
         self.inner
             .device
             .create_buffer_init(&::wgpu::util::BufferInitDescriptor {
-                label: Some("snerl metadata"),
-                contents: bytemuck::cast_slice(&words),
-                usage: ::wgpu::BufferUsages::STORAGE,
+                label: Some(label),
+                contents: bytemuck::cast_slice(words),
+                usage,
             })
     }
 
@@ -558,22 +574,26 @@ impl WgpuDevice {
             );
         }
         let pipeline = self.pipeline(kernel);
-        let entries: Vec<::wgpu::BindGroupEntry<'_>> = bindings
-            .iter()
-            .enumerate()
-            .map(|(i, b)| ::wgpu::BindGroupEntry {
-                binding: i as u32,
-                resource: b.resource(),
-            })
-            .collect();
-        let bind_group = self
-            .inner
-            .device
-            .create_bind_group(&::wgpu::BindGroupDescriptor {
-                label: Some(kernel.name()),
-                layout: &pipeline.get_bind_group_layout(0),
-                entries: &entries,
-            });
+        let make = || {
+            let entries: Vec<::wgpu::BindGroupEntry<'_>> = bindings
+                .iter()
+                .enumerate()
+                .map(|(i, b)| ::wgpu::BindGroupEntry {
+                    binding: i as u32,
+                    resource: b.resource(),
+                })
+                .collect();
+            self.inner
+                .device
+                .create_bind_group(&::wgpu::BindGroupDescriptor {
+                    label: Some(kernel.name()),
+                    layout: &pipeline.get_bind_group_layout(0),
+                    entries: &entries,
+                })
+        };
+        // Not cached: a step's buffers come from the pool in a different order every step,
+        // so a cache keyed by them would rarely hit (see docs/backends.md).
+        let bind_group = make();
         self.record(kernel.name(), |encoder| {
             let mut pass = encoder.begin_compute_pass(&::wgpu::ComputePassDescriptor {
                 label: Some(kernel.name()),
