@@ -136,7 +136,7 @@ pub fn place_samples(origins: &Tensor, directions: &Tensor, depths: &Tensor) -> 
             origins.expect_gpu("place_samples"),
             directions.expect_gpu("place_samples"),
         );
-        let (points, units, lengths) = d.place_samples(o, dirs, rays);
+        let (points, units, lengths) = d.place_samples(o, dirs, rays, FAR_INTERVAL);
         return Samples {
             depths: depths.clone(),
             points: Tensor::from_gpu(points, &[rays * s, 3]),

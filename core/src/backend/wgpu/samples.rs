@@ -12,6 +12,7 @@ fn run(
     mode: u32,
     inputs: [&GpuBuffer; 3],
     (rays, samples, draws): (usize, usize, usize),
+    far_interval: f32,
     outputs: [usize; 3],
     threads: usize,
 ) -> [GpuBuffer; 3] {
@@ -22,7 +23,7 @@ fn run(
         u32_of(samples, "samples"),
         u32_of(draws, "draws"),
         mode,
-        crate::render::FAR_INTERVAL.to_bits(),
+        far_interval.to_bits(),
         0,
         0,
         0,
@@ -77,6 +78,7 @@ impl GpuBuffer {
                     0,
                     [parts[0], parts[1], parts[2]],
                     (count, s, n),
+                    0.0,
                     [len, 1, 1],
                     count,
                 );
@@ -87,13 +89,14 @@ impl GpuBuffer {
     }
 
     /// Points `o + t d` `[R S, 3]`, unit directions `[R S, 3]` and interval lengths `[R, S]`
-    /// (the last [`crate::render::FAR_INTERVAL`], all times the direction's norm) of the
-    /// depths `self` `[R, S]` along rays from `origins` `[R, 3]` in `directions` `[R, 3]`.
+    /// (the last `far_interval`, all times the direction's norm) of the depths `self`
+    /// `[R, S]` along rays from `origins` `[R, 3]` in `directions` `[R, 3]`.
     pub fn place_samples(
         &self,
         origins: &GpuBuffer,
         directions: &GpuBuffer,
         rays: usize,
+        far_interval: f32,
     ) -> (GpuBuffer, GpuBuffer, GpuBuffer) {
         let dev = self.device();
         let s = self.len() / rays.max(1);
@@ -119,6 +122,7 @@ impl GpuBuffer {
                     1,
                     [parts[0], parts[1], parts[2]],
                     (count, s, 0),
+                    far_interval,
                     lens,
                     count * s,
                 )
