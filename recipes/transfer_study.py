@@ -81,7 +81,7 @@ def dataset_dirs(cfg: dict, out: Path) -> tuple[Path, Path]:
     d, p = spec["data"], cfg["probe_data"]
     collect(cfg["probe_task"], extra, episodes=p["episodes"], steps=p["steps"], policy=d.get("policy", "mixed"),
             seed=cfg["seed"], image_size=d.get("image_size", 128), expert_noise=d.get("expert_noise", 0.0),
-            progress=False)
+            progress=True)
     return main, extra
 
 
@@ -95,7 +95,8 @@ def stage_probe(cfg: dict, out: Path) -> None:
         dataset = datasets[name]
         enc = probe.load_encoder("random" if method == "random" else str(checkpoint(out, method)), dataset,
                                  seed=cfg["seed"])
-        report = probe.probe(enc, dataset, seed=cfg["seed"])
+        print(f"probe {name} / {method}: encoding every scene", flush=True)
+        report = probe.probe(enc, dataset, seed=cfg["seed"], progress=True)
         probe.write_outputs(report, out / "probe" / name / method)
         print(f"probe {name} / {method}:\n{probe.format_table(report)}", flush=True)
 
