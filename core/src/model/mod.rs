@@ -203,15 +203,17 @@ pub struct RaySet<'a> {
 }
 
 impl RaySet<'_> {
+    /// The origins and directions `[R, 3]` on `device`.
+    pub fn on(&self, device: &Device) -> (Tensor, Tensor) {
+        let tensor = |v: &[f32]| Tensor::from_vec(v.to_vec(), &[self.len(), 3]).to_device(device);
+        (tensor(self.origins), tensor(self.directions))
+    }
+
     /// The `depths` `[R, S]` along these rays placed on `device` (the depths uploaded when
     /// they live elsewhere).
     pub fn place(&self, depths: &Tensor, device: &Device) -> render::Samples {
-        let tensor = |v: &[f32]| Tensor::from_vec(v.to_vec(), &[self.len(), 3]).to_device(device);
-        render::place_samples(
-            &tensor(self.origins),
-            &tensor(self.directions),
-            &depths.to_device(device),
-        )
+        let (origins, directions) = self.on(device);
+        render::place_samples(&origins, &directions, &depths.to_device(device))
     }
 
     pub fn len(&self) -> usize {
@@ -450,7 +452,9 @@ impl SnerlModel {
         // Sample placement runs where z is; only the stratified depths and the uniform draws
         // of hierarchical sampling come from the host (from the seeded stream).
         let device = z.value().device();
-        let coarse_samples = rays.place(&depths, &device);
+        let (origins, directions) = rays.on(&device);
+        let coarse_samples =
+            render::place_samples(&origins, &directions, &depths.to_device(&device));
         let coarse = self.render_branch(g, &self.coarse, z, &coarse_samples)?;
         let fine = self.fine.as_ref().map(|fine| {
             let jitter = if self.config.perturb { rng } else { None };
@@ -460,7 +464,8 @@ impl SnerlModel {
                 self.config.fine_samples,
                 jitter,
             );
-            self.render_branch(g, fine, z, &rays.place(&all, &device))
+            let fine_samples = render::place_samples(&origins, &directions, &all);
+            self.render_branch(g, fine, z, &fine_samples)
         });
         Ok((coarse, fine.transpose()?))
     }

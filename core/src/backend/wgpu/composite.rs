@@ -31,12 +31,7 @@ fn run(
     outputs: [usize; 2],
     threads: usize,
 ) -> (GpuBuffer, GpuBuffer) {
-    let dev = inputs[0].device();
-    assert!(
-        inputs.iter().all(|b| b.device() == dev),
-        "wgpu composite: operands on different devices"
-    );
-    let [out0, out1] = dev.in_runs_of_rays(
+    let [out0, out1] = inputs[0].device().in_runs_of_rays(
         rays.rays,
         inputs,
         outputs,

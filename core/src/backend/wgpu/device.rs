@@ -574,26 +574,24 @@ impl WgpuDevice {
             );
         }
         let pipeline = self.pipeline(kernel);
-        let make = || {
-            let entries: Vec<::wgpu::BindGroupEntry<'_>> = bindings
-                .iter()
-                .enumerate()
-                .map(|(i, b)| ::wgpu::BindGroupEntry {
-                    binding: i as u32,
-                    resource: b.resource(),
-                })
-                .collect();
-            self.inner
-                .device
-                .create_bind_group(&::wgpu::BindGroupDescriptor {
-                    label: Some(kernel.name()),
-                    layout: &pipeline.get_bind_group_layout(0),
-                    entries: &entries,
-                })
-        };
+        let entries: Vec<::wgpu::BindGroupEntry<'_>> = bindings
+            .iter()
+            .enumerate()
+            .map(|(i, b)| ::wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.resource(),
+            })
+            .collect();
         // Not cached: a step's buffers come from the pool in a different order every step,
         // so a cache keyed by them would rarely hit (see docs/backends.md).
-        let bind_group = make();
+        let bind_group = self
+            .inner
+            .device
+            .create_bind_group(&::wgpu::BindGroupDescriptor {
+                label: Some(kernel.name()),
+                layout: &pipeline.get_bind_group_layout(0),
+                entries: &entries,
+            });
         self.record(kernel.name(), |encoder| {
             let mut pass = encoder.begin_compute_pass(&::wgpu::ComputePassDescriptor {
                 label: Some(kernel.name()),

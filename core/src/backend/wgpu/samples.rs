@@ -64,10 +64,6 @@ impl GpuBuffer {
             weights.len(),
             draws.len()
         );
-        assert!(
-            weights.device() == dev && draws.device() == dev,
-            "wgpu hierarchical sampling: operands on different devices"
-        );
         let [depths] = dev.in_runs_of_rays(
             rays,
             &[self, weights, draws],
@@ -106,10 +102,6 @@ impl GpuBuffer {
             self.len(),
             origins.len(),
             directions.len()
-        );
-        assert!(
-            origins.device() == dev && directions.device() == dev,
-            "wgpu sample placement: operands on different devices"
         );
         let n = rays * s;
         let [points, units, intervals] = dev.in_runs_of_rays(

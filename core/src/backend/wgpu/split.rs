@@ -128,10 +128,11 @@ impl WgpuDevice {
     }
 
     /// `op` on `rays` rays whose `inputs` and `K` outputs (of the given lengths) are laid
-    /// out ray by ray, each with a whole number of elements per ray: one call when every
-    /// operand fits a binding, else one call per run of rays whose operands all fit, with
-    /// the outputs joined. `op(parts, rays, output_lens)` gets the inputs' parts. A 1-element
-    /// output is a placeholder, not laid out by ray: the first run's is kept.
+    /// out ray by ray, each with a whole number of elements per ray, all on this device: one
+    /// call when every operand fits a binding, else one call per run of rays whose operands
+    /// all fit, with the outputs joined. `op(parts, rays, output_lens)` gets the inputs'
+    /// parts. A 1-element output is a placeholder, not laid out by ray: the first run's is
+    /// kept.
     pub(crate) fn in_runs_of_rays<const K: usize>(
         &self,
         rays: usize,
@@ -140,6 +141,10 @@ impl WgpuDevice {
         what: &str,
         mut op: impl FnMut(&[&GpuBuffer], usize, [usize; K]) -> [GpuBuffer; K],
     ) -> [GpuBuffer; K] {
+        assert!(
+            inputs.iter().all(|b| b.device() == self),
+            "wgpu {what}: operands on different devices"
+        );
         let lens = inputs.iter().map(|b| b.len()).chain(outputs);
         if rays <= 1 || lens.clone().all(|len| self.fits_binding(len)) {
             return op(inputs, rays, outputs);
@@ -160,11 +165,9 @@ impl WgpuDevice {
                 joined[k].push(out);
             }
         }
-        let mut k = 0;
-        joined.map(|parts| {
-            let placeholder = outputs[k] == 1;
-            k += 1;
-            if placeholder {
+        std::array::from_fn(|k| {
+            let parts = std::mem::take(&mut joined[k]);
+            if outputs[k] == 1 {
                 parts.into_iter().next().expect("a part")
             } else {
                 self.concat(&parts)
