@@ -182,6 +182,33 @@ def test_sigterm_stops_a_run_at_an_episode_boundary_with_a_checkpoint(straight, 
     _same_run(straight, out)
 
 
+def test_a_stopped_pixel_run_frees_its_renderers_before_exit(tmp_path):
+    """A run stopped by SIGTERM closes its environments on the way out: MuJoCo's EGL
+    finaliser, left to interpreter shutdown, prints a traceback after the stop message."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "pixels"
+    small = {"batch_size": 8, "hidden": [16, 16], "replay_capacity": 500, "seed_steps": 50}
+    args = [sys.executable, "-m", "snerl.cli", "train-sac", "--task", "window-open", "--agent", "drqv2",
+            "--encoder", "pixels", "--cameras", "hemi-14-2", "--image-size", "32", "--steps", "400",
+            "--eval-every", "200", "--eval-episodes", "1", "--log-every", "50", "--checkpoint-every", "100",
+            "--sac", json.dumps(small), "--out", str(out)]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:  # signal once a rendered step is logged
+        if (out / "log.jsonl").exists() and '"train"' in (out / "log.jsonl").read_text():
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    stderr = proc.communicate(timeout=120)[1]
+    assert proc.returncode == 128 + signal.SIGTERM, stderr
+    assert "on SIGTERM with a checkpoint" in stderr
+    assert "Exception ignored" not in stderr and "Traceback" not in stderr, stderr
+
+
 def test_pixel_encoder_loads_a_pretraining_checkpoint(pretrained, tmp_path):
     enc = _snerl.PixelEncoder.load(str(pretrained))
     assert enc.image_size == (32, 32) and enc.latent_dim == 16

@@ -35,6 +35,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from contextlib import closing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -398,7 +399,9 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
     window = {"t": time.perf_counter() - saved_window.pop("seconds"), "steps": 0, "updates": 0, "metrics": {},
               **saved_window}
     summary = {}
-    with StopRequests(f"SAC run {out}") as stop:
+    # closing: the renderers' GL contexts are freed before the interpreter shuts down, on a
+    # stop too (MuJoCo's EGL finaliser fails noisily when it runs at shutdown).
+    with StopRequests(f"SAC run {out}") as stop, closing(env), closing(eval_env):
         while True:
             # Episode boundary: the run's state is complete, so a stop asked for during the
             # episode or the evaluation is honoured here, after a checkpoint.
@@ -454,8 +457,6 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
                     break
             state["episode"] += 1
             state["step"] = step
-    env.close()
-    eval_env.close()
     return summary
 
 
