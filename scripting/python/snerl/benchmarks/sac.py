@@ -1,8 +1,10 @@
 """``snerl bench sac``: SAC throughput: env steps/s (with and without rendering, with the
 frozen encoder's z) and updates/s of the Rust agent for every encoder mode: ``state``,
 ``frozen`` (z stored), ``reference`` and ``finetune`` (frames stored, the agent's encoder
-copies run in every update), and DrQ-v2's update (the end-to-end baseline). Paper sizes by default: hidden 1024, batch 128, 3 views of
-128 px, the paper's encoder (randomly initialised: the weights do not change the cost)."""
+copies run in every update), and DrQ-v2's update (the end-to-end baseline) beside its
+PyTorch eager peer (drqv2.py's update, :mod:`snerl.benchmarks._drqv2_peer`). Paper sizes by
+default: hidden 1024, batch 128, 3 views of 128 px, the paper's encoder (randomly
+initialised: the weights do not change the cost)."""
 
 from __future__ import annotations
 
@@ -26,6 +28,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--sac", default="{}", help="SacConfig overrides as JSON (default: the paper's)")
     parser.add_argument("--drqv2", default='{"replay_capacity": 1000}',
                         help="DrqV2Config overrides as JSON (default: DrQ-v2's, a small replay)")
+    parser.add_argument("--no-torch", action="store_true",
+                        help="skip the PyTorch peer of the DrQ-v2 update (drqv2.py's way, snerl.benchmarks._drqv2_peer)")
 
 
 def _agent(frame_dim: int, action_dim: int, overrides: dict, encoder=None, mode: str = "none"):
@@ -166,17 +170,24 @@ def run(args) -> int:
         label = f"{mode:10s} frames {k}x{views}x{args.image_size}px" + (f", {cache} conv cache" if cache != "none" else "")
         rows.append((label, _updates_per_s(pagent, args.pixel_updates)))
         del pagent
-    rows.append(_drqv2_row(args, rng))
+    drqv2_label, drqv2_rate, drqv2_cfg = _drqv2_row(args, rng)
+    rows.append((drqv2_label, drqv2_rate))
+    peer = None if args.no_torch else _drqv2_torch(drqv2_cfg, args.pixel_updates)
+    if peer is not None:
+        rows.append(("drqv2      PyTorch eager peer, drqv2.py's update", peer))
     print("updates/s (SAC: critic every update, actor + temperature + targets every 2nd; DrQ-v2: all every update):")
     for label, rate in rows:
         print(f"  {label:56s} {rate:8.2f}")
+    if peer is not None:
+        print(f"DrQ-v2 update, ours / PyTorch eager: {drqv2_rate / peer:.2f}")
     _print_replay_memory(memory, d, encoder, {**pixel, "replay_capacity": cfg["replay_capacity"]})
     return 0
 
 
-def _drqv2_row(args, rng) -> tuple[str, float]:
+def _drqv2_row(args, rng) -> tuple[str, float, dict]:
     """DrQ-v2 at its own defaults (batch 256, frame stack 3, one view, its encoder, hidden
-    1024) on frames of ``--image-size``: the end-to-end baseline's update."""
+    1024) on frames of ``--image-size``: the end-to-end baseline's update (label, updates/s,
+    the agent's config)."""
     from snerl.rl import make_sac
 
     overrides = json.loads(args.drqv2)
@@ -186,7 +197,24 @@ def _drqv2_row(args, rng) -> tuple[str, float]:
     # Enough transitions for an n-step window at every sampled start.
     _fill(agent, cfg["batch_size"] + cfg["n_step"], rng, views=cfg["views"], size=size)
     label = f"drqv2      frames {cfg['frame_stack']}x{cfg['views']}x{size}px, batch {cfg['batch_size']}"
-    return label, _updates_per_s(agent, args.pixel_updates)
+    return label, _updates_per_s(agent, args.pixel_updates), cfg
+
+
+def _drqv2_torch(cfg: dict, updates: int) -> float | None:
+    """The PyTorch peer's DrQ-v2 updates/s at ``cfg``'s sizes, in a fresh worker process on
+    as many threads as ours; None (said) when torch is not installed or the worker failed."""
+    import importlib.util
+
+    from snerl import _snerl
+    from snerl.benchmarks._peer import run_worker
+
+    if importlib.util.find_spec("torch") is None:
+        print("DrQ-v2 PyTorch peer: torch is not installed (the torch extra); skipped")
+        return None
+    r = run_worker("snerl.benchmarks._drqv2_peer", "torch",
+                   ["--config", json.dumps(cfg), "--updates", str(updates), "--threads", str(_snerl.num_threads())],
+                   _snerl.num_threads())
+    return None if r is None else r["updates_per_s"]
 
 
 def _print_replay_memory(bytes_per_frame: dict, d: int, encoder, config: dict) -> None:
