@@ -28,9 +28,10 @@ def run_worker(module: str, which: str, argv: list[str], threads: int) -> dict |
     output line holds (None, with the worker's stderr printed, if it failed).
 
     Both sides get ``threads`` threads and the same allocator policy: the extension keeps freed
-    large blocks for reuse (snerl_core::alloc); glibc's tunables do the same for the peer."""
+    large blocks for reuse and never trims (snerl_core::alloc); glibc's tunables do the same
+    for the peer (a trim threshold of -1 is the largest size: never reached)."""
     env = dict(os.environ, RAYON_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads),
-               MALLOC_MMAP_THRESHOLD_=str(1 << 30), MALLOC_TRIM_THRESHOLD_=str(1 << 30))
+               MALLOC_MMAP_THRESHOLD_=str(1 << 30), MALLOC_TRIM_THRESHOLD_="-1")
     cmd = [sys.executable, "-m", module, "--worker", which, *argv]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
