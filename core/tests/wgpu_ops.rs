@@ -837,9 +837,9 @@ fn check_convolutions(device: &Device) {
         let y = x.conv2d(&w, Some(&b), g);
         assert_close(&on(&x).conv2d(&on(&w), Some(&on(&b)), g), &y, 1e-5);
         let gy = tensor(y.shape(), 2.9);
-        let want = x.conv2d_backward(&w, &gy, g);
-        let got = on(&x).conv2d_backward(&on(&w), &on(&gy), g);
-        assert_close(&got.0, &want.0, 1e-5);
+        let want = x.conv2d_backward(&w, &gy, g, true);
+        let got = on(&x).conv2d_backward(&on(&w), &on(&gy), g, true);
+        assert_close(got.0.as_ref().unwrap(), want.0.as_ref().unwrap(), 1e-5);
         assert_close(&got.1, &want.1, 1e-5);
         assert_close(&got.2, &want.2, 1e-5);
         assert_close(

@@ -1,12 +1,15 @@
 //! 2-D convolution (NCHW, PyTorch's layout and semantics) by im2col + GEMM, with its
-//! backward. Images of a batch run in parallel, each with a sequential GEMM.
+//! backward. Images of a batch run in parallel, each with a sequential GEMM; each thread
+//! unfolds into one column buffer of its own, reused image after image (a fresh buffer per
+//! image cost a zero-fill of megabytes per image at 128 px).
 
-use faer::Par;
+use std::ops::Range;
+
+use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
-use super::matmul::gemm;
+use super::matmul::{assume_init, faer_gemm, gemm_into_block, uninit_buffer};
 use super::Tensor;
-use crate::ops::Transpose;
 
 /// Stride and zero padding of a convolution (the same along both spatial axes).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -71,6 +74,11 @@ impl Dims {
     fn image(&self) -> usize {
         self.cin * self.h * self.w
     }
+    /// A column buffer for one block of output rows (each thread's scratch, reused block
+    /// after block and image after image).
+    fn col_buffer(&self) -> Vec<f32> {
+        vec![0.0f32; self.col_rows() * block_rows(self) * self.wo]
+    }
     fn out_image(&self) -> usize {
         self.cout * self.ho * self.wo
     }
@@ -95,40 +103,62 @@ impl Dims {
     }
 }
 
-/// One image's weight gradient `gy im2col(x)^T` [cout, cin*kh*kw]; leaves `col` holding
-/// the image's columns.
+/// The blocks of output rows an image is processed in, each with its number of columns
+/// `rows.len() * wo`.
+fn row_blocks(d: &Dims) -> impl Iterator<Item = (Range<usize>, usize)> + '_ {
+    let rows = block_rows(d);
+    (0..d.ho).step_by(rows).map(move |oy0| {
+        let block = oy0..(oy0 + rows).min(d.ho);
+        let cols = block.len() * d.wo;
+        (block, cols)
+    })
+}
+
+/// Output rows `rows` of a per-image map [c, ho * wo] as a `c x rows.len() * wo` matrix.
+fn rows_of<'a>(map: &'a [f32], c: usize, d: &Dims, rows: &Range<usize>) -> MatRef<'a, f32> {
+    MatRef::from_row_major_slice_with_stride(
+        &map[rows.start * d.wo..],
+        c,
+        rows.len() * d.wo,
+        d.col_cols(),
+    )
+}
+
+/// One image's weight gradient `gy im2col(x)^T` [cout, cin*kh*kw], summed over row blocks in
+/// order (`col` is scratch).
 fn image_weight_grad(x: &[f32], gy: &[f32], d: &Dims, col: &mut [f32]) -> Vec<f32> {
-    im2col(x, d, col);
     let mut dw = vec![0.0f32; d.cout * d.col_rows()];
-    gemm(
-        &mut dw,
-        false,
-        gy,
-        (d.cout, d.col_cols()),
-        Transpose::No,
-        col,
-        (d.col_rows(), d.col_cols()),
-        Transpose::Yes,
-        Par::Seq,
-    );
+    for (b, (rows, cols)) in row_blocks(d).enumerate() {
+        let col = &mut col[..d.col_rows() * cols];
+        im2col_rows(x, d, rows.clone(), col);
+        faer_gemm(
+            MatMut::from_row_major_slice_mut(&mut dw, d.cout, d.col_rows()),
+            if b == 0 { Accum::Replace } else { Accum::Add },
+            rows_of(gy, d.cout, d, &rows),
+            MatRef::from_row_major_slice(col, d.col_rows(), cols).transpose(),
+            1.0,
+            Par::Seq,
+        );
+    }
     dw
 }
 
-/// One image's input gradient `col2im(w^T gy)` into `dx` [cin, h, w] (`col` is scratch):
-/// the adjoint of the convolution in its input, which is the transposed convolution too.
+/// One image's input gradient `col2im(w^T gy)` added into `dx` [cin, h, w], zeros before
+/// (`col` is scratch): the adjoint of the convolution in its input, which is the
+/// transposed convolution too.
 fn image_input_grad(w: &[f32], gy: &[f32], d: &Dims, col: &mut [f32], dx: &mut [f32]) {
-    gemm(
-        col,
-        false,
-        w,
-        (d.cout, d.col_rows()),
-        Transpose::Yes,
-        gy,
-        (d.cout, d.col_cols()),
-        Transpose::No,
-        Par::Seq,
-    );
-    col2im(col, d, dx);
+    for (rows, cols) in row_blocks(d) {
+        let col = &mut col[..d.col_rows() * cols];
+        faer_gemm(
+            MatMut::from_row_major_slice_mut(col, d.col_rows(), cols),
+            Accum::Replace,
+            MatRef::from_row_major_slice(w, d.cout, d.col_rows()).transpose(),
+            rows_of(gy, d.cout, d, &rows),
+            1.0,
+            Par::Seq,
+        );
+        col2im_rows(col, d, rows, dx);
+    }
 }
 
 /// The element-wise sum of `parts` (each `len` long), added in their order.
@@ -140,15 +170,28 @@ fn sum_in_order(parts: &[Vec<f32>], len: usize) -> Vec<f32> {
     total
 }
 
-/// Unfolds one image [cin, h, w] into columns [cin*kh*kw, ho*wo].
-fn im2col(x: &[f32], d: &Dims, col: &mut [f32]) {
+/// Output rows per block of columns: blocks of about 384 KB, which stay in cache between
+/// the unfold that writes them and the product that reads them (or the product and the
+/// fold). Unfolding whole images at 128 px (4.3 MB of columns per image at DrQ-v2's second
+/// layer) made the forward pass about 1.25x slower, and its time vary with the other core's
+/// load on the shared cache.
+fn block_rows(d: &Dims) -> usize {
+    const BLOCK_FLOATS: usize = 96 * 1024;
+    (BLOCK_FLOATS / (d.col_rows() * d.wo).max(1)).clamp(1, d.ho.max(1))
+}
+
+/// Unfolds output rows `rows` of one image [cin, h, w] into columns
+/// [cin*kh*kw, rows.len()*wo].
+fn im2col_rows(x: &[f32], d: &Dims, rows: Range<usize>, col: &mut [f32]) {
     let (ox0, ox1) = d.valid_columns();
+    let cols = rows.len() * d.wo;
     for c in 0..d.cin {
         for i in 0..d.kh {
             for j in 0..d.kw {
-                let row = ((c * d.kh + i) * d.kw + j) * d.col_cols();
-                for oy in 0..d.ho {
-                    let dst = &mut col[row + oy * d.wo..row + (oy + 1) * d.wo];
+                let row = ((c * d.kh + i) * d.kw + j) * cols;
+                for oy in rows.clone() {
+                    let at = row + (oy - rows.start) * d.wo;
+                    let dst = &mut col[at..at + d.wo];
                     let Some(y) = d.source(oy, i, d.h) else {
                         dst.fill(0.0);
                         continue;
@@ -173,20 +216,23 @@ fn im2col(x: &[f32], d: &Dims, col: &mut [f32]) {
     }
 }
 
-/// Folds columns back into an image, adding overlapping contributions (adjoint of im2col).
-fn col2im(col: &[f32], d: &Dims, x: &mut [f32]) {
-    x.fill(0.0);
+/// Folds the columns [cin*kh*kw, rows.len()*wo] of output rows `rows` back into an image,
+/// adding overlapping contributions into `x` (which holds zeros, or what earlier blocks
+/// added): the adjoint of [`im2col_rows`].
+fn col2im_rows(col: &[f32], d: &Dims, rows: Range<usize>, x: &mut [f32]) {
     let (ox0, ox1) = d.valid_columns();
+    let cols = rows.len() * d.wo;
     for c in 0..d.cin {
         for i in 0..d.kh {
             for j in 0..d.kw {
-                let row = ((c * d.kh + i) * d.kw + j) * d.col_cols();
-                for oy in 0..d.ho {
+                let row = ((c * d.kh + i) * d.kw + j) * cols;
+                for oy in rows.clone() {
                     let Some(y) = d.source(oy, i, d.h) else {
                         continue;
                     };
                     let (a, b) = (ox0[j], ox1[j]);
-                    let src = &col[row + oy * d.wo + a..row + oy * d.wo + b];
+                    let at = row + (oy - rows.start) * d.wo;
+                    let src = &col[at + a..at + b];
                     let first = a * d.g.stride + j - d.g.padding;
                     let dst = &mut x[(c * d.h + y) * d.w..(c * d.h + y + 1) * d.w];
                     if d.g.stride == 1 {
@@ -221,40 +267,54 @@ impl Tensor {
         }
         let (x, w) = (self.data(), weight.data());
         let b = bias.map(|b| b.data());
-        let mut out = vec![0.0f32; d.batch * d.out_image()];
-        out.par_chunks_mut(d.out_image())
-            .enumerate()
-            .for_each(|(n, y)| {
-                let mut col = vec![0.0f32; d.col_rows() * d.col_cols()];
-                im2col(&x[n * d.image()..(n + 1) * d.image()], &d, &mut col);
-                gemm(
-                    y,
-                    false,
-                    w,
-                    (d.cout, d.col_rows()),
-                    Transpose::No,
-                    &col,
-                    (d.col_rows(), d.col_cols()),
-                    Transpose::No,
-                    Par::Seq,
-                );
+        let mut out = uninit_buffer(d.batch * d.out_image());
+        out.par_chunks_mut(d.out_image()).enumerate().for_each_init(
+            || d.col_buffer(),
+            |col, (n, y)| {
+                let xi = &x[n * d.image()..(n + 1) * d.image()];
+                for (rows, cols) in row_blocks(&d) {
+                    let col = &mut col[..d.col_rows() * cols];
+                    let oy0 = rows.start;
+                    im2col_rows(xi, &d, rows, col);
+                    // SAFETY: the block cout x cols at column oy0 * wo of y [cout, ho * wo]
+                    // lies inside y, which only this thread touches.
+                    unsafe {
+                        gemm_into_block(
+                            y.as_mut_ptr().add(oy0 * d.wo) as *mut f32,
+                            d.col_cols(),
+                            Accum::Replace,
+                            w,
+                            (d.cout, d.col_rows()),
+                            col,
+                            cols,
+                        );
+                    }
+                }
+                // SAFETY: the blocks wrote every column of every row of y.
+                let y = unsafe { &mut *(y as *mut [std::mem::MaybeUninit<f32>] as *mut [f32]) };
                 if let Some(b) = b {
                     y.chunks_mut(d.col_cols())
                         .zip(b)
                         .for_each(|(row, &bc)| row.iter_mut().for_each(|v| *v += bc));
                 }
-            });
+            },
+        );
+        // SAFETY: every image's blocks wrote every element of its chunk.
+        let out = unsafe { assume_init(out) };
         Tensor::from_vec(out, &[d.batch, d.cout, d.ho, d.wo])
     }
 
     /// Gradients of [`Tensor::conv2d`] given the output gradient `grad` [N, Cout, Ho, Wo]:
-    /// returns (d input, d weight, d bias). `self` is the forward input.
+    /// returns (d input when `needs_input`, d weight, d bias). `self` is the forward input.
+    /// An encoder's first convolution reads the frames, which need no gradient: skipping it
+    /// saves a product and a fold as large as the layer's forward.
     pub fn conv2d_backward(
         &self,
         weight: &Tensor,
         grad: &Tensor,
         g: Conv2dGeometry,
-    ) -> (Tensor, Tensor, Tensor) {
+        needs_input: bool,
+    ) -> (Option<Tensor>, Tensor, Tensor) {
         let d = Dims::new(self.shape(), weight.shape(), g);
         assert_eq!(
             grad.shape(),
@@ -263,29 +323,38 @@ impl Tensor {
         );
         #[cfg(feature = "wgpu")]
         if self.gpu_buffer().is_some() {
-            return gpu::conv2d_backward(self, weight, grad, &d);
+            return gpu::conv2d_backward(self, weight, grad, &d, needs_input);
         }
         let (x, w, gy) = (self.data(), weight.data(), grad.data());
-        let mut dx = vec![0.0f32; self.numel()];
+        // One image's weight and bias gradients, and its input gradient into `dxi` if asked.
+        let image = |col: &mut Vec<f32>, n: usize, dxi: Option<&mut [f32]>| {
+            let gyi = &gy[n * d.out_image()..(n + 1) * d.out_image()];
+            let xi = &x[n * d.image()..(n + 1) * d.image()];
+            let dw = image_weight_grad(xi, gyi, &d, col);
+            if let Some(dxi) = dxi {
+                image_input_grad(w, gyi, &d, col, dxi);
+            }
+            let db: Vec<f32> = gyi.chunks(d.col_cols()).map(|r| r.iter().sum()).collect();
+            (dw, db)
+        };
         // Per-image weight gradients, summed afterwards in image order: no locking in the
         // parallel loop, and the same result whatever the thread scheduling.
-        let partials: Vec<(Vec<f32>, Vec<f32>)> = dx
-            .par_chunks_mut(d.image())
-            .enumerate()
-            .map(|(n, dxi)| {
-                let gyi = &gy[n * d.out_image()..(n + 1) * d.out_image()];
-                let mut col = vec![0.0f32; d.col_rows() * d.col_cols()];
-                let xi = &x[n * d.image()..(n + 1) * d.image()];
-                let dw = image_weight_grad(xi, gyi, &d, &mut col);
-                image_input_grad(w, gyi, &d, &mut col, dxi);
-                let db: Vec<f32> = gyi.chunks(d.col_cols()).map(|r| r.iter().sum()).collect();
-                (dw, db)
-            })
-            .collect();
+        let mut dx = needs_input.then(|| vec![0.0f32; self.numel()]);
+        let partials: Vec<(Vec<f32>, Vec<f32>)> = match dx.as_mut() {
+            Some(dx) => dx
+                .par_chunks_mut(d.image())
+                .enumerate()
+                .map_init(|| d.col_buffer(), |col, (n, dxi)| image(col, n, Some(dxi)))
+                .collect(),
+            None => (0..d.batch)
+                .into_par_iter()
+                .map_init(|| d.col_buffer(), |col, n| image(col, n, None))
+                .collect(),
+        };
         let (dw, db): (Vec<Vec<f32>>, Vec<Vec<f32>>) = partials.into_iter().unzip();
         let (dw, db) = (sum_in_order(&dw, weight.numel()), sum_in_order(&db, d.cout));
         (
-            Tensor::from_vec(dx, self.shape()),
+            dx.map(|dx| Tensor::from_vec(dx, self.shape())),
             Tensor::from_vec(dw, weight.shape()),
             Tensor::from_vec(db, &[d.cout]),
         )
@@ -321,18 +390,18 @@ impl Tensor {
         let (u, w) = (self.data(), weight.data());
         let b = bias.map(|b| b.data());
         let mut out = vec![0.0f32; n * d.image()];
-        out.par_chunks_mut(d.image())
-            .enumerate()
-            .for_each(|(i, y)| {
+        out.par_chunks_mut(d.image()).enumerate().for_each_init(
+            || d.col_buffer(),
+            |col, (i, y)| {
                 let ui = &u[i * d.out_image()..(i + 1) * d.out_image()];
-                let mut col = vec![0.0f32; d.col_rows() * d.col_cols()];
-                image_input_grad(w, ui, &d, &mut col, y);
+                image_input_grad(w, ui, &d, col, y);
                 if let Some(b) = b {
                     y.chunks_mut(d.h * d.w)
                         .zip(b)
                         .for_each(|(plane, &bc)| plane.iter_mut().for_each(|v| *v += bc));
                 }
-            });
+            },
+        );
         Tensor::from_vec(out, &[n, d.cin, d.h, d.w])
     }
 
@@ -358,12 +427,14 @@ impl Tensor {
         // Per image, summed in image order (deterministic whatever the scheduling).
         let partials: Vec<Vec<f32>> = (0..d.batch)
             .into_par_iter()
-            .map(|n| {
-                let mut col = vec![0.0f32; d.col_rows() * d.col_cols()];
-                let xi = &x[n * d.image()..(n + 1) * d.image()];
-                let gyi = &gy[n * d.out_image()..(n + 1) * d.out_image()];
-                image_weight_grad(xi, gyi, &d, &mut col)
-            })
+            .map_init(
+                || d.col_buffer(),
+                |col, n| {
+                    let xi = &x[n * d.image()..(n + 1) * d.image()];
+                    let gyi = &gy[n * d.out_image()..(n + 1) * d.out_image()];
+                    image_weight_grad(xi, gyi, &d, col)
+                },
+            )
             .collect();
         let dw = sum_in_order(&partials, weight_shape.iter().product());
         Tensor::from_vec(dw, weight_shape)
@@ -528,8 +599,9 @@ mod gpu {
         w: &Tensor,
         gy: &Tensor,
         d: &Dims,
-    ) -> (Tensor, Tensor, Tensor) {
-        let dx = input_grad(w, gy, d);
+        needs_input: bool,
+    ) -> (Option<Tensor>, Tensor, Tensor) {
+        let dx = needs_input.then(|| input_grad(w, gy, d));
         let dw = weight_grad(x, gy, d, w.shape());
         // Per image over positions, then over images in order, as the CPU adds them.
         let db = gy
@@ -593,7 +665,7 @@ mod tests {
                 "{stride} {padding} {h}: {l} vs {r}"
             );
             // The weight gradient is conv2d_backward's.
-            let (_, dw, _) = x.conv2d_backward(&w, &u, g);
+            let (_, dw, _) = x.conv2d_backward(&w, &u, g, false);
             assert!(x.conv2d_weight_grad(&u, w.shape(), g).max_abs_diff(&dw) <= 1e-5);
         }
     }
@@ -631,6 +703,74 @@ mod tests {
         assert!((y.data()[((1 * 3 + 2) * 3 + 1) * 3 + 2] - expect).abs() < 1e-5);
     }
 
+    /// Images wide enough to be processed in many row blocks: the forward pass equals the
+    /// direct sum, and the input and weight gradients are its adjoints
+    /// (`<conv(x, w), u> = <x, dx(u)> = <w, dw(x, u)>`), at strides 1 and 2 with padding.
+    #[test]
+    fn products_by_row_blocks_equal_the_whole_image_sums() {
+        for (stride, padding) in [(1, 0), (2, 1)] {
+            let g = Conv2dGeometry { stride, padding };
+            let (n, cin, h, w) = (2, 16, 9, 700);
+            let x = Tensor::from_vec(
+                (0..n * cin * h * w)
+                    .map(|i| (i as f32 * 0.37).sin())
+                    .collect(),
+                &[n, cin, h, w],
+            );
+            let wt = Tensor::from_vec(
+                (0..3 * cin * 9).map(|i| (i as f32 * 0.71).cos()).collect(),
+                &[3, cin, 3, 3],
+            );
+            let d = Dims::new(x.shape(), wt.shape(), g);
+            assert!(
+                d.ho / block_rows(&d) >= 4,
+                "{} rows per block",
+                block_rows(&d)
+            );
+            let y = x.conv2d(&wt, None, g);
+            let (xd, wd) = (x.data(), wt.data());
+            for (b, co, oy, ox) in [(0, 0, 0, 0), (1, 2, d.ho - 1, d.wo - 1), (1, 1, 3, 345)] {
+                let mut want = 0.0f64;
+                for ci in 0..cin {
+                    for i in 0..3 {
+                        for j in 0..3 {
+                            let (Some(yy), Some(xx)) = (d.source(oy, i, h), d.source(ox, j, w))
+                            else {
+                                continue;
+                            };
+                            want += (xd[((b * cin + ci) * h + yy) * w + xx] as f64)
+                                * (wd[((co * cin + ci) * 3 + i) * 3 + j] as f64);
+                        }
+                    }
+                }
+                let got = y.data()[((b * 3 + co) * d.ho + oy) * d.wo + ox] as f64;
+                assert!((got - want).abs() < 1e-3, "{stride}: {got} vs {want}");
+            }
+            let u = Tensor::from_vec(
+                (0..y.numel()).map(|i| (i as f32 * 1.3).sin()).collect(),
+                y.shape(),
+            );
+            let (dx, dw, _) = x.conv2d_backward(&wt, &u, g, true);
+            let dot = |a: &Tensor, b: &Tensor| -> f64 {
+                a.data()
+                    .iter()
+                    .zip(b.data())
+                    .map(|(p, q)| (*p as f64) * (*q as f64))
+                    .sum()
+            };
+            let yu = dot(&y, &u);
+            let tol = 1e-4 * yu.abs().max(1.0);
+            assert!(
+                (dot(&x, &dx.unwrap()) - yu).abs() < tol,
+                "input gradient, stride {stride}"
+            );
+            assert!(
+                (dot(&wt, &dw) - yu).abs() < tol,
+                "weight gradient, stride {stride}"
+            );
+        }
+    }
+
     #[test]
     fn col2im_is_the_adjoint_of_im2col_for_strides_and_padding() {
         // <im2col(x), c> = <x, col2im(c)> for any x and c: the backward pass is exact.
@@ -651,9 +791,9 @@ mod tests {
                 .map(|i| (i as f32 * 0.71).cos())
                 .collect();
             let mut col = vec![f32::NAN; c.len()];
-            im2col(&x, &d, &mut col);
-            let mut back = vec![f32::NAN; x.len()];
-            col2im(&c, &d, &mut back);
+            im2col_rows(&x, &d, 0..d.ho, &mut col);
+            let mut back = vec![0.0f32; x.len()]; // col2im adds into it
+            col2im_rows(&c, &d, 0..d.ho, &mut back);
             let lhs: f64 = col
                 .iter()
                 .zip(&c)

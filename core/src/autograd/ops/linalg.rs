@@ -67,8 +67,8 @@ impl Var {
         let mut parents = vec![self, weight];
         parents.extend(bias);
         self.graph.record(y, &parents, move |g, needs| {
-            let (dx, dw, db) = x.conv2d_backward(&w, g, geometry);
-            let mut out = vec![needs[0].then_some(dx), needs[1].then_some(dw)];
+            let (dx, dw, db) = x.conv2d_backward(&w, g, geometry, needs[0]);
+            let mut out = vec![dx, needs[1].then_some(dw)];
             if needs.len() > 2 {
                 out.push(needs[2].then_some(db));
             }
