@@ -152,28 +152,37 @@ def test_training_run_resumes_bitwise(straight, tmp_path):
         rl.train(rl.RunConfig(**{**_cfg(300).__dict__, "seed": 4}), split, resume=True, quiet=True)
 
 
-def test_sigterm_stops_a_run_at_an_episode_boundary_with_a_checkpoint(straight, tmp_path):
-    """SIGTERM mid-episode: the run finishes the episode, writes a checkpoint, exits 143 and
-    says how to go on; resumed, it is the uninterrupted run (log lines included)."""
+def _sigterm_once_training(args: list[str], out) -> str:
+    """Starts the run ``args`` writing to ``out``, sends SIGTERM once its first train line is
+    logged, checks it exits 128 + SIGTERM and returns its stderr."""
     import signal
     import subprocess
-    import sys
     import time
 
-    out = tmp_path / "stopped"
-    c = _cfg(300)
-    args = [sys.executable, "-m", "snerl.cli", "train-sac", "--task", c.task, "--encoder", "state",
-            "--seed", str(c.seed), "--eval-every", "100", "--eval-episodes", "1", "--log-every", "80",
-            "--checkpoint-every", "100", "--sac", json.dumps(SMALL), "--out", str(out)]
-    proc = subprocess.Popen(args + ["--steps", "300"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
-    while time.time() < deadline and proc.poll() is None:  # signal once step 80 is logged
+    while time.time() < deadline and proc.poll() is None:
         if (out / "log.jsonl").exists() and '"train"' in (out / "log.jsonl").read_text():
             break
         time.sleep(0.01)
     proc.send_signal(signal.SIGTERM)
     stderr = proc.communicate(timeout=120)[1]
     assert proc.returncode == 128 + signal.SIGTERM, stderr
+    return stderr
+
+
+def test_sigterm_stops_a_run_at_an_episode_boundary_with_a_checkpoint(straight, tmp_path):
+    """SIGTERM mid-episode: the run finishes the episode, writes a checkpoint, exits 143 and
+    says how to go on; resumed, it is the uninterrupted run (log lines included)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "stopped"
+    c = _cfg(300)
+    args = [sys.executable, "-m", "snerl.cli", "train-sac", "--task", c.task, "--encoder", "state",
+            "--seed", str(c.seed), "--eval-every", "100", "--eval-episodes", "1", "--log-every", "80",
+            "--checkpoint-every", "100", "--sac", json.dumps(SMALL), "--out", str(out)]
+    stderr = _sigterm_once_training(args + ["--steps", "300"], out)
     run = json.loads((out / "run.json").read_text())
     assert run["step"] in (100, 200) and run["step"] % 100 == 0, run  # the next episode boundary
     assert f"stopped at step {run['step']} on SIGTERM with a checkpoint; the same command resumes it" in stderr
@@ -185,10 +194,7 @@ def test_sigterm_stops_a_run_at_an_episode_boundary_with_a_checkpoint(straight, 
 def test_a_stopped_pixel_run_frees_its_renderers_before_exit(tmp_path):
     """A run stopped by SIGTERM closes its environments on the way out: MuJoCo's EGL
     finaliser, left to interpreter shutdown, prints a traceback after the stop message."""
-    import signal
-    import subprocess
     import sys
-    import time
 
     out = tmp_path / "pixels"
     small = {"batch_size": 8, "hidden": [16, 16], "replay_capacity": 500, "seed_steps": 50}
@@ -196,15 +202,7 @@ def test_a_stopped_pixel_run_frees_its_renderers_before_exit(tmp_path):
             "--encoder", "pixels", "--cameras", "hemi-14-2", "--image-size", "32", "--steps", "400",
             "--eval-every", "200", "--eval-episodes", "1", "--log-every", "50", "--checkpoint-every", "100",
             "--sac", json.dumps(small), "--out", str(out)]
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and proc.poll() is None:  # signal once a rendered step is logged
-        if (out / "log.jsonl").exists() and '"train"' in (out / "log.jsonl").read_text():
-            break
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)
-    stderr = proc.communicate(timeout=120)[1]
-    assert proc.returncode == 128 + signal.SIGTERM, stderr
+    stderr = _sigterm_once_training(args, out)
     assert "on SIGTERM with a checkpoint" in stderr
     assert "Exception ignored" not in stderr and "Traceback" not in stderr, stderr
 

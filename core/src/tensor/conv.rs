@@ -629,6 +629,15 @@ mod gpu {
 mod tests {
     use super::*;
 
+    /// `<a, b>` in f64.
+    fn dot(a: &Tensor, b: &Tensor) -> f64 {
+        a.data()
+            .iter()
+            .zip(b.data())
+            .map(|(p, q)| (*p as f64) * (*q as f64))
+            .sum()
+    }
+
     /// `<conv2d(x), u> = <x, conv_transpose2d(u)>`: the transposed convolution is the
     /// adjoint, at every geometry and with an output size needing PyTorch's output padding.
     #[test]
@@ -652,13 +661,6 @@ mod tests {
             );
             let xt = u.conv_transpose2d(&w, None, g, (h, h));
             assert_eq!(xt.shape(), x.shape());
-            let dot = |a: &Tensor, b: &Tensor| -> f64 {
-                a.data()
-                    .iter()
-                    .zip(b.data())
-                    .map(|(p, q)| (*p as f64) * (*q as f64))
-                    .sum()
-            };
             let (l, r) = (dot(&y, &u), dot(&x, &xt));
             assert!(
                 (l - r).abs() <= 1e-4 * l.abs().max(1.0),
@@ -751,13 +753,6 @@ mod tests {
                 y.shape(),
             );
             let (dx, dw, _) = x.conv2d_backward(&wt, &u, g, true);
-            let dot = |a: &Tensor, b: &Tensor| -> f64 {
-                a.data()
-                    .iter()
-                    .zip(b.data())
-                    .map(|(p, q)| (*p as f64) * (*q as f64))
-                    .sum()
-            };
             let yu = dot(&y, &u);
             let tol = 1e-4 * yu.abs().max(1.0);
             assert!(
