@@ -319,7 +319,7 @@ def plot(runs: list[tuple[Path, str]], png: Path, title: str) -> None:
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6))
     logs = [runlog.read(path) for path, _ in runs]
     for log, (_, label) in zip(logs, runs):
-        evals = [e for e in log if e.get("type") == "eval"]
+        evals = runlog.evaluations(log)
         steps = [e["step"] for e in evals]
         a1.plot(steps, [e["success_rate"] for e in evals], marker="o", label=label)
         a2.plot(steps, [e["mean_return"] for e in evals], marker="o", label=label)

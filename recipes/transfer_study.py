@@ -181,7 +181,7 @@ def stage_report(cfg: dict, out: Path) -> dict:
         row = {"runs": []}
         for seed in spec["seeds"]:
             log = run_log(out, method, seed)
-            e = [x for x in log if x.get("type") == "eval"]
+            e = runlog.evaluations(log)
             if not e:
                 continue
             logs.append(log)

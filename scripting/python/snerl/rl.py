@@ -289,7 +289,7 @@ def plot_curve(log_path: Path, png_path: Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     log = runlog.read(log_path)
-    evals = [e for e in log if e.get("type") == "eval"]
+    evals = runlog.evaluations(log)
     if not evals:
         return
     steps = [e["step"] for e in evals]

@@ -20,6 +20,11 @@ def read(path) -> list[dict]:
     return _parse(p.read_text().splitlines()) if p.exists() else []
 
 
+def evaluations(rows: list[dict]) -> list[dict]:
+    """The evaluation lines (``"type": "eval"``) of a log's rows, in order."""
+    return [e for e in rows if e.get("type") == "eval"]
+
+
 def _parse(lines: list[str]) -> list[dict]:
     rows = []
     for i, line in enumerate(lines):

@@ -39,11 +39,10 @@ def rows(cfg: dict, runs: list[tuple[str, str, int, Path, list[dict]]]) -> list[
     for task, method, seed, d, log in runs:
         repeat = json.loads((d / "run.json").read_text())["config"]["sac"].get("action_repeat", 1) \
             if (d / "run.json").exists() else cfg["rl"].get("sac", {}).get("action_repeat", 1)
-        for e in log:
-            if e.get("type") == "eval":
-                found.append({"method": method, "task": task, "seed": seed, "step": e["step"],
-                              "env_steps": e["step"] * repeat, "success_rate": e["success_rate"],
-                              "mean_return": e["mean_return"]})
+        for e in runlog.evaluations(log):
+            found.append({"method": method, "task": task, "seed": seed, "step": e["step"],
+                          "env_steps": e["step"] * repeat, "success_rate": e["success_rate"],
+                          "mean_return": e["mean_return"]})
     return found
 
 
