@@ -127,10 +127,9 @@ impl ConvEncoder {
     /// [N, filters * h * w]. Their weights enter `g` as parameters.
     pub fn conv_features(&self, g: &Graph, images: &Var) -> Var {
         let n = images.shape()[0];
-        let h = self
-            .convs
-            .iter()
-            .fold(images.clone(), |h, conv| conv.forward(g, &h).relu());
+        let h = self.convs.iter().fold(images.clone(), |h, conv| {
+            conv.forward_act(g, &h, Activation::Relu)
+        });
         let width = h.value().numel() / n.max(1);
         h.reshape(&[n, width])
     }

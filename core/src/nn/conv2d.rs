@@ -4,7 +4,7 @@ use super::init::{self, Init};
 use super::{join, Module};
 use crate::autograd::{Graph, Param, Var};
 use crate::rng::Rng;
-use crate::tensor::{Conv2dGeometry, Tensor};
+use crate::tensor::{Activation, Conv2dGeometry, Tensor};
 
 /// Configuration of a [`Conv2d`] layer.
 #[derive(Clone, Debug)]
@@ -94,10 +94,16 @@ impl Conv2d {
     }
 
     pub fn forward(&self, g: &Graph, x: &Var) -> Var {
-        x.conv2d(
+        self.forward_act(g, x, Activation::Identity)
+    }
+
+    /// `act(forward(x))`, the activation fused into the convolution ([`Var::conv2d_act`]).
+    pub fn forward_act(&self, g: &Graph, x: &Var, act: Activation) -> Var {
+        x.conv2d_act(
             &g.param(&self.weight),
             Some(&g.param(&self.bias)),
             self.geometry,
+            act,
         )
     }
 

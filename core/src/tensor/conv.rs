@@ -9,7 +9,8 @@ use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 use super::matmul::{assume_init, faer_gemm, gemm_into_block, uninit_buffer};
-use super::Tensor;
+use super::{Activation, Tensor};
+use crate::ops::UnaryOp;
 
 /// Stride and zero padding of a convolution (the same along both spatial axes).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -257,13 +258,30 @@ impl Tensor {
     /// Convolution of `self` [N, Cin, H, W] with `weight` [Cout, Cin, kh, kw] and optional
     /// `bias` [Cout] -> [N, Cout, Ho, Wo], `Ho = (H + 2p - kh) / s + 1`.
     pub fn conv2d(&self, weight: &Tensor, bias: Option<&Tensor>, g: Conv2dGeometry) -> Tensor {
+        self.conv2d_act(weight, bias, g, Activation::Identity)
+    }
+
+    /// `act(conv2d(self))`: on the CPU the activation is applied to each image's output
+    /// right after its product, while it is in cache (a separate ReLU pass read and wrote
+    /// 122 MB per layer of DrQ-v2's encoder at 128 px).
+    pub fn conv2d_act(
+        &self,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        g: Conv2dGeometry,
+        act: Activation,
+    ) -> Tensor {
         let d = Dims::new(self.shape(), weight.shape(), g);
         if let Some(b) = bias {
             assert_eq!(b.shape(), &[d.cout], "conv2d bias shape");
         }
         #[cfg(feature = "wgpu")]
         if self.gpu_buffer().is_some() {
-            return gpu::conv2d(self, weight, bias, &d);
+            let y = gpu::conv2d(self, weight, bias, &d);
+            return match act {
+                Activation::Identity => y,
+                Activation::Relu => y.relu(),
+            };
         }
         let (x, w) = (self.data(), weight.data());
         let b = bias.map(|b| b.data());
@@ -296,6 +314,9 @@ impl Tensor {
                     y.chunks_mut(d.col_cols())
                         .zip(b)
                         .for_each(|(row, &bc)| row.iter_mut().for_each(|v| *v += bc));
+                }
+                if act == Activation::Relu {
+                    y.iter_mut().for_each(|v| *v = UnaryOp::Relu.apply(*v));
                 }
             },
         );

@@ -16,7 +16,7 @@ use super::matmul::{assume_init, gemm, gemm_init, par_for, uninit_buffer};
 use super::Tensor;
 use crate::ops::Transpose;
 
-/// The activation fused into a linear layer.
+/// The activation fused into a linear layer or a convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Activation {
     Identity,

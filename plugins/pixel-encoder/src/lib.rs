@@ -17,6 +17,7 @@ use snerl_core::nn::{
     join, Conv2d, Conv2dConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig, Module,
 };
 use snerl_core::plugin::sdk::parse_config;
+use snerl_core::tensor::Activation;
 use snerl_core::{Result, Rng};
 
 /// The registry name.
@@ -124,10 +125,9 @@ impl Encoder for PixelEncoder {
     /// Images [N, 3, H, W] -> flattened convolution features [N, filters * h * w].
     fn extract(&self, g: &Graph, images: &Var) -> Result<Var> {
         let n = images.shape()[0];
-        let h = self
-            .convs
-            .iter()
-            .fold(images.clone(), |h, conv| conv.forward(g, &h).relu());
+        let h = self.convs.iter().fold(images.clone(), |h, conv| {
+            conv.forward_act(g, &h, Activation::Relu)
+        });
         Ok(h.reshape(&[n, self.fc.d_in()]))
     }
     /// `fc` of each view's features [B, V, F] -> [B, V, D]; the camera matrices are unused.

@@ -1,6 +1,7 @@
 //! Matrix products, the fused linear layer and convolution.
 
 use crate::autograd::Var;
+use crate::ops::UnaryOp;
 use crate::tensor::{Activation, Conv2dGeometry, Tensor, Transpose};
 
 impl Var {
@@ -62,12 +63,30 @@ impl Var {
 
     /// 2-D convolution, NCHW (see [`Tensor::conv2d`]).
     pub fn conv2d(&self, weight: &Var, bias: Option<&Var>, geometry: Conv2dGeometry) -> Var {
+        self.conv2d_act(weight, bias, geometry, Activation::Identity)
+    }
+
+    /// `act(conv2d(x))` as one op ([`Tensor::conv2d_act`]): the activation is applied to
+    /// each image's output while it is in cache, and its gradient is masked by the saved
+    /// output (ReLU's `y > 0` is exactly where its input is positive).
+    pub fn conv2d_act(
+        &self,
+        weight: &Var,
+        bias: Option<&Var>,
+        geometry: Conv2dGeometry,
+        act: Activation,
+    ) -> Var {
         let (x, w) = (self.value.clone(), weight.value.clone());
-        let y = x.conv2d(&w, bias.map(|b| &b.value), geometry);
+        let y = x.conv2d_act(&w, bias.map(|b| &b.value), geometry, act);
+        let y_saved = y.clone();
         let mut parents = vec![self, weight];
         parents.extend(bias);
         self.graph.record(y, &parents, move |g, needs| {
-            let (dx, dw, db) = x.conv2d_backward(&w, g, geometry, needs[0]);
+            let g = match act {
+                Activation::Identity => g.clone(),
+                Activation::Relu => y_saved.unary_backward(UnaryOp::Relu, &y_saved, g),
+            };
+            let (dx, dw, db) = x.conv2d_backward(&w, &g, geometry, needs[0]);
             let mut out = vec![dx, needs[1].then_some(dw)];
             if needs.len() > 2 {
                 out.push(needs[2].then_some(db));

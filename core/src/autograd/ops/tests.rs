@@ -189,6 +189,39 @@ fn conv2d() {
     }
 }
 
+/// The fused ReLU: finite differences, and the same values and gradients, to the bit, as
+/// the convolution followed by its own ReLU.
+#[test]
+fn conv2d_with_fused_relu() {
+    for (stride, padding) in [(1, 0), (2, 1)] {
+        let g = Conv2dGeometry { stride, padding };
+        let inputs = [t(&[2, 2, 5, 5], 30), t(&[3, 2, 3, 3], 31), t(&[3], 32)];
+        assert_gradients(
+            "conv2d_act relu",
+            |_, v| v[0].conv2d_act(&v[1], Some(&v[2]), g, Activation::Relu),
+            &inputs,
+        );
+        let run = |fused: bool| {
+            let graph = crate::autograd::Graph::new();
+            let v: Vec<Var> = inputs.iter().map(|x| graph.input(x.clone())).collect();
+            let y = if fused {
+                v[0].conv2d_act(&v[1], Some(&v[2]), g, Activation::Relu)
+            } else {
+                v[0].conv2d(&v[1], Some(&v[2]), g).relu()
+            };
+            let grads = graph.backward(&y.mul(&y).sum());
+            let grads: Vec<Vec<f32>> = v
+                .iter()
+                .map(|x| grads.get(x).expect("gradient").to_vec())
+                .collect();
+            (y.value().clone(), grads)
+        };
+        let ((y1, g1), (y2, g2)) = (run(true), run(false));
+        assert_eq!(y1.data(), y2.data());
+        assert_eq!(g1, g2);
+    }
+}
+
 #[test]
 fn conv_transpose2d() {
     // Output 11 from input 5 at stride 2: PyTorch's output_padding 1.

@@ -61,7 +61,7 @@ impl Encoder {
         let b = images.shape()[0];
         let h = self.convs.iter().fold(images.add_scalar(-0.5), |x, c| {
             let (w, bias) = (enter(g, &c.weight, trainable), enter(g, &c.bias, trainable));
-            x.conv2d(&w, Some(&bias), c.geometry).relu()
+            x.conv2d_act(&w, Some(&bias), c.geometry, Activation::Relu)
         });
         h.reshape(&[b, self.repr_dim()])
     }
