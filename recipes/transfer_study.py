@@ -253,6 +253,16 @@ def write_markdown(table: dict, path: Path) -> None:
     atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
 
 
+def _seeds_label(method: str, curves: list) -> str:
+    """``snerl (2 seeds)``, or ``snerl (2 seeds to 6,000 steps, then 1)`` while one is short."""
+    k = len(curves)
+    shortest = min(curves, key=len)
+    if all(len(c) == len(shortest) for c in curves):
+        return f"{method} ({k} seed{'s' if k > 1 else ''})"
+    left = sum(len(c) == max(map(len, curves)) for c in curves)
+    return f"{method} ({k} seeds to {int(shortest[-1, 0]):,} steps, then {left})"
+
+
 def plot(table: dict, path: Path, caption: str) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -263,14 +273,15 @@ def plot(table: dict, path: Path, caption: str) -> None:
         curves = [np.asarray(r["curve"], float) for r in row["runs"] if r["curve"]]
         if not curves:
             continue
-        n = min(len(c) for c in curves)
-        c = np.stack([c[:n] for c in curves])
-        steps = c[0, :, 0]
+        # Each evaluation step averages the seeds that reached it: an unfinished seed does
+        # not cut the finished ones' curves short.
+        longest = max(curves, key=len)
+        steps = longest[:, 0]
         for ax, j in ((a1, 2), (a2, 1)):
-            ax.plot(steps, c[:, :, j].mean(0), marker="o", ms=3,
-                    label=f"{method} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
+            at = [[c[i, j] for c in curves if len(c) > i] for i in range(len(longest))]
+            ax.plot(steps, [np.mean(v) for v in at], marker="o", ms=3, label=_seeds_label(method, curves))
             if len(curves) > 1:
-                ax.fill_between(steps, c[:, :, j].min(0), c[:, :, j].max(0), alpha=0.2)
+                ax.fill_between(steps, [min(v) for v in at], [max(v) for v in at], alpha=0.2)
     repeat = table["experiment"]["rl"].get("sac", {}).get("action_repeat", 1)
     xlabel = "agent steps" + (f" (x{repeat} simulator steps)" if repeat > 1 else "")
     a1.set(xlabel=xlabel, ylabel="mean return", title=f"SAC on {TASK} (reference encoder mode)")
