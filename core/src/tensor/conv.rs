@@ -277,11 +277,7 @@ impl Tensor {
         }
         #[cfg(feature = "wgpu")]
         if self.gpu_buffer().is_some() {
-            let y = gpu::conv2d(self, weight, bias, &d);
-            return match act {
-                Activation::Identity => y,
-                Activation::Relu => y.relu(),
-            };
+            return act.apply(gpu::conv2d(self, weight, bias, &d));
         }
         let (x, w) = (self.data(), weight.data());
         let b = bias.map(|b| b.data());
@@ -300,7 +296,6 @@ impl Tensor {
                         gemm_into_block(
                             y.as_mut_ptr().add(oy0 * d.wo) as *mut f32,
                             d.col_cols(),
-                            Accum::Replace,
                             w,
                             (d.cout, d.col_rows()),
                             col,

@@ -23,6 +23,25 @@ pub enum Activation {
     Relu,
 }
 
+impl Activation {
+    /// The activation of `z`, as its own pass (what a fused kernel does in cache).
+    pub fn apply(self, z: Tensor) -> Tensor {
+        match self {
+            Activation::Identity => z,
+            Activation::Relu => z.relu(),
+        }
+    }
+
+    /// The gradient at the activation's input from its output `y` and output gradient
+    /// `dy`: ReLU's mask from its output, as `y > 0` exactly where the input is.
+    pub fn backward(self, y: &Tensor, dy: &Tensor) -> Tensor {
+        match self {
+            Activation::Identity => dy.clone(),
+            Activation::Relu => y.unary_backward(crate::ops::UnaryOp::Relu, y, dy),
+        }
+    }
+}
+
 /// Rows per block of the forward pass (measured best for 256-wide layers on AVX-512).
 const FORWARD_BLOCK_ROWS: usize = 512;
 /// Rows per block of the backward pass: the block's masked gradient stays in L2 for both
@@ -520,10 +539,7 @@ fn linear_composed(xs: &[&Tensor], ws: &[&Tensor], b: Option<&Tensor>, act: Acti
     if let Some(b) = b {
         z = z.add(b);
     }
-    match act {
-        Activation::Identity => z,
-        Activation::Relu => z.relu(),
-    }
+    act.apply(z)
 }
 
 /// [`Tensor::linear_backward`] from the device's products and reductions.
@@ -535,11 +551,7 @@ fn linear_backward_composed(
     act: Activation,
     need_input: &[bool],
 ) -> LinearGrads {
-    // ReLU's mask from its output: y > 0 exactly where the pre-activation is.
-    let dz = match act {
-        Activation::Identity => dy.clone(),
-        Activation::Relu => y.unary_backward(crate::ops::UnaryOp::Relu, y, dy),
-    };
+    let dz = act.backward(y, dy);
     LinearGrads {
         inputs: ws
             .iter()

@@ -66,17 +66,16 @@ pub(crate) fn gemm(
 }
 
 /// `dst = a b` (row-major `a` [m, k], `b` [k, n]) into an `m x n` block of a row-major
-/// matrix whose rows lie `row_stride` floats apart, starting at `dst`, sequentially; with
-/// `Accum::Replace` the block's old values are neither read nor needed.
+/// matrix whose rows lie `row_stride` floats apart, starting at `dst`, sequentially. The
+/// block's old values are neither read nor needed (faer's `Accum::Replace`), so it may be
+/// memory that holds no values yet.
 ///
 /// # Safety
 /// `dst` must be valid for writes of `(m - 1) * row_stride + n` floats, and no other
 /// reference may touch the block while this runs.
-#[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn gemm_into_block(
     dst: *mut f32,
     row_stride: usize,
-    accum: Accum,
     a: &[f32],
     (m, k): (usize, usize),
     b: &[f32],
@@ -84,7 +83,7 @@ pub(crate) unsafe fn gemm_into_block(
 ) {
     let (av, bv) = operands(a, (m, k), Transpose::No, b, (k, n), Transpose::No);
     let d = MatMut::from_raw_parts_mut(dst, m, n, row_stride as isize, 1);
-    faer_gemm(d, accum, av, bv, 1.0, Par::Seq);
+    faer_gemm(d, Accum::Replace, av, bv, 1.0, Par::Seq);
 }
 
 /// `dst (m x n) = op(a) op(b)` into memory that holds no values yet (an output a kernel

@@ -1,7 +1,6 @@
 //! Matrix products, the fused linear layer and convolution.
 
 use crate::autograd::Var;
-use crate::ops::UnaryOp;
 use crate::tensor::{Activation, Conv2dGeometry, Tensor, Transpose};
 
 impl Var {
@@ -82,10 +81,7 @@ impl Var {
         let mut parents = vec![self, weight];
         parents.extend(bias);
         self.graph.record(y, &parents, move |g, needs| {
-            let g = match act {
-                Activation::Identity => g.clone(),
-                Activation::Relu => y_saved.unary_backward(UnaryOp::Relu, &y_saved, g),
-            };
+            let g = act.backward(&y_saved, g);
             let (dx, dw, db) = x.conv2d_backward(&w, &g, geometry, needs[0]);
             let mut out = vec![dx, needs[1].then_some(dw)];
             if needs.len() > 2 {
