@@ -255,12 +255,11 @@ def write_markdown(table: dict, path: Path) -> None:
 
 def _seeds_label(method: str, curves: list) -> str:
     """``snerl (2 seeds)``, or ``snerl (2 seeds to 6,000 steps, then 1)`` while one is short."""
-    k = len(curves)
-    shortest = min(curves, key=len)
-    if all(len(c) == len(shortest) for c in curves):
+    k, lengths = len(curves), [len(c) for c in curves]
+    if min(lengths) == max(lengths):
         return f"{method} ({k} seed{'s' if k > 1 else ''})"
-    left = sum(len(c) == max(map(len, curves)) for c in curves)
-    return f"{method} ({k} seeds to {int(shortest[-1, 0]):,} steps, then {left})"
+    shortest = curves[lengths.index(min(lengths))]
+    return f"{method} ({k} seeds to {int(shortest[-1, 0]):,} steps, then {lengths.count(max(lengths))})"
 
 
 def plot(table: dict, path: Path, caption: str) -> None:

@@ -11,6 +11,14 @@ import sys
 import time
 
 
+def torch_available() -> bool:
+    """Whether the PyTorch peer can run (torch installed: the ``torch`` extra), without
+    importing it."""
+    import importlib.util
+
+    return importlib.util.find_spec("torch") is not None
+
+
 def time_steps(step, repeats: int) -> list[float]:
     """Runs ``step`` once to warm up (allocations, thread pools), then ``repeats`` times;
     returns each timed run in milliseconds."""

@@ -14,7 +14,7 @@ import os
 import resource
 import statistics
 
-from snerl.benchmarks._peer import alternate, finish, run_worker, time_steps
+from snerl.benchmarks._peer import alternate, finish, run_worker, time_steps, torch_available
 
 NAME = "mlp"
 HELP = "time one NeRF-trunk training step (ours vs PyTorch eager)"
@@ -91,12 +91,6 @@ def _spawn(which: str, args) -> dict | None:
     return run_worker("snerl.benchmarks.mlp", which, argv, args.threads)
 
 
-def _torch_available() -> bool:
-    import importlib.util
-
-    return importlib.util.find_spec("torch") is not None
-
-
 def _report(label: str, r: dict, flops: float, points: int) -> float:
     med = statistics.median(r["times_ms"])
     print(f"{label:>6}: {med:8.1f} ms/step (min {min(r['times_ms']):.1f}), "
@@ -112,7 +106,7 @@ def run(args) -> int:
           f"(alternating rounds); "
           f"{flops / 1e9:.1f} GFLOP per step (dense count)")
     figures = {"points": args.points, "threads": args.threads, "dense_gflop": flops / 1e9}
-    with_torch = not args.no_torch and _torch_available()
+    with_torch = not args.no_torch and torch_available()
     results = alternate(lambda side: _spawn(side, args), ["ours", "torch"] if with_torch else ["ours"], args.rounds)
     ours = results["ours"]
     if ours is None:

@@ -203,12 +203,10 @@ def _drqv2_row(args, rng) -> tuple[str, float, dict]:
 def _drqv2_torch(cfg: dict, updates: int) -> float | None:
     """The PyTorch peer's DrQ-v2 updates/s at ``cfg``'s sizes, in a fresh worker process on
     as many threads as ours; None (said) when torch is not installed or the worker failed."""
-    import importlib.util
-
     from snerl import _snerl
-    from snerl.benchmarks._peer import run_worker
+    from snerl.benchmarks._peer import run_worker, torch_available
 
-    if importlib.util.find_spec("torch") is None:
+    if not torch_available():
         print("DrQ-v2 PyTorch peer: torch is not installed (the torch extra); skipped")
         return None
     r = run_worker("snerl.benchmarks._drqv2_peer", "torch",
