@@ -47,7 +47,8 @@ def test_smoke_writes_results_for_every_method(smoke):
     assert {r["method"] for r in rows} == set(cfg.methods)
     for method in cfg.methods:
         steps = sorted(int(r["step"]) for r in rows if r["method"] == method)
-        assert steps == [0, 30, 60], method
+        # curl-multiview has its own budget (rl.method_steps): 30 agent steps.
+        assert steps == ([0, 30] if method == "curl-multiview" else [0, 30, 60]), method
     summary = _csv(smoke / "summary.csv")
     assert {r["method"] for r in summary} == set(cfg.methods)
     assert all(r["seeds"] == "1" and float(r["success_std"]) == 0.0 for r in summary)
@@ -93,6 +94,36 @@ def test_a_rerun_redoes_only_what_is_missing(smoke, tmp_path, capsys):
 
     spec = config_mod.load(SMOKE).to_json()
     check_growth(out / "experiment.json", spec, {**spec, "seeds": [0, 1]})  # growing is allowed
+
+
+def test_a_methods_own_budget_may_be_raised_and_its_runs_go_on(smoke, tmp_path):
+    """rl.method_steps may change in an experiment's directory: raised, the method's runs
+    resume from their last checkpoint to the new budget, and nothing else runs; a run whose
+    checkpoint is not there (a recorded one, on a fresh clone) is refused naming it."""
+    from snerl.errors import InputError
+    from snerl.experiment import jobs
+
+    out = tmp_path / "copy"
+    shutil.copytree(smoke, out)
+    raised = tmp_path / "raised.toml"
+    text = SMOKE.read_text().replace('weights = "../../core', f'weights = "{ROOT}/core')
+    raised.write_text(text.replace("curl-multiview = 30", "curl-multiview = 60"))
+    summary = experiment.run(raised, out, sequential=True)
+    assert summary["failed"] == [] and summary["jobs"] == 1  # curl-multiview's run, from its checkpoint
+    run_dir = out / "rl" / "window-open" / "curl-multiview-s0"
+    log = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
+    assert [e["step"] for e in log if e["type"] == "eval"] == [0, 30, 60]
+    assert [e["step"] for e in log if e["type"] == "machine"] == [0, 30]  # started, then resumed at 30
+    rows = _csv(out / "results.csv")
+    assert sorted(int(r["step"]) for r in rows if r["method"] == "curl-multiview") == [0, 30, 60]
+    # Lowered again, the longer run counts as done.
+    assert experiment.run(SMOKE, out, sequential=True)["jobs"] == 0
+    spec = config_mod.load(raised).to_json()
+    spec["rl"]["method_steps"]["curl-multiview"] = 90
+    for f in run_dir.glob("checkpoint-*.safetensors"):
+        f.unlink()
+    with pytest.raises(InputError, match=r"checkpoint: .*checkpoint-60.safetensors is not here"):
+        jobs.rl(spec, out, "window-open", "curl-multiview", 0, None)
 
 
 def test_pretraining_jobs_run_on_the_experiments_device(smoke, tmp_path, monkeypatch):
@@ -199,6 +230,8 @@ def test_finished_jobs_are_planned_without_what_they_needed():
     (('weights = "../../core/tests/fixtures/tiny_vit.safetensors"', 'weights = "nope.safetensors"'),
      "teacher.weights:"),
     (("steps = 20", "steps = 0"), "pretrain.steps: expected a positive integer"),
+    (("curl-multiview = 30", "dreamer = 30"), "rl.method_steps.dreamer: not a method; expected one of"),
+    (("curl-multiview = 30", "curl-multiview = 0"), "rl.method_steps.curl-multiview: expected a positive integer"),
     (('name = "smoke"', 'name = "smoke'), "not valid TOML"),
 ])
 def test_bad_configs_are_refused_in_one_line(tmp_path, change, message):

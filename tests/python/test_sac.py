@@ -364,8 +364,9 @@ def test_drqv2_and_pixels_go_together(encoder, agent, tmp_path):
 
 
 def test_the_sac_benchmark_runs_every_mode_and_drqv2(capsys):
-    """``snerl bench sac`` at toy sizes: every row is printed with a positive rate, DrQ-v2's
-    PyTorch peer among them, and the ratio of the two DrQ-v2 updates."""
+    """``snerl bench sac`` at toy sizes: every row is printed with a positive rate (the
+    comparison's end-to-end baselines among them), DrQ-v2's PyTorch peer too, and the ratio
+    of the two DrQ-v2 updates."""
     from snerl.cli import main
 
     assert main(["bench", "sac", "--image-size", "24", "--env-steps", "5", "--updates", "2", "--pixel-updates", "1",
@@ -374,8 +375,9 @@ def test_the_sac_benchmark_runs_every_mode_and_drqv2(capsys):
                                         "replay_capacity": 40})]) == 0
     out = capsys.readouterr().out
     rows = [line.split() for line in out.splitlines() if line.startswith("  ") and line.split()[0] in
-            ("state", "frozen", "reference", "finetune", "drqv2")]
-    assert {r[0] for r in rows} == {"state", "frozen", "reference", "finetune", "drqv2"}, out
+            ("state", "frozen", "reference", "finetune", "pixel-sac", "curl", "curl-multiview", "drqv2")]
+    assert {r[0] for r in rows} == {"state", "frozen", "reference", "finetune", "pixel-sac", "curl", "curl-multiview",
+                                    "drqv2"}, out
     assert all(float(r[-1]) > 0 for r in rows), out
     assert any("PyTorch eager peer" in line for line in out.splitlines() if line.startswith("  drqv2")), out
     assert float(out.split("DrQ-v2 update, ours / PyTorch eager:")[1].split()[0]) > 0, out

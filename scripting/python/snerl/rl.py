@@ -366,6 +366,11 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
             raise InputError(f"{run_path}: config: resuming with other settings ({', '.join(diff)}); "
                              "use another --out or the same arguments")
         saved["config"] = asdict(cfg)
+        if not saved.get("checkpoint") or not (out / saved["checkpoint"]).exists():
+            # A run copied from an experiment's record keeps its log, not its checkpoint.
+            raise InputError(f"{run_path}: checkpoint: {out / str(saved.get('checkpoint'))} is not here, so the "
+                             f"run cannot continue from step {saved['step']}; run it where its checkpoint is, "
+                             "or start it anew in another --out")
         agent.load(str(out / saved["checkpoint"]))
         state = saved
         # Lines past the checkpoint are produced again by the resumed run.

@@ -1,8 +1,8 @@
 """``snerl bench sac``: SAC throughput: env steps/s (with and without rendering, with the
 frozen encoder's z) and updates/s of the Rust agent for every encoder mode: ``state``,
 ``frozen`` (z stored), ``reference`` and ``finetune`` (frames stored, the agent's encoder
-copies run in every update), and DrQ-v2's update (the end-to-end baseline) beside its
-PyTorch eager peer (drqv2.py's update, :mod:`snerl.benchmarks._drqv2_peer`). Paper sizes by
+copies run in every update), the comparison's SAC-based end-to-end baselines (pixel-sac,
+CURL, CURL-multiview), and DrQ-v2's update beside its PyTorch eager peer (drqv2.py's update, :mod:`snerl.benchmarks._drqv2_peer`). Paper sizes by
 default: hidden 1024, batch 128, 3 views of 128 px, the paper's encoder (randomly
 initialised: the weights do not change the cost)."""
 
@@ -170,6 +170,7 @@ def run(args) -> int:
         label = f"{mode:10s} frames {k}x{views}x{args.image_size}px" + (f", {cache} conv cache" if cache != "none" else "")
         rows.append((label, _updates_per_s(pagent, args.pixel_updates)))
         del pagent
+    rows += _end_to_end_rows(args, pixel, encoder, rng)
     drqv2_label, drqv2_rate, drqv2_cfg = _drqv2_row(args, rng)
     rows.append((drqv2_label, drqv2_rate))
     peer = None if args.no_torch else _drqv2_torch(drqv2_cfg, args.pixel_updates)
@@ -182,6 +183,30 @@ def run(args) -> int:
         print(f"DrQ-v2 update, ours / PyTorch eager: {drqv2_rate / peer:.2f}")
     _print_replay_memory(memory, d, encoder, {**pixel, "replay_capacity": cfg["replay_capacity"]})
     return 0
+
+
+def _end_to_end_rows(args, pixel: dict, multiview, rng) -> list[tuple[str, float]]:
+    """The SAC-based end-to-end baselines of the comparison (docs/experiments.md), their
+    encoders trained by every update: pixel-sac and CURL on one camera through the ``pixel``
+    encoder, CURL-multiview on every view through ``multiview`` (the multi-view encoder).
+    CURL's frames are rendered larger and cropped to ``--image-size``, as in the experiment."""
+    from snerl.experiment.methods import frame_size
+    from snerl.rl import load_encoder, make_sac
+
+    single = load_encoder("random:pixel", 0, args.image_size)
+    crop = {"frame_size": frame_size(args.image_size)}
+    rows = []
+    for name, agent_name, encoder, views, extra in (("pixel-sac", "sac", single, 1, {}),
+                                                    ("curl", "curl", single, 1, crop),
+                                                    ("curl-multiview", "curl", multiview, pixel["views"], crop)):
+        agent = make_sac({**pixel, "frame_dim": encoder.latent_dim, "action_dim": 4, "initial_random_steps": 0,
+                          "encoder_mode": "finetune", "views": views, **extra}, encoder, name=agent_name)
+        cfg = json.loads(agent.config_json)
+        side = extra.get("frame_size", [args.image_size])[0]
+        _fill(agent, cfg["batch_size"] + 1, rng, views=views, size=side)
+        rows.append((f"{name:10s} frames {cfg['frame_stack']}x{views}x{side}px", _updates_per_s(agent, args.pixel_updates)))
+        del agent
+    return rows
 
 
 def _drqv2_row(args, rng) -> tuple[str, float, dict]:

@@ -25,10 +25,20 @@ from snerl.store.io import atomic_write_bytes
 GRID = ("methods", "tasks", "seeds")
 
 
+def _settings(spec: dict) -> dict:
+    """What an experiment may not change: everything but its grid and its methods' own RL
+    budgets (``rl.method_steps``: a raised budget extends the method's runs from their last
+    checkpoint, a lowered one leaves runs that reached it done)."""
+    rl = {k: v for k, v in spec.get("rl", {}).items() if k != "method_steps"}
+    return {**{k: v for k, v in spec.items() if k not in GRID}, "rl": rl}
+
+
 def check_growth(path, old: dict, new: dict) -> None:
-    """An experiment may grow (more methods, tasks or seeds: their runs are added) but not
-    change: every other setting, and every method, task and seed it had, must stay."""
-    changed = [k for k in sorted(set(old) | set(new)) if k not in GRID and old.get(k) != new.get(k)]
+    """An experiment may grow (more methods, tasks or seeds: their runs are added; a method's
+    own RL budget may change) but not change otherwise: every other setting, and every
+    method, task and seed it had, must stay."""
+    old_settings, new_settings = _settings(old), _settings(new)
+    changed = [k for k in sorted(set(old_settings) | set(new_settings)) if old_settings.get(k) != new_settings.get(k)]
     dropped = [f"{k} {x!r}" for k in GRID for x in old.get(k, []) if x not in new.get(k, [])]
     if changed or dropped:
         what = f"settings {', '.join(changed)}" if changed else f"drops {', '.join(dropped)}"

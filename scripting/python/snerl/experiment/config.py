@@ -28,6 +28,8 @@ steps = 60
 eval_every = 30
 eval_episodes = 1
 checkpoint_every = 30
+[rl.method_steps]   # optional: a method's own RL budget (agent steps) in place of rl.steps
+curl-multiview = 30
 [rl.sac]      # SacConfig fields (replay_capacity and action_repeat: every agent's)
 hidden = [32, 32]
 [rl.drqv2]    # DrqV2Config fields, for the drqv2 method
@@ -50,7 +52,7 @@ DATA_KEYS = {"episodes", "steps", "image_size", "policy", "expert_noise", "camer
 TEACHER_KEYS = {"arch", "weights", "stride", "facet", "layer", "pca", "batch"}
 PRETRAIN_KEYS = {"steps", "size", "rays", "lr", "precrop_steps", "precrop_fraction", "encoder_lr_scale",
                  "input_views", "model"}
-RL_KEYS = {"steps", "eval_every", "eval_episodes", "checkpoint_every", "log_every", "sac", "drqv2"}
+RL_KEYS = {"steps", "eval_every", "eval_episodes", "checkpoint_every", "log_every", "method_steps", "sac", "drqv2"}
 TASKS = ("window-open", "hammer", "drawer-open", "soccer")
 
 
@@ -84,6 +86,18 @@ def _list(path: Path, raw: dict, key: str, kind) -> list:
     if not isinstance(value, list) or not value or not all(isinstance(v, kind) for v in value):
         raise InputError(f"{path}: {key}: expected a non-empty list of {kind.__name__}, got {value!r}")
     return value
+
+
+def _check_method_steps(path: Path, budgets) -> None:
+    """``rl.method_steps``: a table from methods (of :data:`METHODS`; a budget for one the
+    grid leaves out is kept for when it is added) to positive step counts."""
+    if not isinstance(budgets, dict):
+        raise InputError(f"{path}: rl.method_steps: expected a table of method = steps, got {budgets!r}")
+    for method, steps in budgets.items():
+        if method not in METHODS:
+            raise InputError(f"{path}: rl.method_steps.{method}: not a method; expected one of {', '.join(METHODS)}")
+        if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+            raise InputError(f"{path}: rl.method_steps.{method}: expected a positive integer, got {steps!r}")
 
 
 def load(path) -> ExperimentConfig:
@@ -126,6 +140,7 @@ def load(path) -> ExperimentConfig:
             v = tables[table].get(key)
             if not isinstance(v, int) or v < 1:
                 raise InputError(f"{path}: {table}.{key}: expected a positive integer, got {v!r}")
+    _check_method_steps(path, tables["rl"].get("method_steps", {}))
     return ExperimentConfig(path=path, name=str(raw.get("name", path.stem)), tasks=tasks, methods=methods,
                             seeds=seeds, data=tables["data"], teacher=teacher, pretrain=tables["pretrain"],
                             rl=tables["rl"], record=(path.parent / record).resolve() if record else None)

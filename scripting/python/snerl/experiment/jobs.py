@@ -83,7 +83,15 @@ def is_done(job: Job, cfg: dict, out: Path) -> bool:
     path = job_dir(out, job) / marker if marker else None
     if path is None or not path.exists():
         return False
-    return json.loads(path.read_text()).get("step" if job.kind == "rl" else "steps", 0) >= cfg[job.kind]["steps"]
+    if job.kind == "rl":
+        return json.loads(path.read_text()).get("step", 0) >= rl_steps(cfg, job.method)
+    return json.loads(path.read_text()).get("steps", 0) >= cfg["pretrain"]["steps"]
+
+
+def rl_steps(cfg: dict, method: str) -> int:
+    """The agent steps of ``method``'s RL runs: its ``rl.method_steps`` budget, else
+    ``rl.steps`` (a method too slow for the common budget gets a shorter one)."""
+    return cfg["rl"].get("method_steps", {}).get(method, cfg["rl"]["steps"])
 
 
 def run_job(job: Job, cfg: dict, out: str, device: str, *deps) -> str:
@@ -173,7 +181,8 @@ def rl(cfg: dict, out: Path, task: str, method: str, seed: int, checkpoint: str 
     if m.agent == "drqv2":
         # DrQ-v2 keeps its own settings ([rl.drqv2]); the budget's are every method's.
         sac = {**{k: sac[k] for k in SHARED_BUDGET if k in sac}, **r.get("drqv2", {})}
-    run = rl_mod.RunConfig(task=task, encoder=encoder, encoder_mode=m.encoder_mode, steps=r["steps"], seed=seed,
+    run = rl_mod.RunConfig(task=task, encoder=encoder, encoder_mode=m.encoder_mode,
+                           steps=rl_steps(cfg, method), seed=seed,
                            eval_every=r.get("eval_every", 5000), eval_episodes=r.get("eval_episodes", 10),
                            log_every=r.get("log_every", 1000), checkpoint_every=r.get("checkpoint_every", 10000),
                            image_size=cfg["data"].get("image_size", 128),
