@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import platform
+import textwrap
 from pathlib import Path
 
 from snerl import machine as machines
@@ -16,6 +17,17 @@ def machine_label() -> str:
     return f"measured on {machines.label()} ({platform.node() or 'unknown host'})"
 
 
+CAPTION_PT = 7
+CAPTION_LINE_INCHES = 0.13  # a 7 pt line and its spacing
+CAPTION_CHARS_PER_INCH = 17  # 7 pt text averages under 0.06 in a character
+
+
+def caption_lines(caption: str, fig_width_inches: float) -> list[str]:
+    """``caption`` broken into lines that fit a figure ``fig_width_inches`` wide (a run
+    caption naming several machines is longer than a one-panel figure)."""
+    return textwrap.wrap(caption, max(20, int(fig_width_inches * CAPTION_CHARS_PER_INCH))) or [caption]
+
+
 def save_figure(fig, path, dpi: int = 100, machine: bool | str = True) -> Path:
     """Captions ``fig`` with :func:`machine_label` (measured figures; ``machine=False`` for
     diagrams; a string for a figure whose numbers were measured elsewhere, such as runs
@@ -25,10 +37,13 @@ def save_figure(fig, path, dpi: int = 100, machine: bool | str = True) -> Path:
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    bottom = 0.0
     if machine:
-        caption = machine if isinstance(machine, str) else machine_label()
-        fig.text(0.995, 0.005, caption, fontsize=7, ha="right", va="bottom", color="0.4")
-    fig.tight_layout(rect=(0, 0.035 if machine else 0, 1, 1))
+        lines = caption_lines(machine if isinstance(machine, str) else machine_label(), fig.get_figwidth())
+        fig.text(0.995, 0.005, "\n".join(lines), fontsize=CAPTION_PT, ha="right", va="bottom", color="0.4",
+                 multialignment="right")
+        bottom = len(lines) * CAPTION_LINE_INCHES / fig.get_figheight()
+    fig.tight_layout(rect=(0, bottom, 1, 1))
     tmp = path.with_name(path.name + ".tmp.png")
     fig.savefig(tmp, dpi=dpi)
     plt.close(fig)
