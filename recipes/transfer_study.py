@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 from snerl import experiment, machine, probe, runlog  # noqa: E402
 from snerl.collect import collect  # noqa: E402
 from snerl.experiment import config as config_mod  # noqa: E402
-from snerl.experiment import jobs  # noqa: E402
+from snerl.experiment import jobs, results  # noqa: E402
 from snerl.figures import save_figure  # noqa: E402
 from snerl.store.io import atomic_write_bytes  # noqa: E402
 
@@ -165,13 +165,6 @@ def run_log(out: Path, method: str, seed: int) -> list[dict]:
     return runlog.read(rl_dir(out, method, seed) / "log.jsonl")
 
 
-def area(steps: list[int], values: list[float]) -> float | None:
-    """Mean of the curve over its env steps (trapezoids): the area under it per step."""
-    if len(steps) < 2:
-        return None
-    return float(np.trapezoid(values, steps) / (steps[-1] - steps[0]))
-
-
 def stage_report(cfg: dict, out: Path) -> dict:
     restore_probes(cfg, probe_record(cfg), out)
     spec = experiment_spec(cfg)
@@ -185,14 +178,8 @@ def stage_report(cfg: dict, out: Path) -> dict:
             if not e:
                 continue
             logs.append(log)
-            steps = [x["step"] for x in e]
-            row["runs"].append({
-                "seed": seed, "steps": steps[-1], "final_success": e[-1]["success_rate"],
-                "final_return": e[-1]["mean_return"],
-                "auc_success": area(steps, [x["success_rate"] for x in e]),
-                "auc_return": area(steps, [x["mean_return"] for x in e]),
-                "curve": [[x["step"], x["success_rate"], x["mean_return"]] for x in e],
-            })
+            row["runs"].append({"seed": seed, **results.run_stats(e),
+                                "curve": [[x["step"], x["success_rate"], x["mean_return"]] for x in e]})
         summary = checkpoint(out, method).parent / "summary.json"
         if method in PRETRAINED and summary.exists():
             sm = json.loads(summary.read_text())
@@ -215,16 +202,6 @@ def stage_report(cfg: dict, out: Path) -> dict:
     return table
 
 
-def _mean(xs):
-    xs = [x for x in xs if x is not None]
-    return (float(np.mean(xs)), float(np.std(xs)), len(xs)) if xs else (None, None, 0)
-
-
-def _fmt(m) -> str:
-    mean, std, n = m
-    return "—" if mean is None else (f"{mean:.2f}" if n == 1 else f"{mean:.2f} ± {std:.2f}")
-
-
 def write_markdown(table: dict, path: Path) -> None:
     probe_task = table["preset"]["probe_task"]
     lines = ["| method | pretraining (steps, min, view PSNR dB) | RL runs (steps) | final success | final return | "
@@ -236,8 +213,7 @@ def write_markdown(table: dict, path: Path) -> None:
         pre_cell = (f"{pre['steps']}, {pre['minutes']}, {pre['view_psnr_first']:.1f} -> {pre['view_psnr_last']:.1f}"
                     if pre and pre["view_psnr_last"] is not None else "—")
         cells = [method, pre_cell, ", ".join(f"s{r['seed']} ({r['steps']})" for r in runs) or "—"]
-        for key in ("final_success", "final_return", "auc_success", "auc_return"):
-            cells.append(_fmt(_mean([r[key] for r in runs])))
+        cells += [results.format_mean(results.mean_std([r[k] for r in runs])) for k in results.STAT_COLUMNS]
 
         def r2(name, prefixes):
             p = row.get(f"probe_{name}")

@@ -54,6 +54,8 @@ def test_smoke_writes_results_for_every_method(smoke):
     assert all(r["seeds"] == "1" and float(r["success_std"]) == 0.0 for r in summary)
     assert all(int(r["env_steps"]) == 50 * int(r["step"]) for r in summary)  # action repeat 50
     assert (smoke / "figure.png").stat().st_size > 10_000
+    table = (smoke / "table.md").read_text()
+    assert all(f"| {m} | s0 ({30 if m == 'curl-multiview' else 60}) |" in table for m in cfg.methods), table
     # CURL rendered its frames larger (32 * 100 / 84) and cropped them to the encoder's 32.
     run = json.loads((smoke / "rl" / "window-open" / "curl-s0" / "run.json").read_text())["config"]
     assert run["agent"] == "curl" and run["sac"]["frame_size"] == [38, 38] and run["cameras"] == "hemi-14-2"
@@ -94,6 +96,23 @@ def test_a_rerun_redoes_only_what_is_missing(smoke, tmp_path, capsys):
 
     spec = config_mod.load(SMOKE).to_json()
     check_growth(out / "experiment.json", spec, {**spec, "seeds": [0, 1]})  # growing is allowed
+
+
+def test_the_table_gives_each_methods_final_figures_and_areas_over_its_seeds():
+    from snerl.experiment import results
+
+    def log(*evals):
+        return [{"type": "eval", "step": s, "success_rate": ok, "mean_return": r} for s, ok, r in evals]
+
+    cfg = {"tasks": ["window-open"], "methods": ["snerl", "state", "random"]}
+    runs = [("window-open", "snerl", 0, None, log((0, 0.0, 100.0), (100, 1.0, 300.0))),
+            ("window-open", "snerl", 1, None, log((0, 0.0, 100.0), (100, 0.0, 100.0))),
+            ("window-open", "state", 0, None, log((0, 0.0, 50.0)))]
+    rows = [line for line in results.table(cfg, runs).splitlines() if line.startswith("| snerl") or
+            line.startswith("| state") or line.startswith("| random")]
+    # snerl: final success 1 and 0, AUC 0.5 and 0; returns 300 and 100, AUC 200 and 100.
+    assert rows == ["| snerl | s0 (100), s1 (100) | 0.50 ± 0.50 | 200.00 ± 100.00 | 0.25 ± 0.25 | 150.00 ± 50.00 |",
+                    "| state | s0 (0) | 0.00 | 50.00 | — | — |"]
 
 
 def test_a_methods_own_budget_may_be_raised_and_its_runs_go_on(smoke, tmp_path):

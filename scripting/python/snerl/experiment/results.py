@@ -5,7 +5,9 @@
 - ``summary.csv``: per method, task and evaluation step, the mean and std over the seeds that
   reached it;
 - ``figure.png``: the layout of the paper's figure 3: one panel per task, success rate
-  against environment steps, a line per method with mean +- std shading over seeds.
+  against environment steps, a line per method with mean +- std shading over seeds;
+- ``table.md``: per task and method, the runs (seeds and their steps so far), final success
+  and return, and the areas under the success and return curves, mean +- std over seeds.
 """
 
 from __future__ import annotations
@@ -44,6 +46,55 @@ def rows(cfg: dict, runs: list[tuple[str, str, int, Path, list[dict]]]) -> list[
                           "env_steps": e["step"] * repeat, "success_rate": e["success_rate"],
                           "mean_return": e["mean_return"]})
     return found
+
+
+def area(steps: list[int], values: list[float]) -> float | None:
+    """Mean of the curve over its steps (trapezoids): the area under it per step (None for
+    fewer than two points)."""
+    if len(steps) < 2:
+        return None
+    return float(np.trapezoid(values, steps) / (steps[-1] - steps[0]))
+
+
+def run_stats(evals: list[dict]) -> dict:
+    """One run's figures from its evaluations (:func:`snerl.runlog.evaluations`, at least
+    one): steps reached, final success and return, areas under both curves."""
+    steps = [e["step"] for e in evals]
+    return {"steps": steps[-1], "final_success": evals[-1]["success_rate"], "final_return": evals[-1]["mean_return"],
+            "auc_success": area(steps, [e["success_rate"] for e in evals]),
+            "auc_return": area(steps, [e["mean_return"] for e in evals])}
+
+
+def mean_std(xs: list) -> tuple[float | None, float | None, int]:
+    """(mean, std, count) of the values that are not None."""
+    xs = [x for x in xs if x is not None]
+    return (float(np.mean(xs)), float(np.std(xs)), len(xs)) if xs else (None, None, 0)
+
+
+def format_mean(m: tuple) -> str:
+    """``0.85`` for one value, ``0.85 ± 0.10`` for several, ``—`` for none."""
+    mean, std, n = m
+    return "—" if mean is None else (f"{mean:.2f}" if n == 1 else f"{mean:.2f} ± {std:.2f}")
+
+
+STAT_COLUMNS = ("final_success", "final_return", "auc_success", "auc_return")
+
+
+def table(cfg: dict, runs: list[tuple[str, str, int, Path, list[dict]]]) -> str:
+    """``table.md``: a markdown table per task, a row per method that has runs."""
+    lines = []
+    for task in cfg["tasks"]:
+        lines += [f"### {task}", "", "| method | RL runs (agent steps) | final success | final return | success AUC | "
+                  "return AUC |", "|---|---|---|---|---|---|"]
+        for method in cfg["methods"]:
+            stats = [(seed, run_stats(e)) for t, m, seed, _, log in runs
+                     if t == task and m == method and (e := runlog.evaluations(log))]
+            if stats:
+                cells = [method, ", ".join(f"s{seed} ({st['steps']})" for seed, st in stats)]
+                cells += [format_mean(mean_std([st[k] for _, st in stats])) for k in STAT_COLUMNS]
+                lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
 
 
 def summarise(results: list[dict]) -> list[dict]:
@@ -99,7 +150,8 @@ def plot(cfg: dict, summary: list[dict], path: Path, caption: str | bool = True)
 
 
 def write(cfg: dict, out: Path) -> dict:
-    """Writes results.csv, summary.csv and figure.png under ``out``; returns their paths."""
+    """Writes results.csv, summary.csv, figure.png and table.md under ``out``; returns their
+    paths."""
     out = Path(out)
     runs = run_logs(cfg, out)
     results = rows(cfg, runs)
@@ -107,4 +159,6 @@ def write(cfg: dict, out: Path) -> dict:
     _csv(out / "results.csv", RESULT_FIELDS, results)
     _csv(out / "summary.csv", SUMMARY_FIELDS, summary)
     figure = plot(cfg, summary, out / "figure.png", machine.runs_caption([log for *_, log in runs]))
-    return {"results": str(out / "results.csv"), "summary": str(out / "summary.csv"), "figure": str(figure)}
+    atomic_write_bytes(out / "table.md", table(cfg, runs).encode())
+    return {"results": str(out / "results.csv"), "summary": str(out / "summary.csv"), "figure": str(figure),
+            "table": str(out / "table.md")}
