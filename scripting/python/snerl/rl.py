@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from snerl import machine, runlog
+from snerl import machine, memory_lease, runlog
 from snerl.store.io import atomic_write_bytes
 from snerl.errors import InputError
 from snerl.stopping import StopRequests
@@ -345,14 +345,22 @@ def _setting(key: str, value):
 def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) -> dict:
     """Runs (or resumes) SAC training; returns the final summary (last evaluation, rates)."""
     out.mkdir(parents=True, exist_ok=True)
-    log_path, run_path = out / "log.jsonl", out / "run.json"
     agent, env, eval_env, encoder = make_agent(cfg)
-    io = AgentIO(agent, takes_frames(env))
     replay = agent.info.get("replay") or {}
     if replay and not quiet:
         cache = " with cached convolution features" if replay["conv_cache"] else ""
         print(f"replay: {replay['bytes_per_frame'] / 1e6:.3f} MB per stored frame{cache}, "
               f"{replay['bytes_full'] / 1e9:.2f} GB when full ({replay['frame_slots']:,} frame slots)", flush=True)
+    # The replay grows to its full size as the run goes: the run holds that much of the
+    # machine from the start, so that runs beside it cannot take it first.
+    with memory_lease.lease(replay.get("bytes_full", 0), f"SAC run {out}"):
+        return _train(cfg, out, resume, quiet, agent, env, eval_env, encoder)
+
+
+def _train(cfg: RunConfig, out: Path, resume: bool, quiet: bool, agent, env, eval_env, encoder) -> dict:
+    """:func:`train`'s loop, with the agent and environments :func:`make_agent` made."""
+    log_path, run_path = out / "log.jsonl", out / "run.json"
+    io = AgentIO(agent, takes_frames(env))
     state = {"step": 0, "episode": 0, "last_eval": -1, "last_checkpoint": -1, "checkpoint": None,
              "config": asdict(cfg)}
     if resume and run_path.exists():

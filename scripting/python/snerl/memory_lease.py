@@ -1,0 +1,127 @@
+"""A machine's memory shared by the runs on it: a run whose replay buffer is large holds a
+lease on its size for as long as it trains, and a run whose lease would take the leased total
+past the machine's budget waits until enough is released.
+
+The replay buffer is most of a pixel run's memory (a ``reference``-mode replay of 20,000
+frames with cached convolution features takes 11.4 GB) and it grows as the run goes, so two
+runs that each fit at start can together exhaust the memory hours later. The agent's own
+check (a capacity that does not fit in the memory available now is refused) cannot see the
+other runs' future growth; the leases can. Ray schedules CPUs, and two commands on one
+directory schedule nothing, so the leases live on the machine itself, one file per holder in
+:data:`LEASE_DIR`; a lease whose process is gone is ignored and removed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import time
+import uuid
+from pathlib import Path
+
+from snerl.errors import InputError
+
+# What the agents keep free of their replay budgets (plugins/sac/src/replay_memory.rs): the
+# networks, a checkpoint being written, the simulator and the interpreter live there.
+RESERVE_BYTES = 4_000_000_000
+POLL_SECONDS = 30.0  # how often a waiting run looks again
+
+
+def lease_dir() -> Path:
+    """Where this machine's leases are (``$SNERL_LEASE_DIR``, else a folder in /tmp)."""
+    return Path(os.environ.get("SNERL_LEASE_DIR", "/tmp/snerl-memory-leases"))
+
+
+def physical_memory() -> int:
+    """Bytes of memory this machine has (``MemTotal``)."""
+    for line in Path("/proc/meminfo").read_text().splitlines():
+        if line.startswith("MemTotal:"):
+            return int(line.split()[1]) * 1024
+    raise InputError("/proc/meminfo: MemTotal: not found; expected the machine's memory in kB")
+
+
+def default_budget() -> int:
+    """The bytes all leases together may hold: the machine's memory less the reserve."""
+    return physical_memory() - RESERVE_BYTES
+
+
+_pause = time.sleep  # between looks (a test sees the wait through it)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's process: alive
+    return True
+
+
+def held(directory: Path) -> list[dict]:
+    """The leases held now by live processes (those of dead ones are removed)."""
+    leases = []
+    for f in sorted(directory.glob("*.json")):
+        try:
+            lease = json.loads(f.read_text())
+        except (OSError, ValueError):
+            continue  # being written or removed
+        if _alive(int(lease["pid"])):
+            leases.append(lease)
+        else:
+            f.unlink(missing_ok=True)
+    return leases
+
+
+@contextlib.contextmanager
+def _locked(directory: Path):
+    directory.mkdir(parents=True, exist_ok=True)
+    with open(directory / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _try_take(directory: Path, name: str, nbytes: int, what: str, budget: int) -> list[dict] | None:
+    """Writes the lease if it fits beside the others (or nothing else is held: a run bigger
+    than the budget alone is the agent's check's to refuse); else returns the holders."""
+    with _locked(directory):
+        others = held(directory)
+        if others and sum(o["bytes"] for o in others) + nbytes > budget:
+            return others
+        lease = {"pid": os.getpid(), "bytes": nbytes, "what": what, "since": time.time()}
+        (directory / f"{name}.json").write_text(json.dumps(lease))
+        return None
+
+
+@contextlib.contextmanager
+def lease(nbytes: int, what: str, budget: int | None = None, poll_seconds: float | None = None, say=print):
+    """Holds ``nbytes`` of the machine's memory for the ``with`` block, for ``what`` (a run's
+    name, shown to the runs that wait for it); waits, saying so every ``poll_seconds``, while
+    the leases held by other live processes leave less than that of ``budget`` (default:
+    :func:`default_budget`)."""
+    poll_seconds = POLL_SECONDS if poll_seconds is None else poll_seconds
+    if nbytes <= 0:  # nothing to hold (a run without a replay of frames)
+        yield
+        return
+    directory = lease_dir()
+    budget = default_budget() if budget is None else budget
+    name = f"{os.getpid()}-{uuid.uuid4().hex}"
+    waited = False
+    while (others := _try_take(directory, name, nbytes, what, budget)) is not None:
+        if not waited:
+            holders = "; ".join(f"{o['what']} ({o['bytes'] / 1e9:.1f} GB)" for o in others)
+            say(f"[memory] {what} needs {nbytes / 1e9:.1f} GB of this machine's {budget / 1e9:.1f} GB for its "
+                f"replay; waiting for {holders}", flush=True)
+            waited = True
+        _pause(poll_seconds)
+    if waited:
+        say(f"[memory] {what}: {nbytes / 1e9:.1f} GB free now; starting", flush=True)
+    try:
+        yield
+    finally:
+        (directory / f"{name}.json").unlink(missing_ok=True)
