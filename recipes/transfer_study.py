@@ -229,15 +229,6 @@ def write_markdown(table: dict, path: Path) -> None:
     atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
 
 
-def _seeds_label(method: str, curves: list) -> str:
-    """``snerl (2 seeds)``, or ``snerl (2 seeds to 6,000 steps, then 1)`` while one is short."""
-    k, lengths = len(curves), [len(c) for c in curves]
-    if min(lengths) == max(lengths):
-        return f"{method} ({k} seed{'s' if k > 1 else ''})"
-    shortest = curves[lengths.index(min(lengths))]
-    return f"{method} ({k} seeds to {int(shortest[-1, 0]):,} steps, then {lengths.count(max(lengths))})"
-
-
 def plot(table: dict, path: Path, caption: str) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -252,9 +243,10 @@ def plot(table: dict, path: Path, caption: str) -> None:
         # not cut the finished ones' curves short.
         longest = max(curves, key=len)
         steps = longest[:, 0]
+        label = results.seeds_label(method, [(int(x), sum(len(c) > i for c in curves)) for i, x in enumerate(steps)])
         for ax, j in ((a1, 2), (a2, 1)):
             at = [[c[i, j] for c in curves if len(c) > i] for i in range(len(longest))]
-            ax.plot(steps, [np.mean(v) for v in at], marker="o", ms=3, label=_seeds_label(method, curves))
+            ax.plot(steps, [np.mean(v) for v in at], marker="o", ms=3, label=label)
             if len(curves) > 1:
                 ax.fill_between(steps, [min(v) for v in at], [max(v) for v in at], alpha=0.2)
     repeat = table["experiment"]["rl"].get("sac", {}).get("action_repeat", 1)

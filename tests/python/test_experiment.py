@@ -115,6 +115,16 @@ def test_the_table_gives_each_methods_final_figures_and_areas_over_its_seeds():
                     "| state | s0 (0) | 0.00 | 50.00 | — | — |"]
 
 
+def test_a_legend_says_where_a_seed_falls_behind_and_a_methods_own_budget():
+    from snerl.experiment.results import seeds_label
+
+    assert seeds_label("state", [(0, 2), (2000, 2)]) == "state (2 seeds)"
+    assert seeds_label("random", [(0, 1), (2000, 1)]) == "random (1 seed)"
+    assert seeds_label("snerl", [(4000, 1), (0, 2), (2000, 2)]) == "snerl (2 seeds to 2,000 steps, then 1)"
+    assert seeds_label("drqv2", [(0, 2), (20000, 2)], budget=20000, unit="env steps") == (
+        "drqv2 (2 seeds, 20,000 env steps)")
+
+
 def test_a_methods_own_budget_may_be_raised_and_its_runs_go_on(smoke, tmp_path):
     """rl.method_steps may change in an experiment's directory: raised, the method's runs
     resume from their last checkpoint to the new budget, and nothing else runs; a run whose

@@ -118,6 +118,21 @@ def _csv(path: Path, fields: list[str], items: list[dict]) -> None:
     atomic_write_bytes(path, buf.getvalue().encode())
 
 
+def seeds_label(method: str, seeds_at: list[tuple[int, int]], budget: int | None = None, unit: str = "steps") -> str:
+    """A curve's legend entry from the number of seeds at each of its steps (in ``unit``, the
+    figure's x axis): ``snerl (2 seeds)``, or ``snerl (2 seeds to 6,000 steps, then 1)`` while
+    a seed is behind; a method with its own (shorter) ``budget`` says so, as its curve ends
+    there by design."""
+    seeds_at = sorted(seeds_at)
+    most, least = max(n for _, n in seeds_at), seeds_at[-1][1]
+    if least == most:
+        text = f"{most} seed{'s' if most > 1 else ''}"
+    else:
+        last_full = max(step for step, n in seeds_at if n == most)
+        text = f"{most} seeds to {last_full:,} {unit}, then {least}"
+    return f"{method} ({text}" + (f", {budget:,} {unit})" if budget else ")")
+
+
 def plot(cfg: dict, summary: list[dict], path: Path, caption: str | bool = True) -> Path:
     """The figure (``caption``: the machines, as :func:`snerl.figures.save_figure` takes it)."""
     import matplotlib
@@ -136,10 +151,10 @@ def plot(cfg: dict, summary: list[dict], path: Path, caption: str | bool = True)
                 continue
             x = np.array([p["env_steps"] for p in pts])
             m, s = np.array([p["success_mean"] for p in pts]), np.array([p["success_std"] for p in pts])
-            seeds = max(p["seeds"] for p in pts)
-            # A method with its own (shorter) budget says so: its curve ends there by design.
             budget = cfg["rl"].get("method_steps", {}).get(method)
-            label = f"{method} ({seeds} seed{'s' if seeds > 1 else ''}" + (f", {budget:,} steps)" if budget else ")")
+            repeat = max(p["env_steps"] // max(p["step"], 1) for p in pts)  # the x axis is env steps
+            label = seeds_label(method, [(p["env_steps"], p["seeds"]) for p in pts],
+                                budget * repeat if budget else None, unit="env steps")
             ax.plot(x, m, label=label, lw=1.6)
             ax.fill_between(x, np.clip(m - s, 0, 1), np.clip(m + s, 0, 1), alpha=0.2)
         ax.set(title=task, xlabel="environment steps", ylabel="success rate", ylim=(-0.05, 1.05))
