@@ -4,11 +4,15 @@ recipes as modules."""
 import importlib.util
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# The tests' SAC runs lease their replays' memory apart from the machine's real runs
+# (snerl.memory_lease), so that neither waits for the other.
+os.environ["SNERL_LEASE_DIR"] = tempfile.mkdtemp(prefix="snerl-test-leases-")
 _PKG = Path(__file__).resolve().parents[2] / "scripting" / "python"
 if str(_PKG) not in sys.path:
     sys.path.insert(0, str(_PKG))

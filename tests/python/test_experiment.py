@@ -104,8 +104,10 @@ def test_the_table_gives_each_methods_final_figures_and_areas_over_its_seeds():
     def log(*evals):
         return [{"type": "eval", "step": s, "success_rate": ok, "mean_return": r} for s, ok, r in evals]
 
-    cfg = {"tasks": ["window-open"], "methods": ["snerl", "state", "random"]}
-    runs = [("window-open", "snerl", 0, None, log((0, 0.0, 100.0), (100, 1.0, 300.0))),
+    cfg = {"tasks": ["window-open"], "methods": ["snerl", "state", "random"],
+           "rl": {"steps": 200, "method_steps": {"snerl": 100}}}
+    # snerl's seed 0 went to 200 steps before its budget was lowered to 100: counted to 100.
+    runs = [("window-open", "snerl", 0, None, log((0, 0.0, 100.0), (100, 1.0, 300.0), (200, 0.0, 0.0))),
             ("window-open", "snerl", 1, None, log((0, 0.0, 100.0), (100, 0.0, 100.0))),
             ("window-open", "state", 0, None, log((0, 0.0, 50.0)))]
     rows = [line for line in results.table(cfg, runs).splitlines() if line.startswith("| snerl") or
@@ -122,7 +124,7 @@ def test_a_legend_says_where_a_seed_falls_behind_and_a_methods_own_budget():
     assert seeds_label("random", [(0, 1), (2000, 1)]) == "random (1 seed)"
     assert seeds_label("snerl", [(4000, 1), (0, 2), (2000, 2)]) == "snerl (2 seeds to 2,000 steps, then 1)"
     assert seeds_label("drqv2", [(0, 2), (20000, 2)], budget=20000, unit="env steps") == (
-        "drqv2 (2 seeds, 20,000 env steps)")
+        "drqv2 (2 seeds; budget 20,000 env steps)")
 
 
 def test_a_methods_own_budget_may_be_raised_and_its_runs_go_on(smoke, tmp_path):

@@ -4,6 +4,7 @@ the total past the budget waits until enough is released."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -47,7 +48,7 @@ def test_a_lease_past_the_budget_waits_until_the_holder_releases(leases):
     assert events == ["first released", "second started"]
     assert said[0] == ("[memory] second run needs 6.0 GB of this machine's 10.0 GB for its replay; waiting for "
                        "first run (6.0 GB)"), said
-    assert said[-1].endswith("free now; starting")
+    assert said[-1].endswith("fit beside the other leases now; starting")
 
 
 def test_a_lease_larger_than_the_budget_alone_is_granted(leases):
@@ -66,6 +67,23 @@ def test_the_lease_of_a_process_that_is_gone_is_ignored_and_removed(leases):
     assert not stale.exists()
 
 
+def test_a_holder_that_exited_unreaped_or_whose_pid_was_reused_holds_nothing(leases):
+    """A zombie (exited, not yet waited for) is gone; so is a lease whose pid now names a
+    process that started at another time."""
+    zombie = subprocess.Popen([sys.executable, "-c", "pass"])
+    while memory_lease._started(zombie.pid) is not None:  # until it has exited
+        time.sleep(0.01)
+    leases.mkdir(parents=True)
+    (leases / "zombie.json").write_text(json.dumps({"pid": zombie.pid, "started": "1", "bytes": 9,
+                                                    "what": "exited run", "since": 0}))
+    (leases / "reused.json").write_text(json.dumps({"pid": os.getpid(), "started": "0", "bytes": 9,
+                                                    "what": "earlier process with this pid", "since": 0}))
+    try:
+        assert memory_lease.held(leases) == []
+    finally:
+        zombie.wait()
+
+
 def test_nothing_is_held_for_a_run_without_a_replay_of_frames(leases):
     with memory_lease.lease(0, "state run", budget=10):
         assert not leases.exists() or memory_lease.held(leases) == []
@@ -77,11 +95,8 @@ def test_a_pixel_training_run_waits_for_the_memory_another_process_holds(leases,
     pytest.importorskip("snerl._snerl")
     from snerl import rl
 
-    # The holder lives until the run has waited once; then it exits, and is reaped (a zombie
-    # would look alive).
+    # The holder lives until the run has waited once; then it exits.
     holder = subprocess.Popen([sys.executable, "-c", "import sys; sys.stdin.read()"], stdin=subprocess.PIPE)
-    reaped = threading.Thread(target=holder.wait)
-    reaped.start()
     pauses = []
 
     def pause(seconds):
@@ -92,8 +107,9 @@ def test_a_pixel_training_run_waits_for_the_memory_another_process_holds(leases,
 
     monkeypatch.setattr(memory_lease, "_pause", pause)
     leases.mkdir(parents=True)
-    (leases / "other.json").write_text(json.dumps({"pid": holder.pid, "bytes": memory_lease.default_budget(),
-                                                   "what": "another run", "since": 0}))
+    (leases / "other.json").write_text(json.dumps({"pid": holder.pid, "started": memory_lease._started(holder.pid),
+                                                   "bytes": memory_lease.default_budget(), "what": "another run",
+                                                   "since": 0}))
     cfg = rl.RunConfig(task="window-open", encoder="pixels", agent="drqv2", cameras="hemi-14-2", image_size=24,
                        steps=20, eval_every=20, eval_episodes=1, log_every=10, checkpoint_every=20,
                        sac={"hidden": [16, 16], "batch_size": 4, "feature_dim": 8, "seed_steps": 10,
@@ -103,8 +119,9 @@ def test_a_pixel_training_run_waits_for_the_memory_another_process_holds(leases,
     finally:
         if not holder.stdin.closed:
             holder.stdin.close()
-        reaped.join()
+        holder.wait()
     out = capsys.readouterr().out
     assert summary["step"] == 20 and pauses and pauses[0] == memory_lease.POLL_SECONDS
-    assert "needs" in out and "waiting for another run" in out and "free now; starting" in out, out
+    assert "needs" in out and "waiting for another run" in out, out
+    assert "fit beside the other leases now; starting" in out, out
     assert memory_lease.held(leases) == []  # released at the end

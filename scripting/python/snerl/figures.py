@@ -25,7 +25,8 @@ CAPTION_CHARS_PER_INCH = 17  # 7 pt text averages under 0.06 in a character
 def caption_lines(caption: str, fig_width_inches: float) -> list[str]:
     """``caption`` broken into lines that fit a figure ``fig_width_inches`` wide (a run
     caption naming several machines is longer than a one-panel figure)."""
-    return textwrap.wrap(caption, max(20, int(fig_width_inches * CAPTION_CHARS_PER_INCH))) or [caption]
+    width = max(20, int(fig_width_inches * CAPTION_CHARS_PER_INCH))
+    return textwrap.wrap(caption, width, break_on_hyphens=False) or [caption]  # host names have hyphens
 
 
 def save_figure(fig, path, dpi: int = 100, machine: bool | str = True) -> Path:

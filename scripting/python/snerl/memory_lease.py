@@ -8,7 +8,7 @@ runs that each fit at start can together exhaust the memory hours later. The age
 check (a capacity that does not fit in the memory available now is refused) cannot see the
 other runs' future growth; the leases can. Ray schedules CPUs, and two commands on one
 directory schedule nothing, so the leases live on the machine itself, one file per holder in
-:data:`LEASE_DIR`; a lease whose process is gone is ignored and removed.
+:func:`lease_dir`; a lease whose process is gone (or a zombie) is ignored and removed.
 """
 
 from __future__ import annotations
@@ -35,11 +35,17 @@ def lease_dir() -> Path:
 
 
 def physical_memory() -> int:
-    """Bytes of memory this machine has (``MemTotal``)."""
+    """Bytes of memory this machine gives this process: ``MemTotal``, or the cgroup's limit
+    (a container's ``memory.max``) when that is lower."""
+    total = None
     for line in Path("/proc/meminfo").read_text().splitlines():
         if line.startswith("MemTotal:"):
-            return int(line.split()[1]) * 1024
-    raise InputError("/proc/meminfo: MemTotal: not found; expected the machine's memory in kB")
+            total = int(line.split()[1]) * 1024
+    if total is None:
+        raise InputError("/proc/meminfo: MemTotal: not found; expected the machine's memory in kB")
+    limit = Path("/sys/fs/cgroup/memory.max")
+    text = limit.read_text().strip() if limit.exists() else "max"
+    return min(total, int(text)) if text.isdigit() else total
 
 
 def default_budget() -> int:
@@ -50,14 +56,17 @@ def default_budget() -> int:
 _pause = time.sleep  # between looks (a test sees the wait through it)
 
 
-def _alive(pid: int) -> bool:
+def _started(pid: int) -> str | None:
+    """When process ``pid`` started (``/proc/PID/stat``'s start time, in clock ticks since
+    boot), or None when it is gone or a zombie: with the pid it names one process, so a pid
+    the system has given to another process since is not taken for the holder."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True  # another user's process: alive
-    return True
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) "
+    state, start = fields[0], fields[19]
+    return None if state in ("Z", "X") else start
 
 
 def held(directory: Path) -> list[dict]:
@@ -68,7 +77,8 @@ def held(directory: Path) -> list[dict]:
             lease = json.loads(f.read_text())
         except (OSError, ValueError):
             continue  # being written or removed
-        if _alive(int(lease["pid"])):
+        started = _started(int(lease["pid"]))
+        if started is not None and started == lease.get("started"):
             leases.append(lease)
         else:
             f.unlink(missing_ok=True)
@@ -93,7 +103,8 @@ def _try_take(directory: Path, name: str, nbytes: int, what: str, budget: int) -
         others = held(directory)
         if others and sum(o["bytes"] for o in others) + nbytes > budget:
             return others
-        lease = {"pid": os.getpid(), "bytes": nbytes, "what": what, "since": time.time()}
+        lease = {"pid": os.getpid(), "started": _started(os.getpid()), "bytes": nbytes, "what": what,
+                 "since": time.time()}
         (directory / f"{name}.json").write_text(json.dumps(lease))
         return None
 
@@ -101,27 +112,27 @@ def _try_take(directory: Path, name: str, nbytes: int, what: str, budget: int) -
 @contextlib.contextmanager
 def lease(nbytes: int, what: str, budget: int | None = None, poll_seconds: float | None = None, say=print):
     """Holds ``nbytes`` of the machine's memory for the ``with`` block, for ``what`` (a run's
-    name, shown to the runs that wait for it); waits, saying so every ``poll_seconds``, while
-    the leases held by other live processes leave less than that of ``budget`` (default:
-    :func:`default_budget`)."""
-    poll_seconds = POLL_SECONDS if poll_seconds is None else poll_seconds
+    name, shown to the runs that wait for it). While the leases of other live processes leave
+    less than that of ``budget`` (default: :func:`default_budget`) it waits, looking again
+    every ``poll_seconds`` and saying once for whom it waits."""
     if nbytes <= 0:  # nothing to hold (a run without a replay of frames)
         yield
         return
+    poll_seconds = POLL_SECONDS if poll_seconds is None else poll_seconds
     directory = lease_dir()
     budget = default_budget() if budget is None else budget
     name = f"{os.getpid()}-{uuid.uuid4().hex}"
-    waited = False
-    while (others := _try_take(directory, name, nbytes, what, budget)) is not None:
-        if not waited:
-            holders = "; ".join(f"{o['what']} ({o['bytes'] / 1e9:.1f} GB)" for o in others)
-            say(f"[memory] {what} needs {nbytes / 1e9:.1f} GB of this machine's {budget / 1e9:.1f} GB for its "
-                f"replay; waiting for {holders}", flush=True)
-            waited = True
-        _pause(poll_seconds)
-    if waited:
-        say(f"[memory] {what}: {nbytes / 1e9:.1f} GB free now; starting", flush=True)
     try:
+        waited = False
+        while (others := _try_take(directory, name, nbytes, what, budget)) is not None:
+            if not waited:
+                holders = "; ".join(f"{o['what']} ({o['bytes'] / 1e9:.1f} GB)" for o in others)
+                say(f"[memory] {what} needs {nbytes / 1e9:.1f} GB of this machine's {budget / 1e9:.1f} GB for its "
+                    f"replay; waiting for {holders}", flush=True)
+                waited = True
+            _pause(poll_seconds)
+        if waited:
+            say(f"[memory] {what}: {nbytes / 1e9:.1f} GB fit beside the other leases now; starting", flush=True)
         yield
     finally:
         (directory / f"{name}.json").unlink(missing_ok=True)

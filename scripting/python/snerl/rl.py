@@ -345,40 +345,70 @@ def _setting(key: str, value):
 def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) -> dict:
     """Runs (or resumes) SAC training; returns the final summary (last evaluation, rates)."""
     out.mkdir(parents=True, exist_ok=True)
-    agent, env, eval_env, encoder = make_agent(cfg)
-    replay = agent.info.get("replay") or {}
-    if replay and not quiet:
-        cache = " with cached convolution features" if replay["conv_cache"] else ""
-        print(f"replay: {replay['bytes_per_frame'] / 1e6:.3f} MB per stored frame{cache}, "
-              f"{replay['bytes_full'] / 1e9:.2f} GB when full ({replay['frame_slots']:,} frame slots)", flush=True)
+    saved = resumed_state(cfg, out) if resume else None  # a refused resume waits for nothing
     # The replay grows to its full size as the run goes: the run holds that much of the
-    # machine from the start, so that runs beside it cannot take it first.
-    with memory_lease.lease(replay.get("bytes_full", 0), f"SAC run {out}"):
-        return _train(cfg, out, resume, quiet, agent, env, eval_env, encoder)
+    # machine before its agent is built (whose own check sees only the memory free now), so
+    # that runs beside it cannot take it first.
+    with memory_lease.lease(replay_bytes(cfg), f"SAC run {out}"):
+        agent, env, eval_env, encoder = make_agent(cfg)
+        replay = agent.info.get("replay") or {}
+        if replay and not quiet:
+            cache = " with cached convolution features" if replay["conv_cache"] else ""
+            print(f"replay: {replay['bytes_per_frame'] / 1e6:.3f} MB per stored frame{cache}, "
+                  f"{replay['bytes_full'] / 1e9:.2f} GB when full ({replay['frame_slots']:,} frame slots)",
+                  flush=True)
+        return _train(cfg, out, saved, quiet, agent, env, eval_env)
 
 
-def _train(cfg: RunConfig, out: Path, resume: bool, quiet: bool, agent, env, eval_env, encoder) -> dict:
-    """:func:`train`'s loop, with the agent and environments :func:`make_agent` made."""
+def resumed_state(cfg: RunConfig, out: Path) -> dict | None:
+    """The saved state of the run in ``out`` that ``cfg`` resumes (None: nothing to resume);
+    other settings or a missing checkpoint are refused, naming the file."""
+    run_path = out / "run.json"
+    if not run_path.exists():
+        return None
+    saved = json.loads(run_path.read_text())
+    # Everything but the length (and the device) must match: a resume may extend a run, not
+    # change it. The same checkpoint reached through another path (a link, a relative path)
+    # is the same.
+    diff = [key for key in saved["config"] if key not in ("steps", "device")
+            and _setting(key, saved["config"][key]) != _setting(key, asdict(cfg).get(key))]
+    if diff:
+        raise InputError(f"{run_path}: config: resuming with other settings ({', '.join(diff)}); "
+                         "use another --out or the same arguments")
+    if not saved.get("checkpoint") or not (out / saved["checkpoint"]).exists():
+        # A run copied from an experiment's record keeps its log, not its checkpoint.
+        raise InputError(f"{run_path}: checkpoint: {out / str(saved.get('checkpoint'))} is not here, so the "
+                         f"run cannot continue from step {saved['step']}; run it where its checkpoint is, or "
+                         f"delete {out} to start it anew")
+    saved["config"] = asdict(cfg)
+    return saved
+
+
+def replay_bytes(cfg: RunConfig) -> int:
+    """The full size of the run's replay of frames (0 for vector observations: state, frozen
+    z), the agent's own figure: from an agent built on the CPU with its memory check off (its
+    replay grows as it fills, so building it allocates none of it)."""
+    if cfg.encoder == "state" or (cfg.encoder != "pixels" and cfg.encoder_mode == "frozen"):
+        return 0
+    check_agent(cfg)
+    encoder = None if cfg.encoder == "pixels" else load_encoder(cfg.encoder, cfg.seed, cfg.image_size)
+    env = frame_env(cfg, cfg.seed, encoder)
+    try:
+        config = {**sac_config(cfg, env, encoder), "replay_memory_gb": 1e6, "device": "cpu"}
+    finally:
+        env.close()
+    agent = make_sac(config, encoder if config.get("encoder_mode", "none") != "none" else None, name=cfg.agent)
+    return int((agent.info.get("replay") or {}).get("bytes_full", 0))
+
+
+def _train(cfg: RunConfig, out: Path, saved: dict | None, quiet: bool, agent, env, eval_env) -> dict:
+    """:func:`train`'s loop, with the agent and environments :func:`make_agent` made, from
+    ``saved`` (:func:`resumed_state`) or from the start."""
     log_path, run_path = out / "log.jsonl", out / "run.json"
     io = AgentIO(agent, takes_frames(env))
     state = {"step": 0, "episode": 0, "last_eval": -1, "last_checkpoint": -1, "checkpoint": None,
              "config": asdict(cfg)}
-    if resume and run_path.exists():
-        saved = json.loads(run_path.read_text())
-        # Everything but the length (and the device) must match: a resume may extend a run, not
-        # change it. The
-        # same checkpoint reached through another path (a link, a relative path) is the same.
-        diff = [key for key in saved["config"] if key not in ("steps", "device")
-                and _setting(key, saved["config"][key]) != _setting(key, asdict(cfg).get(key))]
-        if diff:
-            raise InputError(f"{run_path}: config: resuming with other settings ({', '.join(diff)}); "
-                             "use another --out or the same arguments")
-        saved["config"] = asdict(cfg)
-        if not saved.get("checkpoint") or not (out / saved["checkpoint"]).exists():
-            # A run copied from an experiment's record keeps its log, not its checkpoint.
-            raise InputError(f"{run_path}: checkpoint: {out / str(saved.get('checkpoint'))} is not here, so the "
-                             f"run cannot continue from step {saved['step']}; run it where its checkpoint is, "
-                             "or start it anew in another --out")
+    if saved is not None:
         agent.load(str(out / saved["checkpoint"]))
         state = saved
         # Lines past the checkpoint are produced again by the resumed run.

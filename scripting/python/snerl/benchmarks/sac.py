@@ -2,7 +2,8 @@
 frozen encoder's z) and updates/s of the Rust agent for every encoder mode: ``state``,
 ``frozen`` (z stored), ``reference`` and ``finetune`` (frames stored, the agent's encoder
 copies run in every update), the comparison's SAC-based end-to-end baselines (pixel-sac,
-CURL, CURL-multiview), and DrQ-v2's update beside its PyTorch eager peer (drqv2.py's update, :mod:`snerl.benchmarks._drqv2_peer`). Paper sizes by
+CURL, CURL-multiview), and DrQ-v2's update beside its PyTorch eager peer (drqv2.py's
+update, :mod:`snerl.benchmarks._drqv2_peer`). Paper sizes by
 default: hidden 1024, batch 128, 3 views of 128 px, the paper's encoder (randomly
 initialised: the weights do not change the cost)."""
 
@@ -155,8 +156,8 @@ def run(args) -> int:
     n_fill = max(cfg["batch_size"], 1000)
     _fill(agent, n_fill, rng, frame_dim=39)
     _fill(zagent, n_fill, rng, frame_dim=d)
-    rows = [(f"state      obs {k}x39 = {k * 39}", _updates_per_s(agent, args.updates)),
-            (f"frozen     obs {k}x{d} = {k * d} (z stored)", _updates_per_s(zagent, args.updates))]
+    rows = [(f"state          obs {k}x39 = {k * 39}", _updates_per_s(agent, args.updates)),
+            (f"frozen         obs {k}x{d} = {k * d} (z stored)", _updates_per_s(zagent, args.updates))]
     # Pixel modes: a small buffer is enough to time updates; the memory of the paper's
     # capacity is reported below from the agent's own accounting.
     episode = 500 // repeat  # Meta-World's episode length in agent steps
@@ -167,7 +168,8 @@ def run(args) -> int:
         pagent = _agent(d, 4, {**pixel, "conv_cache": cache}, encoder, mode)
         _fill(pagent, cfg["batch_size"] + 1, rng, views=views, size=args.image_size)
         memory[(mode, cache)] = pagent.info["replay"]["bytes_per_frame"]
-        label = f"{mode:10s} frames {k}x{views}x{args.image_size}px" + (f", {cache} conv cache" if cache != "none" else "")
+        label = f"{mode:14s} frames {k}x{views}x{args.image_size}px"
+        label += f", {cache} conv cache" if cache != "none" else ""
         rows.append((label, _updates_per_s(pagent, args.pixel_updates)))
         del pagent
     rows += _end_to_end_rows(args, pixel, encoder, rng)
@@ -175,7 +177,7 @@ def run(args) -> int:
     rows.append((drqv2_label, drqv2_rate))
     peer = None if args.no_torch else _drqv2_torch(drqv2_cfg, args.pixel_updates)
     if peer is not None:
-        rows.append(("drqv2      PyTorch eager peer, drqv2.py's update", peer))
+        rows.append(("drqv2          PyTorch eager peer, drqv2.py's update", peer))
     print("updates/s (SAC: critic every update, actor + temperature + targets every 2nd; DrQ-v2: all every update):")
     for label, rate in rows:
         print(f"  {label:56s} {rate:8.2f}")
@@ -204,7 +206,8 @@ def _end_to_end_rows(args, pixel: dict, multiview, rng) -> list[tuple[str, float
         cfg = json.loads(agent.config_json)
         side = extra.get("frame_size", [args.image_size])[0]
         _fill(agent, cfg["batch_size"] + 1, rng, views=views, size=side)
-        rows.append((f"{name:10s} frames {cfg['frame_stack']}x{views}x{side}px", _updates_per_s(agent, args.pixel_updates)))
+        label = f"{name:14s} frames {cfg['frame_stack']}x{views}x{side}px"
+        rows.append((label, _updates_per_s(agent, args.pixel_updates)))
         del agent
     return rows
 
@@ -221,7 +224,7 @@ def _drqv2_row(args, rng) -> tuple[str, float, dict]:
     cfg = json.loads(agent.config_json)
     # Enough transitions for an n-step window at every sampled start.
     _fill(agent, cfg["batch_size"] + cfg["n_step"], rng, views=cfg["views"], size=size)
-    label = f"drqv2      frames {cfg['frame_stack']}x{cfg['views']}x{size}px, batch {cfg['batch_size']}"
+    label = f"drqv2          frames {cfg['frame_stack']}x{cfg['views']}x{size}px, batch {cfg['batch_size']}"
     return label, _updates_per_s(agent, args.pixel_updates), cfg
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from snerl import machine, runlog
-from snerl.experiment.jobs import rl_dir
+from snerl.experiment.jobs import rl_dir, rl_steps
 from snerl.store.io import atomic_write_bytes
 
 RESULT_FIELDS = ["method", "task", "seed", "step", "env_steps", "success_rate", "mean_return"]
@@ -35,13 +35,20 @@ def run_logs(cfg: dict, out: Path) -> list[tuple[str, str, int, Path, list[dict]
             if (d := rl_dir(out, task, method, seed)).joinpath("log.jsonl").exists()]
 
 
+def evaluations(cfg: dict, method: str, log: list[dict]) -> list[dict]:
+    """The run's evaluations within its method's budget (a run that went further before the
+    budget was lowered counts to the budget)."""
+    budget = rl_steps(cfg, method)
+    return [e for e in runlog.evaluations(log) if e["step"] <= budget]
+
+
 def rows(cfg: dict, runs: list[tuple[str, str, int, Path, list[dict]]]) -> list[dict]:
     """Every evaluation of the RL runs ``runs`` (:func:`run_logs`)."""
     found = []
     for task, method, seed, d, log in runs:
         repeat = json.loads((d / "run.json").read_text())["config"]["sac"].get("action_repeat", 1) \
             if (d / "run.json").exists() else cfg["rl"].get("sac", {}).get("action_repeat", 1)
-        for e in runlog.evaluations(log):
+        for e in evaluations(cfg, method, log):
             found.append({"method": method, "task": task, "seed": seed, "step": e["step"],
                           "env_steps": e["step"] * repeat, "success_rate": e["success_rate"],
                           "mean_return": e["mean_return"]})
@@ -88,7 +95,7 @@ def table(cfg: dict, runs: list[tuple[str, str, int, Path, list[dict]]]) -> str:
                   "return AUC |", "|---|---|---|---|---|---|"]
         for method in cfg["methods"]:
             stats = [(seed, run_stats(e)) for t, m, seed, _, log in runs
-                     if t == task and m == method and (e := runlog.evaluations(log))]
+                     if t == task and m == method and (e := evaluations(cfg, method, log))]
             if stats:
                 cells = [method, ", ".join(f"s{seed} ({st['steps']})" for seed, st in stats)]
                 cells += [format_mean(mean_std([st[k] for _, st in stats])) for k in STAT_COLUMNS]
@@ -130,7 +137,7 @@ def seeds_label(method: str, seeds_at: list[tuple[int, int]], budget: int | None
     else:
         last_full = max(step for step, n in seeds_at if n == most)
         text = f"{most} seeds to {last_full:,} {unit}, then {least}"
-    return f"{method} ({text}" + (f", {budget:,} {unit})" if budget else ")")
+    return f"{method} ({text}" + (f"; budget {budget:,} {unit})" if budget else ")")
 
 
 def plot(cfg: dict, summary: list[dict], path: Path, caption: str | bool = True) -> Path:
@@ -152,7 +159,9 @@ def plot(cfg: dict, summary: list[dict], path: Path, caption: str | bool = True)
             x = np.array([p["env_steps"] for p in pts])
             m, s = np.array([p["success_mean"] for p in pts]), np.array([p["success_std"] for p in pts])
             budget = cfg["rl"].get("method_steps", {}).get(method)
-            repeat = max(p["env_steps"] // max(p["step"], 1) for p in pts)  # the x axis is env steps
+            # The x axis is env steps: the runs' own action repeat (rows), else the config's.
+            repeat = next((p["env_steps"] // p["step"] for p in pts if p["step"] > 0),
+                          cfg["rl"].get("sac", {}).get("action_repeat", 1))
             label = seeds_label(method, [(p["env_steps"], p["seeds"]) for p in pts],
                                 budget * repeat if budget else None, unit="env steps")
             ax.plot(x, m, label=label, lw=1.6)
