@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from snerl import machine, memory_lease, runlog
+from snerl import heap, machine, memory_lease, runlog
 from snerl.store.io import atomic_write_bytes
 from snerl.errors import InputError
 from snerl.stopping import StopRequests
@@ -357,7 +357,13 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
             print(f"replay: {replay['bytes_per_frame'] / 1e6:.3f} MB per stored frame{cache}, "
                   f"{replay['bytes_full'] / 1e9:.2f} GB when full ({replay['frame_slots']:,} frame slots)",
                   flush=True)
-        return _train(cfg, out, saved, quiet, agent, env, eval_env)
+        try:
+            return _train(cfg, out, saved, quiet, agent, env, eval_env)
+        finally:
+            # The replay is freed with the agent; the heap keeps it unless handed back, and a
+            # next run in this process would find the machine's memory taken.
+            del agent, env, eval_env, encoder
+            heap.release_freed_memory()
 
 
 def resumed_state(cfg: RunConfig, out: Path) -> dict | None:
