@@ -174,7 +174,7 @@ def stage_report(cfg: dict, out: Path) -> dict:
         row = {"runs": []}
         for seed in spec["seeds"]:
             log = run_log(out, method, seed)
-            e = runlog.evaluations(log)
+            e = results.evaluations(spec, method, log)
             if not e:
                 continue
             logs.append(log)

@@ -31,12 +31,17 @@ def _cpuinfo() -> dict[str, str]:
     return info
 
 
-def _memory_gb() -> float | None:
+def memory_bytes() -> int | None:
+    """Bytes of physical memory, or None where the platform does not say."""
     try:
-        pages, size = os.sysconf("SC_PHYS_PAGES"), os.sysconf("SC_PAGE_SIZE")
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):
         return None
-    return round(pages * size / 1024**3, 1)
+
+
+def _memory_gb() -> float | None:
+    total = memory_bytes()
+    return None if total is None else round(total / 1024**3, 1)
 
 
 def describe() -> dict:

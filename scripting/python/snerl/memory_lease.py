@@ -21,6 +21,7 @@ import time
 import uuid
 from pathlib import Path
 
+from snerl import machine
 from snerl.errors import InputError
 
 # What the agents keep free of their replay budgets (plugins/sac/src/replay_memory.rs): the
@@ -35,14 +36,11 @@ def lease_dir() -> Path:
 
 
 def physical_memory() -> int:
-    """Bytes of memory this machine gives this process: ``MemTotal``, or the cgroup's limit
-    (a container's ``memory.max``) when that is lower."""
-    total = None
-    for line in Path("/proc/meminfo").read_text().splitlines():
-        if line.startswith("MemTotal:"):
-            total = int(line.split()[1]) * 1024
+    """Bytes of memory this machine gives this process: its physical memory, or the cgroup's
+    limit (a container's ``memory.max``) when that is lower."""
+    total = machine.memory_bytes()
     if total is None:
-        raise InputError("/proc/meminfo: MemTotal: not found; expected the machine's memory in kB")
+        raise InputError("os.sysconf: SC_PHYS_PAGES: not available; expected the machine's memory in pages")
     limit = Path("/sys/fs/cgroup/memory.max")
     text = limit.read_text().strip() if limit.exists() else "max"
     return min(total, int(text)) if text.isdigit() else total

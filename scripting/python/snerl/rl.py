@@ -305,19 +305,29 @@ def plot_curve(log_path: Path, png_path: Path, title: str) -> None:
     save_figure(fig, png_path, machine=machine.runs_caption([log]))
 
 
-def make_agent(cfg: RunConfig):
-    """A fresh agent for ``cfg``, its training and evaluation environments (stacked) and the
-    pixel encoder (None for ``state`` and ``pixels``)."""
+def run_encoder(cfg: RunConfig):
+    """The run's pixel encoder (None for ``state`` and ``pixels``), after checking that its
+    agent and observation go together."""
     check_agent(cfg)
-    encoder = None if cfg.encoder in ("state", "pixels") else load_encoder(cfg.encoder, cfg.seed, cfg.image_size)
+    return None if cfg.encoder in ("state", "pixels") else load_encoder(cfg.encoder, cfg.seed, cfg.image_size)
+
+
+def _build_agent(cfg: RunConfig, config: dict, encoder):
+    """The agent of ``config`` (:func:`sac_config`); the encoder goes to the pixel modes."""
+    return make_sac(config, encoder if config.get("encoder_mode", "none") != "none" else None, name=cfg.agent)
+
+
+def make_agent(cfg: RunConfig, encoder=None):
+    """A fresh agent for ``cfg``, its training and evaluation environments (stacked) and the
+    pixel encoder (``encoder``, else :func:`run_encoder`'s)."""
+    encoder = run_encoder(cfg) if encoder is None else encoder
     stats = None
     if cfg.z_norm_episodes > 0 and encoder is not None and cfg.encoder_mode == "frozen":
         stats_env = frame_env(cfg, cfg.seed + 2, encoder)
         stats = z_statistics(stats_env, cfg.z_norm_episodes, cfg.seed + 2)
         stats_env.close()
     env = frame_env(cfg, cfg.seed, encoder, stats)
-    config = sac_config(cfg, env, encoder)
-    agent = make_sac(config, encoder if config.get("encoder_mode", "none") != "none" else None, name=cfg.agent)
+    agent = _build_agent(cfg, sac_config(cfg, env, encoder), encoder)
     k = json.loads(agent.config_json)["frame_stack"]
     eval_env = frame_env(cfg, cfg.seed + 1, encoder, stats)
     return agent, stacked(env, k), stacked(eval_env, k), encoder
@@ -349,8 +359,9 @@ def train(cfg: RunConfig, out: Path, resume: bool = False, quiet: bool = False) 
     # The replay grows to its full size as the run goes: the run holds that much of the
     # machine before its agent is built (whose own check sees only the memory free now), so
     # that runs beside it cannot take it first.
-    with memory_lease.lease(replay_bytes(cfg), f"SAC run {out}"):
-        agent, env, eval_env, encoder = make_agent(cfg)
+    encoder = run_encoder(cfg)
+    with memory_lease.lease(replay_bytes(cfg, encoder), f"SAC run {out}"):
+        agent, env, eval_env, encoder = make_agent(cfg, encoder)
         replay = agent.info.get("replay") or {}
         if replay and not quiet:
             cache = " with cached convolution features" if replay["conv_cache"] else ""
@@ -390,21 +401,19 @@ def resumed_state(cfg: RunConfig, out: Path) -> dict | None:
     return saved
 
 
-def replay_bytes(cfg: RunConfig) -> int:
+def replay_bytes(cfg: RunConfig, encoder) -> int:
     """The full size of the run's replay of frames (0 for vector observations: state, frozen
     z), the agent's own figure: from an agent built on the CPU with its memory check off (its
-    replay grows as it fills, so building it allocates none of it)."""
+    replay grows as it fills, so building it allocates none of it). ``encoder``: the run's
+    (:func:`run_encoder`)."""
     if cfg.encoder == "state" or (cfg.encoder != "pixels" and cfg.encoder_mode == "frozen"):
         return 0
-    check_agent(cfg)
-    encoder = None if cfg.encoder == "pixels" else load_encoder(cfg.encoder, cfg.seed, cfg.image_size)
     env = frame_env(cfg, cfg.seed, encoder)
     try:
         config = {**sac_config(cfg, env, encoder), "replay_memory_gb": 1e6, "device": "cpu"}
     finally:
         env.close()
-    agent = make_sac(config, encoder if config.get("encoder_mode", "none") != "none" else None, name=cfg.agent)
-    return int((agent.info.get("replay") or {}).get("bytes_full", 0))
+    return int((_build_agent(cfg, config, encoder).info.get("replay") or {}).get("bytes_full", 0))
 
 
 def _train(cfg: RunConfig, out: Path, saved: dict | None, quiet: bool, agent, env, eval_env) -> dict:

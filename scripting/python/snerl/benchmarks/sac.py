@@ -33,13 +33,13 @@ def add_arguments(parser) -> None:
                         help="skip the PyTorch peer of the DrQ-v2 update (drqv2.py's way, snerl.benchmarks._drqv2_peer)")
 
 
-def _agent(frame_dim: int, action_dim: int, overrides: dict, encoder=None, mode: str = "none"):
+def _agent(frame_dim: int, action_dim: int, overrides: dict, encoder=None, mode: str = "none", name: str = "sac"):
     from snerl.rl import make_sac
 
     # No random steps: the timed updates run the full network sizes from the first call.
     cfg = {"frame_dim": frame_dim, "action_dim": action_dim, "initial_random_steps": 0,
            "encoder_mode": mode, **overrides}
-    return make_sac(cfg, encoder)
+    return make_sac(cfg, encoder, name=name)
 
 
 class _RandomFrames(gymnasium.Env):
@@ -193,7 +193,7 @@ def _end_to_end_rows(args, pixel: dict, multiview, rng) -> list[tuple[str, float
     encoder, CURL-multiview on every view through ``multiview`` (the multi-view encoder).
     CURL's frames are rendered larger and cropped to ``--image-size``, as in the experiment."""
     from snerl.experiment.methods import frame_size
-    from snerl.rl import load_encoder, make_sac
+    from snerl.rl import load_encoder
 
     single = load_encoder("random:pixel", 0, args.image_size)
     crop = {"frame_size": frame_size(args.image_size)}
@@ -201,8 +201,7 @@ def _end_to_end_rows(args, pixel: dict, multiview, rng) -> list[tuple[str, float
     for name, agent_name, encoder, views, extra in (("pixel-sac", "sac", single, 1, {}),
                                                     ("curl", "curl", single, 1, crop),
                                                     ("curl-multiview", "curl", multiview, pixel["views"], crop)):
-        agent = make_sac({**pixel, "frame_dim": encoder.latent_dim, "action_dim": 4, "initial_random_steps": 0,
-                          "encoder_mode": "finetune", "views": views, **extra}, encoder, name=agent_name)
+        agent = _agent(encoder.latent_dim, 4, {**pixel, "views": views, **extra}, encoder, "finetune", agent_name)
         cfg = json.loads(agent.config_json)
         side = extra.get("frame_size", [args.image_size])[0]
         _fill(agent, cfg["batch_size"] + 1, rng, views=views, size=side)
